@@ -1,0 +1,1 @@
+"""HIL rig: harness, scenarios, scoring, reports, CLI."""
