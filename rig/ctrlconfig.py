@@ -1,0 +1,283 @@
+"""Controller config (INI) parser: the same format, validation and messages as controller_c/src/config.c.
+
+Format (docs/architecture.md, "Controller config"): sections ``[controller]`` (global keys),
+``[channel]`` (defaults for every channel) and ``[channel.N]`` (N = 1..4, overrides). A channel
+value resolves as ``[channel.N]``, else ``[channel]``, else the built-in default below (the doc's
+example, i.e. the memo's second-order design), independent of section order. ``node_id`` defaults
+to the channel number.
+
+Every error raises :class:`rig.errors.ConfigError` with ``FILE:LINE: key 'k': reason`` (or
+``section '...'`` / ``syntax`` in place of the key), byte-identical to the C parser's stderr line,
+so the tests can compare the two. Numbers use one strict decimal grammar in both parsers (no
+``inf``/``nan``/hex/underscores); both convert with a correctly rounded strtod, so the values are
+bit-identical.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from rig.errors import ConfigError
+
+N_CHANNELS = 4
+V_LIMIT_MAX_V = 200.0  # CMD_Voltage range in actuator.dbc
+COUNTS_PER_REV_MAX = 2147483647
+
+_FLOAT_RE = re.compile(r"[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?")
+_INT_RE = re.compile(r"[+-]?[0-9]+")
+_WS = " \t\r\n\v\f"  # C isspace() in the "C" locale; str.strip() would strip more
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    kp: float
+    ki: float
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    nl_enable: bool
+    nl_c: float
+    nl_alpha: float
+    nl_beta: float
+    counts_per_rev: int
+    v_limit_volt: float
+    node_id: int
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    dt_s: float
+    sync_timeout_s: float
+    peer_timeout_s: float
+    node_wait_s: float
+    channels: tuple[ChannelConfig, ...]  # 4
+
+
+# key -> (kind, rule, default). kind: "f" float, "i" integer. rule: "any" (finite), "pos" (> 0),
+# "nonneg" (>= 0), "vlim" (0 < v <= 200), "bool" (0/1), "cpr" (1..2^31-1), "node" (1..127).
+_CONTROLLER_KEYS: dict[str, tuple[str, str, float]] = {
+    "dt_s": ("f", "pos", 0.02),
+    "sync_timeout_s": ("f", "pos", 0.5),
+    "peer_timeout_s": ("f", "pos", 3.0),
+    "node_wait_s": ("f", "pos", 10.0),
+}
+_CHANNEL_KEYS: dict[str, tuple[str, str, float]] = {
+    "kp": ("f", "any", 2.5),
+    "ki": ("f", "any", 15.0),
+    "a1": ("f", "any", 12.0),
+    "a2": ("f", "any", -10.0),
+    "a3": ("f", "any", 2.0),
+    "b1": ("f", "any", 2.2),
+    "b2": ("f", "any", -2.5),
+    "b3": ("f", "any", 0.72),
+    "nl_enable": ("i", "bool", 0),
+    "nl_c": ("f", "any", 1.56),
+    "nl_alpha": ("f", "nonneg", 0.1),
+    "nl_beta": ("f", "nonneg", 0.65),
+    "counts_per_rev": ("i", "cpr", 600),
+    "v_limit_volt": ("f", "vlim", 47.0),
+    "node_id": ("i", "node", 0),  # 0 = channel number
+}
+_SECTIONS = ("controller", "channel", "channel.1", "channel.2", "channel.3", "channel.4")
+_RULE_TEXT = {
+    "pos": "must be > 0",
+    "nonneg": "must be >= 0",
+    "vlim": "must be > 0 and <= 200 (CMD_Voltage range)",
+    "bool": "must be 0 or 1",
+    "cpr": "must be 1..2147483647",
+    "node": "must be 1..127",
+}
+
+
+def _err(name: str, line: int, what: str, reason: str) -> ConfigError:
+    return ConfigError(f"{name}:{line}: {what}: {reason}")
+
+
+def _strip_inline_comment(line: str) -> str:
+    # A ';' or '#' preceded by whitespace starts a comment (so "a#b" stays a value).
+    for i in range(1, len(line)):
+        if line[i] in ";#" and line[i - 1] in " \t":
+            return line[:i]
+    return line
+
+
+def _parse_value(name: str, lineno: int, key: str, kind: str, rule: str, text: str) -> float | int:
+    what = f"key '{key}'"
+    value: float | int
+    if kind == "i":
+        if not _INT_RE.fullmatch(text):
+            if _FLOAT_RE.fullmatch(text):
+                raise _err(name, lineno, what, f"not an integer: '{text}'")
+            raise _err(name, lineno, what, f"not a number: '{text}'")
+        value = int(text)
+        lo, hi = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, 127)}[rule]
+        if not lo <= value <= hi:
+            raise _err(name, lineno, what, f"{_RULE_TEXT[rule]}, got '{text}'")
+        return value
+    if not _FLOAT_RE.fullmatch(text):
+        raise _err(name, lineno, what, f"not a number: '{text}'")
+    value = float(text)
+    if not math.isfinite(value):
+        raise _err(name, lineno, what, f"not finite: '{text}'")
+    ok = {
+        "any": True,
+        "pos": value > 0.0,
+        "nonneg": value >= 0.0,
+        "vlim": 0.0 < value <= V_LIMIT_MAX_V,
+    }[rule]
+    if not ok:
+        raise _err(name, lineno, what, f"{_RULE_TEXT[rule]}, got '{text}'")
+    return value
+
+
+def loads(text: str, name: str = "<string>") -> ControllerConfig:
+    """Parse config text; ``name`` is used in error messages in place of the file name."""
+    # section -> key -> (value, line)
+    values: dict[str, dict[str, tuple[float | int, int]]] = {s: {} for s in _SECTIONS}
+    section_line: dict[str, int] = {}
+    section: str | None = None
+    for lineno, raw in enumerate(text.split("\n"), start=1):
+        line = _strip_inline_comment(raw).strip(_WS)
+        if not line or line[0] in "#;":
+            continue
+        if line[0] == "[":
+            if line[-1] != "]":
+                raise _err(name, lineno, "syntax", "expected 'key = value' or '[section]'")
+            sec = line[1:-1].strip(_WS)
+            if sec not in values:
+                raise _err(name, lineno, f"section '{sec}'",
+                           "unknown section (expected controller, channel, channel.1..4)")
+            if sec in section_line:
+                raise _err(name, lineno, f"section '{sec}'",
+                           f"duplicate section (first at line {section_line[sec]})")
+            section_line[sec] = lineno
+            section = sec
+            continue
+        eq = line.find("=")
+        if eq < 0:
+            raise _err(name, lineno, "syntax", "expected 'key = value' or '[section]'")
+        key = line[:eq].strip(_WS)
+        val = line[eq + 1:].strip(_WS)
+        if not key:
+            raise _err(name, lineno, "syntax", "expected 'key = value' or '[section]'")
+        if section is None:
+            raise _err(name, lineno, f"key '{key}'", "outside any section")
+        table = _CONTROLLER_KEYS if section == "controller" else _CHANNEL_KEYS
+        if key not in table:
+            raise _err(name, lineno, f"key '{key}'", f"unknown key in [{section}]")
+        if key in values[section]:
+            raise _err(name, lineno, f"key '{key}'",
+                       f"duplicate key in [{section}] (first at line {values[section][key][1]})")
+        kind, rule, _ = table[key]
+        values[section][key] = (_parse_value(name, lineno, key, kind, rule, val), lineno)
+
+    def ctl(key: str) -> float:
+        return float(values["controller"].get(key, (_CONTROLLER_KEYS[key][2], 0))[0])
+
+    def chan(n: int, key: str) -> tuple[float | int, int]:
+        own = values[f"channel.{n}"]
+        if key in own:
+            return own[key]
+        if key in values["channel"]:
+            return values["channel"][key]
+        default = _CHANNEL_KEYS[key][2]
+        return (n if key == "node_id" else default), 0
+
+    channels: list[ChannelConfig] = []
+    node_src: list[tuple[int, int]] = []
+    for n in range(1, N_CHANNELS + 1):
+        a = tuple(float(chan(n, f"a{i}")[0]) for i in (1, 2, 3))
+        b = tuple(float(chan(n, f"b{i}")[0]) for i in (1, 2, 3))
+        a_lines = [chan(n, f"a{i}")[1] for i in (1, 2, 3)]
+        b_lines = [chan(n, f"b{i}")[1] for i in (1, 2, 3)]
+        if a[0] == 0.0 and a[1] == 0.0 and a[2] == 0.0:
+            cands = [(f"a{i + 1}", a_lines[i]) for i in range(3)]
+            key, line = _latest(cands)
+            raise _err(name, line, f"key '{key}'",
+                       f"a1 = a2 = a3 = 0 in channel {n} (D(z) has no denominator)")
+        lead = next(i for i in range(3) if a[i] != 0.0)
+        for j in range(lead):
+            if b[j] != 0.0:
+                cands = [(f"a{i + 1}", a_lines[i]) for i in range(lead)] + [(f"b{j + 1}", b_lines[j])]
+                key, line = _latest(cands)
+                raise _err(name, line, f"key '{key}'",
+                           f"numerator degree exceeds denominator degree in channel {n} (D(z) not causal)")
+        node, node_line = chan(n, "node_id")
+        node_src.append((int(node), node_line))
+        channels.append(ChannelConfig(
+            kp=float(chan(n, "kp")[0]), ki=float(chan(n, "ki")[0]),
+            a=(a[0], a[1], a[2]), b=(b[0], b[1], b[2]),
+            nl_enable=bool(chan(n, "nl_enable")[0]), nl_c=float(chan(n, "nl_c")[0]),
+            nl_alpha=float(chan(n, "nl_alpha")[0]), nl_beta=float(chan(n, "nl_beta")[0]),
+            counts_per_rev=int(chan(n, "counts_per_rev")[0]),
+            v_limit_volt=float(chan(n, "v_limit_volt")[0]), node_id=int(node)))
+    for j in range(N_CHANNELS):
+        for i in range(j):
+            if node_src[i][0] == node_src[j][0]:
+                raise _err(name, max(node_src[i][1], node_src[j][1]), "key 'node_id'",
+                           f"node_id {node_src[j][0]} used by channels {i + 1} and {j + 1}")
+    return ControllerConfig(dt_s=ctl("dt_s"), sync_timeout_s=ctl("sync_timeout_s"),
+                            peer_timeout_s=ctl("peer_timeout_s"), node_wait_s=ctl("node_wait_s"),
+                            channels=tuple(channels))
+
+
+def _latest(cands: list[tuple[str, int]]) -> tuple[str, int]:
+    """The key set last in the file among cands (first on ties): the line that made the error."""
+    best = cands[0]
+    for c in cands[1:]:
+        if c[1] > best[1]:
+            best = c
+    return best
+
+
+def load(path: str | Path) -> ControllerConfig:
+    name = str(path)
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{name}: cannot open: {os.strerror(e.errno or 0)}") from None
+    # latin-1 maps every byte to one char, like the C parser's byte view of the file.
+    return loads(data.decode("latin-1"), name)
+
+
+def normalized_dz(ch: ChannelConfig) -> tuple[tuple[float, float, float], tuple[float, float]]:
+    """D(z) divided by its leading denominator term: ((n0, n1, n2), (d1, d2)) with
+    y(k) = n0 e(k) + n1 e(k-1) + n2 e(k-2) - d1 y(k-1) - d2 y(k-2). Same divisions as law.c."""
+    a, b = ch.a, ch.b
+    lead = next((i for i in range(3) if a[i] != 0.0), None)
+    if lead is None:
+        raise ConfigError("a1 = a2 = a3 = 0 (D(z) has no denominator)")
+    if any(b[j] != 0.0 for j in range(lead)):
+        raise ConfigError("numerator degree exceeds denominator degree (D(z) not causal)")
+    a0 = a[lead]
+    n = [0.0, 0.0, 0.0]
+    d = [0.0, 0.0]
+    for j in range(3 - lead):
+        n[j] = b[j + lead] / a0
+    for j in range(1, 3 - lead):
+        d[j - 1] = a[j + lead] / a0
+    return (n[0], n[1], n[2]), (d[0], d[1])
+
+
+def dumps(cfg: ControllerConfig) -> str:
+    """Config text that both parsers read back to an equal ControllerConfig (repr round-trips)."""
+    out = ["[controller]"]
+    for key in _CONTROLLER_KEYS:
+        out.append(f"{key} = {getattr(cfg, key)!r}")
+    for n, ch in enumerate(cfg.channels, start=1):
+        out.append("")
+        out.append(f"[channel.{n}]")
+        vals: dict[str, object] = {
+            "kp": ch.kp, "ki": ch.ki,
+            "a1": ch.a[0], "a2": ch.a[1], "a3": ch.a[2],
+            "b1": ch.b[0], "b2": ch.b[1], "b3": ch.b[2],
+            "nl_enable": int(ch.nl_enable), "nl_c": ch.nl_c, "nl_alpha": ch.nl_alpha,
+            "nl_beta": ch.nl_beta, "counts_per_rev": ch.counts_per_rev,
+            "v_limit_volt": ch.v_limit_volt, "node_id": ch.node_id,
+        }
+        for key, v in vals.items():
+            out.append(f"{key} = {float(v)!r}" if isinstance(v, float) else f"{key} = {v}")
+    return "\n".join(out) + "\n"
