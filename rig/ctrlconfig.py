@@ -195,15 +195,15 @@ def loads(text: str, name: str = "<string>") -> ControllerConfig:
         b_lines = [chan(n, f"b{i}")[1] for i in (1, 2, 3)]
         if a[0] == 0.0 and a[1] == 0.0 and a[2] == 0.0:
             cands = [(f"a{i + 1}", a_lines[i]) for i in range(3)]
-            key, line = _latest(cands)
-            raise _err(name, line, f"key '{key}'",
+            bad_key, bad_line = _latest(cands)
+            raise _err(name, bad_line, f"key '{bad_key}'",
                        f"a1 = a2 = a3 = 0 in channel {n} (D(z) has no denominator)")
         lead = next(i for i in range(3) if a[i] != 0.0)
         for j in range(lead):
             if b[j] != 0.0:
                 cands = [(f"a{i + 1}", a_lines[i]) for i in range(lead)] + [(f"b{j + 1}", b_lines[j])]
-                key, line = _latest(cands)
-                raise _err(name, line, f"key '{key}'",
+                bad_key, bad_line = _latest(cands)
+                raise _err(name, bad_line, f"key '{bad_key}'",
                            f"numerator degree exceeds denominator degree in channel {n} (D(z) not causal)")
         node, node_line = chan(n, "node_id")
         node_src.append((int(node), node_line))
