@@ -1,0 +1,194 @@
+"""Bus recording: every frame in memory during the run, one MCAP file at the end.
+
+The hot loop only appends ``(t_ns, can_id, data, direction)`` tuples (cheap even
+in the emulated VM); :meth:`Recorder.finish` decodes them with the DBC-derived
+codec and writes an MCAP file with JSON schemas (Foxglove reads it directly):
+
+* ``/can``            every raw frame (id, dlc, data hex, direction)
+* ``/sync``           SYNC counter and cycle index k (k = 1 is t = 0)
+* ``/chN/feedback``   encoder counts, status, sync counter
+* ``/chN/command``    voltage, sync counter, flags
+* ``/chN/truth``      emulator's true velocity and acceleration
+* ``/chN/reference``  velocity reference sent by the host
+* ``/chN/heartbeat``, ``/chN/emcy``, ``/nmt``
+* ``/malformed``      frames that did not decode (counted, kept raw)
+
+Metadata records hold the scenario, the controller config and versions.
+Frames are also streamed to a raw ``.canlog`` beside the MCAP (24 bytes a
+frame, flushed each second), so a harness killed with SIGKILL still leaves
+the bus on disk: ``rig recover RUN_DIR`` turns it into an MCAP.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from mcap.writer import Writer
+
+from protocol import N_CHANNELS, ProtocolError, protocol
+
+_LOG_REC = struct.Struct("<qIB B8s 2x")  # t_ns, can_id, dlc, direction (0 rx, 1 tx), data
+assert _LOG_REC.size == 24
+
+_SIGNAL_KEYS: dict[str, tuple[str, ...]] = {
+    "feedback": ("counts", "status", "sync_counter"),
+    "command": ("voltage_V", "sync_counter", "flags"),
+    "truth": ("velocity_rad_s", "acceleration_rad_s2"),
+    "reference": ("velocity_rad_s", "sync_counter"),
+    "heartbeat": ("state",),
+    "emcy": ("error_code", "error_register", "vendor"),
+}
+_INT_KINDS = {"feedback": (0, 1, 2), "command": (1, 2), "reference": (1,), "heartbeat": (0,),
+              "emcy": (0, 1, 2)}
+
+
+def _schema(props: dict[str, str], title: str) -> bytes:
+    return json.dumps({"type": "object", "title": title,
+                       "properties": {k: {"type": t} for k, t in props.items()}}).encode()
+
+
+@dataclass
+class Frame:
+    t_ns: int
+    can_id: int
+    data: bytes
+    tx: bool = False
+
+
+@dataclass
+class Recorder:
+    """Collects frames; writes the MCAP on finish() (call it from a finally block)."""
+
+    mcap_path: Path
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    frames: list[tuple[int, int, bytes, bool]] = field(default_factory=list)
+    _log: BinaryIO | None = None
+    _last_flush: float = 0.0
+    finished: bool = False
+
+    def __post_init__(self) -> None:
+        self.mcap_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.mcap_path.with_suffix(".canlog"), "wb")  # noqa: SIM115 (closed in finish)
+
+    def add(self, t_ns: int, can_id: int, data: bytes, tx: bool = False) -> None:
+        self.frames.append((t_ns, can_id, data, tx))
+        if self._log is not None:
+            self._log.write(_LOG_REC.pack(t_ns, can_id, len(data), 1 if tx else 0, data.ljust(8, b"\0")))
+            now = time.monotonic()
+            if now - self._last_flush > 1.0:
+                self._log.flush()
+                self._last_flush = now
+
+    def finish(self) -> Path:
+        """Write the MCAP (idempotent). Returns its path."""
+        if self.finished:
+            return self.mcap_path
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        write_mcap(self.mcap_path, self.frames, self.metadata)
+        self.finished = True
+        return self.mcap_path
+
+
+def read_canlog(path: Path) -> list[tuple[int, int, bytes, bool]]:
+    """Frames of a raw .canlog (a partial last record is ignored)."""
+    raw = path.read_bytes()
+    out = []
+    for off in range(0, len(raw) - _LOG_REC.size + 1, _LOG_REC.size):
+        t_ns, can_id, dlc, direction, data = _LOG_REC.unpack_from(raw, off)
+        out.append((t_ns, can_id, data[: min(dlc, 8)], direction == 1))
+    return out
+
+
+def decode(can_id: int, data: bytes) -> tuple[str, int, dict[str, Any]] | None:
+    """(kind, node, fields) of one frame, or None when unknown/malformed."""
+    p = protocol()
+    cls = p.classify(can_id)
+    if cls is None:
+        return None
+    kind, node = cls
+    try:
+        if kind == "sync":
+            return ("sync", 0, {"counter": p.sync.unpack_raw(data)[0]})
+        if kind == "nmt":
+            cmd, target = p.nmt.unpack_raw(data)
+            return ("nmt", 0, {"command": cmd, "node": target})
+        vals = p.kinds[kind].unpack(data)
+    except ProtocolError:
+        return None
+    ints = _INT_KINDS.get(kind, ())
+    fields = {k: (int(v) if i in ints else float(v)) for i, (k, v) in enumerate(zip(_SIGNAL_KEYS[kind], vals))}
+    return (kind, node, fields)
+
+
+def write_mcap(path: Path, frames: Iterable[tuple[int, int, bytes, bool]],
+               metadata: dict[str, dict[str, str]]) -> None:
+    tmp = path.with_suffix(".mcap.part")
+    with open(tmp, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="actuator-hil rig")
+        chans: dict[str, int] = {}
+
+        def channel(topic: str, title: str, props: dict[str, str]) -> int:
+            if topic not in chans:
+                sid = w.register_schema(name=title, encoding="jsonschema", data=_schema(props, title))
+                chans[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            return chans[topic]
+
+        raw_props = {"id": "integer", "dlc": "integer", "data": "string", "dir": "string"}
+        k = 0
+        for t_ns, can_id, data, tx in frames:
+            t = max(t_ns, 0)
+            cid = channel("/can", "CanFrame", raw_props)
+            w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(
+                {"id": can_id, "dlc": len(data), "data": data.hex(), "dir": "tx" if tx else "rx"}).encode())
+            dec = decode(can_id, data)
+            if dec is None:
+                cid = channel("/malformed", "MalformedFrame", raw_props)
+                w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(
+                    {"id": can_id, "dlc": len(data), "data": data.hex(), "dir": "tx" if tx else "rx"}).encode())
+                continue
+            kind, node, fields = dec
+            if kind == "sync":
+                k += 1
+                fields["k"] = k
+            topic = f"/{kind}" if node == 0 else f"/ch{node}/{kind}"
+            props = {key: ("number" if isinstance(v, float) else "integer") for key, v in fields.items()}
+            fields["k"] = k
+            props["k"] = "integer"
+            cid = channel(topic, kind.capitalize(), props)
+            w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(fields).encode())
+        for name, md in metadata.items():
+            w.add_metadata(name, {k2: str(v2) for k2, v2 in md.items()})
+        w.finish()
+    tmp.replace(path)
+
+
+def read_topics(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """All decoded messages of an MCAP recording, by topic (for scoring, tests and reports)."""
+    from mcap.reader import make_reader
+
+    out: dict[str, list[dict[str, Any]]] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for _schema_, chan, msg in reader.iter_messages():
+            out.setdefault(chan.topic, []).append(json.loads(msg.data))
+    return out
+
+
+def read_metadata(path: Path) -> dict[str, dict[str, str]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        return {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
+
+
+__all__ = ["N_CHANNELS", "Frame", "Recorder", "decode", "read_canlog", "read_metadata", "read_topics",
+           "write_mcap"]
