@@ -131,7 +131,10 @@ class Protocol:
     """The rig's messages: cantools database plus fast codecs and ID arithmetic."""
 
     def __init__(self, dbc_path: Path = DBC_PATH) -> None:
-        self.db = cantools.database.load_file(str(dbc_path))
+        db = cantools.database.load_file(str(dbc_path))
+        if not isinstance(db, cantools.database.can.Database):
+            raise ProtocolError(f"{dbc_path}: not a CAN database")
+        self.db = db
         self.nmt = _codec(self.db.get_message_by_name("NMT"))
         self.sync = _codec(self.db.get_message_by_name("SYNC"))
         self.kinds: dict[str, FrameCodec] = {}

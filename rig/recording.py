@@ -124,7 +124,8 @@ def decode(can_id: int, data: bytes) -> tuple[str, int, dict[str, Any]] | None:
     except ProtocolError:
         return None
     ints = _INT_KINDS.get(kind, ())
-    fields = {k: (int(v) if i in ints else float(v)) for i, (k, v) in enumerate(zip(_SIGNAL_KEYS[kind], vals))}
+    keys = _SIGNAL_KEYS[kind]
+    fields = {k: (int(v) if i in ints else float(v)) for i, (k, v) in enumerate(zip(keys, vals, strict=True))}
     return (kind, node, fields)
 
 
@@ -152,8 +153,8 @@ def write_mcap(path: Path, frames: Iterable[tuple[int, int, bytes, bool]],
             dec = decode(can_id, data)
             if dec is None:
                 cid = channel("/malformed", "MalformedFrame", raw_props)
-                w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(
-                    {"id": can_id, "dlc": len(data), "data": data.hex(), "dir": "tx" if tx else "rx"}).encode())
+                bad = {"id": can_id, "dlc": len(data), "data": data.hex(), "dir": "tx" if tx else "rx"}
+                w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(bad).encode())
                 continue
             kind, node, fields = dec
             if kind == "sync":
@@ -178,7 +179,7 @@ def read_topics(path: Path) -> dict[str, list[dict[str, Any]]]:
     out: dict[str, list[dict[str, Any]]] = {}
     with open(path, "rb") as fh:
         reader = make_reader(fh)
-        for _schema_, chan, msg in reader.iter_messages():
+        for _sch, chan, msg in reader.iter_messages():
             out.setdefault(chan.topic, []).append(json.loads(msg.data))
     return out
 

@@ -57,7 +57,8 @@ def guest_script(argv: list[str], interfaces: list[str], cwd: Path) -> str:
     lines = [
         "set -e",
         "modprobe vcan",
-        *[f"ip link add dev {shlex.quote(i)} type vcan && ip link set up {shlex.quote(i)}" for i in interfaces],
+        *[f"ip link add dev {shlex.quote(i)} type vcan && ip link set up {shlex.quote(i)}"
+          for i in interfaces],
         f"export PATH={shlex.quote(py_bin)}:$PATH",
         f"export {IN_VM_ENV}=1 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 HOME=/tmp",
         *env,
