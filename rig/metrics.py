@@ -1,0 +1,201 @@
+"""Tracking measures of SPEC §4 (memo §2.4): R_w, R_wdot and the average delay l dt.
+
+For a response w(k dt) and a reference w_r(k dt), k = 0 .. N-1:
+
+    S_w(j) = sum_k ( w(k) - w_r(k - j) )^2        w_r = 0 outside the profile (k - j < 0 or past its end)
+    l      = argmin_{0 <= j <= j_max} S_w(j)      (the first minimum on ties)
+    R_w    = sqrt(S_w(l)/N) / sqrt(sum_k w_r(k)^2 / N)
+    R_wdot = the same with accelerations, at the same l
+    delay  = l dt
+
+N is the longer of the two records; the shorter one is padded with zeros (a response that has
+stopped being recorded counts as zero, like the reference after its end). j_max defaults to
+MAX_SHIFT_S = 0.5 s: eight times the 60 ms bound, so a real minimum is found, while a wildly
+wrong response cannot "explain" itself by a shift of seconds. ``Score.at_limit`` flags l = j_max.
+A reference of zero energy gives R = nan (nothing to track); nan never passes Bounds.
+
+docs/scoring.md explains the choices, the encoder fallback and the memo's table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from numpy.lib.stride_tricks import sliding_window_view
+
+FloatArray = npt.NDArray[np.float64]
+
+MAX_SHIFT_S = 0.5
+
+
+@dataclass(frozen=True)
+class Score:
+    R_w: float
+    R_wdot: float
+    delay_s: float
+    l: int
+    N: int
+    at_limit: bool = False  # l hit the maximum shift: the true optimum may lie beyond
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Acceptance bounds (SPEC §4). ``None`` disables one bound (scored but not gated)."""
+
+    R_w_max: float | None = 0.1
+    R_wdot_max: float | None = 0.5
+    delay_max_s: float | None = 0.06
+
+    def violations(self, s: Score) -> list[str]:
+        """Human-readable list of the bounds ``s`` misses (empty = pass)."""
+        out: list[str] = []
+        checks = (("R_w", s.R_w, self.R_w_max), ("R_wdot", s.R_wdot, self.R_wdot_max),
+                  ("delay_s", s.delay_s, self.delay_max_s))
+        for name, value, limit in checks:
+            if limit is None:
+                continue
+            # 1e-9 absorbs float noise in l*dt (0.06 s is 3 samples exactly, 3*0.02 > 0.06 in binary)
+            if not math.isfinite(value) or value > limit + 1e-9:
+                out.append(f"{name} = {value:.4g} > {limit:g}")
+        if s.at_limit:
+            out.append(f"delay search hit its limit (l = {s.l})")
+        return out
+
+    def passes(self, s: Score) -> bool:
+        return not self.violations(s)
+
+
+def _pad(x: FloatArray, n: int) -> FloatArray:
+    out = np.zeros(n, dtype=np.float64)
+    out[: x.size] = x
+    return out
+
+
+def _shifted_sse(x: FloatArray, ref: FloatArray, j_max: int) -> FloatArray:
+    """S(j) for j = 0..j_max: sum_k (x[k] - ref[k - j])^2, ref = 0 for k - j < 0."""
+    n = x.size
+    r = np.concatenate([np.zeros(j_max), ref])  # r[k + j_max - j] = ref[k - j]
+    win = sliding_window_view(r, n)[::-1]  # row j starts at j_max - j
+    return np.asarray(((x[None, :] - win) ** 2).sum(axis=1), dtype=np.float64)
+
+
+def _ratio(sse: float, ref: FloatArray, n: int) -> float:
+    den = float(np.sum(ref**2))
+    if den == 0.0:
+        return math.nan
+    return math.sqrt(sse / n) / math.sqrt(den / n)
+
+
+def score(w: npt.ArrayLike, w_ref: npt.ArrayLike, wdot: npt.ArrayLike, wdot_ref: npt.ArrayLike,
+          dt_s: float, max_shift_s: float = MAX_SHIFT_S) -> Score:
+    """SPEC §4 score of a response (w, wdot) against a reference (w_ref, wdot_ref), all sampled at dt_s."""
+    wa = np.asarray(w, dtype=np.float64).ravel()
+    ra = np.asarray(w_ref, dtype=np.float64).ravel()
+    da = np.asarray(wdot, dtype=np.float64).ravel()
+    rda = np.asarray(wdot_ref, dtype=np.float64).ravel()
+    if wa.size != da.size or ra.size != rda.size:
+        raise ValueError("w/wdot and w_ref/wdot_ref must have matching lengths")
+    if dt_s <= 0.0 or not math.isfinite(dt_s):
+        raise ValueError("dt_s must be > 0")
+    n = max(wa.size, ra.size)
+    if n == 0:
+        raise ValueError("empty signals")
+    wa, ra, da, rda = (_pad(x, n) for x in (wa, ra, da, rda))
+    j_max = max(0, min(n - 1, int(round(max_shift_s / dt_s))))
+    s_w = _shifted_sse(wa, ra, j_max)
+    l_idx = int(np.argmin(s_w))
+    s_wdot = _shifted_sse(da, rda, j_max)[l_idx]
+    return Score(R_w=_ratio(float(s_w[l_idx]), ra, n), R_wdot=_ratio(float(s_wdot), rda, n),
+                 delay_s=l_idx * dt_s, l=l_idx, N=n, at_limit=(l_idx == j_max and j_max > 0))
+
+
+def encoder_velocity(counts: npt.ArrayLike, counts_per_rev: int, dt_s: float,
+                     counts0: int | None = None) -> FloatArray:
+    """Velocity from encoder counts by simple differencing, exactly as the controller does (SPEC §2).
+
+    w(k) = (counts(k) - counts(k-1)) 2 pi / cpr / dt, with counts(-1) = counts0 (default counts(0),
+    so w(0) = 0). Counts are unwrapped integers. It estimates the velocity at t_k - dt/2.
+    """
+    c = np.asarray(counts, dtype=np.int64).ravel()
+    if c.size == 0:
+        return np.zeros(0)
+    prev = np.concatenate([[c[0] if counts0 is None else counts0], c[:-1]])
+    return np.asarray((c - prev) * (2.0 * math.pi / counts_per_rev) / dt_s, dtype=np.float64)
+
+
+def differentiate(w: npt.ArrayLike, dt_s: float) -> FloatArray:
+    """Acceleration from a sampled velocity by centred differencing, (w(k+1) - w(k-1)) / 2dt.
+
+    Centred so that it sits on the same time base as ``w`` (a backward difference would add half a
+    sample of lag that the shared l could not remove); one-sided at the ends.
+    """
+    wa = np.asarray(w, dtype=np.float64).ravel()
+    if wa.size < 2:
+        return np.zeros_like(wa)
+    return np.asarray(np.gradient(wa, dt_s), dtype=np.float64)
+
+
+def score_from_encoder(counts: npt.ArrayLike, counts_per_rev: int, w_ref: npt.ArrayLike,
+                       wdot_ref: npt.ArrayLike, dt_s: float, max_shift_s: float = MAX_SHIFT_S,
+                       counts0: int | None = None) -> Score:
+    """Fallback when plant truth is absent (a real drive): w and wdot from the encoder alone.
+
+    The encoder velocity lags the true one by dt/2 and carries quantisation noise of one count per
+    sample (2 pi / 600 / 0.02 = 0.52 rad/s); its derivative amplifies that to ~26 rad/s^2, so R_wdot
+    from the encoder is noise-dominated for low-amplitude references (docs/scoring.md).
+    """
+    w = encoder_velocity(counts, counts_per_rev, dt_s, counts0)
+    return score(w, w_ref, differentiate(w, dt_s), wdot_ref, dt_s, max_shift_s)
+
+
+@dataclass(frozen=True)
+class MemoResult:
+    delay_ms: float
+    R_w: float
+    R_wdot: float
+    table: str  # "A1" (linear law) or "A2" (with the nonlinear term)
+    note: str = ""
+
+
+def memo_key(profile: str, J_kgm2: float, ks_Nm_rad: float, nonlinear: bool = False) -> str:
+    """Case key into MEMO_RESULTS, e.g. memo_key("0.25wr1", 4e-3, 2.5e-2) = "0.25wr1/J4e-3/ks2.5e-2"."""
+    return f"{profile}{'_nl' if nonlinear else ''}/J{_sci(J_kgm2)}/ks{_sci(ks_Nm_rad)}"
+
+
+def _sci(x: float) -> str:
+    """4e-3 -> "4e-3", 2.5e-2 -> "2.5e-2", 0 -> "0" (the memo's notation)."""
+    if x == 0.0:
+        return "0"
+    mant, exp = f"{x:.6e}".split("e")
+    mant = mant.rstrip("0").rstrip(".")
+    return f"{mant}e{int(exp)}"
+
+
+_A2_NOTE = "Table A2 prints R_w = 0.9; 0.09 is meant (SPEC §4)"
+
+# SPEC §4 table = memo Tables A1 and A2 (with the memo's own, unpublished profiles).
+MEMO_RESULTS: dict[str, MemoResult] = {
+    "wr1/J4e-3/ks2.5e-2": MemoResult(40, 0.07, 0.20, "A1"),
+    "wr2/J4e-3/ks2.5e-2": MemoResult(60, 0.08, 0.27, "A1"),
+    "0.25wr1/J4e-3/ks2.5e-2": MemoResult(60, 0.10, 0.34, "A1"),
+    "wr1/J2e-3/ks2.5e-2": MemoResult(40, 0.05, 0.29, "A1"),
+    "wr2/J2e-3/ks2.5e-2": MemoResult(40, 0.06, 0.43, "A1"),
+    "0.25wr1/J2e-3/ks2.5e-2": MemoResult(40, 0.09, 0.59, "A1", "memo: R_wdot over bound (friction at the null)"),
+    "wr1/J6e-3/ks2.5e-2": MemoResult(60, 0.12, 0.28, "A1", "memo: R_w over bound (initial overshoot)"),
+    "wr2/J6e-3/ks2.5e-2": MemoResult(60, 0.12, 0.33, "A1", "memo: R_w over bound (initial overshoot)"),
+    "0.25wr1/J6e-3/ks2.5e-2": MemoResult(60, 0.10, 0.35, "A1"),
+    "wr1/J4e-3/ks0": MemoResult(40, 0.10, 0.35, "A1"),
+    "wr2/J4e-3/ks0": MemoResult(60, 0.08, 0.26, "A1"),
+    "0.25wr1_nl/J4e-3/ks2.5e-2": MemoResult(60, 0.09, 0.33, "A2", _A2_NOTE),
+    "0.25wr1_nl/J2e-3/ks2.5e-2": MemoResult(40, 0.09, 0.53, "A2", _A2_NOTE),
+}
+
+
+def memo_bounds_met(key: str, bounds: Bounds | None = None) -> bool:
+    """Did the memo's own result for this case meet the bounds?"""
+    b = bounds or Bounds()
+    m = MEMO_RESULTS[key]
+    return b.passes(Score(R_w=m.R_w, R_wdot=m.R_wdot, delay_s=m.delay_ms / 1000.0, l=0, N=1))

@@ -1,0 +1,332 @@
+"""Reference velocity profiles: the memo's w_r1 (heave) and w_r2 (rotational), reconstructed, and
+user profiles from a plain CSV file.
+
+The memo's Figure 2.4 is not in the text, so w_r1 and w_r2 are rebuilt from what SPEC §5 and
+memo §2.5 fix (derivation, numbers and plot in docs/profiles.md):
+
+* an onset ("alerting") phase of 0.25 s producing the cue, then washout back to neutral;
+* peak actuator travel 75 % of maximum extension;
+* reference bandwidth <= 2 Hz, continuous velocity and acceleration (R_wdot is scored);
+* for 0.25 w_r1 the first velocity null is near t = 1.8 s (scaling does not move nulls, so it is
+  placed at 1.8 s for w_r1 itself);
+* the profile ends at the neutral position (integral of w = 0) and at rest.
+
+Construction: the acceleration is defined by knots ``(t_i, a_i)`` joined by half-cosine blends,
+``a(t) = a_i + (a_{i+1} - a_i) (1 - cos(pi tau / T_i)) / 2``. That makes acceleration continuous
+with zero jerk at every knot, and velocity and position have closed forms (no numerical
+integration, so sample() and accel() are exact at any t).
+
+Units: motor shaft, rad and rad/s (1 mm of jack = 2 pi / 25 rad of motor).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from rig.errors import ConfigError
+
+FloatArray = npt.NDArray[np.float64]
+
+LEAD_MM = 25.0
+RAD_PER_MM = 2.0 * math.pi / LEAD_MM  # 1 mm of jack = 2 pi / 25 rad of motor
+W_ABS_MAX_RAD_S = 400.0  # CSV sanity bound: far beyond the 47 V drive (~ 47 * 0.15 / 1.82e-2 = 387 rad/s)
+
+# --- design inputs (docs/profiles.md, "Design inputs") ---------------------------------------
+T_ONSET_S = 0.25  # memo §2.5: onset time
+T_NULL_S = 1.8  # memo §4/§5: first velocity null of 0.25 w_r1
+T_DECEL_RAMP_S = 0.25  # blend into/out of the cue-decay deceleration (keeps the spectrum < 2 Hz)
+TRAVEL_FRACTION = 0.75  # memo §2.5
+REAR_HALF_STROKE_MM = 590.0 / 2.0  # heave: rear jacks, neutral at mid-stroke
+FRONT_HALF_STROKE_MM = 415.0 / 2.0  # pitch: the shorter front jack limits the +-25 deg excursion
+PITCH_MAX_RAD = math.radians(25.0)
+PITCH_ARM_MM = FRONT_HALF_STROKE_MM / PITCH_MAX_RAD  # 475.6 mm of jack per rad of pitch (linearised)
+
+# washout (return leg) parameters: jack mm/s and the stop duration
+HEAVE_RETURN_MM_S = 60.0  # heave velocity is not sensed; acceleration is the threshold that matters
+HEAVE_STOP_S = 1.0
+PITCH_RETURN_MM_S = math.radians(2.9) * PITCH_ARM_MM  # 2.9 deg/s, below ~3 deg/s rotational threshold
+PITCH_STOP_S = 2.0
+
+
+@dataclass(frozen=True)
+class _Knots:
+    """Cosine-blended acceleration knots with precomputed velocity/position at each knot."""
+
+    t_s: FloatArray
+    a: FloatArray
+    v: FloatArray
+    p: FloatArray
+
+    @staticmethod
+    def build(t_s: Sequence[float], a: Sequence[float]) -> _Knots:
+        t = np.asarray(t_s, dtype=np.float64)
+        acc = np.asarray(a, dtype=np.float64)
+        if t.ndim != 1 or t.shape != acc.shape or t.size < 2 or np.any(np.diff(t) <= 0.0):
+            raise ValueError("knots need >= 2 strictly increasing times and matching accelerations")
+        v = np.zeros_like(t)
+        p = np.zeros_like(t)
+        for i in range(t.size - 1):
+            dv, dp = _segment(t[i + 1] - t[i], acc[i], acc[i + 1], v[i], np.array([t[i + 1] - t[i]]))[1:]
+            v[i + 1] = dv[0]
+            p[i + 1] = p[i] + dp[0]
+        return _Knots(t, acc, v, p)
+
+    def eval(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(acceleration, velocity, position) at t; zero before the first knot, held after the last."""
+        t = np.asarray(t_s, dtype=np.float64)
+        out_a = np.zeros_like(t)
+        out_v = np.zeros_like(t)
+        out_p = np.zeros_like(t)
+        inside = (t >= self.t_s[0]) & (t < self.t_s[-1])
+        if np.any(inside):
+            ti = t[inside]
+            i = np.searchsorted(self.t_s, ti, side="right") - 1
+            seg_t = self.t_s[i + 1] - self.t_s[i]
+            a, v, dp = _segment(seg_t, self.a[i], self.a[i + 1], self.v[i], ti - self.t_s[i])
+            out_a[inside], out_v[inside], out_p[inside] = a, v, self.p[i] + dp
+        after = t >= self.t_s[-1]
+        out_a[after] = self.a[-1]
+        out_v[after] = self.v[-1] + self.a[-1] * (t[after] - self.t_s[-1])
+        out_p[after] = self.p[-1] + self.v[-1] * (t[after] - self.t_s[-1])
+        return out_a, out_v, out_p
+
+
+def _segment(seg_t: FloatArray | float, a0: FloatArray | float, a1: FloatArray | float,
+             v0: FloatArray | float, tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Closed forms on one half-cosine segment: a(tau), v(tau), p(tau) - p(0)."""
+    d = np.asarray(a1) - np.asarray(a0)
+    k = np.pi / np.asarray(seg_t)
+    c = np.cos(k * tau)
+    s = np.sin(k * tau)
+    a = a0 + d * (1.0 - c) / 2.0
+    v = v0 + a0 * tau + d / 2.0 * (tau - s / k)
+    p = v0 * tau + a0 * tau**2 / 2.0 + d / 2.0 * (tau**2 / 2.0 + (c - 1.0) / k**2)
+    return np.asarray(a, dtype=np.float64), np.asarray(v, dtype=np.float64), np.asarray(p, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CueDesign:
+    """The numbers a reconstructed profile is built from (all motor-shaft units)."""
+
+    travel_rad: float  # position at the first null = 75 % of the jack's max extension
+    return_rad_s: float  # washout coast velocity (magnitude)
+    stop_s: float  # duration of the final deceleration to rest
+    t_onset_s: float = T_ONSET_S
+    t_null_s: float = T_NULL_S
+    t_ramp_s: float = T_DECEL_RAMP_S
+
+
+def _design_knots(d: CueDesign) -> _Knots:
+    """Solve the knot values so that: w(t_null) = 0, x(t_null) = travel, w(end) = 0, x(end) = 0."""
+    t_on, t_r, t_n = d.t_onset_s, d.t_ramp_s, d.t_null_s
+    if t_n < t_on + t_r:
+        raise ValueError("null must come after the onset and the deceleration ramp")
+    # Shape to the null for unit peak velocity w_p = 1: onset pulse of area 1, then a decel that
+    # reaches w = 0 exactly at t_null: 1 - D t_r/2 - D (t_n - t_on - t_r) = 0.
+    decel_unit = 1.0 / (t_n - t_on - t_r / 2.0)
+    unit = _Knots.build([0.0, t_on / 2, t_on, t_on + t_r, t_n],
+                        [0.0, 2.0 / t_on, 0.0, -decel_unit, -decel_unit])
+    w_p = d.travel_rad / unit.p[-1]  # position is linear in w_p
+    a_on = 2.0 * w_p / t_on
+    decel = w_p * decel_unit
+    # keep decelerating past the null until w = -return, then blend to coast
+    t_d = t_n + d.return_rad_s / decel - t_r / 2.0
+    if t_d < t_n:
+        raise ValueError("return velocity too small for the deceleration ramp")
+    a_stop = 2.0 * d.return_rad_s / d.stop_s  # Hann pulse of area return_rad_s
+    head_t = [0.0, t_on / 2, t_on, t_on + t_r, t_d, t_d + t_r]
+    head_a = [0.0, a_on, 0.0, -decel, -decel, 0.0]
+
+    def with_coast(coast_s: float) -> _Knots:
+        t_c = head_t[-1] + coast_s
+        return _Knots.build(head_t + [t_c, t_c + d.stop_s / 2, t_c + d.stop_s],
+                            head_a + [0.0, a_stop, 0.0])
+
+    # final position is linear in the coast duration (slope -return_rad_s)
+    x_end0 = with_coast(1e-9).p[-1]
+    coast = 1e-9 + x_end0 / d.return_rad_s
+    if coast <= 0.0:
+        raise ValueError("return velocity too large: the profile passes neutral before coasting")
+    return with_coast(coast)
+
+
+WR1_DESIGN = CueDesign(travel_rad=TRAVEL_FRACTION * REAR_HALF_STROKE_MM * RAD_PER_MM,
+                       return_rad_s=HEAVE_RETURN_MM_S * RAD_PER_MM, stop_s=HEAVE_STOP_S)
+WR2_DESIGN = CueDesign(travel_rad=TRAVEL_FRACTION * FRONT_HALF_STROKE_MM * RAD_PER_MM,
+                       return_rad_s=PITCH_RETURN_MM_S * RAD_PER_MM, stop_s=PITCH_STOP_S)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A velocity reference for one channel: ``w(t) = scale * base(t - delay_s)``, 0 before the delay.
+
+    kind: "wr1" | "wr2" | "csv" | "zero". Analytic kinds give exact accelerations; "csv" is
+    linear interpolation of the file, zero outside its time span, and its acceleration is the
+    centred difference of the interpolant over +-ACCEL_HALF_STEP_S (the recorded data has no
+    better derivative).
+    """
+
+    kind: str
+    scale: float = 1.0
+    delay_s: float = 0.0
+    source: str = ""  # file:column for csv
+    _knots: _Knots | None = field(default=None, repr=False, compare=False)
+    _csv_t_s: FloatArray | None = field(default=None, repr=False, compare=False)
+    _csv_w: FloatArray | None = field(default=None, repr=False, compare=False)
+
+    ACCEL_HALF_STEP_S = 0.01  # half the 50 Hz sample period
+
+    def scaled(self, k: float) -> Profile:
+        return replace(self, scale=self.scale * k)
+
+    def delayed(self, d_s: float) -> Profile:
+        return replace(self, delay_s=self.delay_s + d_s)
+
+    @property
+    def duration_s(self) -> float:
+        """Time (from t = 0) after which the profile is zero for good."""
+        if self._knots is not None:
+            return self.delay_s + float(self._knots.t_s[-1])
+        if self._csv_t_s is not None:
+            return self.delay_s + float(self._csv_t_s[-1])
+        return 0.0
+
+    def _base(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=np.float64) - self.delay_s
+        if self._knots is not None:
+            return self._knots.eval(t)
+        if self._csv_t_s is not None and self._csv_w is not None:
+            w = self._interp(t)
+            h = self.ACCEL_HALF_STEP_S
+            a = (self._interp(t + h) - self._interp(t - h)) / (2.0 * h)
+            p = np.interp(t, self._csv_t_s, self._csv_cumpos, left=0.0, right=float(self._csv_cumpos[-1]))
+            # between samples the trapezoid rule of the linear interpolant is exact
+            return a, w, p
+        z = np.zeros_like(t)
+        return z, z, z
+
+    def _interp(self, t: FloatArray) -> FloatArray:
+        assert self._csv_t_s is not None and self._csv_w is not None
+        return np.interp(t, self._csv_t_s, self._csv_w, left=0.0, right=0.0)
+
+    @property
+    def _csv_cumpos(self) -> FloatArray:
+        assert self._csv_t_s is not None and self._csv_w is not None
+        inc = np.diff(self._csv_t_s) * (self._csv_w[1:] + self._csv_w[:-1]) / 2.0
+        return np.concatenate([[0.0], np.cumsum(inc)])
+
+    def sample(self, t_s: FloatArray) -> FloatArray:
+        """Velocity reference, rad/s."""
+        return self.scale * self._base(t_s)[1]
+
+    def accel(self, t_s: FloatArray) -> FloatArray:
+        """Acceleration reference, rad/s^2 (analytic for wr1/wr2)."""
+        return self.scale * self._base(t_s)[0]
+
+    def position(self, t_s: FloatArray) -> FloatArray:
+        """Integral of the velocity from t = 0, rad (motor); 0 at the end for wr1/wr2."""
+        return self.scale * self._base(t_s)[2]
+
+
+def wr1() -> Profile:
+    """Reconstructed w_r1: heave, rear jack, 221 mm (55.6 rad) peak travel."""
+    return Profile(kind="wr1", _knots=_design_knots(WR1_DESIGN))
+
+
+def wr2() -> Profile:
+    """Reconstructed w_r2: pitch, front jack, 156 mm (39.1 rad) peak travel."""
+    return Profile(kind="wr2", _knots=_design_knots(WR2_DESIGN))
+
+
+def zero() -> Profile:
+    return Profile(kind="zero")
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def from_csv(path: str | Path, column: int = 1) -> Profile:
+    """Load velocity column ``column`` (1 = the first column after time_s) of a plain CSV.
+
+    Format: comma separated, first column time_s (strictly increasing, finite), then one velocity
+    column per channel in rad/s (finite, |w| <= 400). A first row that is not numeric is a header;
+    blank lines and lines starting with '#' are skipped. Errors name FILE:LINE.
+    """
+    p = Path(path)
+    name = str(p)
+    if column < 1:
+        raise ConfigError(f"{name}: column {column}: must be >= 1 (1 = first velocity column)")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{name}: cannot read profile file: {exc.strerror or exc}") from exc
+    times: list[float] = []
+    values: list[float] = []
+    first_data = True
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        cells = [c.strip() for c in row]
+        if not cells or all(c == "" for c in cells) or cells[0].startswith("#"):
+            continue
+        if first_data and not all(_is_number(c) for c in cells if c != ""):
+            first_data = False  # header row
+            continue
+        first_data = False
+        if len(cells) <= column:
+            raise ConfigError(f"{name}:{lineno}: column {column}: row has only {len(cells) - 1} "
+                              "velocity column(s)")
+        try:
+            t = float(cells[0])
+            w = float(cells[column])
+        except ValueError as exc:
+            raise ConfigError(f"{name}:{lineno}: not a number: {exc}") from exc
+        if not (math.isfinite(t) and math.isfinite(w)):
+            raise ConfigError(f"{name}:{lineno}: value not finite")
+        if abs(w) > W_ABS_MAX_RAD_S:
+            raise ConfigError(f"{name}:{lineno}: column {column}: |w| = {abs(w):g} rad/s exceeds "
+                              f"{W_ABS_MAX_RAD_S:g} rad/s")
+        if times and t <= times[-1]:
+            raise ConfigError(f"{name}:{lineno}: time_s {t:g} not strictly increasing "
+                              f"(previous {times[-1]:g})")
+        if t < 0.0:
+            raise ConfigError(f"{name}:{lineno}: time_s {t:g} is negative")
+        times.append(t)
+        values.append(w)
+    if len(times) < 2:
+        raise ConfigError(f"{name}: need at least 2 data rows, got {len(times)}")
+    return Profile(kind="csv", source=f"{name}:{column}",
+                   _csv_t_s=np.asarray(times, dtype=np.float64), _csv_w=np.asarray(values, dtype=np.float64))
+
+
+def by_kind(kind: str) -> Profile:
+    """The analytic profiles by name (csv needs from_csv)."""
+    makers = {"wr1": wr1, "wr2": wr2, "zero": zero}
+    if kind not in makers:
+        raise ValueError(f"unknown profile kind {kind!r}")
+    return makers[kind]()
+
+
+def grid(duration_s: float, dt_s: float) -> FloatArray:
+    """Sample instants t_k = k dt for k = 0 .. round(duration/dt) - 1 (k = 0 is t = 0 = SYNC 1)."""
+    n = int(round(duration_s / dt_s))
+    return np.arange(n, dtype=np.float64) * dt_s
+
+
+def energy_fraction_below(x: FloatArray, dt_s: float, f_hz: float, pad: int = 8) -> float:
+    """Fraction of the energy of a sampled signal below f_hz (zero-padded FFT)."""
+    n = int(2 ** math.ceil(math.log2(max(2, x.size * pad))))
+    spec = np.abs(np.fft.rfft(x, n)) ** 2
+    f = np.fft.rfftfreq(n, dt_s)
+    total = float(spec.sum())
+    return float(spec[f <= f_hz].sum()) / total if total > 0.0 else 1.0
