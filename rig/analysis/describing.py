@@ -217,9 +217,9 @@ def nyquist_contour(loop: Loop, n: int = 20000) -> npt.NDArray[np.complex128] | 
     wn = math.pi / loop.dt
     eps = wn * 1e-6
     w = np.geomspace(eps, 40 * wn, n)
-    upper = _b_of_s(loop, 1j * w)
+    upper = _b_of_s(loop, np.asarray(1j * w, dtype=complex))
     theta = np.linspace(-math.pi / 2, math.pi / 2, 4001)
-    arc = _b_of_s(loop, eps * np.exp(1j * theta))
+    arc = _b_of_s(loop, np.asarray(eps * np.exp(1j * theta), dtype=complex))
     return np.concatenate([np.conj(upper[::-1]), arc, upper])
 
 
