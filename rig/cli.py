@@ -1,0 +1,168 @@
+"""`rig`: run scenarios over SocketCAN, analyse controller configs, manage the VM.
+
+    rig run [SCENARIO ...]      run scenarios (default: the acceptance set) and score them
+    rig list                    list the shipped scenarios and the acceptance set
+    rig analyze ...             frequency-domain / describing-function analysis of a config
+    rig vm -- COMMAND ...       run a command inside the vcan VM (kernels without SocketCAN)
+    rig recover RUN_DIR         rebuild recording.mcap from the raw .canlog of a killed run
+
+Exit status: 0 all pass, 1 a bound failed or a run failed, 2 bad input (scenario, config).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from rig.errors import RigError
+
+REPO = Path(__file__).resolve().parent.parent
+SCENARIOS = REPO / "scenarios"
+ACCEPTANCE = SCENARIOS / "acceptance.txt"
+
+
+def acceptance_set(path: Path = ACCEPTANCE) -> list[Path]:
+    """Scenario files listed in scenarios/acceptance.txt (one per line, '#' comments)."""
+    out = []
+    for ln in path.read_text().splitlines():
+        ln = ln.split("#", 1)[0].strip()
+        if ln:
+            p = (path.parent / ln).resolve()
+            if not p.exists():
+                raise RigError(f"{path}: listed scenario {ln} does not exist")
+            out.append(p)
+    return out
+
+
+def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
+    from rig import canif, vm
+
+    out_root = Path(ns.out).resolve()
+    if not canif.kernel_has_can() and not vm.in_vm():
+        if ns.no_vm:
+            raise RigError(f"{ns.interface}: this kernel has no SocketCAN and --no-vm was given")
+        # The job runs inside the VM of SPEC §7, over the same files: say so, then re-run there.
+        out_root.mkdir(parents=True, exist_ok=True)
+        rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
+        iface = [ns.interface] if ns.interface.startswith("vcan") else ["vcan0"]
+        return vm.run_in_vm([sys.executable, "-m", "rig.cli", *argv], rwdirs=rw, interfaces=iface)
+
+    from rig.harness import Progress
+    from rig.runner import format_table, run_scenario
+
+    files = [Path(s) for s in ns.scenarios] or acceptance_set()
+    if ns.interface.startswith("vcan"):
+        canif.bring_up_vcan(ns.interface)
+    else:
+        canif.check_interface(ns.interface)
+    prog = Progress(quiet=ns.quiet)
+    results = []
+    for i, f in enumerate(files, 1):
+        prog.case(i, len(files), f.stem)
+        res = run_scenario(f, ns.interface, out_root, prog, mode=ns.mode)
+        results.append(res)
+        if not ns.json:
+            print(format_table(res), flush=True)
+    n_pass = sum(r.passed for r in results)
+    suite = {"passed": n_pass == len(results), "n_pass": n_pass, "n_fail": len(results) - n_pass,
+             "cases": [r.summary() for r in results]}
+    out_root.mkdir(parents=True, exist_ok=True)
+    (out_root / "last_suite.json").write_text(json.dumps(suite, indent=2) + "\n")
+    if ns.json:
+        print(json.dumps(suite))
+    else:
+        print(f"\n{n_pass} passed, {len(results) - n_pass} failed  (summary: {out_root / 'last_suite.json'})")
+    return 0 if suite["passed"] else 1
+
+
+def _cmd_list(_ns: argparse.Namespace) -> int:
+    from rig import scenario
+
+    accepted = set(acceptance_set()) if ACCEPTANCE.exists() else set()
+    for f in sorted(SCENARIOS.glob("*.toml")):
+        try:
+            s = scenario.load(f)
+            desc = s.description
+        except RigError as exc:
+            desc = f"(invalid: {exc})"
+        mark = "*" if f.resolve() in accepted else " "
+        print(f"{mark} {f.relative_to(REPO)}: {desc}")
+    print("(* = in the default acceptance set, scenarios/acceptance.txt)")
+    return 0
+
+
+def _cmd_recover(ns: argparse.Namespace) -> int:
+    from rig.recording import read_canlog, write_mcap
+
+    d = Path(ns.run_dir)
+    log = d / "recording.canlog"
+    if not log.exists():
+        raise RigError(f"{log}: no raw log to recover from")
+    frames = read_canlog(log)
+    write_mcap(d / "recording.mcap", frames, {"run": {"recovered_from": str(log)}})
+    print(f"{d / 'recording.mcap'}: {len(frames)} frames")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rig", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run scenarios over SocketCAN and score them")
+    r.add_argument("scenarios", nargs="*", help="scenario TOML files (default: scenarios/acceptance.txt)")
+    r.add_argument("--interface", "-i", default="vcan0", help="CAN interface (default vcan0)")
+    r.add_argument("--out", default=str(REPO / "runs"), help="folder for recordings and summaries")
+    r.add_argument("--mode", choices=("lockstep", "realtime"), help="override the scenarios' mode")
+    r.add_argument("--json", action="store_true", help="print one JSON summary instead of tables")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    r.add_argument("--no-vm", action="store_true", help="fail instead of using the VM when the kernel "
+                   "has no SocketCAN")
+    sub.add_parser("list", help="list scenarios")
+    rc = sub.add_parser("recover", help="rebuild recording.mcap from recording.canlog")
+    rc.add_argument("run_dir")
+    v = sub.add_parser("vm", help="run a command inside the vcan VM")
+    v.add_argument("command", nargs=argparse.REMAINDER)
+    try:
+        from rig.analysis import cli as analysis_cli
+    except ImportError:  # analysis is optional at import time; its own tests cover it
+        analysis_cli = None  # type: ignore[assignment]
+    if analysis_cli is not None:
+        analysis_cli.add_parser(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser()
+    ns = ap.parse_args(args)
+    try:
+        if ns.cmd == "run":
+            return _cmd_run(ns, args)
+        if ns.cmd == "list":
+            return _cmd_list(ns)
+        if ns.cmd == "recover":
+            return _cmd_recover(ns)
+        if ns.cmd == "vm":
+            from rig import vm
+
+            cmd = ns.command[1:] if ns.command[:1] == ["--"] else ns.command
+            return vm.main(["--", *cmd])
+        if ns.cmd == "analyze":
+            from rig.analysis import cli as analysis_cli
+
+            return int(analysis_cli.run(ns))
+    except KeyboardInterrupt as exc:
+        print(f"rig: interrupted{': ' + str(exc) if str(exc) else ''}; processes stopped, recording kept",
+              file=sys.stderr)
+        return 130
+    except RigError as exc:
+        print(f"rig: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    ap.error(f"unknown command {ns.cmd}")
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
