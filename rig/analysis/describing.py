@@ -212,7 +212,7 @@ def nyquist_contour(loop: Loop, n: int = 20000) -> npt.NDArray[np.complex128] | 
     None when D(z) itself has poles outside the unit circle (open-loop unstable b~: the
     encirclement count alone would not decide stability).
     """
-    if loop.d_den.size > 1 and np.any(np.abs(np.roots(loop.d_den)) >= 1.0):
+    if loop.c_den.size > 1 and np.any(np.abs(np.roots(loop.c_den)) >= 1.0):
         return None
     wn = math.pi / loop.dt
     eps = wn * 1e-6

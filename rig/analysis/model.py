@@ -126,9 +126,11 @@ class LoopController:
     b: tuple[float, float, float] = (2.2, -2.5, 0.72)
     counts_per_rev: int = 600
     v_limit: float = 47.0
+    nl_enable: bool = False
+    nl_c: float = 1.56
 
     def __post_init__(self) -> None:
-        for name in ("dt", "kp", "ki", "v_limit"):
+        for name in ("dt", "kp", "ki", "v_limit", "nl_c"):
             object.__setattr__(self, name, _finite(name, getattr(self, name)))
         if self.dt <= 0:
             raise AnalysisError(f"dt = {self.dt:g} s: the sampling period must be > 0")
@@ -148,7 +150,8 @@ class LoopController:
             raise AnalysisError(f"channel {channel} not in the config (it has channels 1..{len(chans)})")
         ch = chans[channel - 1]
         return cls(dt=cfg.dt_s, kp=ch.kp, ki=ch.ki, a=tuple(ch.a), b=tuple(ch.b),
-                   counts_per_rev=int(ch.counts_per_rev), v_limit=ch.v_limit_volt)
+                   counts_per_rev=int(ch.counts_per_rev), v_limit=ch.v_limit_volt,
+                   nl_enable=bool(ch.nl_enable), nl_c=ch.nl_c)
 
 
 def _trim(p: npt.ArrayLike, rel: float = 1e-12) -> Poly:
@@ -165,16 +168,15 @@ def _trim(p: npt.ArrayLike, rel: float = 1e-12) -> Poly:
 
 @dataclass(frozen=True)
 class Loop:
-    """F_o(z) as its three factors (numerators, denominators) plus the assembled polynomials."""
+    """F_o(z) = C(z) G(z): controller C = L D (computation delay included) and ZOH plant G."""
 
     controller: LoopController
     plant: PlantParams
     g_num: Poly
     g_den: Poly
-    l_num: Poly
-    l_den: Poly
-    d_num: Poly
-    d_den: Poly
+    c_num: Poly
+    c_den: Poly
+    nl_small_signal: bool = False
 
     @property
     def dt(self) -> float:
@@ -182,11 +184,11 @@ class Loop:
 
     @property
     def open_num(self) -> Poly:
-        return np.polymul(np.polymul(self.l_num, self.d_num), self.g_num)
+        return np.asarray(np.polymul(self.c_num, self.g_num), dtype=float)
 
     @property
     def open_den(self) -> Poly:
-        return np.polymul(np.polymul(self.l_den, self.d_den), self.g_den)
+        return np.asarray(np.polymul(self.c_den, self.g_den), dtype=float)
 
     @property
     def char_poly(self) -> Poly:
@@ -207,27 +209,26 @@ class Loop:
         p = self.poles()
         return float(np.max(np.abs(p))) if p.size else 0.0
 
-    def open_loop(self, z: npt.ArrayLike) -> npt.NDArray[np.complex128]:
-        """F_o(z), each factor evaluated separately (better conditioned than the product)."""
+    def controller_response(self, z: npt.ArrayLike) -> npt.NDArray[np.complex128]:
+        """D~ = L(z) D(z): volts per radian of (theta_r - theta), computation delay included."""
         zz = np.asarray(z, dtype=complex)
         with np.errstate(divide="ignore", invalid="ignore"):
-            f = (np.polyval(self.l_num, zz) / np.polyval(self.l_den, zz)
-                 * np.polyval(self.d_num, zz) / np.polyval(self.d_den, zz)
-                 * np.polyval(self.g_num, zz) / np.polyval(self.g_den, zz))
-        return np.asarray(f, dtype=complex)
+            return np.asarray(np.polyval(self.c_num, zz) / np.polyval(self.c_den, zz), dtype=complex)
+
+    def plant_response(self, z: npt.ArrayLike) -> npt.NDArray[np.complex128]:
+        zz = np.asarray(z, dtype=complex)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.asarray(np.polyval(self.g_num, zz) / np.polyval(self.g_den, zz), dtype=complex)
+
+    def open_loop(self, z: npt.ArrayLike) -> npt.NDArray[np.complex128]:
+        """F_o(z), controller and plant evaluated separately (better conditioned than the product)."""
+        return self.controller_response(z) * self.plant_response(z)
 
     def closed_loop(self, z: npt.ArrayLike) -> npt.NDArray[np.complex128]:
         num, den = self.closed_loop_tf()
         zz = np.asarray(z, dtype=complex)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.asarray(np.polyval(num, zz) / np.polyval(den, zz), dtype=complex)
-
-    def controller_response(self, z: npt.ArrayLike) -> npt.NDArray[np.complex128]:
-        """D~ = L(z) D(z): volts per radian of (theta_r - theta), computation delay included."""
-        zz = np.asarray(z, dtype=complex)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.asarray(np.polyval(self.l_num, zz) / np.polyval(self.l_den, zz)
-                              * np.polyval(self.d_num, zz) / np.polyval(self.d_den, zz), dtype=complex)
 
 
 def zoh_plant(plant: PlantParams, dt: float) -> tuple[Poly, Poly]:
@@ -240,16 +241,23 @@ def zoh_plant(plant: PlantParams, dt: float) -> tuple[Poly, Poly]:
     return num, den
 
 
-def build_loop(controller: LoopController, plant: PlantParams) -> Loop:
-    """F_o(z) = L(z) D(z) G(z) for the given controller and plant."""
+def build_loop(controller: LoopController, plant: PlantParams, nl_small_signal: bool = False) -> Loop:
+    """F_o(z) = L(z) D(z) G(z) for the given controller and plant.
+
+    nl_small_signal adds the nonlinear stiction term linearised at e_w = w = 0, where its gain
+    is largest: u_NL ~ C e_w = C (z - 1)/(z dt) (theta_r - theta).
+    """
     dt = controller.dt
     g_num, g_den = zoh_plant(plant, dt)
-    # L(z) = (kp/z)((z-1)/(z dt) + ki) = kp((1 + ki dt) z - 1) / (dt z^2)
-    l_num = np.array([controller.kp * (1.0 + controller.ki * dt) / dt, -controller.kp / dt])
-    l_den = np.array([1.0, 0.0, 0.0])
     (n0, n1, n2), (d1, d2) = controller.dz
     d_num = np.array([n0, n1, n2])
     d_den = np.array([1.0, d1, d2])
     if controller.kp == 0.0 or not np.any(d_num):
         raise AnalysisError("the loop gain is zero (kp = 0 or b1 = b2 = b3 = 0): nothing to analyse")
-    return Loop(controller, plant, g_num, g_den, l_num, l_den, d_num, d_den)
+    # L(z) D(z) = kp((1 + ki dt) z - 1) d_num / (dt z^2 d_den)
+    p_num = np.array([controller.kp * (1.0 + controller.ki * dt), -controller.kp])
+    c_num = np.polymul(p_num, d_num)
+    if nl_small_signal and controller.nl_c != 0.0:
+        c_num = np.polyadd(c_num, np.polymul(controller.nl_c * np.array([1.0, -1.0]), d_den))
+    c_den = np.polymul(dt * np.array([1.0, 0.0, 0.0]), d_den)
+    return Loop(controller, plant, g_num, g_den, _trim(c_num), c_den, nl_small_signal)
