@@ -1,0 +1,165 @@
+"""HIL tier: the real C controller and the real Python plant emulator over real vcan.
+
+Each test starts processes through the harness and checks that none is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.recording import read_metadata, read_topics
+from rig.runner import run_scenario
+
+REPO = Path(__file__).resolve().parents[2]
+SCN = REPO / "scenarios"
+pytestmark = pytest.mark.usefixtures("no_strays")
+
+
+def test_nominal_memo_case_meets_bounds_in_lockstep(vcan: str, tmp_path: Path) -> None:
+    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
+    print(res.summary())
+    assert res.error is None, res.error
+    assert res.cycles_done == res.cycles_expected
+    for c in res.channels:
+        assert c.source == "truth"
+        assert c.score.R_w <= 0.1, c
+        assert c.score.delay_s <= 0.06 + 1e-9, c
+    assert res.passed
+    summary = json.loads((res.out_dir / "summary.json").read_text())
+    assert summary["passed"] is True
+    # The recording is complete and carries the run's config and versions.
+    topics = read_topics(res.out_dir / "recording.mcap")
+    assert len(topics["/sync"]) == res.cycles_expected
+    for ch in range(1, 5):
+        assert len(topics[f"/ch{ch}/feedback"]) == res.cycles_expected
+        assert len(topics[f"/ch{ch}/truth"]) == res.cycles_expected
+        assert len(topics[f"/ch{ch}/reference"]) == res.cycles_expected
+        assert len(topics[f"/ch{ch}/command"]) >= res.cycles_expected
+    meta = read_metadata(res.out_dir / "recording.mcap")
+    assert "[channel]" in meta["controller_config"]["text"]
+    assert meta["versions"]["git_commit"]
+
+
+def test_lockstep_is_repeatable_to_the_bit(vcan: str, tmp_path: Path) -> None:
+    a = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "a", mode="lockstep")
+    b = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "b", mode="lockstep")
+    assert a.error is None and b.error is None
+    assert a.data is not None and b.data is not None
+    assert a.data.cycles == b.data.cycles == a.cycles_expected
+    # Feedback, truth and command payloads of every cycle, byte for byte.
+    diff = [k for k, (x, y) in enumerate(zip(a.data.fb_bytes, b.data.fb_bytes, strict=True)) if x != y]
+    assert not diff, f"runs differ first at cycle {diff[0] + 1}"
+    assert np.array_equal(a.data.u_V, b.data.u_V, equal_nan=True)
+
+
+def test_lockstep_bus_run_equals_in_process_simulation(vcan: str, tmp_path: Path) -> None:
+    """The bus changes nothing: same counts and same commands as the one-process closed loop."""
+    from rig import closedloop, scenario
+
+    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
+    assert res.error is None and res.data is not None
+    sim = closedloop.simulate(scenario.load(SCN / "nominal_wr1.toml"), law="c", wire=True)
+    n = res.data.cycles
+    assert np.array_equal(res.data.counts[:n], np.asarray(sim.counts)[:n])
+    assert np.allclose(res.data.u_V[:n], np.asarray(sim.u_V)[:n], rtol=0, atol=0.0005 + 1e-9)
+
+
+def test_realtime_run_completes_with_jitter_statistics(vcan: str, tmp_path: Path) -> None:
+    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="realtime")
+    print(res.summary()["controller_stats"])
+    assert res.error is None, res.error
+    assert res.cycles_done == res.cycles_expected
+    st = res.controller_stats
+    assert st is not None and st["mode"] == "realtime"
+    for key in ("min", "median", "p99", "max"):
+        assert key in st["sync_period_us"] and key in st["compute_us"]
+    # Real time: the run took about as long as the profile (not faster).
+    assert res.wall_s >= 0.9 * res.cycles_expected * 0.02
+    # The median SYNC period is the 20 ms contract, whatever the emulated machine's jitter.
+    assert abs(st["sync_period_us"]["median"] - 20000) < 1000
+    assert all(np.isfinite(c.score.R_w) for c in res.channels)
+
+
+@pytest.mark.parametrize("victim", ["plant", "controller"])
+def test_killing_a_process_mid_run_leaves_no_stray_and_a_readable_recording(
+        vcan: str, tmp_path: Path, victim: str) -> None:
+    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep", kill=(victim, 100))
+    assert res.error is not None  # the run is reported as failed, not scored as a pass
+    assert not res.passed
+    assert 100 <= res.cycles_done < res.cycles_expected
+    topics = read_topics(res.out_dir / "recording.mcap")
+    assert len(topics["/sync"]) >= 100
+    assert json.loads((res.out_dir / "summary.json").read_text())["passed"] is False
+
+
+def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, tmp_path: Path) -> None:
+    """Junk on the bus during a run: counted by the controller, the run still completes."""
+    from rig.harness import Progress
+
+    injector = subprocess.Popen([sys.executable, "-c", _INJECTOR, vcan])
+    try:
+        res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, Progress(quiet=True), mode="lockstep")
+    finally:
+        injector.kill()
+        injector.wait()
+    assert res.error is None, res.error
+    st = res.controller_stats or {}
+    assert st["malformed_frames"] > 0
+    assert st["unknown_ids"] > 0 or st["malformed_frames"] > 0
+    assert res.cycles_done == res.cycles_expected
+
+
+# A child that sends junk for 20 s: wrong DLC on a feedback ID, an unknown ID, a stale reference.
+_INJECTOR = r"""
+import socket, struct, sys, time
+s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW); s.bind((sys.argv[1],))
+fr = struct.Struct("=IB3x8s")
+t_end = time.monotonic() + 20
+while time.monotonic() < t_end:
+    for cid, data in ((0x181, b"\x01\x02"), (0x123, b"\xde\xad"), (0x302, b"\x00\x00\x00\x00\x00"),
+                      (0x201, b"\x01")):
+        s.send(fr.pack(cid, len(data), data.ljust(8, b"\0")))
+    time.sleep(0.01)
+"""
+
+
+def test_missing_interface_is_a_clear_error(vcan: str, tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--interface", "can7", "--out", str(tmp_path),
+                        str(SCN / "nominal_wr1.toml")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1
+    assert "can7: no such device" in r.stderr
+    assert "Traceback" not in r.stderr
+    c = subprocess.run([str(REPO / "build/controller_c/actuator_controller"), "--config",
+                        str(REPO / "controller_c/config/memo.ini"), "--interface", "vcan9"],
+                       capture_output=True, text=True, timeout=60)
+    assert c.returncode == 1
+    assert "vcan9: no such device" in c.stderr
+
+
+def test_rig_run_cli_end_to_end(vcan: str, tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--out", str(tmp_path),
+                        str(SCN / "nominal_wr1.toml")], capture_output=True, text=True, timeout=600)
+    print(r.stdout, r.stderr)
+    assert r.returncode == 0, r.stderr
+    assert "PASS" in r.stdout and "memo" in r.stdout
+    suite = json.loads((tmp_path / "last_suite.json").read_text())
+    assert suite["passed"] and suite["n_pass"] == 1
+    assert "cycle" in r.stderr  # progress was shown
+
+
+def test_lockstep_throughput_is_reported(vcan: str, tmp_path: Path) -> None:
+    """Not a timed assertion: prints the figure (bench/bench_lockstep.py records it)."""
+    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
+    assert res.error is None
+    print(f"\nlock-step: {res.cycles_done} cycles in {res.wall_s:.2f} s = "
+          f"{res.cycles_done / res.wall_s:.0f} cycles/s = {res.speed_x_realtime:.1f}x real time "
+          f"(in VM: {os.environ.get('RIG_IN_VM') == '1'})")
+    assert res.speed_x_realtime > 0
+
