@@ -183,7 +183,7 @@ MEMO_RESULTS: dict[str, MemoResult] = {
     "0.25wr1/J4e-3/ks2.5e-2": MemoResult(60, 0.10, 0.34, "A1"),
     "wr1/J2e-3/ks2.5e-2": MemoResult(40, 0.05, 0.29, "A1"),
     "wr2/J2e-3/ks2.5e-2": MemoResult(40, 0.06, 0.43, "A1"),
-    "0.25wr1/J2e-3/ks2.5e-2": MemoResult(40, 0.09, 0.59, "A1", "memo: R_wdot over bound (friction at the null)"),
+    "0.25wr1/J2e-3/ks2.5e-2": MemoResult(40, 0.09, 0.59, "A1", "memo: R_wdot over (friction)"),
     "wr1/J6e-3/ks2.5e-2": MemoResult(60, 0.12, 0.28, "A1", "memo: R_w over bound (initial overshoot)"),
     "wr2/J6e-3/ks2.5e-2": MemoResult(60, 0.12, 0.33, "A1", "memo: R_w over bound (initial overshoot)"),
     "0.25wr1/J6e-3/ks2.5e-2": MemoResult(60, 0.10, 0.35, "A1"),

@@ -41,7 +41,6 @@ W_ABS_MAX_RAD_S = 400.0  # CSV sanity bound: far beyond the 47 V drive (~ 47 * 0
 # --- design inputs (docs/profiles.md, "Design inputs") ---------------------------------------
 T_ONSET_S = 0.25  # memo §2.5: onset time
 T_NULL_S = 1.8  # memo §4/§5: first velocity null of 0.25 w_r1
-T_DECEL_RAMP_S = 0.25  # blend into/out of the cue-decay deceleration (keeps the spectrum < 2 Hz)
 TRAVEL_FRACTION = 0.75  # memo §2.5
 REAR_HALF_STROKE_MM = 590.0 / 2.0  # heave: rear jacks, neutral at mid-stroke
 FRONT_HALF_STROKE_MM = 415.0 / 2.0  # pitch: the shorter front jack limits the +-25 deg excursion
@@ -49,8 +48,8 @@ PITCH_MAX_RAD = math.radians(25.0)
 PITCH_ARM_MM = FRONT_HALF_STROKE_MM / PITCH_MAX_RAD  # 475.6 mm of jack per rad of pitch (linearised)
 
 # washout (return leg) parameters: jack mm/s and the stop duration
-HEAVE_RETURN_MM_S = 60.0  # heave velocity is not sensed; acceleration is the threshold that matters
-HEAVE_STOP_S = 1.0
+HEAVE_RETURN_MM_S = 87.5  # heave velocity is not sensed; acceleration is the threshold that matters
+HEAVE_STOP_S = 2.0
 PITCH_RETURN_MM_S = math.radians(2.9) * PITCH_ARM_MM  # 2.9 deg/s, below ~3 deg/s rotational threshold
 PITCH_STOP_S = 2.0
 
@@ -113,43 +112,57 @@ def _segment(seg_t: FloatArray | float, a0: FloatArray | float, a1: FloatArray |
 
 @dataclass(frozen=True)
 class CueDesign:
-    """The numbers a reconstructed profile is built from (all motor-shaft units)."""
+    """The numbers a reconstructed profile is built from (motor-shaft units; docs/profiles.md).
+
+    Acceleration knots: 0 at t = 0, peak cue a_on at t_onset, then down to -D at t_onset + t_fall,
+    to -null_ratio D at the first null t_null (w = 0, x = travel), back to 0 as w reaches -return
+    (washout coast), and a final Hann pulse of stop_s that brings w to 0 exactly at x = 0.
+    """
 
     travel_rad: float  # position at the first null = 75 % of the jack's max extension
     return_rad_s: float  # washout coast velocity (magnitude)
     stop_s: float  # duration of the final deceleration to rest
+    t_fall_s: float = 0.75
+    null_ratio: float = 0.5  # deceleration at the null relative to the cue-decay deceleration
     t_onset_s: float = T_ONSET_S
     t_null_s: float = T_NULL_S
-    t_ramp_s: float = T_DECEL_RAMP_S
+
+
+def _solve_cue(d: CueDesign) -> tuple[float, float]:
+    """(a_on, D) such that w(t_null) = 0 and x(t_null) = travel (both are linear in a_on, D)."""
+    t1 = d.t_onset_s
+    t2 = t1 + d.t_fall_s
+    if not 0.0 < t1 < t2 < d.t_null_s:
+        raise ValueError("need 0 < t_onset < t_onset + t_fall < t_null")
+    ts = [0.0, t1, t2, d.t_null_s]
+    e_on = _Knots.build(ts, [0.0, 1.0, 0.0, 0.0])
+    e_d = _Knots.build(ts, [0.0, 0.0, -1.0, -d.null_ratio])
+    m = np.array([[e_on.v[-1], e_d.v[-1]], [e_on.p[-1], e_d.p[-1]]])
+    a_on, decel = np.linalg.solve(m, np.array([0.0, d.travel_rad]))
+    if not (a_on > 0.0 and decel > 0.0):
+        raise ValueError("cue design has no solution with a positive onset and deceleration")
+    return float(a_on), float(decel)
 
 
 def _design_knots(d: CueDesign) -> _Knots:
-    """Solve the knot values so that: w(t_null) = 0, x(t_null) = travel, w(end) = 0, x(end) = 0."""
-    t_on, t_r, t_n = d.t_onset_s, d.t_ramp_s, d.t_null_s
-    if t_n < t_on + t_r:
-        raise ValueError("null must come after the onset and the deceleration ramp")
-    # Shape to the null for unit peak velocity w_p = 1: onset pulse of area 1, then a decel that
-    # reaches w = 0 exactly at t_null: 1 - D t_r/2 - D (t_n - t_on - t_r) = 0.
-    decel_unit = 1.0 / (t_n - t_on - t_r / 2.0)
-    unit = _Knots.build([0.0, t_on / 2, t_on, t_on + t_r, t_n],
-                        [0.0, 2.0 / t_on, 0.0, -decel_unit, -decel_unit])
-    w_p = d.travel_rad / unit.p[-1]  # position is linear in w_p
-    a_on = 2.0 * w_p / t_on
-    decel = w_p * decel_unit
-    # keep decelerating past the null until w = -return, then blend to coast
-    t_d = t_n + d.return_rad_s / decel - t_r / 2.0
-    if t_d < t_n:
-        raise ValueError("return velocity too small for the deceleration ramp")
+    """Knots meeting: w(t_null) = 0, x(t_null) = travel, then w -> -return, w(end) = 0, x(end) = 0."""
+    a_on, decel = _solve_cue(d)
+    t1 = d.t_onset_s
+    t2 = t1 + d.t_fall_s
+    a_null = d.null_ratio * decel
+    if d.null_ratio <= 0.0:
+        raise ValueError("null_ratio must be > 0 (the velocity must cross zero)")
+    t3 = d.t_null_s + 2.0 * d.return_rad_s / a_null  # half-cosine from -a_null to 0: area a_null t/2
+    head_t = [0.0, t1, t2, d.t_null_s, t3]
+    head_a = [0.0, a_on, -decel, -a_null, 0.0]
     a_stop = 2.0 * d.return_rad_s / d.stop_s  # Hann pulse of area return_rad_s
-    head_t = [0.0, t_on / 2, t_on, t_on + t_r, t_d, t_d + t_r]
-    head_a = [0.0, a_on, 0.0, -decel, -decel, 0.0]
 
     def with_coast(coast_s: float) -> _Knots:
         t_c = head_t[-1] + coast_s
         return _Knots.build(head_t + [t_c, t_c + d.stop_s / 2, t_c + d.stop_s],
                             head_a + [0.0, a_stop, 0.0])
 
-    # final position is linear in the coast duration (slope -return_rad_s)
+    # the final position is linear in the coast duration (slope -return_rad_s)
     x_end0 = with_coast(1e-9).p[-1]
     coast = 1e-9 + x_end0 / d.return_rad_s
     if coast <= 0.0:

@@ -1,0 +1,172 @@
+"""The sim tier: controller law and plant closed in one process, no bus, with the bus's timing.
+
+Timing (SPEC §6, docs/architecture.md "The cycle"), per cycle k = 0, 1, ... (k = 0 is t = 0, the
+first SYNC, counter 1; t_k = k dt):
+
+1. scenario events due at t_k (``time_s <= t_k``, i.e. the first sample instant at or after the
+   event time) are applied to the plant; their effect starts with the physics of [t_k, t_k+1);
+2. the plant is at t_k: latch counts_k, and the truth w_k, wdot_k (wdot is the left limit, the
+   acceleration the plant had just before t_k, as the Truth frame reports it);
+3. the law computes u_k = law.step(counts_k, w_r(t_k));
+4. the plant advances [t_k, t_k+1) holding u_{k-1} (u_{-1} = 0 V): the memo's one-sample
+   computation delay, the synchronous-PDO zero-order hold.
+
+``wire=True`` (default) also applies the two quantisations the bus applies, so the HIL lock-step run
+can reproduce this one bit for bit: the reference reaches the law as round(w / 1e-4) * 1e-4 rad/s
+(Reference frame, REF_Velocity i32 x 1e-4) and the voltage reaches the plant as
+round(u / 1e-3) * 1e-3 V (Command frame, CMD_Voltage i32 x 1 mV); C's round(), half away from zero.
+The Truth frame carries float32; SimResult keeps float64 (compare counts and u for bit-exactness).
+
+The law is unprimed at start (counts0 = None), as in the C controller: the first feedback sets the
+counts baseline, so w(0) = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from plant_py.model import ChannelParams, Plant
+from rig.ctrlconfig import ChannelConfig, ControllerConfig
+from rig.metrics import Bounds, Score, score
+
+FloatArray = npt.NDArray[np.float64]
+N_CHANNELS = 4
+REF_LSB_RAD_S = 1e-4  # REF_Velocity scale in actuator.dbc
+CMD_LSB_V = 1e-3  # CMD_Voltage scale in actuator.dbc
+
+
+class Law(Protocol):
+    saturated: bool
+
+    def step(self, counts: int | None, w_ref_rad_s: float | None) -> float: ...
+
+
+def c_round(x: float) -> int:
+    """C99 round(): half away from zero (Python's round() is half to even)."""
+    t = math.trunc(x)
+    if abs(x - t) >= 0.5:  # x - t is exact in binary floating point
+        t += 1 if x > 0.0 else -1
+    return int(t)
+
+
+def wire_reference(w_rad_s: float) -> float:
+    """The reference as the controller decodes it: the harness packs int(round(w / 1e-4)) (Python
+    round), C decodes raw * 0.0001."""
+    return float(int(round(w_rad_s / REF_LSB_RAD_S))) * REF_LSB_RAD_S
+
+
+def wire_voltage(u_V: float) -> float:
+    """The voltage as the plant decodes it: C encodes (int32_t)round(u / 0.001), Python raw * 0.001."""
+    return float(c_round(u_V / CMD_LSB_V)) * CMD_LSB_V
+
+
+def make_law(kind: str, ch: ChannelConfig, dt_s: float) -> Law:
+    """"c": the controller's own law.c through ctypes (rig.claw); "py": rig.control_ref."""
+    if kind == "c":
+        from rig.claw import CChannelLaw
+
+        law: Law = CChannelLaw(ch, dt_s, counts0=None)
+        return law
+    if kind == "py":
+        from rig.control_ref import ChannelLaw
+
+        return ChannelLaw(ch, dt_s, counts0=None)
+    raise ValueError(f"law must be 'c' or 'py' (got {kind!r})")
+
+
+@dataclass(frozen=True)
+class PlantEvent:
+    """A parameter change of one plant channel (0-based) at time_s (scenario [plant] events)."""
+
+    time_s: float
+    channel: int
+    changes: dict[str, Any]
+
+
+@dataclass
+class SimResult:
+    """Per-cycle arrays, shape [N, 4] (row k is t_k = k dt), and one Score per channel."""
+
+    dt_s: float
+    t_s: FloatArray  # [N]
+    w_ref: FloatArray  # as generated (before wire quantisation)
+    wdot_ref: FloatArray
+    w: FloatArray  # plant truth at t_k
+    wdot: FloatArray  # plant truth, left limit at t_k
+    theta_rad: FloatArray
+    counts: npt.NDArray[np.int64]
+    u_V: FloatArray  # u_k as computed by the law (applied over [t_k+1, t_k+2))
+    saturated: npt.NDArray[np.bool_]
+    stuck: npt.NDArray[np.bool_]
+    scores: list[Score]
+    law: str = "c"
+    integrator: str = "exact"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def passes(self, bounds: Bounds, channels: Sequence[int] = (1, 2, 3, 4)) -> bool:
+        return all(bounds.passes(self.scores[c - 1]) for c in channels)
+
+
+def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref: FloatArray,
+                  wdot_ref: FloatArray, law: str = "c", integrator: str = "exact",
+                  events: Sequence[PlantEvent] = (), wire: bool = True,
+                  feedback_fault: Callable[[int, int], bool] | None = None) -> SimResult:
+    """Run len(w_ref) cycles. w_ref, wdot_ref: [N, 4] sampled at t_k = k ctrl.dt_s.
+
+    feedback_fault(k, ch) -> True drops channel ch's feedback of cycle k (the law holds its output).
+    """
+    dt = ctrl.dt_s
+    ref = np.asarray(w_ref, dtype=np.float64)
+    refd = np.asarray(wdot_ref, dtype=np.float64)
+    if ref.ndim != 2 or ref.shape[1] != N_CHANNELS or refd.shape != ref.shape:
+        raise ValueError(f"w_ref and wdot_ref must be [N, {N_CHANNELS}]")
+    if len(params) != N_CHANNELS:
+        raise ValueError(f"{N_CHANNELS} plant channels expected")
+    n = ref.shape[0]
+    plant = Plant(list(params), integrator=integrator)
+    laws = [make_law(law, ctrl.channels[c], dt) for c in range(N_CHANNELS)]
+    ref_in = np.vectorize(wire_reference)(ref) if wire else ref
+    pending = sorted(events, key=lambda e: e.time_s)
+    ev_i = 0
+
+    w = np.zeros((n, N_CHANNELS))
+    wdot = np.zeros((n, N_CHANNELS))
+    theta = np.zeros((n, N_CHANNELS))
+    counts = np.zeros((n, N_CHANNELS), dtype=np.int64)
+    u = np.zeros((n, N_CHANNELS))
+    sat = np.zeros((n, N_CHANNELS), dtype=bool)
+    stuck = np.zeros((n, N_CHANNELS), dtype=bool)
+    u_hold = [0.0] * N_CHANNELS  # u_{k-1} as the plant decodes it
+    for k in range(n):
+        t_k = k * dt
+        while ev_i < len(pending) and pending[ev_i].time_s <= t_k + 1e-9 * dt:
+            ev = pending[ev_i]
+            plant.set_params(ev.channel, **ev.changes)
+            ev_i += 1
+        cts = plant.counts()
+        u_next = [0.0] * N_CHANNELS
+        for c in range(N_CHANNELS):
+            st = plant.states[c]
+            w[k, c] = st.w_rad_s
+            wdot[k, c] = st.accel_rad_s2
+            theta[k, c] = st.theta_rad
+            stuck[k, c] = st.stuck
+            counts[k, c] = cts[c]
+            fb: int | None = None if feedback_fault is not None and feedback_fault(k, c) else cts[c]
+            uk = laws[c].step(fb, float(ref_in[k, c]))
+            u[k, c] = uk
+            sat[k, c] = laws[c].saturated
+            u_next[c] = wire_voltage(uk) if wire else uk
+        plant.step(dt, u_hold)
+        u_hold = u_next
+
+    scores = [score(w[:, c], ref[:, c], wdot[:, c], refd[:, c], dt) for c in range(N_CHANNELS)]
+    return SimResult(dt_s=dt, t_s=np.arange(n) * dt, w_ref=ref, wdot_ref=refd, w=w, wdot=wdot,
+                     theta_rad=theta, counts=counts, u_V=u, saturated=sat, stuck=stuck, scores=scores,
+                     law=law, integrator=integrator)
