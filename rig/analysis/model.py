@@ -231,14 +231,30 @@ class Loop:
             return np.asarray(np.polyval(num, zz) / np.polyval(den, zz), dtype=complex)
 
 
-def zoh_plant(plant: PlantParams, dt: float) -> tuple[Poly, Poly]:
-    """Exact ZOH discretisation of theta/V = (kT/ra)/(J s^2 + f s + ks), ks = 0 included."""
-    num_d, den_d, _ = signal.cont2discrete(([plant.kt_ra], [plant.J, plant.f, plant.ks]), dt, method="zoh")
-    num = _trim(num_d)
-    den = _trim(den_d)
-    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+def zoh_plant_ss(plant: PlantParams, dt: float) -> tuple[Poly, Poly, Poly]:
+    """Exact ZOH discretisation (scipy.signal.cont2discrete, state space), ks = 0 included.
+
+    Returns (theta_num, w_num, den): motor angle per volt and shaft velocity (at the sample
+    instants) per volt, over one common denominator det(zI - A_d).
+    """
+    a = np.array([[0.0, 1.0], [-plant.ks / plant.J, -plant.f / plant.J]])
+    b = np.array([[0.0], [plant.kt_ra / plant.J]])
+    c = np.eye(2)
+    d = np.zeros((2, 1))
+    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), dt, method="zoh")
+    num, den = signal.ss2tf(ad, bd, cd, dd)
+    theta_num = _trim(num[0])
+    w_num = _trim(num[1])
+    den = _trim(den)
+    if not all(np.all(np.isfinite(x)) for x in (theta_num, w_num, den)):
         raise AnalysisError("ZOH discretisation of the plant is not finite (check J, f, ks, dt)")
-    return num, den
+    return theta_num, w_num, den
+
+
+def zoh_plant(plant: PlantParams, dt: float) -> tuple[Poly, Poly]:
+    """G(z): exact ZOH discretisation of theta/V = (kT/ra)/(J s^2 + f s + ks)."""
+    theta_num, _, den = zoh_plant_ss(plant, dt)
+    return theta_num, den
 
 
 def build_loop(controller: LoopController, plant: PlantParams, nl_small_signal: bool = False) -> Loop:
