@@ -1,0 +1,123 @@
+"""``python -m plant_py``: the plant emulator as drive nodes on a CAN interface.
+
+Runs standalone against any controller that follows docs/architecture.md. On exit prints one
+JSON line of statistics on stdout (and writes it to --stats-json if given).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+
+from plant_py.config import PlantConfig, load_plant_file
+from plant_py.errors import PlantError
+from plant_py.model import INTEGRATORS
+from plant_py.node import MODES, PlantNode
+
+
+def _nodes(text: str) -> tuple[int, ...]:
+    try:
+        nodes = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: comma-separated node IDs expected, e.g. 1,2,3,4") from None
+    if not 1 <= len(nodes) <= 4 or len(set(nodes)) != len(nodes) or not all(1 <= n <= 127 for n in nodes):
+        raise argparse.ArgumentTypeError(f"{text!r}: 1 to 4 distinct node IDs in 1..127 expected")
+    return nodes
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: a number expected") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be > 0")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    desc = __doc__.splitlines()[0] if __doc__ else ""
+    ap = argparse.ArgumentParser(prog="python -m plant_py", description=desc)
+    ap.add_argument("--interface", required=True, help="CAN channel, e.g. vcan0")
+    ap.add_argument("--bustype", choices=("socketcan", "virtual"), default="socketcan",
+                    help="python-can interface (default socketcan; virtual only for in-process tests)")
+    ap.add_argument("--mode", choices=MODES, default="lockstep",
+                    help="lockstep: exactly dt per SYNC; realtime: wall-clock time between SYNCs")
+    ap.add_argument("--scenario", type=Path, help="scenario TOML; its [plant] table is used")
+    ap.add_argument("--integrator", choices=INTEGRATORS, help="override the scenario's integrator")
+    ap.add_argument("--nodes", type=_nodes, default=(1, 2, 3, 4),
+                    help="node IDs of channels 1.. (default 1,2,3,4)")
+    ap.add_argument("--dt", type=_positive, default=0.02,
+                    help="lock-step physics step per SYNC, s (default 0.02)")
+    ap.add_argument("--idle-exit-s", type=_positive, default=None,
+                    help="exit when nothing was received for this long, s")
+    ap.add_argument("--stats-json", type=Path, help="also write the exit statistics to this file")
+    ap.add_argument("--quiet", action="store_true", help="no start-up line on stderr")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = load_plant_file(args.scenario) if args.scenario is not None else PlantConfig()
+    except PlantError as exc:
+        print(f"plant_py: {exc}", file=sys.stderr)
+        return 2
+
+    import can  # after argument checks: --help stays fast
+
+    try:
+        bus = can.Bus(interface=args.bustype, channel=args.interface)
+    except (OSError, can.CanError, ValueError) as exc:
+        what = "SocketCAN" if args.bustype == "socketcan" else args.bustype
+        print(f"{args.interface}: cannot open {what} interface: {exc}; see README", file=sys.stderr)
+        return 1
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        try:
+            node = PlantNode.from_config(bus, cfg, args.nodes, integrator=args.integrator, mode=args.mode,
+                                         dt_s=args.dt)
+        except PlantError as exc:
+            print(f"plant_py: {exc}", file=sys.stderr)
+            return 2
+        if not args.quiet:
+            print(f"plant_py: nodes {','.join(map(str, args.nodes))} on {args.interface} ({args.bustype}, "
+                  f"{node.mode}, {node.plant.integrator}, {'raw socket' if node.raw else 'python-can'} I/O)",
+                  file=sys.stderr, flush=True)
+        try:
+            stats = node.run(stop_event=stop, idle_exit_s=args.idle_exit_s)
+        except OSError as exc:  # the interface went away under us
+            print(f"{args.interface}: CAN I/O failed: {exc}", file=sys.stderr)
+            stats = node.get_stats()
+            stats["error"] = str(exc)
+            print(json.dumps(stats), flush=True)
+            return 1
+        line = json.dumps(stats)
+        print(line, flush=True)
+        if args.stats_json is not None:
+            try:
+                args.stats_json.write_text(line + "\n")
+            except OSError as exc:
+                print(f"plant_py: cannot write {args.stats_json}: {exc}", file=sys.stderr)
+                return 1
+        return 0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        bus.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
