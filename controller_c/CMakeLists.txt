@@ -1,0 +1,58 @@
+cmake_minimum_required(VERSION 3.16)
+project(actuator_controller C)
+
+set(CMAKE_C_STANDARD 11)
+set(CMAKE_C_STANDARD_REQUIRED ON)
+set(CMAKE_C_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+# -ffp-contract=off: no fused multiply-add, so law.c rounds exactly like rig/control_ref.py.
+add_compile_options(-Wall -Wextra -Werror -ffp-contract=off)
+add_compile_definitions(_GNU_SOURCE)
+
+set(REPO_ROOT ${CMAKE_CURRENT_SOURCE_DIR}/..)
+set(GEN ${CMAKE_CURRENT_SOURCE_DIR}/generated)
+
+# The cantools codec is generated code: compile it without our stricter warnings.
+add_library(actuator_codec STATIC ${GEN}/actuator.c)
+target_include_directories(actuator_codec PUBLIC ${GEN})
+target_compile_options(actuator_codec PRIVATE -Wno-error -w)
+target_link_libraries(actuator_codec PUBLIC m)
+
+add_library(law_core STATIC src/law.c src/config.c)
+target_include_directories(law_core PUBLIC src)
+target_link_libraries(law_core PUBLIC m)
+
+# The same law.c for ctypes (rig/claw.py).
+add_library(actuator_law SHARED src/law.c src/config.c)
+target_include_directories(actuator_law PUBLIC src)
+target_link_libraries(actuator_law PRIVATE m)
+
+add_executable(actuator_controller src/main.c)
+target_link_libraries(actuator_controller PRIVATE law_core actuator_codec)
+
+add_executable(bench_controller bench/bench_controller.c)
+target_link_libraries(bench_controller PRIVATE law_core)
+
+enable_testing()
+add_executable(test_law tests/test_law.c)
+target_link_libraries(test_law PRIVATE law_core)
+add_test(NAME law COMMAND test_law)
+
+add_executable(test_config tests/test_config.c)
+target_link_libraries(test_config PRIVATE law_core)
+add_test(NAME config COMMAND test_config $<TARGET_FILE:actuator_controller>
+         ${CMAKE_CURRENT_SOURCE_DIR}/config)
+
+add_executable(test_codec tests/test_codec.c)
+target_link_libraries(test_codec PRIVATE actuator_codec)
+target_compile_definitions(test_codec PRIVATE
+  TEST_VECTORS_PATH="${REPO_ROOT}/protocol/test_vectors.txt")
+add_test(NAME codec COMMAND test_codec)
+
+add_executable(test_layout tests/test_layout.c)
+target_link_libraries(test_layout PRIVATE actuator_codec)
+add_test(NAME node_layout COMMAND test_layout)

@@ -1,0 +1,498 @@
+/* INI parser of the controller config; mirrors rig/ctrlconfig.py step by step (same checks in
+ * the same order, same messages). */
+#include "config.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { KIND_F, KIND_I };
+enum { RULE_ANY, RULE_POS, RULE_NONNEG, RULE_VLIM, RULE_BOOL, RULE_CPR, RULE_NODE };
+
+typedef struct {
+    const char *name;
+    int kind;
+    int rule;
+    double def;
+} key_def_t;
+
+static const key_def_t CONTROLLER_KEYS[] = {
+    {"dt_s", KIND_F, RULE_POS, 0.02},
+    {"sync_timeout_s", KIND_F, RULE_POS, 0.5},
+    {"peer_timeout_s", KIND_F, RULE_POS, 3.0},
+    {"node_wait_s", KIND_F, RULE_POS, 10.0},
+};
+enum { K_DT, K_SYNC_TO, K_PEER_TO, K_NODE_WAIT, N_CONTROLLER_KEYS };
+
+static const key_def_t CHANNEL_KEYS[] = {
+    {"kp", KIND_F, RULE_ANY, 2.5},
+    {"ki", KIND_F, RULE_ANY, 15.0},
+    {"a1", KIND_F, RULE_ANY, 12.0},
+    {"a2", KIND_F, RULE_ANY, -10.0},
+    {"a3", KIND_F, RULE_ANY, 2.0},
+    {"b1", KIND_F, RULE_ANY, 2.2},
+    {"b2", KIND_F, RULE_ANY, -2.5},
+    {"b3", KIND_F, RULE_ANY, 0.72},
+    {"nl_enable", KIND_I, RULE_BOOL, 0},
+    {"nl_c", KIND_F, RULE_ANY, 1.56},
+    {"nl_alpha", KIND_F, RULE_NONNEG, 0.1},
+    {"nl_beta", KIND_F, RULE_NONNEG, 0.65},
+    {"counts_per_rev", KIND_I, RULE_CPR, 600},
+    {"v_limit_volt", KIND_F, RULE_VLIM, 47.0},
+    {"node_id", KIND_I, RULE_NODE, 0}, /* 0 = channel number */
+};
+enum {
+    K_KP,
+    K_KI,
+    K_A1,
+    K_A2,
+    K_A3,
+    K_B1,
+    K_B2,
+    K_B3,
+    K_NL_ENABLE,
+    K_NL_C,
+    K_NL_ALPHA,
+    K_NL_BETA,
+    K_CPR,
+    K_VLIM,
+    K_NODE_ID,
+    N_CHANNEL_KEYS
+};
+
+static const char *const SECTIONS[] = {"controller", "channel",   "channel.1",
+                                       "channel.2",  "channel.3", "channel.4"};
+enum { N_SECTIONS = 6, SEC_CONTROLLER = 0, SEC_CHANNEL = 1 };
+
+static const char *const RULE_TEXT[] = {
+    "",
+    "must be > 0",
+    "must be >= 0",
+    "must be > 0 and <= 200 (CMD_Voltage range)",
+    "must be 0 or 1",
+    "must be 1..2147483647",
+    "must be 1..127",
+};
+
+typedef struct {
+    int set;
+    double value;
+    int line;
+} slot_t;
+
+typedef struct {
+    slot_t v[N_SECTIONS][N_CHANNEL_KEYS]; /* controller uses the first N_CONTROLLER_KEYS */
+    int section_line[N_SECTIONS];         /* 0 = not seen */
+} parse_t;
+
+static int fail(char *err, size_t err_len, const char *name, int line, const char *fmt, ...) {
+    int n = snprintf(err, err_len, "%s:%d: ", name, line);
+    if (n >= 0 && (size_t)n < err_len) {
+        va_list ap;
+        va_start(ap, fmt);
+        vsnprintf(err + n, err_len - (size_t)n, fmt, ap);
+        va_end(ap);
+    }
+    return -1;
+}
+
+static int is_ws(char c) {
+    return c == ' ' || c == '\t' || c == '\r' || c == '\n' || c == '\v' || c == '\f';
+}
+
+static int is_digit(char c) {
+    return c >= '0' && c <= '9';
+}
+
+/* [+-]?[0-9]+ */
+static int match_int(const char *s) {
+    if (*s == '+' || *s == '-') {
+        s++;
+    }
+    if (!is_digit(*s)) {
+        return 0;
+    }
+    while (is_digit(*s)) {
+        s++;
+    }
+    return *s == '\0';
+}
+
+/* [+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)? -- no inf/nan/hex, unlike strtod. */
+static int match_float(const char *s) {
+    if (*s == '+' || *s == '-') {
+        s++;
+    }
+    if (is_digit(*s)) {
+        while (is_digit(*s)) {
+            s++;
+        }
+        if (*s == '.') {
+            s++;
+            while (is_digit(*s)) {
+                s++;
+            }
+        }
+    } else if (*s == '.' && is_digit(s[1])) {
+        s++;
+        while (is_digit(*s)) {
+            s++;
+        }
+    } else {
+        return 0;
+    }
+    if (*s == 'e' || *s == 'E') {
+        s++;
+        if (*s == '+' || *s == '-') {
+            s++;
+        }
+        if (!is_digit(*s)) {
+            return 0;
+        }
+        while (is_digit(*s)) {
+            s++;
+        }
+    }
+    return *s == '\0';
+}
+
+static int parse_value(const char *name, int line, const key_def_t *k, const char *text,
+                       double *out, char *err, size_t err_len) {
+    if (k->kind == KIND_I) {
+        if (!match_int(text)) {
+            return fail(err, err_len, name, line, "key '%s': %s: '%s'", k->name,
+                        match_float(text) ? "not an integer" : "not a number", text);
+        }
+        errno = 0;
+        long long v = strtoll(text, NULL, 10);
+        long long lo = 0, hi = 1;
+        if (k->rule == RULE_CPR) {
+            lo = 1;
+            hi = 2147483647LL;
+        } else if (k->rule == RULE_NODE) {
+            lo = 1;
+            hi = 127;
+        }
+        if (errno == ERANGE || v < lo || v > hi) {
+            return fail(err, err_len, name, line, "key '%s': %s, got '%s'", k->name,
+                        RULE_TEXT[k->rule], text);
+        }
+        *out = (double)v;
+        return 0;
+    }
+    if (!match_float(text)) {
+        return fail(err, err_len, name, line, "key '%s': not a number: '%s'", k->name, text);
+    }
+    double v = strtod(text, NULL); /* correctly rounded (glibc), like Python's float() */
+    if (!isfinite(v)) {
+        return fail(err, err_len, name, line, "key '%s': not finite: '%s'", k->name, text);
+    }
+    int ok = 1;
+    switch (k->rule) {
+    case RULE_POS:
+        ok = v > 0.0;
+        break;
+    case RULE_NONNEG:
+        ok = v >= 0.0;
+        break;
+    case RULE_VLIM:
+        ok = v > 0.0 && v <= 200.0;
+        break;
+    default:
+        break;
+    }
+    if (!ok) {
+        return fail(err, err_len, name, line, "key '%s': %s, got '%s'", k->name, RULE_TEXT[k->rule],
+                    text);
+    }
+    *out = v;
+    return 0;
+}
+
+/* Value and source line (0 = built-in default) of key for channel n (1..4). */
+static slot_t chan(const parse_t *p, int n, int key) {
+    const slot_t *own = &p->v[SEC_CHANNEL + n][key];
+    if (own->set) {
+        return *own;
+    }
+    if (p->v[SEC_CHANNEL][key].set) {
+        return p->v[SEC_CHANNEL][key];
+    }
+    slot_t s = {1, key == K_NODE_ID ? (double)n : CHANNEL_KEYS[key].def, 0};
+    return s;
+}
+
+#define SYNTAX_MSG "syntax: expected 'key = value' or '[section]'"
+
+static int parse_line(parse_t *p, int *section, const char *name, int lineno, char *line, char *err,
+                      size_t err_len) {
+    /* A ';' or '#' preceded by whitespace starts a comment (so "a#b" stays a value). */
+    size_t len = strlen(line);
+    for (size_t i = 1; i < len; i++) {
+        if ((line[i] == ';' || line[i] == '#') && (line[i - 1] == ' ' || line[i - 1] == '\t')) {
+            line[i] = '\0';
+            len = i;
+            break;
+        }
+    }
+    while (len > 0 && is_ws(line[len - 1])) {
+        line[--len] = '\0';
+    }
+    while (is_ws(*line)) {
+        line++;
+        len--;
+    }
+    if (len == 0 || line[0] == '#' || line[0] == ';') {
+        return 0;
+    }
+    if (line[0] == '[') {
+        if (line[len - 1] != ']' || len < 2) {
+            return fail(err, err_len, name, lineno, SYNTAX_MSG);
+        }
+        line[len - 1] = '\0';
+        char *sec = line + 1;
+        while (is_ws(*sec)) {
+            sec++;
+        }
+        size_t sl = strlen(sec);
+        while (sl > 0 && is_ws(sec[sl - 1])) {
+            sec[--sl] = '\0';
+        }
+        int found = -1;
+        for (int i = 0; i < N_SECTIONS; i++) {
+            if (strcmp(sec, SECTIONS[i]) == 0) {
+                found = i;
+            }
+        }
+        if (found < 0) {
+            return fail(err, err_len, name, lineno,
+                        "section '%s': unknown section (expected controller, channel, "
+                        "channel.1..4)",
+                        sec);
+        }
+        if (p->section_line[found]) {
+            return fail(err, err_len, name, lineno,
+                        "section '%s': duplicate section (first at line %d)", sec,
+                        p->section_line[found]);
+        }
+        p->section_line[found] = lineno;
+        *section = found;
+        return 0;
+    }
+    char *eq = strchr(line, '=');
+    if (eq == NULL) {
+        return fail(err, err_len, name, lineno, SYNTAX_MSG);
+    }
+    *eq = '\0';
+    char *key = line;
+    char *val = eq + 1;
+    size_t kl = strlen(key);
+    while (kl > 0 && is_ws(key[kl - 1])) {
+        key[--kl] = '\0';
+    }
+    while (is_ws(*val)) {
+        val++;
+    }
+    if (kl == 0) {
+        return fail(err, err_len, name, lineno, SYNTAX_MSG);
+    }
+    if (*section < 0) {
+        return fail(err, err_len, name, lineno, "key '%s': outside any section", key);
+    }
+    const key_def_t *table = *section == SEC_CONTROLLER ? CONTROLLER_KEYS : CHANNEL_KEYS;
+    int n_keys = *section == SEC_CONTROLLER ? N_CONTROLLER_KEYS : N_CHANNEL_KEYS;
+    int k = -1;
+    for (int i = 0; i < n_keys; i++) {
+        if (strcmp(key, table[i].name) == 0) {
+            k = i;
+        }
+    }
+    if (k < 0) {
+        return fail(err, err_len, name, lineno, "key '%s': unknown key in [%s]", key,
+                    SECTIONS[*section]);
+    }
+    slot_t *slot = &p->v[*section][k];
+    if (slot->set) {
+        return fail(err, err_len, name, lineno,
+                    "key '%s': duplicate key in [%s] (first at line %d)", key, SECTIONS[*section],
+                    slot->line);
+    }
+    double v = 0.0;
+    if (parse_value(name, lineno, &table[k], val, &v, err, err_len) != 0) {
+        return -1;
+    }
+    slot->set = 1;
+    slot->value = v;
+    slot->line = lineno;
+    return 0;
+}
+
+typedef struct {
+    const char *key;
+    int line;
+} cand_t;
+
+/* The key set last in the file among cands (first on ties): the line that made the error. */
+static cand_t latest(const cand_t *c, int n) {
+    cand_t best = c[0];
+    for (int i = 1; i < n; i++) {
+        if (c[i].line > best.line) {
+            best = c[i];
+        }
+    }
+    return best;
+}
+
+static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char *err,
+                   size_t err_len) {
+    static const char *const A_KEYS[] = {"a1", "a2", "a3"};
+    static const char *const B_KEYS[] = {"b1", "b2", "b3"};
+    double *ctl[] = {&cfg->dt_s, &cfg->sync_timeout_s, &cfg->peer_timeout_s, &cfg->node_wait_s};
+    for (int k = 0; k < N_CONTROLLER_KEYS; k++) {
+        const slot_t *s = &p->v[SEC_CONTROLLER][k];
+        *ctl[k] = s->set ? s->value : CONTROLLER_KEYS[k].def;
+    }
+    int node_line[LAW_N_CHANNELS];
+    for (int n = 1; n <= LAW_N_CHANNELS; n++) {
+        law_cfg_t *c = &cfg->ch[n - 1];
+        memset(c, 0, sizeof *c);
+        slot_t a[3], b[3];
+        for (int i = 0; i < 3; i++) {
+            a[i] = chan(p, n, K_A1 + i);
+            b[i] = chan(p, n, K_B1 + i);
+            c->a[i] = a[i].value;
+            c->b[i] = b[i].value;
+        }
+        if (c->a[0] == 0.0 && c->a[1] == 0.0 && c->a[2] == 0.0) {
+            cand_t cands[3] = {{"a1", a[0].line}, {"a2", a[1].line}, {"a3", a[2].line}};
+            cand_t bad = latest(cands, 3);
+            return fail(err, err_len, name, bad.line,
+                        "key '%s': a1 = a2 = a3 = 0 in channel %d (D(z) has no denominator)",
+                        bad.key, n);
+        }
+        int lead = 0;
+        while (c->a[lead] == 0.0) {
+            lead++;
+        }
+        for (int j = 0; j < lead; j++) {
+            if (c->b[j] != 0.0) {
+                cand_t cands[4];
+                int nc = 0;
+                for (int i = 0; i < lead; i++) {
+                    cands[nc++] = (cand_t){A_KEYS[i], a[i].line};
+                }
+                cands[nc++] = (cand_t){B_KEYS[j], b[j].line};
+                cand_t bad = latest(cands, nc);
+                return fail(err, err_len, name, bad.line,
+                            "key '%s': numerator degree exceeds denominator degree in channel %d "
+                            "(D(z) not causal)",
+                            bad.key, n);
+            }
+        }
+        slot_t node = chan(p, n, K_NODE_ID);
+        node_line[n - 1] = node.line;
+        c->node_id = (int)node.value;
+        c->kp = chan(p, n, K_KP).value;
+        c->ki = chan(p, n, K_KI).value;
+        c->nl_enable = chan(p, n, K_NL_ENABLE).value != 0.0;
+        c->nl_c = chan(p, n, K_NL_C).value;
+        c->nl_alpha = chan(p, n, K_NL_ALPHA).value;
+        c->nl_beta = chan(p, n, K_NL_BETA).value;
+        c->counts_per_rev = (int32_t)chan(p, n, K_CPR).value;
+        c->v_limit_volt = chan(p, n, K_VLIM).value;
+    }
+    for (int j = 0; j < LAW_N_CHANNELS; j++) {
+        for (int i = 0; i < j; i++) {
+            if (cfg->ch[i].node_id == cfg->ch[j].node_id) {
+                int line = node_line[i] > node_line[j] ? node_line[i] : node_line[j];
+                return fail(err, err_len, name, line,
+                            "key 'node_id': node_id %d used by channels %d and %d",
+                            cfg->ch[j].node_id, i + 1, j + 1);
+            }
+        }
+    }
+    for (int n = 0; n < LAW_N_CHANNELS; n++) {
+        if (law_prepare(&cfg->ch[n]) != LAW_OK) { /* cannot happen after the checks above */
+            return fail(err, err_len, name, 0, "channel %d: rejected by law_prepare", n + 1);
+        }
+    }
+    return 0;
+}
+
+int config_parse(const char *text, size_t len, const char *name, ctrl_config_t *cfg, char *err,
+                 size_t err_len) {
+    static parse_t p; /* large-ish; parse once at start-up */
+    memset(&p, 0, sizeof p);
+    int section = -1;
+    int lineno = 0;
+    size_t pos = 0;
+    char *buf = malloc(len + 1);
+    if (buf == NULL) {
+        return fail(err, err_len, name, 0, "out of memory");
+    }
+    int rc = 0;
+    for (;;) {
+        lineno++;
+        size_t end = pos;
+        while (end < len && text[end] != '\n') {
+            end++;
+        }
+        memcpy(buf, text + pos, end - pos);
+        buf[end - pos] = '\0';
+        if (parse_line(&p, &section, name, lineno, buf, err, err_len) != 0) {
+            rc = -1;
+            break;
+        }
+        if (end >= len) {
+            break;
+        }
+        pos = end + 1;
+    }
+    free(buf);
+    if (rc != 0) {
+        return rc;
+    }
+    return resolve(&p, name, cfg, err, err_len);
+}
+
+int config_load(const char *path, ctrl_config_t *cfg, char *err, size_t err_len) {
+    FILE *f = fopen(path, "rb");
+    if (f == NULL) {
+        snprintf(err, err_len, "%s: cannot open: %s", path, strerror(errno));
+        return -1;
+    }
+    char *data = NULL;
+    size_t len = 0, cap = 0;
+    for (;;) {
+        if (len == cap) {
+            cap = cap ? cap * 2 : 4096;
+            char *nd = realloc(data, cap);
+            if (nd == NULL) {
+                free(data);
+                fclose(f);
+                snprintf(err, err_len, "%s: cannot read: out of memory", path);
+                return -1;
+            }
+            data = nd;
+        }
+        size_t got = fread(data + len, 1, cap - len, f);
+        len += got;
+        if (got == 0) {
+            break;
+        }
+    }
+    if (ferror(f)) {
+        int e = errno;
+        free(data);
+        fclose(f);
+        snprintf(err, err_len, "%s: cannot read: %s", path, strerror(e));
+        return -1;
+    }
+    fclose(f);
+    int rc = config_parse(data, len, path, cfg, err, err_len);
+    free(data);
+    return rc;
+}

@@ -1,0 +1,24 @@
+/* Controller config (INI) parser, exactly per docs/architecture.md; rig/ctrlconfig.py is the
+ * Python twin and produces byte-identical error messages. */
+#ifndef CONFIG_H
+#define CONFIG_H
+
+#include <stddef.h>
+
+#include "law.h"
+
+typedef struct {
+    double dt_s;
+    double sync_timeout_s;
+    double peer_timeout_s;
+    double node_wait_s;
+    law_cfg_t ch[LAW_N_CHANNELS]; /* prepared (law_prepare() done) */
+} ctrl_config_t;
+
+/* Parse path into cfg. Returns 0, or -1 with "FILE:LINE: key 'k': reason" in err. */
+int config_load(const char *path, ctrl_config_t *cfg, char *err, size_t err_len);
+/* Same on text in memory; name is used in messages. */
+int config_parse(const char *text, size_t len, const char *name, ctrl_config_t *cfg, char *err,
+                 size_t err_len);
+
+#endif

@@ -1,0 +1,218 @@
+/* Control law of SPEC §2; see law.h. Every expression below is written in the evaluation order
+ * that rig/control_ref.py repeats; compile with -ffp-contract=off (CMakeLists.txt) so the
+ * compiler cannot fuse a*b+c into an FMA, which would change the last bit. */
+#include "law.h"
+
+#include <math.h>
+#include <string.h>
+
+int law_prepare(law_cfg_t *cfg) {
+    const double vals[] = {cfg->kp,   cfg->ki,       cfg->a[0],    cfg->a[1],
+                           cfg->a[2], cfg->b[0],     cfg->b[1],    cfg->b[2],
+                           cfg->nl_c, cfg->nl_alpha, cfg->nl_beta, cfg->v_limit_volt};
+    for (size_t i = 0; i < sizeof vals / sizeof vals[0]; i++) {
+        if (!isfinite(vals[i])) {
+            return LAW_ERR_RANGE;
+        }
+    }
+    if (cfg->counts_per_rev < 1 || !(cfg->v_limit_volt > 0.0)) {
+        return LAW_ERR_RANGE;
+    }
+    int lead = 0;
+    while (lead < 3 && cfg->a[lead] == 0.0) {
+        lead++;
+    }
+    if (lead == 3) {
+        return LAW_ERR_NO_DENOMINATOR;
+    }
+    for (int j = 0; j < lead; j++) {
+        if (cfg->b[j] != 0.0) {
+            return LAW_ERR_IMPROPER;
+        }
+    }
+    /* D(z) = (b1 z^2 + b2 z + b3) / (a1 z^2 + a2 z + a3): divide by a_lead z^(2-lead), which
+     * gives y(k) = n0 e(k) + n1 e(k-1) + n2 e(k-2) - d1 y(k-1) - d2 y(k-2). */
+    const double a0 = cfg->a[lead];
+    cfg->n[0] = cfg->n[1] = cfg->n[2] = 0.0;
+    cfg->d[0] = cfg->d[1] = 0.0;
+    for (int j = 0; j < 3 - lead; j++) {
+        cfg->n[j] = cfg->b[j + lead] / a0;
+    }
+    for (int j = 1; j < 3 - lead; j++) {
+        cfg->d[j - 1] = cfg->a[j + lead] / a0;
+    }
+    cfg->rad_per_count = (2.0 * M_PI) / (double)cfg->counts_per_rev;
+    return LAW_OK;
+}
+
+void law_init(law_state_t *st, int32_t counts0, int has_counts0) {
+    memset(st, 0, sizeof *st);
+    st->counts_prev = has_counts0 ? counts0 : 0;
+    st->primed = has_counts0 != 0;
+}
+
+void law_step(const law_cfg_t *cfg, law_state_t *st, const law_input_t *in, double dt_s,
+              law_output_t *out) {
+    unsigned flags = 0;
+    if (in->ref_valid) {
+        st->w_ref_held_rad_s = in->w_ref_rad_s;
+    } else {
+        flags |= LAW_FLAG_REF_MISSING;
+    }
+    if (!in->fb_valid) {
+        /* Hold u_prev; integrator and D(z) states stay untouched. out->w_rad_s / e_w keep the
+         * values of the last valid step (the caller's out struct is reused per channel). */
+        st->cycles_since_fb++;
+        flags |= LAW_FLAG_FB_MISSING;
+        if (st->saturated_prev) {
+            flags |= LAW_FLAG_SATURATED;
+        }
+        out->u_V = st->u_prev_V;
+        out->flags = flags;
+        return;
+    }
+    if (!st->primed) {
+        st->counts_prev = in->counts;
+        st->cycles_since_fb = 0;
+        st->primed = 1;
+    }
+    /* Wrap-safe difference: modulo 2^32, then back to signed (GCC: two's complement). */
+    const int32_t dcounts = (int32_t)((uint32_t)in->counts - (uint32_t)st->counts_prev);
+    /* After missed feedback the difference spans several periods. */
+    const double span_s = dt_s * (double)(st->cycles_since_fb + 1u);
+    const double w = ((double)dcounts * cfg->rad_per_count) / span_s;
+    const double e_w = st->w_ref_held_rad_s - w;
+
+    /* Anti-windup by conditional integration: while the output is saturated, do not integrate
+     * an error that would drive it further into saturation. */
+    const int windup = st->saturated_prev &&
+                       ((e_w > 0.0 && st->u_prev_V > 0.0) || (e_w < 0.0 && st->u_prev_V < 0.0));
+    if (!windup) {
+        st->integral_rad = st->integral_rad + dt_s * e_w;
+    }
+
+    const double e = cfg->kp * (e_w + cfg->ki * st->integral_rad);
+    double y = cfg->n[0] * e;
+    y = y + cfg->n[1] * st->e1;
+    y = y + cfg->n[2] * st->e2;
+    y = y - cfg->d[0] * st->y1;
+    y = y - cfg->d[1] * st->y2;
+
+    double u_nl = 0.0;
+    if (cfg->nl_enable) {
+        const double arg = -(cfg->nl_alpha * (e_w * e_w)) - cfg->nl_beta * (w * w);
+        u_nl = (cfg->nl_c * e_w) * exp(arg);
+    }
+    const double u_raw = y + u_nl;
+    double u;
+    int sat;
+    if (u_raw > cfg->v_limit_volt) {
+        u = cfg->v_limit_volt;
+        sat = 1;
+    } else if (u_raw < -cfg->v_limit_volt) {
+        u = -cfg->v_limit_volt;
+        sat = 1;
+    } else if (u_raw != u_raw) { /* NaN (diverged filter): 0 V, reported as saturated */
+        u = 0.0;
+        sat = 1;
+    } else {
+        u = u_raw;
+        sat = 0;
+    }
+
+    st->e2 = st->e1;
+    st->e1 = e;
+    st->y2 = st->y1;
+    st->y1 = y;
+    st->u_prev_V = u;
+    st->saturated_prev = sat;
+    st->counts_prev = in->counts;
+    st->cycles_since_fb = 0;
+
+    if (sat) {
+        flags |= LAW_FLAG_SATURATED;
+    }
+    out->u_V = u;
+    out->flags = flags;
+    out->w_rad_s = w;
+    out->e_w = e_w;
+}
+
+void law_step4(const law_cfg_t cfg[LAW_N_CHANNELS], law_state_t st[LAW_N_CHANNELS],
+               const law_input_t in[LAW_N_CHANNELS], double dt_s,
+               law_output_t out[LAW_N_CHANNELS]) {
+    for (int i = 0; i < LAW_N_CHANNELS; i++) {
+        law_step(&cfg[i], &st[i], &in[i], dt_s, &out[i]);
+    }
+}
+
+/* ---- flat API ---- */
+
+typedef struct {
+    law_cfg_t cfg;
+    law_state_t st;
+    law_output_t out;
+    double dt_s;
+} law_channel_t;
+
+size_t law_channel_size(void) {
+    return sizeof(law_channel_t);
+}
+
+int law_channel_init(void *obj, const double *p, size_t n_params, int32_t counts0,
+                     int has_counts0) {
+    law_channel_t *ch = obj;
+    if (n_params != LAW_N_PARAMS) {
+        return LAW_ERR_RANGE;
+    }
+    memset(ch, 0, sizeof *ch);
+    ch->cfg.kp = p[0];
+    ch->cfg.ki = p[1];
+    for (int i = 0; i < 3; i++) {
+        ch->cfg.a[i] = p[2 + i];
+        ch->cfg.b[i] = p[5 + i];
+    }
+    ch->cfg.nl_enable = p[8] != 0.0;
+    ch->cfg.nl_c = p[9];
+    ch->cfg.nl_alpha = p[10];
+    ch->cfg.nl_beta = p[11];
+    if (!(p[12] >= 1.0 && p[12] <= 2147483647.0)) {
+        return LAW_ERR_RANGE;
+    }
+    ch->cfg.counts_per_rev = (int32_t)p[12];
+    ch->cfg.v_limit_volt = p[13];
+    ch->cfg.node_id = (int)p[14];
+    ch->dt_s = p[15];
+    if (!(ch->dt_s > 0.0) || !isfinite(ch->dt_s)) {
+        return LAW_ERR_RANGE;
+    }
+    law_init(&ch->st, counts0, has_counts0);
+    return law_prepare(&ch->cfg);
+}
+
+unsigned law_channel_step(void *obj, int32_t counts, int fb_valid, double w_ref_rad_s,
+                          int ref_valid, double *out) {
+    law_channel_t *ch = obj;
+    const law_input_t in = {counts, fb_valid, w_ref_rad_s, ref_valid};
+    law_step(&ch->cfg, &ch->st, &in, ch->dt_s, &ch->out);
+    out[0] = ch->out.u_V;
+    out[1] = ch->out.w_rad_s;
+    out[2] = ch->out.e_w;
+    out[3] = (double)ch->out.flags;
+    return ch->out.flags;
+}
+
+void law_channel_state(const void *obj, double *s) {
+    const law_channel_t *ch = obj;
+    s[0] = ch->st.integral_rad;
+    s[1] = ch->st.e1;
+    s[2] = ch->st.e2;
+    s[3] = ch->st.y1;
+    s[4] = ch->st.y2;
+    s[5] = ch->st.u_prev_V;
+    s[6] = (double)ch->st.saturated_prev;
+    s[7] = (double)ch->st.cycles_since_fb;
+    s[8] = ch->st.w_ref_held_rad_s;
+    s[9] = (double)ch->st.counts_prev;
+    s[10] = (double)ch->st.primed;
+}

@@ -1,0 +1,103 @@
+/* Per-channel velocity control law of SPEC §2 as a pure function: no I/O, no clock reads.
+ *
+ * The caller passes dt_s and the inputs of cycle k; law_step() returns u(k). The one-sample
+ * computation delay of the memo is NOT in here: the bus applies u(k) from SYNC(k+1).
+ * rig/control_ref.py mirrors this file operation by operation (see docs/controller.md). */
+#ifndef LAW_H
+#define LAW_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define LAW_N_CHANNELS 4
+
+/* Output flags; same values as the CMD_Flags bits 0..2 in actuator.dbc (proto_bits.h). */
+#define LAW_FLAG_SATURATED 0x01u
+#define LAW_FLAG_FB_MISSING 0x02u
+#define LAW_FLAG_REF_MISSING 0x04u
+
+typedef struct {
+    double kp;       /* V/V */
+    double ki;       /* 1/s */
+    double a[3];     /* D(z) denominator a1 z^2 + a2 z + a3, as configured */
+    double b[3];     /* D(z) numerator b1 z^2 + b2 z + b3, as configured */
+    int nl_enable;   /* 0/1: nonlinear stiction term */
+    double nl_c;     /* V s/rad */
+    double nl_alpha; /* s^2/rad^2 */
+    double nl_beta;  /* s^2/rad^2 */
+    int32_t counts_per_rev;
+    double v_limit_volt; /* symmetric saturation */
+    int node_id;         /* CANopen node 1..127 (not used by the law itself) */
+    /* Filled by law_prepare(): */
+    double n[3];          /* normalised numerator n0, n1, n2 */
+    double d[2];          /* normalised denominator d1, d2 (leading 1 implied) */
+    double rad_per_count; /* 2 pi / counts_per_rev */
+} law_cfg_t;
+
+typedef struct {
+    int32_t counts_prev;
+    int primed;            /* 0 until the first valid feedback set counts_prev */
+    double integral_rad;   /* I = theta_r - theta */
+    double e1, e2, y1, y2; /* D(z) history */
+    double u_prev_V;
+    int saturated_prev;
+    uint32_t cycles_since_fb; /* valid feedback missed since the last one */
+    double w_ref_held_rad_s;
+} law_state_t;
+
+typedef struct {
+    int32_t counts;
+    int fb_valid;
+    double w_ref_rad_s;
+    int ref_valid;
+} law_input_t;
+
+typedef struct {
+    double u_V;
+    unsigned flags; /* LAW_FLAG_* */
+    double w_rad_s; /* measured velocity (last valid one while feedback is missing) */
+    double e_w;     /* velocity error (last valid one while feedback is missing) */
+} law_output_t;
+
+/* Config errors of law_prepare(). */
+#define LAW_OK 0
+#define LAW_ERR_NO_DENOMINATOR (-1) /* a1 = a2 = a3 = 0 */
+#define LAW_ERR_IMPROPER (-2)       /* numerator degree > denominator degree */
+#define LAW_ERR_RANGE (-3)          /* counts_per_rev < 1, v_limit_volt <= 0, non-finite value */
+
+/* Validate cfg and normalise D(z) by the first nonzero a. Returns LAW_OK or LAW_ERR_*. */
+int law_prepare(law_cfg_t *cfg);
+/* Start state. has_counts0 = 0: the first valid feedback only sets the counts baseline. */
+void law_init(law_state_t *st, int32_t counts0, int has_counts0);
+void law_step(const law_cfg_t *cfg, law_state_t *st, const law_input_t *in, double dt_s,
+              law_output_t *out);
+/* The four channels of one cycle. */
+void law_step4(const law_cfg_t cfg[LAW_N_CHANNELS], law_state_t st[LAW_N_CHANNELS],
+               const law_input_t in[LAW_N_CHANNELS], double dt_s, law_output_t out[LAW_N_CHANNELS]);
+
+/* ---- Flat API for ctypes (rig/claw.py): no struct layout is mirrored in Python. ----
+ * params, in this order (LAW_N_PARAMS doubles): kp, ki, a1, a2, a3, b1, b2, b3, nl_enable,
+ * nl_c, nl_alpha, nl_beta, counts_per_rev, v_limit_volt, node_id, dt_s. */
+#define LAW_N_PARAMS 16
+/* out, in this order (LAW_N_OUT doubles): u_V, w_rad_s, e_w, flags. */
+#define LAW_N_OUT 4
+/* state, in this order (LAW_N_STATE doubles): integral_rad, e1, e2, y1, y2, u_prev_V,
+ * saturated_prev, cycles_since_fb, w_ref_held_rad_s, counts_prev, primed. */
+#define LAW_N_STATE 11
+
+size_t law_channel_size(void);
+int law_channel_init(void *obj, const double *params, size_t n_params, int32_t counts0,
+                     int has_counts0);
+unsigned law_channel_step(void *obj, int32_t counts, int fb_valid, double w_ref_rad_s,
+                          int ref_valid, double *out);
+void law_channel_state(const void *obj, double *state);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif

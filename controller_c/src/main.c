@@ -1,0 +1,924 @@
+/* actuator_controller: the C velocity controller on SocketCAN (docs/architecture.md, SPEC §6).
+ *
+ * This file owns the socket, the timers and the signals; the law is in law.c, the config parser
+ * in config.c, and every frame goes through the cantools codec in generated/actuator.[ch].
+ * Style follows can-utils (candump.c / cangen.c): raw socket, CAN_RAW_FILTER, poll(), every
+ * read and write size checked against sizeof(struct can_frame). */
+#include <errno.h>
+#include <fcntl.h>
+#include <getopt.h>
+#include <inttypes.h>
+#include <math.h>
+#include <net/if.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/timerfd.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <linux/can.h>
+#include <linux/can/raw.h>
+
+#include "actuator.h"
+#include "config.h"
+#include "law.h"
+#include "proto_bits.h"
+
+#define N_CH LAW_N_CHANNELS
+#define RING_CAP (1u << 20) /* per-cycle samples kept for median/p99: the last ~1e6 cycles */
+#define POLL_SLICE_MS 100   /* upper bound between checks of the stop flag and peer timeout */
+
+/* Exit codes (docs/controller.md). */
+#define EXIT_OK 0
+#define EXIT_RUNTIME 1
+#define EXIT_USAGE 2
+
+static volatile sig_atomic_t g_stop_signal;
+
+static void on_signal(int sig) {
+    g_stop_signal = sig;
+}
+
+/* ---------- options ---------- */
+
+typedef enum { MODE_LOCKSTEP, MODE_REALTIME } run_mode_t;
+
+typedef struct {
+    const char *config_path;
+    const char *iface;
+    run_mode_t mode;
+    uint64_t cycles; /* 0 = until a signal */
+    const char *stats_json;
+    int verbose;
+} options_t;
+
+static void usage(FILE *f) {
+    fprintf(
+        f, "usage: actuator_controller --config FILE --interface IFACE [--mode lockstep|realtime]\n"
+           "                           [--cycles N] [--stats-json FILE] [--verbose]\n"
+           "\n"
+           "Four-channel velocity controller (SPEC §2) on SocketCAN; the time master of the rig.\n"
+           "  --config FILE       controller INI (docs/architecture.md), e.g. config/memo.ini\n"
+           "  --interface IFACE   CAN interface, e.g. vcan0\n"
+           "  --mode MODE         lockstep (default): next SYNC as soon as the cycle is complete;\n"
+           "                      realtime: SYNC every dt_s on CLOCK_MONOTONIC\n"
+           "  --cycles N          stop after N cycles (default: run until SIGINT/SIGTERM)\n"
+           "  --stats-json FILE   also write the exit statistics (one JSON line) to FILE\n"
+           "  --verbose           log start-up and per-cycle events to stderr\n"
+           "  --help              this text\n"
+           "\n"
+           "exit codes: 0 done (cycles or signal), 1 runtime error (CAN socket, interface,\n"
+           "silent nodes, peer timeout), 2 bad usage or bad config\n");
+}
+
+static int parse_u64(const char *s, uint64_t *out) {
+    if (*s < '0' || *s > '9') {
+        return -1;
+    }
+    errno = 0;
+    char *end;
+    unsigned long long v = strtoull(s, &end, 10);
+    if (errno != 0 || *end != '\0' || v == 0) {
+        return -1;
+    }
+    *out = v;
+    return 0;
+}
+
+static int parse_options(int argc, char **argv, options_t *o) {
+    static const struct option longopts[] = {{"config", required_argument, NULL, 'c'},
+                                             {"interface", required_argument, NULL, 'i'},
+                                             {"mode", required_argument, NULL, 'm'},
+                                             {"cycles", required_argument, NULL, 'n'},
+                                             {"stats-json", required_argument, NULL, 's'},
+                                             {"verbose", no_argument, NULL, 'v'},
+                                             {"help", no_argument, NULL, 'h'},
+                                             {NULL, 0, NULL, 0}};
+    memset(o, 0, sizeof *o);
+    o->mode = MODE_LOCKSTEP;
+    int c;
+    opterr = 1;
+    while ((c = getopt_long(argc, argv, "", longopts, NULL)) != -1) {
+        switch (c) {
+        case 'c':
+            o->config_path = optarg;
+            break;
+        case 'i':
+            o->iface = optarg;
+            break;
+        case 'm':
+            if (strcmp(optarg, "lockstep") == 0) {
+                o->mode = MODE_LOCKSTEP;
+            } else if (strcmp(optarg, "realtime") == 0) {
+                o->mode = MODE_REALTIME;
+            } else {
+                fprintf(stderr,
+                        "actuator_controller: --mode must be lockstep or realtime, got '%s'\n",
+                        optarg);
+                return EXIT_USAGE;
+            }
+            break;
+        case 'n':
+            if (parse_u64(optarg, &o->cycles) != 0) {
+                fprintf(stderr,
+                        "actuator_controller: --cycles must be a positive integer, got '%s'\n",
+                        optarg);
+                return EXIT_USAGE;
+            }
+            break;
+        case 's':
+            o->stats_json = optarg;
+            break;
+        case 'v':
+            o->verbose = 1;
+            break;
+        case 'h':
+            usage(stdout);
+            return -1; /* done, exit 0 */
+        default:       /* getopt printed the reason */
+            usage(stderr);
+            return EXIT_USAGE;
+        }
+    }
+    if (optind < argc) {
+        fprintf(stderr, "actuator_controller: unexpected argument '%s'\n", argv[optind]);
+        usage(stderr);
+        return EXIT_USAGE;
+    }
+    if (o->config_path == NULL || o->iface == NULL) {
+        fprintf(stderr, "actuator_controller: --config and --interface are required\n");
+        usage(stderr);
+        return EXIT_USAGE;
+    }
+    return 0;
+}
+
+/* ---------- time ---------- */
+
+static int64_t now_ns(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts); /* cannot fail for CLOCK_MONOTONIC */
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static struct timespec ns_to_ts(int64_t ns) {
+    struct timespec ts = {(time_t)(ns / 1000000000LL), (long)(ns % 1000000000LL)};
+    return ts;
+}
+
+/* ---------- statistics (preallocated; nothing is allocated in the loop) ---------- */
+
+typedef struct {
+    uint32_t *ns; /* ring of samples */
+    uint64_t n;   /* samples seen */
+    uint32_t min, max;
+} series_t;
+
+static int series_init(series_t *s, size_t cap) {
+    s->ns = calloc(cap, sizeof *s->ns);
+    s->n = 0;
+    s->min = UINT32_MAX;
+    s->max = 0;
+    return s->ns ? 0 : -1;
+}
+
+static void series_add(series_t *s, size_t cap, int64_t ns) {
+    uint32_t v = ns<0 ? 0 : ns>(int64_t) UINT32_MAX ? UINT32_MAX : (uint32_t)ns;
+    s->ns[s->n % cap] = v;
+    s->n++;
+    if (v < s->min) {
+        s->min = v;
+    }
+    if (v > s->max) {
+        s->max = v;
+    }
+}
+
+static int cmp_u32(const void *a, const void *b) {
+    uint32_t x = *(const uint32_t *)a, y = *(const uint32_t *)b;
+    return (x > y) - (x < y);
+}
+
+static void series_json(FILE *f, const char *name, series_t *s, size_t cap) {
+    size_t n = s->n < cap ? (size_t)s->n : cap;
+    if (n == 0) {
+        fprintf(f, "\"%s\":{\"min\":null,\"median\":null,\"p99\":null,\"max\":null}", name);
+        return;
+    }
+    qsort(s->ns, n, sizeof *s->ns, cmp_u32); /* at exit only */
+    size_t i99 = (size_t)ceil(0.99 * (double)n) - 1;
+    double med = (n % 2) ? s->ns[n / 2] : 0.5 * ((double)s->ns[n / 2 - 1] + (double)s->ns[n / 2]);
+    fprintf(f, "\"%s\":{\"min\":%.3f,\"median\":%.3f,\"p99\":%.3f,\"max\":%.3f}", name,
+            s->min / 1e3, med / 1e3, s->ns[i99] / 1e3, s->max / 1e3);
+}
+
+typedef struct {
+    uint64_t cycles;
+    series_t sync_period, compute;
+    size_t cap;
+    uint64_t late_feedback[N_CH], missing_feedback[N_CH], missing_reference[N_CH];
+    uint64_t late_reference[N_CH], saturated_cycles[N_CH];
+    uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
+} stats_t;
+
+static void print_u64_array(FILE *f, const char *name, const uint64_t *a) {
+    fprintf(f, "\"%s\":[%" PRIu64 ",%" PRIu64 ",%" PRIu64 ",%" PRIu64 "]", name, a[0], a[1], a[2],
+            a[3]);
+}
+
+static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_reason) {
+    fprintf(f, "{\"cycles\":%" PRIu64 ",\"mode\":\"%s\",", st->cycles, mode);
+    series_json(f, "sync_period_us", &st->sync_period, st->cap);
+    fputc(',', f);
+    series_json(f, "compute_us", &st->compute, st->cap);
+    fputc(',', f);
+    print_u64_array(f, "late_feedback", st->late_feedback);
+    fputc(',', f);
+    print_u64_array(f, "missing_feedback", st->missing_feedback);
+    fputc(',', f);
+    print_u64_array(f, "missing_reference", st->missing_reference);
+    fputc(',', f);
+    fprintf(f,
+            "\"stale_frames\":%" PRIu64 ",\"malformed_frames\":%" PRIu64 ",\"unknown_ids\":%" PRIu64
+            ",",
+            st->stale_frames, st->malformed_frames, st->unknown_ids);
+    print_u64_array(f, "saturated_cycles", st->saturated_cycles);
+    fputc(',', f);
+    print_u64_array(f, "late_reference", st->late_reference);
+    fprintf(f,
+            ",\"emcy_frames\":%" PRIu64 ",\"tx_dropped\":%" PRIu64 ",\"overruns\":%" PRIu64
+            ",\"exit\":\"%s\"}\n",
+            st->emcy_frames, st->tx_dropped, st->overruns, exit_reason);
+}
+
+/* ---------- the controller ---------- */
+
+/* What a received CAN ID is, from an 11-bit lookup table built from the config. */
+enum { ID_UNKNOWN = 0, ID_FEEDBACK, ID_REFERENCE, ID_HEARTBEAT, ID_EMCY };
+
+typedef struct {
+    options_t opt;
+    ctrl_config_t cfg;
+    int fd;
+    uint8_t id_kind[CAN_SFF_MASK + 1];
+    uint8_t id_chan[CAN_SFF_MASK + 1];
+    /* per cycle */
+    uint8_t counter;      /* SYNC counter of the current cycle, 0 before the first SYNC */
+    uint8_t prev_counter; /* of the previous cycle */
+    int computed;         /* u(k) of the current cycle has been computed and sent */
+    int have_fb[N_CH], have_ref[N_CH], have_fb_prev[N_CH], have_ref_prev[N_CH];
+    law_input_t in[N_CH];
+    law_state_t law[N_CH];
+    law_output_t out[N_CH];
+    /* nodes */
+    int heard[N_CH];
+    int64_t last_rx_ns; /* last frame from any node */
+    int fatal;          /* an I/O error happened; message already printed */
+    stats_t st;
+} ctl_t;
+
+static void vlog(const ctl_t *c, const char *fmt, ...) {
+    if (!c->opt.verbose) {
+        return;
+    }
+    va_list ap;
+    va_start(ap, fmt);
+    fputs("actuator_controller: ", stderr);
+    vfprintf(stderr, fmt, ap);
+    fputc('\n', stderr);
+    va_end(ap);
+}
+
+/* Per-node COB-ID = (node-1 ID − 1) + node_id: the CANopen pre-defined connection set. */
+static uint32_t node_id_of(uint32_t node1_frame_id, int node_id) {
+    return (node1_frame_id - 1u) + (uint32_t)node_id;
+}
+
+/* Write one frame. A full TX queue (ENOBUFS/EAGAIN) is waited out briefly, then counted as a
+ * drop; any other error is fatal (the interface went away). */
+static int send_frame(ctl_t *c, uint32_t id, const uint8_t *data, int len) {
+    struct can_frame fr;
+    memset(&fr, 0, sizeof fr);
+    fr.can_id = id;
+    fr.can_dlc = (uint8_t)len;
+    memcpy(fr.data, data, (size_t)len);
+    for (int attempt = 0; attempt < 20; attempt++) {
+        ssize_t n = write(c->fd, &fr, sizeof fr);
+        if (n == (ssize_t)sizeof fr) {
+            return 0;
+        }
+        if (n >= 0) {
+            fprintf(stderr, "%s: write: short write of CAN frame (%zd bytes)\n", c->opt.iface, n);
+            c->fatal = 1;
+            return -1;
+        }
+        if (errno == EINTR) {
+            continue;
+        }
+        if (errno == ENOBUFS || errno == EAGAIN) {
+            struct pollfd p = {c->fd, POLLOUT, 0};
+            (void)poll(&p, 1, 5);
+            continue;
+        }
+        fprintf(stderr, "%s: write: %s\n", c->opt.iface, strerror(errno));
+        c->fatal = 1;
+        return -1;
+    }
+    c->st.tx_dropped++;
+    vlog(c, "TX queue full, dropped frame 0x%03x", id);
+    return 0;
+}
+
+static int send_nmt(ctl_t *c, uint8_t cmd, uint8_t node) {
+    struct actuator_nmt_t m = {.nmt_command = cmd, .nmt_node_id = node};
+    uint8_t d[8];
+    int len = actuator_nmt_pack(d, &m, sizeof d);
+    return len < 0 ? -1 : send_frame(c, ACTUATOR_NMT_FRAME_ID, d, len);
+}
+
+static int send_sync(ctl_t *c, uint8_t counter) {
+    struct actuator_sync_t m = {.sync_counter = counter};
+    uint8_t d[8];
+    int len = actuator_sync_pack(d, &m, sizeof d);
+    return len < 0 ? -1 : send_frame(c, ACTUATOR_SYNC_FRAME_ID, d, len);
+}
+
+static int send_command(ctl_t *c, int ch, double u_V, uint8_t counter, uint8_t flags) {
+    struct actuator_command_node1_t m = {
+        .cmd_voltage = actuator_command_node1_cmd_voltage_encode(u_V),
+        .cmd_sync_counter = counter,
+        .cmd_flags = flags,
+    };
+    uint8_t d[8];
+    int len = actuator_command_node1_pack(d, &m, sizeof d);
+    if (len < 0) {
+        return -1;
+    }
+    return send_frame(c, node_id_of(ACTUATOR_COMMAND_NODE1_FRAME_ID, c->cfg.ch[ch].node_id), d,
+                      len);
+}
+
+static void build_id_table(ctl_t *c) {
+    memset(c->id_kind, ID_UNKNOWN, sizeof c->id_kind);
+    for (int i = 0; i < N_CH; i++) {
+        int n = c->cfg.ch[i].node_id;
+        const struct {
+            uint32_t base;
+            uint8_t kind;
+        } map[] = {{ACTUATOR_FEEDBACK_NODE1_FRAME_ID, ID_FEEDBACK},
+                   {ACTUATOR_REFERENCE_CH1_FRAME_ID, ID_REFERENCE},
+                   {ACTUATOR_HEARTBEAT_NODE1_FRAME_ID, ID_HEARTBEAT},
+                   {ACTUATOR_EMCY_NODE1_FRAME_ID, ID_EMCY}};
+        for (size_t m = 0; m < sizeof map / sizeof map[0]; m++) {
+            uint32_t id = node_id_of(map[m].base, n);
+            c->id_kind[id] = map[m].kind;
+            c->id_chan[id] = (uint8_t)i;
+        }
+    }
+}
+
+/* Open, filter and bind the raw CAN socket. Returns an exit code (0 = ok). */
+static int open_can(ctl_t *c) {
+    const char *ifc = c->opt.iface;
+    c->fd = socket(PF_CAN, SOCK_RAW, CAN_RAW);
+    if (c->fd < 0) {
+        fprintf(stderr, "%s: cannot open CAN socket: %s; see README\n", ifc, strerror(errno));
+        return EXIT_RUNTIME;
+    }
+    unsigned ifindex = strlen(ifc) < IFNAMSIZ ? if_nametoindex(ifc) : 0;
+    if (ifindex == 0) {
+        if (strlen(ifc) >= IFNAMSIZ || errno == ENODEV || errno == ENXIO) {
+            fprintf(stderr, "%s: no such device; see README\n", ifc);
+        } else {
+            fprintf(stderr, "%s: cannot look up interface: %s; see README\n", ifc, strerror(errno));
+        }
+        return EXIT_RUNTIME;
+    }
+    /* Only the frames this controller consumes: feedback, references, heartbeats, EMCY of its
+     * nodes. The mask includes EFF and RTR so extended and remote frames never match. */
+    struct can_filter flt[4 * N_CH];
+    size_t nf = 0;
+    for (uint32_t id = 0; id <= CAN_SFF_MASK; id++) {
+        if (c->id_kind[id] != ID_UNKNOWN && nf < sizeof flt / sizeof flt[0]) {
+            flt[nf].can_id = id;
+            flt[nf].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+            nf++;
+        }
+    }
+    if (setsockopt(c->fd, SOL_CAN_RAW, CAN_RAW_FILTER, flt, (socklen_t)(nf * sizeof flt[0])) < 0) {
+        fprintf(stderr, "%s: setsockopt CAN_RAW_FILTER: %s\n", ifc, strerror(errno));
+        return EXIT_RUNTIME;
+    }
+    struct sockaddr_can addr;
+    memset(&addr, 0, sizeof addr);
+    addr.can_family = AF_CAN;
+    addr.can_ifindex = (int)ifindex;
+    if (bind(c->fd, (struct sockaddr *)&addr, sizeof addr) < 0) {
+        fprintf(stderr, "%s: bind: %s; see README\n", ifc, strerror(errno));
+        return EXIT_RUNTIME;
+    }
+    int fl = fcntl(c->fd, F_GETFL);
+    if (fl < 0 || fcntl(c->fd, F_SETFL, fl | O_NONBLOCK) < 0) {
+        fprintf(stderr, "%s: fcntl O_NONBLOCK: %s\n", ifc, strerror(errno));
+        return EXIT_RUNTIME;
+    }
+    return 0;
+}
+
+static void on_feedback(ctl_t *c, int ch, const struct can_frame *fr) {
+    struct actuator_feedback_node1_t m;
+    if (fr->can_dlc != ACTUATOR_FEEDBACK_NODE1_LENGTH ||
+        actuator_feedback_node1_unpack(&m, fr->data, fr->can_dlc) != 0) {
+        c->st.malformed_frames++;
+        return;
+    }
+    if (c->counter != 0 && m.fb_sync_counter == c->counter && !c->have_fb[ch]) {
+        c->have_fb[ch] = 1;
+        if (c->computed) { /* u(k) already went out without it */
+            c->st.late_feedback[ch]++;
+            vlog(c, "channel %d: feedback for counter %u late", ch + 1, m.fb_sync_counter);
+            return;
+        }
+        c->in[ch].counts = m.fb_counts;
+        c->in[ch].fb_valid = 1;
+    } else if (c->prev_counter != 0 && m.fb_sync_counter == c->prev_counter &&
+               !c->have_fb_prev[ch]) {
+        c->have_fb_prev[ch] = 1;
+        c->st.late_feedback[ch]++;
+        vlog(c, "channel %d: feedback for counter %u late", ch + 1, m.fb_sync_counter);
+    } else {
+        c->st.stale_frames++;
+        vlog(c, "channel %d: stale feedback, counter %u (cycle %u)", ch + 1, m.fb_sync_counter,
+             c->counter);
+    }
+}
+
+static void on_reference(ctl_t *c, int ch, const struct can_frame *fr) {
+    struct actuator_reference_ch1_t m;
+    if (fr->can_dlc != ACTUATOR_REFERENCE_CH1_LENGTH ||
+        actuator_reference_ch1_unpack(&m, fr->data, fr->can_dlc) != 0) {
+        c->st.malformed_frames++;
+        return;
+    }
+    if (c->counter != 0 && m.ref_sync_counter == c->counter && !c->have_ref[ch]) {
+        c->have_ref[ch] = 1;
+        if (c->computed) {
+            c->st.late_reference[ch]++;
+            return;
+        }
+        c->in[ch].w_ref_rad_s = actuator_reference_ch1_ref_velocity_decode(m.ref_velocity);
+        c->in[ch].ref_valid = 1;
+    } else if (c->prev_counter != 0 && m.ref_sync_counter == c->prev_counter &&
+               !c->have_ref_prev[ch]) {
+        c->have_ref_prev[ch] = 1;
+        c->st.late_reference[ch]++;
+    } else {
+        c->st.stale_frames++;
+        vlog(c, "channel %d: stale reference, counter %u (cycle %u)", ch + 1, m.ref_sync_counter,
+             c->counter);
+    }
+}
+
+static void on_heartbeat(ctl_t *c, int ch, const struct can_frame *fr) {
+    struct actuator_heartbeat_node1_t m;
+    if (fr->can_dlc != ACTUATOR_HEARTBEAT_NODE1_LENGTH ||
+        actuator_heartbeat_node1_unpack(&m, fr->data, fr->can_dlc) != 0) {
+        c->st.malformed_frames++;
+        return;
+    }
+    int node = c->cfg.ch[ch].node_id;
+    if (!c->heard[ch]) {
+        vlog(c, "node %d (channel %d): heartbeat, state 0x%02x", node, ch + 1, m.hb_state);
+    }
+    c->heard[ch] = 1;
+    if (m.hb_state == HB_BOOTUP && c->counter != 0) {
+        /* The node rebooted while we run: start it again (CANopen master behaviour). */
+        fprintf(stderr, "actuator_controller: node %d rebooted; sending NMT start\n", node);
+        (void)send_nmt(c, NMT_START, (uint8_t)node);
+    }
+}
+
+static void on_emcy(ctl_t *c, int ch, const struct can_frame *fr) {
+    struct actuator_emcy_node1_t m;
+    if (fr->can_dlc != ACTUATOR_EMCY_NODE1_LENGTH ||
+        actuator_emcy_node1_unpack(&m, fr->data, fr->can_dlc) != 0) {
+        c->st.malformed_frames++;
+        return;
+    }
+    c->st.emcy_frames++;
+    fprintf(stderr,
+            "actuator_controller: EMCY from node %d: error code 0x%04x, register 0x%02x, "
+            "vendor 0x%08x\n",
+            c->cfg.ch[ch].node_id, m.emcy_error_code, m.emcy_error_register, m.emcy_vendor);
+}
+
+/* Read every frame that is queued (non-blocking). Returns -1 on a fatal read error. */
+static int drain(ctl_t *c) {
+    for (;;) {
+        struct can_frame fr;
+        ssize_t n = read(c->fd, &fr, sizeof fr);
+        if (n < 0) {
+            if (errno == EAGAIN || errno == EWOULDBLOCK) {
+                return 0;
+            }
+            if (errno == EINTR) {
+                return 0; /* the caller looks at the stop flag */
+            }
+            fprintf(stderr, "%s: read: %s\n", c->opt.iface, strerror(errno));
+            c->fatal = 1;
+            return -1;
+        }
+        if (n != (ssize_t)sizeof fr) {
+            c->st.malformed_frames++; /* CAN FD or truncated: not ours */
+            continue;
+        }
+        if (fr.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG)) {
+            c->st.unknown_ids++;
+            continue;
+        }
+        uint32_t id = fr.can_id & CAN_SFF_MASK;
+        int ch = c->id_chan[id];
+        switch (c->id_kind[id]) {
+        case ID_FEEDBACK:
+            c->last_rx_ns = now_ns();
+            on_feedback(c, ch, &fr);
+            break;
+        case ID_REFERENCE: /* from the host, not a node: does not feed the peer timeout */
+            on_reference(c, ch, &fr);
+            break;
+        case ID_HEARTBEAT:
+            c->last_rx_ns = now_ns();
+            on_heartbeat(c, ch, &fr);
+            break;
+        case ID_EMCY:
+            c->last_rx_ns = now_ns();
+            on_emcy(c, ch, &fr);
+            break;
+        default:
+            c->st.unknown_ids++;
+            break;
+        }
+    }
+}
+
+/* Wait for frames until deadline_ns (absolute CLOCK_MONOTONIC) or, if extra_fd >= 0, until it is
+ * readable. Returns 1 if extra_fd fired, 0 otherwise; -1 on a fatal error. */
+static int wait_frames(ctl_t *c, int64_t deadline_ns, int extra_fd) {
+    struct pollfd p[2] = {{c->fd, POLLIN, 0}, {extra_fd, POLLIN, 0}};
+    int64_t left = deadline_ns - now_ns();
+    if (left < 0) {
+        left = 0;
+    }
+    if (left > (int64_t)POLL_SLICE_MS * 1000000LL) {
+        left = (int64_t)POLL_SLICE_MS * 1000000LL;
+    }
+    struct timespec ts = ns_to_ts(left);
+    int r = ppoll(p, extra_fd >= 0 ? 2 : 1, &ts, NULL);
+    if (r < 0) {
+        if (errno == EINTR) {
+            return 0;
+        }
+        fprintf(stderr, "actuator_controller: ppoll: %s\n", strerror(errno));
+        c->fatal = 1;
+        return -1;
+    }
+    if (p[0].revents & (POLLERR | POLLHUP | POLLNVAL)) {
+        fprintf(stderr, "%s: socket error (poll revents 0x%x)\n", c->opt.iface, p[0].revents);
+        c->fatal = 1;
+        return -1;
+    }
+    if ((p[0].revents & POLLIN) && drain(c) < 0) {
+        return -1;
+    }
+    if (extra_fd >= 0 && (p[1].revents & POLLIN)) {
+        uint64_t expirations;
+        ssize_t n = read(extra_fd, &expirations, sizeof expirations);
+        if (n == (ssize_t)sizeof expirations) {
+            if (expirations > 1) {
+                c->st.overruns += expirations - 1;
+            }
+            return 1;
+        }
+        if (n < 0 && errno != EAGAIN && errno != EINTR) {
+            fprintf(stderr, "actuator_controller: timerfd read: %s\n", strerror(errno));
+            c->fatal = 1;
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static int all_inputs_in(const ctl_t *c) {
+    for (int i = 0; i < N_CH; i++) {
+        if (!c->in[i].fb_valid || !c->in[i].ref_valid) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+static int peer_timed_out(const ctl_t *c) {
+    return now_ns() - c->last_rx_ns >= (int64_t)(c->cfg.peer_timeout_s * 1e9);
+}
+
+/* Start cycle k: next counter, SYNC out, inputs cleared. */
+static int start_cycle(ctl_t *c, int64_t *last_sync_ns) {
+    c->prev_counter = c->counter;
+    c->counter = (uint8_t)(c->counter % SYNC_COUNTER_MAX + 1u);
+    for (int i = 0; i < N_CH; i++) {
+        c->have_fb_prev[i] = c->have_fb[i];
+        c->have_ref_prev[i] = c->have_ref[i];
+        c->have_fb[i] = c->have_ref[i] = 0;
+        c->in[i].fb_valid = c->in[i].ref_valid = 0;
+    }
+    c->computed = 0;
+    int64_t t = now_ns();
+    if (send_sync(c, c->counter) != 0) {
+        return -1;
+    }
+    if (*last_sync_ns != 0) {
+        series_add(&c->st.sync_period, c->st.cap, t - *last_sync_ns);
+    }
+    *last_sync_ns = t;
+    return 0;
+}
+
+/* Compute u(k) from what arrived and send Command(k) for every channel. */
+static int finish_cycle(ctl_t *c) {
+    int64_t t0 = now_ns();
+    law_step4(c->cfg.ch, c->law, c->in, c->cfg.dt_s, c->out);
+    int64_t t1 = now_ns();
+    series_add(&c->st.compute, c->st.cap, t1 - t0);
+    c->computed = 1;
+    c->st.cycles++;
+    for (int i = 0; i < N_CH; i++) {
+        if (!c->in[i].fb_valid) {
+            c->st.missing_feedback[i]++;
+            vlog(c, "channel %d: feedback missing in cycle %u", i + 1, c->counter);
+        }
+        if (!c->in[i].ref_valid) {
+            c->st.missing_reference[i]++;
+            vlog(c, "channel %d: reference missing in cycle %u", i + 1, c->counter);
+        }
+        if (c->out[i].flags & LAW_FLAG_SATURATED) {
+            c->st.saturated_cycles[i]++;
+        }
+        if (send_command(c, i, c->out[i].u_V, c->counter, (uint8_t)c->out[i].flags) != 0) {
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* Wait for boot-up/heartbeat from every node. Returns 0, or an exit code. */
+static int wait_for_nodes(ctl_t *c) {
+    int64_t deadline = now_ns() + (int64_t)(c->cfg.node_wait_s * 1e9);
+    for (;;) {
+        int all = 1;
+        for (int i = 0; i < N_CH; i++) {
+            all = all && c->heard[i];
+        }
+        if (all) {
+            return 0;
+        }
+        if (g_stop_signal) {
+            return -1;
+        }
+        if (now_ns() >= deadline) {
+            char names[256] = "";
+            size_t off = 0;
+            for (int i = 0; i < N_CH; i++) {
+                if (!c->heard[i] && off < sizeof names) {
+                    off +=
+                        (size_t)snprintf(names + off, sizeof names - off, "%snode %d (channel %d)",
+                                         off ? ", " : "", c->cfg.ch[i].node_id, i + 1);
+                }
+            }
+            fprintf(stderr,
+                    "actuator_controller: no boot-up or heartbeat within node_wait_s = %g s from: "
+                    "%s; is the plant running on %s?\n",
+                    c->cfg.node_wait_s, names, c->opt.iface);
+            return EXIT_RUNTIME;
+        }
+        if (wait_frames(c, deadline, -1) < 0) {
+            return EXIT_RUNTIME;
+        }
+    }
+}
+
+static int arm_timer(int tfd, int64_t first_ns, int64_t interval_ns) {
+    struct itimerspec its = {.it_interval = ns_to_ts(interval_ns), .it_value = ns_to_ts(first_ns)};
+    return timerfd_settime(tfd, TFD_TIMER_ABSTIME, &its, NULL);
+}
+
+typedef enum { END_CYCLES, END_SIGNAL, END_PEER, END_ERROR } end_t;
+
+static end_t run_lockstep(ctl_t *c) {
+    int64_t last_sync = 0;
+    int64_t timeout_ns = (int64_t)(c->cfg.sync_timeout_s * 1e9);
+    for (;;) {
+        if (start_cycle(c, &last_sync) != 0) {
+            return END_ERROR;
+        }
+        int64_t deadline = last_sync + timeout_ns;
+        while (!all_inputs_in(c) && now_ns() < deadline && !g_stop_signal) {
+            if (wait_frames(c, deadline, -1) < 0) {
+                return END_ERROR;
+            }
+        }
+        if (finish_cycle(c) != 0) {
+            return END_ERROR;
+        }
+        if (g_stop_signal) {
+            return END_SIGNAL;
+        }
+        if (c->opt.cycles && c->st.cycles >= c->opt.cycles) {
+            return END_CYCLES;
+        }
+        if (peer_timed_out(c)) {
+            return END_PEER;
+        }
+    }
+}
+
+static end_t run_realtime(ctl_t *c) {
+    int64_t period = (int64_t)llround(c->cfg.dt_s * 1e9);
+    int tsync = timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC);
+    int tcmd = timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC);
+    if (tsync < 0 || tcmd < 0) {
+        perror("actuator_controller: timerfd_create");
+        return END_ERROR;
+    }
+    /* SYNC on an absolute grid: start + k * period, no drift; the kernel keeps the grid. */
+    int64_t t0 = now_ns() + period;
+    if (arm_timer(tsync, t0, period) < 0) {
+        perror("actuator_controller: timerfd_settime");
+        return END_ERROR;
+    }
+    int64_t last_sync = 0;
+    end_t end = END_ERROR;
+    for (;;) {
+        /* Between cycles: frames (late ones are counted) until the next grid point. */
+        int fired = 0;
+        while (!fired && !g_stop_signal) {
+            fired = wait_frames(c, INT64_MAX, tsync);
+            if (fired < 0) {
+                goto out;
+            }
+            if (peer_timed_out(c) && c->counter != 0) {
+                end = END_PEER;
+                goto out;
+            }
+        }
+        if (g_stop_signal) {
+            end = END_SIGNAL;
+            goto out;
+        }
+        if (start_cycle(c, &last_sync) != 0) {
+            goto out;
+        }
+        /* Commands go out when all inputs are in, or half a period after the SYNC at the latest. */
+        if (arm_timer(tcmd, last_sync + period / 2, 0) < 0) {
+            perror("actuator_controller: timerfd_settime");
+            goto out;
+        }
+        int half = 0;
+        while (!all_inputs_in(c) && !half && !g_stop_signal) {
+            half = wait_frames(c, INT64_MAX, tcmd);
+            if (half < 0) {
+                goto out;
+            }
+        }
+        if (finish_cycle(c) != 0) {
+            goto out;
+        }
+        if (g_stop_signal) {
+            end = END_SIGNAL;
+            goto out;
+        }
+        if (c->opt.cycles && c->st.cycles >= c->opt.cycles) {
+            end = END_CYCLES;
+            goto out;
+        }
+        if (peer_timed_out(c)) {
+            end = END_PEER;
+            goto out;
+        }
+    }
+out:
+    close(tsync);
+    close(tcmd);
+    return end;
+}
+
+/* 0 V with the shutdown flag on every channel, then NMT pre-operational for all nodes. */
+static void shutdown_bus(ctl_t *c) {
+    uint8_t counter = c->counter ? c->counter : 1u;
+    for (int i = 0; i < N_CH && !c->fatal; i++) {
+        (void)send_command(c, i, 0.0, counter, CMD_SHUTDOWN);
+    }
+    if (!c->fatal) {
+        (void)send_nmt(c, NMT_PREOP, 0);
+    }
+}
+
+static int write_stats(ctl_t *c, FILE *json, const char *exit_reason) {
+    const char *mode = c->opt.mode == MODE_REALTIME ? "realtime" : "lockstep";
+    stats_json(stdout, &c->st, mode, exit_reason); /* sorts the rings: call once per stream */
+    fflush(stdout);
+    if (json) {
+        /* The rings are sorted now; sorting again is a no-op, so the figures are the same. */
+        stats_json(json, &c->st, mode, exit_reason);
+        if (fclose(json) != 0) {
+            fprintf(stderr, "%s: cannot write stats: %s\n", c->opt.stats_json, strerror(errno));
+            return -1;
+        }
+    }
+    return 0;
+}
+
+int main(int argc, char **argv) {
+    static ctl_t c; /* large (ID tables, rings' headers): static, zeroed */
+    int rc = parse_options(argc, argv, &c.opt);
+    if (rc < 0) {
+        return EXIT_OK; /* --help */
+    }
+    if (rc != 0) {
+        return rc;
+    }
+    char err[512];
+    if (config_load(c.opt.config_path, &c.cfg, err, sizeof err) != 0) {
+        fprintf(stderr, "%s\n", err);
+        return EXIT_USAGE;
+    }
+    FILE *json = NULL;
+    if (c.opt.stats_json) {
+        json = fopen(c.opt.stats_json, "w");
+        if (json == NULL) {
+            fprintf(stderr, "%s: cannot open for writing: %s\n", c.opt.stats_json, strerror(errno));
+            return EXIT_RUNTIME;
+        }
+    }
+    build_id_table(&c);
+    c.fd = -1;
+    rc = open_can(&c);
+    if (rc != 0) {
+        return rc;
+    }
+    c.st.cap = c.opt.cycles && c.opt.cycles < RING_CAP ? (size_t)c.opt.cycles : RING_CAP;
+    if (series_init(&c.st.sync_period, c.st.cap) != 0 ||
+        series_init(&c.st.compute, c.st.cap) != 0) {
+        fprintf(stderr, "actuator_controller: out of memory for statistics\n");
+        return EXIT_RUNTIME;
+    }
+    for (int i = 0; i < N_CH; i++) {
+        law_init(&c.law[i], 0, 0); /* primed by the first feedback */
+    }
+
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal; /* no SA_RESTART: poll returns EINTR and we look at the flag */
+    sigemptyset(&sa.sa_mask);
+    if (sigaction(SIGINT, &sa, NULL) < 0 || sigaction(SIGTERM, &sa, NULL) < 0) {
+        perror("actuator_controller: sigaction");
+        return EXIT_RUNTIME;
+    }
+
+    vlog(&c, "waiting up to %g s for nodes on %s", c.cfg.node_wait_s, c.opt.iface);
+    rc = wait_for_nodes(&c);
+    if (rc > 0) {
+        return rc;
+    }
+    end_t end;
+    if (rc < 0) {
+        end = END_SIGNAL;
+    } else {
+        if (send_nmt(&c, NMT_START, 0) != 0) {
+            return EXIT_RUNTIME;
+        }
+        vlog(&c, "NMT start-all sent; %s cycles of %g s",
+             c.opt.mode == MODE_REALTIME ? "realtime" : "lock-step", c.cfg.dt_s);
+        c.last_rx_ns = now_ns();
+        end = c.opt.mode == MODE_REALTIME ? run_realtime(&c) : run_lockstep(&c);
+    }
+    if (end == END_PEER) {
+        fprintf(stderr,
+                "actuator_controller: nothing heard from any node for peer_timeout_s = %g s; "
+                "stopping\n",
+                c.cfg.peer_timeout_s);
+    }
+    shutdown_bus(&c);
+    static const char *const reasons[] = {"cycles", "signal", "peer_timeout", "io_error"};
+    int wrc = write_stats(&c, json, reasons[end]);
+    close(c.fd);
+    if (end == END_PEER || end == END_ERROR || wrc != 0) {
+        return EXIT_RUNTIME;
+    }
+    return EXIT_OK;
+}

@@ -1,0 +1,28 @@
+/* Status / flag bits and CiA 301 constants documented in the DBC comments (actuator.dbc);
+ * the Python side has the same values in protocol/__init__.py. */
+#ifndef PROTO_BITS_H
+#define PROTO_BITS_H
+
+#define FB_LOWER_STOP 0x01u
+#define FB_UPPER_STOP 0x02u
+#define FB_STUCK 0x04u
+#define FB_FAULT 0x08u
+#define FB_CMD_MISSING 0x10u
+
+#define CMD_SATURATED 0x01u
+#define CMD_FB_MISSING 0x02u
+#define CMD_REF_MISSING 0x04u
+#define CMD_SHUTDOWN 0x08u
+
+#define NMT_START 0x01u
+#define NMT_STOP 0x02u
+#define NMT_PREOP 0x80u
+
+#define HB_BOOTUP 0x00u
+#define HB_STOPPED 0x04u
+#define HB_OPERATIONAL 0x05u
+#define HB_PREOP 0x7Fu
+
+#define SYNC_COUNTER_MAX 240u /* CiA 301: 1..240, wraps to 1 */
+
+#endif
