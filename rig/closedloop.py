@@ -24,14 +24,16 @@ counts baseline, so w(0) = 0.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
+from plant_py.config import PlantConfig, PlantEvent, PlantFault
 from plant_py.model import ChannelParams, Plant
+from rig import ctrlconfig, scenario
 from rig.ctrlconfig import ChannelConfig, ControllerConfig
 from rig.metrics import Bounds, Score, score
 
@@ -80,15 +82,6 @@ def make_law(kind: str, ch: ChannelConfig, dt_s: float) -> Law:
     raise ValueError(f"law must be 'c' or 'py' (got {kind!r})")
 
 
-@dataclass(frozen=True)
-class PlantEvent:
-    """A parameter change of one plant channel (0-based) at time_s (scenario [plant] events)."""
-
-    time_s: float
-    channel: int
-    changes: dict[str, Any]
-
-
 @dataclass
 class SimResult:
     """Per-cycle arrays, shape [N, 4] (row k is t_k = k dt), and one Score per channel."""
@@ -115,12 +108,9 @@ class SimResult:
 
 def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref: FloatArray,
                   wdot_ref: FloatArray, law: str = "c", integrator: str = "exact",
-                  events: Sequence[PlantEvent] = (), wire: bool = True,
-                  feedback_fault: Callable[[int, int], bool] | None = None) -> SimResult:
-    """Run len(w_ref) cycles. w_ref, wdot_ref: [N, 4] sampled at t_k = k ctrl.dt_s.
-
-    feedback_fault(k, ch) -> True drops channel ch's feedback of cycle k (the law holds its output).
-    """
+                  events: Sequence[PlantEvent] = (), faults: Sequence[PlantFault] = (),
+                  wire: bool = True) -> SimResult:
+    """Run len(w_ref) cycles. w_ref, wdot_ref: [N, 4] sampled at t_k = k ctrl.dt_s."""
     dt = ctrl.dt_s
     ref = np.asarray(w_ref, dtype=np.float64)
     refd = np.asarray(wdot_ref, dtype=np.float64)
@@ -132,7 +122,8 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
     plant = Plant(list(params), integrator=integrator)
     laws = [make_law(law, ctrl.channels[c], dt) for c in range(N_CHANNELS)]
     ref_in = np.vectorize(wire_reference)(ref) if wire else ref
-    pending = sorted(events, key=lambda e: e.time_s)
+    pending = sorted(events, key=lambda e: e.t_s)
+    frozen: dict[tuple[int, int], int] = {}  # (fault id, channel) -> frozen counts
     ev_i = 0
 
     w = np.zeros((n, N_CHANNELS))
@@ -145,11 +136,15 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
     u_hold = [0.0] * N_CHANNELS  # u_{k-1} as the plant decodes it
     for k in range(n):
         t_k = k * dt
-        while ev_i < len(pending) and pending[ev_i].time_s <= t_k + 1e-9 * dt:
+        while ev_i < len(pending) and pending[ev_i].t_s <= t_k + 1e-9:
             ev = pending[ev_i]
-            plant.set_params(ev.channel, **ev.changes)
+            for n_ch in ev.channels:
+                plant.set_params(n_ch - 1, **ev.changes)
             ev_i += 1
-        cts = plant.counts()
+        true_counts = plant.counts()
+        cts: list[int | None] = list(true_counts)
+        for f in faults:
+            _apply_fault(f, k, t_k, true_counts, cts, frozen)
         u_next = [0.0] * N_CHANNELS
         for c in range(N_CHANNELS):
             st = plant.states[c]
@@ -157,9 +152,8 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
             wdot[k, c] = st.accel_rad_s2
             theta[k, c] = st.theta_rad
             stuck[k, c] = st.stuck
-            counts[k, c] = cts[c]
-            fb: int | None = None if feedback_fault is not None and feedback_fault(k, c) else cts[c]
-            uk = laws[c].step(fb, float(ref_in[k, c]))
+            counts[k, c] = true_counts[c]
+            uk = laws[c].step(cts[c], float(ref_in[k, c]))
             u[k, c] = uk
             sat[k, c] = laws[c].saturated
             u_next[c] = wire_voltage(uk) if wire else uk
@@ -167,6 +161,54 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
         u_hold = u_next
 
     scores = [score(w[:, c], ref[:, c], wdot[:, c], refd[:, c], dt) for c in range(N_CHANNELS)]
-    return SimResult(dt_s=dt, t_s=np.arange(n) * dt, w_ref=ref, wdot_ref=refd, w=w, wdot=wdot,
+    t_s = np.arange(n, dtype=np.float64) * dt
+    return SimResult(dt_s=dt, t_s=t_s, w_ref=ref, wdot_ref=refd, w=w, wdot=wdot,
                      theta_rad=theta, counts=counts, u_V=u, saturated=sat, stuck=stuck, scores=scores,
                      law=law, integrator=integrator)
+
+
+def _apply_fault(f: PlantFault, k: int, t_k: float, true_counts: list[int], cts: list[int | None],
+                 frozen: dict[tuple[int, int], int]) -> None:
+    """What the controller receives under a plant fault active at t_k (docs/scenarios.md, "Faults").
+
+    drop_feedback, malformed_frames, silence: no valid feedback that cycle (the law holds its
+    output); freeze_encoder: the counts latched when the fault began; encoder_glitch: counts + N.
+    """
+    if not f.active(t_k):
+        return
+    for n_ch in f.channels:
+        c = n_ch - 1
+        if f.kind in ("drop_feedback", "malformed_frames", "silence"):
+            cts[c] = None
+        elif f.kind == "freeze_encoder":
+            key = (id(f), c)
+            cts[c] = frozen.setdefault(key, true_counts[c])
+        elif f.kind == "encoder_glitch":
+            cts[c] = true_counts[c] + f.counts
+
+
+def simulate(case: scenario.Scenario | tuple[ControllerConfig, PlantConfig, FloatArray],
+             law: str = "c", integrator: str | None = None, wire: bool = True,
+             wdot_ref: FloatArray | None = None) -> SimResult:
+    """Closed loop of a scenario, or of (controller config, plant config, reference matrix [N, 4]).
+
+    integrator: None = the plant config's (scenario [plant] integrator, default "exact").
+    For the tuple form wdot_ref defaults to the centred difference of the reference.
+    """
+    if isinstance(case, scenario.Scenario):
+        ctrl = ctrlconfig.load(case.controller)
+        plant_cfg = case.plant
+        ref = scenario.reference_matrix(case, ctrl.dt_s)
+        refd = scenario.reference_accel_matrix(case, ctrl.dt_s)
+        meta: dict[str, Any] = {"scenario": case.name, "memo_case": case.memo_case}
+    else:
+        ctrl, plant_cfg, ref = case
+        ref = np.asarray(ref, dtype=np.float64)
+        refd = (np.asarray(wdot_ref, dtype=np.float64) if wdot_ref is not None
+                else np.gradient(ref, ctrl.dt_s, axis=0))
+        meta = {}
+    res = simulate_core(ctrl, plant_cfg.channels, ref, refd, law=law,
+                        integrator=integrator or plant_cfg.integrator, events=plant_cfg.events,
+                        faults=plant_cfg.faults, wire=wire)
+    res.meta.update(meta)
+    return res

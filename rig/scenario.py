@@ -1,0 +1,206 @@
+"""Declarative scenarios (TOML): profile per channel, controller config, plant, acceptance.
+
+Format and semantics: docs/scenarios.md. The ``[plant]`` table is parsed by
+plant_py.config.load_plant_section (one parser for the rig and the plant process). Paths are
+relative to the scenario file. Every error is a ConfigError naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from plant_py.config import PlantConfig, load_plant_section
+from plant_py.errors import PlantError
+from rig import profiles
+from rig.errors import ConfigError
+from rig.metrics import MEMO_RESULTS, Bounds
+from rig.profiles import Profile
+
+FloatArray = npt.NDArray[np.float64]
+N_CHANNELS = 4
+MODES = ("lockstep", "realtime")
+PROFILE_KINDS = ("wr1", "wr2", "csv", "zero")
+TAIL_S = 1.0  # default duration = longest profile + this (lets the response settle)
+
+_TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_case", "profile", "plant",
+             "acceptance")
+_PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
+_ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels")
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    bounds: Bounds = field(default_factory=Bounds)
+    channels: tuple[int, ...] = (1, 2, 3, 4)  # scored against bounds; the others are reported only
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    path: Path
+    mode: str
+    duration_s: float
+    controller: Path
+    memo_case: str | None
+    profiles: tuple[Profile, ...]  # one per channel
+    plant: PlantConfig
+    acceptance: Acceptance
+
+
+def _err(src: str, key: str, msg: str) -> ConfigError:
+    return ConfigError(f"{src}: {key}: {msg}")
+
+
+def _num(v: Any, src: str, key: str, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise _err(src, key, f"must be a number (got {v!r})")
+    x = float(v)
+    if not math.isfinite(x):
+        raise _err(src, key, f"must be finite (got {v!r})")
+    if positive and not x > 0.0:
+        raise _err(src, key, f"must be > 0 (got {v!r})")
+    if nonneg and x < 0.0:
+        raise _err(src, key, f"must be >= 0 (got {v!r})")
+    return x
+
+
+def _str(v: Any, src: str, key: str) -> str:
+    if not isinstance(v, str):
+        raise _err(src, key, f"must be a string (got {v!r})")
+    return v
+
+
+def _unknown(d: dict[str, Any], allowed: tuple[str, ...], src: str, prefix: str) -> None:
+    for k in d:
+        if k not in allowed:
+            raise _err(src, f"{prefix}{k}", f"unknown key (allowed: {', '.join(allowed)})")
+
+
+def _profile(spec: dict[str, Any], src: str, where: str, base_dir: Path) -> Profile:
+    kind = _str(spec.get("kind", "zero"), src, f"{where}.kind")
+    if kind not in PROFILE_KINDS:
+        raise _err(src, f"{where}.kind", f"must be one of {', '.join(PROFILE_KINDS)} (got {kind!r})")
+    scale = _num(spec.get("scale", 1.0), src, f"{where}.scale")
+    delay = _num(spec.get("delay_s", 0.0), src, f"{where}.delay_s", nonneg=True)
+    if kind == "csv":
+        if "file" not in spec:
+            raise _err(src, f"{where}.file", "missing (needed for kind = \"csv\")")
+        f = base_dir / _str(spec["file"], src, f"{where}.file")
+        col = spec.get("column", 1)
+        if isinstance(col, bool) or not isinstance(col, int) or col < 1:
+            raise _err(src, f"{where}.column", f"must be an integer >= 1 (got {col!r})")
+        if not f.is_file():
+            raise _err(src, f"{where}.file", f"no such file: {f}")
+        base = profiles.from_csv(f, col)
+    else:
+        for k in ("file", "column"):
+            if k in spec:
+                raise _err(src, f"{where}.{k}", "only for kind = \"csv\"")
+        base = profiles.by_kind(kind)
+    return base.scaled(scale).delayed(delay)
+
+
+def loads(doc: dict[str, Any], path: Path) -> Scenario:
+    """Build a Scenario from a decoded TOML document; ``path`` locates relative files and errors."""
+    src = str(path)
+    base_dir = path.parent
+    _unknown(doc, _TOP_KEYS, src, "")
+    name = _str(doc.get("name", path.stem), src, "name")
+    description = _str(doc.get("description", ""), src, "description")
+    mode = _str(doc.get("mode", "lockstep"), src, "mode")
+    if mode not in MODES:
+        raise _err(src, "mode", f"must be one of {', '.join(MODES)} (got {mode!r})")
+    if "controller" not in doc:
+        raise _err(src, "controller", "missing (path of the controller INI, relative to the scenario)")
+    controller = (base_dir / _str(doc["controller"], src, "controller")).resolve()
+    if not controller.is_file():
+        raise _err(src, "controller", f"no such file: {controller}")
+    memo_case = doc.get("memo_case")
+    if memo_case is not None:
+        memo_case = _str(memo_case, src, "memo_case")
+        if memo_case not in MEMO_RESULTS:
+            raise _err(src, "memo_case", f"unknown case {memo_case!r} (known: {', '.join(MEMO_RESULTS)})")
+
+    prof = doc.get("profile", {})
+    if not isinstance(prof, dict):
+        raise _err(src, "profile", "must be a table")
+    ch_tables = {f"ch{n}": n for n in range(1, N_CHANNELS + 1)}
+    _unknown(prof, _PROFILE_KEYS + tuple(ch_tables), src, "profile.")
+    default = {k: v for k, v in prof.items() if k not in ch_tables}
+    chans: list[Profile] = []
+    for n in range(1, N_CHANNELS + 1):
+        over = prof.get(f"ch{n}", {})
+        if not isinstance(over, dict):
+            raise _err(src, f"profile.ch{n}", "must be a table")
+        _unknown(over, _PROFILE_KEYS, src, f"profile.ch{n}.")
+        # a per-channel kind replaces the default spec entirely except for unspecified scale/delay
+        spec = dict(over) if "kind" in over else {**default, **over}
+        if "kind" in over:
+            for k in ("scale", "delay_s"):
+                if k not in spec and k in default:
+                    spec[k] = default[k]
+        chans.append(_profile(spec, src, f"profile.ch{n}" if over else "profile", base_dir))
+
+    plant_doc = doc.get("plant", {})
+    try:
+        plant = load_plant_section(plant_doc, src)
+    except PlantError as exc:
+        raise ConfigError(str(exc)) from None
+
+    if "duration_s" in doc:
+        duration = _num(doc["duration_s"], src, "duration_s", positive=True)
+    else:
+        duration = max(p.duration_s for p in chans) + TAIL_S
+
+    acc = doc.get("acceptance", {})
+    if not isinstance(acc, dict):
+        raise _err(src, "acceptance", "must be a table")
+    _unknown(acc, _ACCEPT_KEYS, src, "acceptance.")
+    d = Bounds()
+    bounds = Bounds(
+        R_w_max=_num(acc.get("R_w_max", d.R_w_max), src, "acceptance.R_w_max", positive=True),
+        R_wdot_max=_num(acc.get("R_wdot_max", d.R_wdot_max), src, "acceptance.R_wdot_max", positive=True),
+        delay_max_s=_num(acc.get("delay_max_s", d.delay_max_s), src, "acceptance.delay_max_s", nonneg=True))
+    gated = acc.get("channels", [1, 2, 3, 4])
+    if not isinstance(gated, list) or any(isinstance(c, bool) or not isinstance(c, int) or
+                                          not 1 <= c <= N_CHANNELS for c in gated):
+        raise _err(src, "acceptance.channels", f"must be a list of channel numbers 1..4 (got {gated!r})")
+    return Scenario(name=name, description=description, path=path, mode=mode, duration_s=duration,
+                    controller=controller, memo_case=memo_case, profiles=tuple(chans), plant=plant,
+                    acceptance=Acceptance(bounds, tuple(sorted(set(gated)))))
+
+
+def load(path: str | Path) -> Scenario:
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read scenario: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    return loads(doc, p)
+
+
+def n_cycles(scn: Scenario, dt_s: float) -> int:
+    return int(round(scn.duration_s / dt_s))
+
+
+def reference_matrix(scn: Scenario, dt_s: float) -> FloatArray:
+    """[N, 4] velocity references at t_k = k dt, k = 0..N-1 (row k = SYNC counter k + 1)."""
+    t = profiles.grid(scn.duration_s, dt_s)
+    return np.stack([p.sample(t) for p in scn.profiles], axis=1)
+
+
+def reference_accel_matrix(scn: Scenario, dt_s: float) -> FloatArray:
+    """[N, 4] acceleration references on the same grid (analytic for wr1/wr2)."""
+    t = profiles.grid(scn.duration_s, dt_s)
+    return np.stack([p.accel(t) for p in scn.profiles], axis=1)
