@@ -390,10 +390,12 @@ class Plant:
                     stuck = -Ts <= u - c.ks * th <= Ts
                     break
                 continue
-            if w1 * s < 0.0 and not c.frictionless:
-                w1 = 0.0  # a zero that rounding put just past the step end: keep the stick check
             th, w = th1, w1
             sliding = True
+            if w1 * s <= 0.0 and not c.frictionless:
+                # the zero falls on the step end (rounding may put it just past): at rest now
+                w = 0.0
+                stuck = -Ts <= u - c.ks * th <= Ts
             break
         st.theta_rad = th
         st.w_rad_s = w
