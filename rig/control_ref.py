@@ -120,3 +120,10 @@ class ChannelLaw:
             flags |= FLAG_SATURATED
         self.flags = flags
         return u
+
+    def state(self) -> dict[str, float]:
+        """Internal state with the same keys as rig.claw.CChannelLaw.state()."""
+        return {"integral": self.integral, "e1": self.e1, "e2": self.e2, "y1": self.y1, "y2": self.y2,
+                "u_prev": self.u_prev, "saturated_prev": float(self.saturated_prev),
+                "cycles_since_fb": float(self.cycles_since_fb), "w_ref_held": self.w_ref_held,
+                "counts_prev": float(self.counts_prev), "primed": float(self.primed)}
