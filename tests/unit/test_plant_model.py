@@ -18,8 +18,9 @@ INTEGRATORS = ("exact", "rk4")
 
 def _expm_reference(p: ChannelParams, theta0: float, w0: float, v: float, t: float) -> tuple[float, float]:
     """Frictionless solution by the 3x3 augmented matrix exponential (independent of the model code)."""
+    g = (p.kt_ra_Nm_V * v - p.load_Nm) / p.J_kgm2
     a = np.array([[0.0, 1.0, 0.0],
-                  [-p.ks_Nm_rad / p.J_kgm2, -p.f_Nms_rad / p.J_kgm2, (p.kt_ra_Nm_V * v - p.load_Nm) / p.J_kgm2],
+                  [-p.ks_Nm_rad / p.J_kgm2, -p.f_Nms_rad / p.J_kgm2, g],
                   [0.0, 0.0, 0.0]])
     z = expm(a * t) @ np.array([theta0, w0, 1.0])
     return float(z[0]), float(z[1])
@@ -173,7 +174,8 @@ def test_end_stops(integrator: str) -> None:
     for _ in range(50):
         plant.step(DT, [20.0])
     st = plant.states[0]
-    assert (st.theta_rad, st.w_rad_s, st.accel_rad_s2, st.at_stop, st.stuck) == (p.stop_rad, 0.0, 0.0, 1, False)
+    assert (st.theta_rad, st.w_rad_s, st.accel_rad_s2) == (p.stop_rad, 0.0, 0.0)
+    assert (st.at_stop, st.stuck) == (1, False)
     plant.step(DT, [-1.0])  # pulls away with 0.15 Nm < Ts: stays (stiction), still on the stop
     assert plant.states[0].theta_rad == p.stop_rad and plant.states[0].stuck and plant.states[0].at_stop == 1
     plant.step(DT, [-5.0])  # 0.75 Nm away: leaves the stop
