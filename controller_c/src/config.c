@@ -496,3 +496,22 @@ int config_load(const char *path, ctrl_config_t *cfg, char *err, size_t err_len)
     free(data);
     return rc;
 }
+
+size_t config_size(void) {
+    return sizeof(ctrl_config_t);
+}
+
+void config_get_controller(const ctrl_config_t *cfg, double *out) {
+    out[0] = cfg->dt_s;
+    out[1] = cfg->sync_timeout_s;
+    out[2] = cfg->peer_timeout_s;
+    out[3] = cfg->node_wait_s;
+}
+
+void config_get_channel(const ctrl_config_t *cfg, int ch, double *out) {
+    const law_cfg_t *c = &cfg->ch[ch];
+    const double v[] = {c->kp,       c->ki,      c->a[0],           c->a[1],         c->a[2],
+                        c->b[0],     c->b[1],    c->b[2],           c->nl_enable,    c->nl_c,
+                        c->nl_alpha, c->nl_beta, c->counts_per_rev, c->v_limit_volt, c->node_id};
+    memcpy(out, v, sizeof v);
+}

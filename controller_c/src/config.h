@@ -21,4 +21,11 @@ int config_load(const char *path, ctrl_config_t *cfg, char *err, size_t err_len)
 int config_parse(const char *text, size_t len, const char *name, ctrl_config_t *cfg, char *err,
                  size_t err_len);
 
+/* Flat API for ctypes (tests compare the C and Python parsers value for value). */
+size_t config_size(void);
+/* out[4] = dt_s, sync_timeout_s, peer_timeout_s, node_wait_s. */
+void config_get_controller(const ctrl_config_t *cfg, double *out);
+/* out[LAW_N_PARAMS - 1] = channel parameters in the law_channel_init() order, without dt_s. */
+void config_get_channel(const ctrl_config_t *cfg, int ch, double *out);
+
 #endif
