@@ -1,0 +1,177 @@
+"""Sim tier: the memo's Tables A1/A2 with the reconstructed profiles (docs/profiles.md,
+docs/scoring.md). Our values are printed beside the memo's (pytest -s, or the -ra summary).
+
+What is asserted, and why:
+* SPEC §4 bounds wherever the memo met them AND our reconstruction meets them (the shipped
+  acceptance set); rows we do not reproduce are pinned as known deviations so a change shows.
+* C law (libactuator_law.so, the controller's own law.c) == Python reference, bit for bit.
+* the drive never saturates on the memo's profiles (47 V).
+* the nonlinear term shortens the stuck interval at the 1.8 s null of 0.25 w_r1.
+* the velocity error at that null is "of order" the memo's 1.5 rad/s: within [0.75, 4] rad/s.
+  The memo's profile is unpublished and the error at break-away scales with the slope of w_r at the
+  null (ours: 10 rad/s^2 for 0.25 w_r1), so only the order is checkable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig import closedloop, metrics, scenario
+
+REPO = Path(__file__).resolve().parents[2]
+SCN = REPO / "scenarios"
+
+# scenario -> gated (must pass the SPEC bounds) / deviation (memo met or not; ours known to miss)
+ROWS = {
+    "nominal_wr1": "gated", "nominal_wr2": "gated", "small_wr1": "deviation",
+    "j2e-3_wr1": "gated", "j2e-3_wr2": "deviation", "j2e-3_small_wr1": "memo_over",
+    "j6e-3_wr1": "gated", "j6e-3_wr2": "gated", "j6e-3_small_wr1": "deviation",
+    "ks0_wr1": "gated", "ks0_wr2": "gated",
+    "nl_small_wr1": "deviation", "nl_j2e-3_small_wr1": "memo_over",
+}
+
+
+@pytest.fixture(scope="module")
+def c_lib(c_build: Path) -> Path:
+    return c_build
+
+
+def _sim(name: str, law: str = "c") -> tuple[scenario.Scenario, closedloop.SimResult]:
+    s = scenario.load(SCN / f"{name}.toml")
+    return s, closedloop.simulate(s, law=law)
+
+
+@pytest.mark.parametrize("name", list(ROWS))
+def test_memo_table_row(name: str, c_lib: Path) -> None:
+    s, r = _sim(name)
+    sc = r.scores[0]
+    assert s.memo_case is not None
+    m = metrics.MEMO_RESULTS[s.memo_case]
+    print(f"\n{name:20s} ours: delay {sc.delay_s * 1e3:3.0f} ms R_w {sc.R_w:.3f} R_wdot {sc.R_wdot:.3f} | "
+          f"memo ({m.table}): {m.delay_ms:3.0f} ms {m.R_w:.2f} {m.R_wdot:.2f}")
+    # four identical channels give identical scores (the channels do not interact)
+    assert all(x == sc for x in r.scores)
+    assert not r.saturated.any(), "saturation engaged on a memo profile"
+    assert np.max(np.abs(r.u_V)) < 30.0
+    assert not sc.at_limit
+    kind = ROWS[name]
+    if kind == "gated":
+        assert s.acceptance.bounds.passes(sc), s.acceptance.bounds.violations(sc)
+        assert s.acceptance.channels == (1, 2, 3, 4)
+    elif kind == "deviation":
+        # memo met the bounds, our reconstruction does not: pinned, so an improvement or a
+        # regression both show up here (docs/scenarios.md "Memo rows we do not reproduce")
+        assert metrics.memo_bounds_met(s.memo_case)
+        assert not s.acceptance.bounds.passes(sc)
+        assert sc.R_w < 0.13 and sc.delay_s <= 0.06 + 1e-9
+    else:
+        assert not metrics.memo_bounds_met(s.memo_case) and s.acceptance.channels == ()
+
+
+def test_nominal_wr1_close_to_memo(c_lib: Path) -> None:
+    _, r = _sim("nominal_wr1")
+    sc = r.scores[0]
+    assert sc.R_w <= 0.1 and sc.R_wdot <= 0.5 and sc.delay_s <= 0.06 + 1e-9
+    assert abs(sc.R_w - 0.07) < 0.03 and 0.02 - 1e-9 <= sc.delay_s <= 0.04 + 1e-9
+
+
+@pytest.mark.parametrize("name", ["nominal_wr1", "nl_small_wr1", "fault_injection", "load_change",
+                                  "mixed_channels"])
+def test_c_law_equals_python_law(name: str, c_lib: Path) -> None:
+    _, rc = _sim(name, "c")
+    _, rp = _sim(name, "py")
+    assert np.array_equal(rc.u_V, rp.u_V)
+    assert np.array_equal(rc.counts, rp.counts)
+    assert np.array_equal(rc.w, rp.w)
+
+
+def _null_stats(r: closedloop.SimResult) -> tuple[float, float]:
+    """(stuck time s, max |e_w| while stuck) in the interval about the 1.8 s null, channel 1."""
+    t = r.t_s
+    win = (t > 1.5) & (t < 3.0)
+    stuck = r.stuck[:, 0] & win
+    e = np.abs(r.w_ref[:, 0] - r.w[:, 0])
+    return float(stuck.sum() * r.dt_s), float(e[stuck].max()) if stuck.any() else 0.0
+
+
+def test_nonlinear_term_shortens_stuck_time_at_null(c_lib: Path) -> None:
+    _, lin = _sim("small_wr1")
+    _, nl = _sim("nl_small_wr1")
+    t_lin, e_lin = _null_stats(lin)
+    t_nl, e_nl = _null_stats(nl)
+    print(f"\nstuck at the 1.8 s null: linear {t_lin:.2f} s (|e_w| up to {e_lin:.2f} rad/s), "
+          f"nonlinear {t_nl:.2f} s (|e_w| up to {e_nl:.2f} rad/s)")
+    assert t_lin >= 0.1, "0.25 w_r1 should stick at its first null (memo Fig. A1(c))"
+    assert t_nl <= 0.8 * t_lin
+
+
+def test_velocity_error_at_first_null_of_order_memo(c_lib: Path) -> None:
+    _, r = _sim("small_wr1")
+    t_stuck, e_max = _null_stats(r)
+    print(f"\nvelocity error at the first null of 0.25 w_r1: {e_max:.2f} rad/s (memo: 1.5), "
+          f"stuck {t_stuck:.2f} s")
+    assert 0.75 <= e_max <= 4.0
+
+
+def test_rk4_reference_integrator_agrees(c_lib: Path) -> None:
+    """The fast exact integrator against the memo's RK4 at 0.2 ms: same scores to 1e-3."""
+    s = scenario.load(SCN / "nominal_wr1.toml")
+    a = closedloop.simulate(s, law="py", integrator="exact").scores[0]
+    b = closedloop.simulate(s, law="py", integrator="rk4").scores[0]
+    assert a.l == b.l
+    assert abs(a.R_w - b.R_w) < 1e-3 and abs(a.R_wdot - b.R_wdot) < 1e-2
+
+
+def test_timing_one_sample_delay_and_first_sync(c_lib: Path) -> None:
+    """k = 0 is t = 0: the plant holds 0 V over [t0, t1) and u_k over [t_k+1, t_k+2)."""
+    from plant_py.config import PlantConfig
+    from plant_py.model import ChannelParams
+    from rig import ctrlconfig
+
+    ctrl = ctrlconfig.load(REPO / "controller_c" / "config" / "memo.ini")
+    free = ChannelParams(Ts_Nm=0.0, Tr_Nm=0.0)
+    ref = np.full((6, 4), 10.0)  # a step at t = 0
+    r = closedloop.simulate((ctrl, PlantConfig(channels=(free,) * 4), ref), law="c")
+    assert r.u_V[0, 0] > 0.0  # u_0 from counts_0 and w_r(0) = 10
+    assert r.w[0, 0] == 0.0 and r.w[1, 0] == 0.0  # [t0, t1) held 0 V: still at rest at t1
+    assert r.w[2, 0] > 0.0  # u_0 acted over [t1, t2)
+    # and the loop is exactly: counts_k -> u_k -> plant.step(dt, u_{k-1}) (with wire quantisation)
+    from plant_py.model import Plant
+
+    plant = Plant([free] * 4)
+    laws = [closedloop.make_law("py", ctrl.channels[c], ctrl.dt_s) for c in range(4)]
+    u_prev = [0.0] * 4
+    for k in range(6):
+        cts = plant.counts()
+        assert cts == r.counts[k].tolist()
+        u = [laws[c].step(cts[c], closedloop.wire_reference(ref[k, c])) for c in range(4)]
+        assert u == r.u_V[k].tolist()
+        plant.step(ctrl.dt_s, [closedloop.wire_voltage(x) for x in u_prev])
+        u_prev = u
+
+
+def test_wire_quantisation() -> None:
+    assert closedloop.c_round(2.5) == 3 and closedloop.c_round(-2.5) == -3 and round(2.5) == 2
+    assert closedloop.wire_voltage(1.23449) == pytest.approx(1.234, abs=1e-12)
+    assert closedloop.wire_reference(0.00015) in (pytest.approx(0.0001), pytest.approx(0.0002))
+
+
+def test_fault_scenario_isolated_to_faulted_channels(c_lib: Path) -> None:
+    s, r = _sim("fault_injection")
+    _, ref = _sim("nominal_wr1")
+    assert np.array_equal(r.u_V[:, 0], ref.u_V[:, 0]) and np.array_equal(r.u_V[:, 3], ref.u_V[:, 3])
+    assert not np.array_equal(r.u_V[:, 1], ref.u_V[:, 1])
+    assert not np.array_equal(r.u_V[:, 2], ref.u_V[:, 2])
+    assert all(s.acceptance.bounds.passes(r.scores[c - 1]) for c in s.acceptance.channels)
+
+
+def test_load_change_applied_at_event_time(c_lib: Path) -> None:
+    _, r = _sim("load_change")
+    _, ref = _sim("nominal_wr1")
+    k_ev = int(round(2.5 / r.dt_s))
+    # channel 1: identical until the event's effect can show (one step after it), different after
+    assert np.array_equal(r.counts[: k_ev + 1, 0], ref.counts[: k_ev + 1, 0])
+    assert not np.array_equal(r.counts[k_ev + 1:, 0], ref.counts[k_ev + 1:, 0])

@@ -1,0 +1,102 @@
+"""SPEC §4 measures on synthetic signals with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rig import metrics as M
+
+DT = 0.02
+
+
+def _ref(n: int = 300) -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(n) * DT
+    w = np.sin(2 * np.pi * 0.5 * t) * np.exp(-0.3 * t)
+    return w, np.gradient(w, DT)
+
+
+@pytest.mark.parametrize("shift", [0, 1, 2, 3, 7])
+def test_shifted_copy_gives_exact_delay_and_zero_error(shift: int) -> None:
+    r, rd = _ref()
+    w = np.concatenate([np.zeros(shift), r])  # response = reference delayed, recorded longer
+    wd = np.concatenate([np.zeros(shift), rd])
+    s = M.score(w, r, wd, rd, DT)
+    assert s.l == shift and s.delay_s == pytest.approx(shift * DT)
+    assert s.R_w == pytest.approx(0.0, abs=1e-12) and s.R_wdot == pytest.approx(0.0, abs=1e-12)
+    assert r.size + shift == s.N
+
+
+def test_scaled_copy_gives_known_ratio() -> None:
+    r, rd = _ref()
+    s = M.score(1.1 * r, r, 0.7 * rd, rd, DT)
+    assert s.l == 0
+    assert s.R_w == pytest.approx(0.1, rel=1e-9) and s.R_wdot == pytest.approx(0.3, rel=1e-9)
+
+
+def test_negative_shift_is_not_searched() -> None:
+    """A response that leads the reference cannot be explained by j >= 0."""
+    r, rd = _ref()
+    s = M.score(r[3:], r, rd[3:], rd, DT)
+    assert s.l == 0 and s.R_w > 0.05
+
+
+def test_noise_gives_rms_ratio() -> None:
+    r, rd = _ref(5000)
+    rng = np.random.default_rng(1)
+    sigma = 0.05 * math.sqrt(np.mean(r**2))
+    w = np.concatenate([np.zeros(2), r + rng.normal(0, sigma, r.size)])
+    s = M.score(w, r, np.concatenate([np.zeros(2), rd]), rd, DT)
+    assert s.l == 2
+    assert s.R_w == pytest.approx(0.05, rel=0.05)
+
+
+def test_shift_limit_flagged() -> None:
+    r, rd = _ref()
+    s = M.score(np.concatenate([np.zeros(40), r]), r, np.concatenate([np.zeros(40), rd]), rd, DT,
+                max_shift_s=0.2)
+    assert s.l == 10 and s.at_limit
+    assert M.Bounds(R_w_max=10, R_wdot_max=10, delay_max_s=1).violations(s)
+
+
+def test_bounds() -> None:
+    b = M.Bounds()
+    ok = M.Score(R_w=0.1, R_wdot=0.5, delay_s=3 * DT, l=3, N=100)
+    assert b.passes(ok)  # at the bounds passes (60 ms = 3 samples despite binary rounding)
+    assert not b.passes(M.Score(R_w=0.1001, R_wdot=0.1, delay_s=0.0, l=0, N=1))
+    assert not b.passes(M.Score(R_w=0.0, R_wdot=0.1, delay_s=4 * DT, l=4, N=1))
+    assert not b.passes(M.Score(R_w=math.nan, R_wdot=0.1, delay_s=0.0, l=0, N=1))
+    assert M.Bounds(R_w_max=None).passes(M.Score(R_w=5.0, R_wdot=0.1, delay_s=0.0, l=0, N=1))
+
+
+def test_zero_reference_is_nan() -> None:
+    z = np.zeros(10)
+    s = M.score(z + 1, z, z, z, DT)
+    assert math.isnan(s.R_w) and math.isnan(s.R_wdot)
+
+
+def test_encoder_velocity_and_fallback() -> None:
+    cpr = 600
+    counts = np.array([0, 10, 30, 60, 60])
+    w = M.encoder_velocity(counts, cpr, DT)
+    q = 2 * np.pi / cpr / DT
+    assert np.allclose(w, [0, 10 * q, 20 * q, 30 * q, 0])
+    assert np.allclose(M.differentiate(np.array([0.0, 1.0, 2.0]), DT), [50.0, 50.0, 50.0])
+    # a ramp velocity reconstructed from encoder counts scores close to the truth
+    t = np.arange(200) * DT
+    wt = np.where(t < 2, 10 * t, 20 - 10 * (t - 2)).clip(min=0)
+    theta = np.cumsum(wt) * DT
+    c = np.floor(theta * cpr / (2 * np.pi)).astype(int)
+    s = M.score_from_encoder(c, cpr, wt, np.gradient(wt, DT), DT)
+    assert s.R_w < 0.1 and s.l <= 1
+
+
+def test_memo_table() -> None:
+    assert len(M.MEMO_RESULTS) == 13
+    m = M.MEMO_RESULTS[M.memo_key("wr1", 4e-3, 2.5e-2)]
+    assert (m.delay_ms, m.R_w, m.R_wdot) == (40, 0.07, 0.20)
+    assert M.memo_key("0.25wr1", 2e-3, 2.5e-2, nonlinear=True) == "0.25wr1_nl/J2e-3/ks2.5e-2"
+    assert M.MEMO_RESULTS["0.25wr1_nl/J4e-3/ks2.5e-2"].R_w == 0.09  # not the printed 0.9
+    assert not M.memo_bounds_met("wr1/J6e-3/ks2.5e-2") and M.memo_bounds_met("wr1/J4e-3/ks2.5e-2")

@@ -1,0 +1,126 @@
+"""Reconstructed reference profiles (SPEC §5) and the CSV loader."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig import profiles as P
+from rig.errors import ConfigError
+
+FINE_S = 1e-4
+
+
+def _fine(p: P.Profile) -> np.ndarray:
+    return np.arange(0.0, p.duration_s + 0.5, FINE_S)
+
+
+@pytest.mark.parametrize("make", [P.wr1, P.wr2])
+def test_profile_returns_to_neutral_and_rest(make: object) -> None:
+    p = make()  # type: ignore[operator]
+    t_end = np.array([p.duration_s, p.duration_s + 1.0])
+    assert np.all(np.abs(p.sample(t_end)) < 1e-9)
+    assert np.all(np.abs(p.accel(t_end)) < 1e-9)
+    assert np.all(np.abs(p.position(t_end)) < 1e-9)
+    t = _fine(p)
+    assert abs(np.trapezoid(p.sample(t), t)) < 1e-6  # integral of w = 0
+
+
+@pytest.mark.parametrize("make", [P.wr1, P.wr2])
+def test_velocity_and_acceleration_continuous_and_consistent(make: object) -> None:
+    p = make()  # type: ignore[operator]
+    t = _fine(p)
+    w, a, x = p.sample(t), p.accel(t), p.position(t)
+    # the analytic accel/position are the derivative/integral of the velocity
+    assert np.max(np.abs(np.gradient(w, t)[2:-2] - a[2:-2])) < 1e-3 * np.max(np.abs(a))
+    assert np.max(np.abs(np.gradient(x, t)[2:-2] - w[2:-2])) < 1e-4 * np.max(np.abs(w))
+    # continuity: no jump larger than what the max jerk allows over one fine step
+    assert np.max(np.abs(np.diff(a))) < 0.01 * np.max(np.abs(a))
+    assert np.max(np.abs(np.diff(w))) < 0.001 * np.max(np.abs(w))
+    assert w[0] == 0.0 and a[0] == 0.0
+
+
+def test_wr1_design_numbers() -> None:
+    p = P.wr1()
+    t = _fine(p)
+    x = p.position(t)
+    travel = 0.75 * 295.0 * 2 * np.pi / 25.0
+    assert np.max(x) == pytest.approx(travel, rel=1e-6)
+    # first velocity null (after the onset) at 1.8 s, scale-invariant
+    w = p.scaled(0.25).sample(t)
+    after = (t > 0.3) & (w <= 0.0)
+    assert t[np.argmax(after)] == pytest.approx(1.8, abs=2 * FINE_S)
+    # onset: acceleration peaks at 0.25 s
+    assert t[np.argmax(p.accel(t))] == pytest.approx(0.25, abs=2 * FINE_S)
+
+
+@pytest.mark.parametrize("make", [P.wr1, P.wr2])
+def test_bandwidth_below_2hz(make: object) -> None:
+    p = make()  # type: ignore[operator]
+    t = P.grid(p.duration_s + 1.0, 0.02)
+    assert P.energy_fraction_below(p.sample(t), 0.02, 2.0) >= 0.99
+    assert P.energy_fraction_below(p.accel(t), 0.02, 2.0) >= 0.98
+
+
+@pytest.mark.parametrize("make", [P.wr1, P.wr2])
+def test_feedforward_voltage_far_below_drive_limit(make: object) -> None:
+    """Voltage to follow the profile exactly on the worst plant (J = 6e-3): well under 47 V."""
+    p = make()  # type: ignore[operator]
+    t = _fine(p)
+    w, a, x = p.sample(t), p.accel(t), p.position(t)
+    v = (6e-3 * a + 1.82e-2 * w + 3e-2 * np.abs(x) + 0.25) / 0.15
+    assert np.max(np.abs(v)) < 0.5 * 47.0
+
+
+def test_scale_and_delay() -> None:
+    p = P.wr1()
+    q = p.scaled(0.25).delayed(0.4)
+    t = np.linspace(0.0, 8.0, 801)
+    assert np.allclose(q.sample(t), 0.25 * p.sample(t - 0.4))
+    assert np.all(q.sample(t[t < 0.4]) == 0.0)
+    assert q.duration_s == pytest.approx(p.duration_s + 0.4)
+
+
+def _write(tmp: Path, text: str) -> Path:
+    f = tmp / "p.csv"
+    f.write_text(text)
+    return f
+
+
+def test_csv_interpolation_header_and_span(tmp_path: Path) -> None:
+    f = _write(tmp_path, "time_s,a,b\n0.5,0,1\n1.0,10,2\n1.5,0,3\n")
+    p = P.from_csv(f, 1)
+    assert p.sample(np.array([0.0, 0.5, 0.75, 1.0, 1.25, 1.6])).tolist() == [0.0, 0.0, 5.0, 10.0, 5.0, 0.0]
+    assert P.from_csv(f, 2).sample(np.array([0.75]))[0] == pytest.approx(1.5)
+    assert p.accel(np.array([0.75]))[0] == pytest.approx(20.0)
+    assert p.duration_s == 1.5
+    # no header works too
+    assert P.from_csv(_write(tmp_path, "0,1\n1,2\n"), 1).sample(np.array([0.5]))[0] == 1.5
+
+
+def test_shipped_example_csv() -> None:
+    f = Path(__file__).resolve().parents[2] / "profiles" / "example.csv"
+    for col in (1, 2, 3, 4):
+        p = P.from_csv(f, col)
+        t = np.arange(0.0, 5.0, 0.01)
+        assert abs(np.trapezoid(p.sample(t), t)) < 1e-3
+
+
+@pytest.mark.parametrize("text,line", [
+    ("t,w\n0,0\n1,nan\n", 3),
+    ("t,w\n0,0\n0,1\n", 3),
+    ("t,w\n0,0\n1,401\n", 3),
+    ("0,0\n1,1\n2,x\n", 3),
+    ("0,0\n1\n", 2),
+])
+def test_csv_errors_name_file_and_line(tmp_path: Path, text: str, line: int) -> None:
+    f = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=f"{f.name}:{line}:"):
+        P.from_csv(f, 1)
+
+
+def test_csv_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        P.from_csv(tmp_path / "nope.csv", 1)
