@@ -204,8 +204,13 @@ def analyse(loop: Loop, phase_at_hz: float = 2.0) -> LoopReport:
         notes.append("no phase crossover up to Nyquist: infinite gain margin")
     pm = pm_hz = None
     if gcs:
-        c = min(gcs, key=lambda c: c.phase_deg)
+        # The critical crossover is the one nearest -1 in angle: the least phase change (lag if
+        # positive, lead if negative) that puts the locus through -1.
+        c = min(gcs, key=lambda c: abs(c.phase_deg))
         pm, pm_hz = c.phase_deg, c.freq_hz
+        if stable and pm < 0:
+            notes.append(f"phase margin is negative with a stable loop: a phase lead of {-pm:.0f} deg at "
+                         f"{pm_hz:.2f} Hz destabilises (several gain crossovers)")
     else:
         notes.append("no gain crossover: |F_o| never equals 1 (phase margin undefined)")
     if len(pcs) > 1:
