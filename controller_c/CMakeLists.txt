@@ -56,3 +56,9 @@ add_test(NAME codec COMMAND test_codec)
 add_executable(test_layout tests/test_layout.c)
 target_link_libraries(test_layout PRIVATE actuator_codec)
 add_test(NAME node_layout COMMAND test_layout)
+
+# Test-only LD_PRELOAD shim: a fake CAN socket over AF_UNIX, so tests/unit can run the real
+# controller end to end on kernels without SocketCAN (tests/unit/test_controller_cli.py).
+add_library(fakecan SHARED tests/fakecan.c)
+target_compile_options(fakecan PRIVATE -Wno-pedantic)
+target_link_libraries(fakecan PRIVATE dl)

@@ -1,0 +1,93 @@
+/* LD_PRELOAD shim for tests on kernels without SocketCAN: socket(PF_CAN) becomes an AF_UNIX
+ * SOCK_SEQPACKET connection to $FAKECAN_SOCKET, where the test plays the bus (one 16-byte
+ * struct can_frame per packet, so every read/write-size check in main.c still applies).
+ * if_nametoindex() knows only $FAKECAN_IFACE; any other name goes to libc (-> ENODEV), which
+ * exercises the "no such device" path. CAN_RAW setsockopt and AF_CAN bind succeed as no-ops;
+ * the filter set is written to $FAKECAN_FILTERS (one hex id per line) so a test can check it.
+ * Test-only: never linked into actuator_controller. */
+#include <dlfcn.h>
+#include <errno.h>
+#include <net/if.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/un.h>
+#include <unistd.h>
+
+#include <linux/can.h>
+#include <linux/can/raw.h>
+
+static int fake_fd = -1;
+
+int socket(int domain, int type, int protocol) {
+    static int (*real_socket)(int, int, int);
+    if (real_socket == NULL) {
+        *(void **)&real_socket = dlsym(RTLD_NEXT, "socket");
+    }
+    const char *path = getenv("FAKECAN_SOCKET");
+    if (domain != PF_CAN || path == NULL) {
+        return real_socket(domain, type, protocol);
+    }
+    int fd = real_socket(AF_UNIX, SOCK_SEQPACKET, 0);
+    if (fd < 0) {
+        return -1;
+    }
+    struct sockaddr_un a;
+    memset(&a, 0, sizeof a);
+    a.sun_family = AF_UNIX;
+    strncpy(a.sun_path, path, sizeof a.sun_path - 1);
+    if (connect(fd, (struct sockaddr *)&a, sizeof a) < 0) {
+        int e = errno;
+        close(fd);
+        errno = e;
+        return -1;
+    }
+    fake_fd = fd;
+    return fd;
+}
+
+unsigned int if_nametoindex(const char *name) {
+    static unsigned (*real)(const char *);
+    if (real == NULL) {
+        *(void **)&real = dlsym(RTLD_NEXT, "if_nametoindex");
+    }
+    const char *fake = getenv("FAKECAN_IFACE");
+    if (fake && strcmp(name, fake) == 0) {
+        return 42;
+    }
+    return real(name);
+}
+
+int setsockopt(int fd, int level, int optname, const void *optval, socklen_t optlen) {
+    static int (*real)(int, int, int, const void *, socklen_t);
+    if (real == NULL) {
+        *(void **)&real = dlsym(RTLD_NEXT, "setsockopt");
+    }
+    if (fd == fake_fd && level == SOL_CAN_RAW) {
+        const char *out = getenv("FAKECAN_FILTERS");
+        if (optname == CAN_RAW_FILTER && out) {
+            FILE *f = fopen(out, "w");
+            if (f) {
+                const struct can_filter *flt = optval;
+                for (size_t i = 0; i < optlen / sizeof *flt; i++) {
+                    fprintf(f, "%x %x\n", flt[i].can_id, flt[i].can_mask);
+                }
+                fclose(f);
+            }
+        }
+        return 0;
+    }
+    return real(fd, level, optname, optval, optlen);
+}
+
+int bind(int fd, const struct sockaddr *addr, socklen_t len) {
+    static int (*real)(int, const struct sockaddr *, socklen_t);
+    if (real == NULL) {
+        *(void **)&real = dlsym(RTLD_NEXT, "bind");
+    }
+    if (fd == fake_fd && addr->sa_family == AF_CAN) {
+        return 0;
+    }
+    return real(fd, addr, len);
+}
