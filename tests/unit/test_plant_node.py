@@ -352,3 +352,59 @@ def test_cli_virtual_runs_and_prints_stats(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     stats = json.loads(r.stdout.strip().splitlines()[-1])
     assert stats == json.loads(out.read_text()) and stats["integrator"] == "rk4" and stats["syncs"] == 0
+
+
+class _FakeSocketcanBus:
+    """Stands in for SocketcanBus: a SOCK_SEQPACKET pair carries struct can_frame datagrams."""
+
+    def __init__(self, sock: object) -> None:
+        self.socket = sock
+        self.filters: list[dict[str, object]] | None = None
+
+    def set_filters(self, filters: list[dict[str, object]]) -> None:
+        self.filters = filters
+
+
+def test_raw_socket_path_same_logic() -> None:
+    import socket
+
+    frame = struct.Struct("=IB3x8s")
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        fake = _FakeSocketcanBus(a)
+        node = PlantNode(fake, Plant([ChannelParams()] * 4), raw=True)  # type: ignore[arg-type]
+        assert node.raw and fake.filters is not None
+        passed = {f["can_id"] for f in fake.filters if f.get("extended") is False}
+        assert P.sync.frame_id in passed and P.bases["command"] in passed
+        assert P.bases["reference"] not in passed
+
+        def send(arb_id: int, data: bytes) -> None:
+            b.send(frame.pack(arb_id, len(data), data))
+
+        def recv_all() -> list[tuple[int, bytes]]:
+            out = []
+            while True:
+                try:
+                    cid, dlc, data = frame.unpack(b.recv(16, socket.MSG_DONTWAIT))
+                except BlockingIOError:
+                    return out
+                out.append((cid, data[:dlc]))
+
+        node.start()
+        assert [cid for cid, _ in recv_all()] == [P.frame_id("heartbeat", n) for n in (1, 2, 3, 4)]
+        send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+        send(P.sync.frame_id, P.sync.pack(1))
+        node.poll(0.1)
+        got = recv_all()
+        assert [P.classify(cid) for cid, _ in got][:4] == [("feedback", n) for n in (1, 2, 3, 4)]
+        send(P.frame_id("command", 1), P.kinds["command"].pack(7.5, 1, 0))
+        send(P.frame_id("command", 1) | 0x40000000, b"")  # RTR
+        send(0x7F0, b"\x00")
+        send(P.sync.frame_id, P.sync.pack(2))
+        node.poll(0.1)
+        s = node.get_stats()
+        assert node.applied_V[0] == 7.5 and s["malformed_frames"] == 1 and s["unknown_ids"] == 1
+        assert s["syncs"] == 2 and s["io"] == "raw-socket"
+    finally:
+        a.close()
+        b.close()
