@@ -3,8 +3,10 @@
 Timing (SPEC §6, docs/architecture.md "The cycle"), per cycle k = 0, 1, ... (k = 0 is t = 0, the
 first SYNC, counter 1; t_k = k dt):
 
-1. scenario events due at t_k (``time_s <= t_k``, i.e. the first sample instant at or after the
+1. scenario events due at t_k (``t_s <= t_k``, i.e. the first sample instant at or after the
    event time) are applied to the plant; their effect starts with the physics of [t_k, t_k+1);
+   faults active at t_k change what the law receives (see _apply_fault); t_k is the plant's own
+   float sum of dt, exactly as in plant_py.node;
 2. the plant is at t_k: latch counts_k, and the truth w_k, wdot_k (wdot is the left limit, the
    acceleration the plant had just before t_k, as the Truth frame reports it);
 3. the law computes u_k = law.step(counts_k, w_r(t_k));
@@ -135,8 +137,8 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
     stuck = np.zeros((n, N_CHANNELS), dtype=bool)
     u_hold = [0.0] * N_CHANNELS  # u_{k-1} as the plant decodes it
     for k in range(n):
-        t_k = k * dt
-        while ev_i < len(pending) and pending[ev_i].t_s <= t_k + 1e-9:
+        # plant.t_s is the float sum of dt, as in the plant node: same event/fault instants
+        while ev_i < len(pending) and pending[ev_i].t_s <= plant.t_s + 1e-9:
             ev = pending[ev_i]
             for n_ch in ev.channels:
                 plant.set_params(n_ch - 1, **ev.changes)
@@ -144,7 +146,7 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
         true_counts = plant.counts()
         cts: list[int | None] = list(true_counts)
         for f in faults:
-            _apply_fault(f, k, t_k, true_counts, cts, frozen)
+            _apply_fault(f, plant.t_s, true_counts, cts, frozen)
         u_next = [0.0] * N_CHANNELS
         for c in range(N_CHANNELS):
             st = plant.states[c]
@@ -167,18 +169,21 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
                      law=law, integrator=integrator)
 
 
-def _apply_fault(f: PlantFault, k: int, t_k: float, true_counts: list[int], cts: list[int | None],
+def _apply_fault(f: PlantFault, t_s: float, true_counts: list[int], cts: list[int | None],
                  frozen: dict[tuple[int, int], int]) -> None:
-    """What the controller receives under a plant fault active at t_k (docs/scenarios.md, "Faults").
+    """What the controller receives under a plant fault active at t_s, as plant_py.node does it.
 
-    drop_feedback, malformed_frames, silence: no valid feedback that cycle (the law holds its
-    output); freeze_encoder: the counts latched when the fault began; encoder_glitch: counts + N.
+    drop_feedback, silence: no feedback that cycle (the law holds its output); freeze_encoder: the
+    counts latched when the fault began; encoder_glitch: counts + N; malformed_frames: junk frames
+    besides a valid feedback, so the law sees the true counts.
     """
-    if not f.active(t_k):
+    if not f.active(t_s):
+        for c in range(len(cts)):
+            frozen.pop((id(f), c), None)
         return
     for n_ch in f.channels:
         c = n_ch - 1
-        if f.kind in ("drop_feedback", "malformed_frames", "silence"):
+        if f.kind in ("drop_feedback", "silence"):
             cts[c] = None
         elif f.kind == "freeze_encoder":
             key = (id(f), c)
