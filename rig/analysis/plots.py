@@ -130,7 +130,8 @@ def describing_function(loop: Loop, rep: DFReport, path: Path, title: str = "") 
     ax.set_ylabel("Im")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
-    ax.set_title(title or _title(loop, "Describing function: " + rep.note))
+    ax.set_title(title or (_title(loop, "Describing-function plane (memo Fig. 3.16)") + "\n" + rep.note),
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -143,7 +144,7 @@ def stability_map(res: SweepResult, path: Path, title: str = "") -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.5))
     for ax, attr, label, cmap, vmin, vmax, spec in (
             (axes[0], "gain_margin_db", "gain margin (dB)", "viridis", 0.0, 16.0, 8.0),
-            (axes[1], "phase_margin_deg", "phase margin (deg)", "viridis", 0.0, 80.0, 45.0)):
+            (axes[1], "phase_margin_deg", "phase margin (deg)", "viridis", 0.0, 60.0, 45.0)):
         g = res.grid(attr)
         g = np.where(stable, g, np.nan)
         x = np.arange(len(res.ks))
