@@ -19,7 +19,7 @@ import pytest
 
 from rig.analysis import LoopController, PlantParams, build_loop, closed_loop_signals, compare_step_response
 from rig.analysis import predict_step_response as predict
-from rig.errors import AnalysisError
+from rig.errors import AnalysisError, RigError
 
 REPO = Path(__file__).resolve().parents[2]
 CFG = REPO / "controller_c" / "config"
@@ -72,7 +72,9 @@ def test_lockstep_matches_prediction_fine_encoder(law: str, kind: str, J: float,
         pytest.skip("rig.claw (ctypes to law.c) not available")
     try:
         cfg, p, res, w_enc = _run("memo", FINE, law, wire=False, J=J, ks=ks)
-    except OSError as exc:  # C library not built
+    except (OSError, RigError) as exc:  # C library not built
+        if law != "c" or isinstance(exc, AnalysisError):
+            raise
         pytest.skip(f"C law library not available: {exc}")
     rec = w_enc if kind == "encoder" else res.w[:, 0]
     cmp = compare_step_response(rec, cfg, p, AMP, kind=kind)
