@@ -2,8 +2,9 @@
 
 One node per channel. Start-up: boot-up frame per node, heartbeat every second (wall clock),
 pre-operational until NMT start. Cycle: on SYNC(k) the physics advances to the SYNC instant,
-scheduled events are applied, encoders are latched, Feedback(k) goes out for every operational
-node and then Truth(k), and from this instant each channel applies the command received for cycle
+scheduled events are applied, encoders are latched, Truth(k) and then Feedback(k) go out for
+every operational node (Truth first keeps it inside cycle k's window for every listener), and from
+this instant each channel applies the command received for cycle
 k-1 (zero-order hold). A missing command holds the last voltage and sets FB_CMD_MISSING in the
 next feedback.
 
@@ -413,6 +414,18 @@ class PlantNode:
         pack_fb = self._fb_codec.fmt.pack
         operational = [st == HB_OPERATIONAL for st in self.nmt_state]
         silent = [any(f.kind == "silence" for f in a) for a in active]
+        # Truth(k) goes out before Feedback(k): the controller sends SYNC(k+1) only after it has every
+        # Feedback(k), and the bus keeps one sender's frames in order, so every listener sees Truth(k)
+        # inside cycle k's window (after SYNC(k), before SYNC(k+1)).
+        pack_tr = self._truth_codec.fmt.pack
+        (wlo, alo), (whi, ahi) = self._truth_lims
+        for i in range(n):
+            if not operational[i] or silent[i]:
+                continue
+            st = states[i]
+            send(self._truth_ids[i], pack_tr(min(max(st.w_rad_s, wlo), whi),
+                                             min(max(st.accel_rad_s2, alo), ahi)))
+
         for i in range(n):
             if not operational[i] or silent[i]:
                 continue
@@ -445,15 +458,6 @@ class PlantNode:
             if self._cmd_missing[i]:
                 status |= FB_CMD_MISSING
             send(self._fb_ids[i], pack_fb(_wrap_i32(c), status, k))
-        pack_tr = self._truth_codec.fmt.pack
-        (wlo, alo), (whi, ahi) = self._truth_lims
-        for i in range(n):
-            if not operational[i] or silent[i]:
-                continue
-            st = states[i]
-            send(self._truth_ids[i], pack_tr(min(max(st.w_rad_s, wlo), whi),
-                                             min(max(st.accel_rad_s2, alo), ahi)))
-
         # ZOH switch: from this SYNC on, each channel applies the command for cycle k-1.
         want = _prev_counter(k)
         missing = self.stats["missing_commands"]

@@ -125,7 +125,7 @@ def test_boot_nmt_heartbeat(buses: tuple[can.BusABC, can.BusABC]) -> None:
     ctl.nmt(NMT_START)
     msgs = ctl.sync(3)
     kinds = [P.classify(m.arbitration_id) for m in msgs]
-    assert kinds == [("feedback", n) for n in (1, 2, 3, 4)] + [("truth", n) for n in (1, 2, 3, 4)]
+    assert kinds == [("truth", n) for n in (1, 2, 3, 4)] + [("feedback", n) for n in (1, 2, 3, 4)]
     clock.t += 1.0
     node.poll(0.0)
     assert {bytes(m.data) for m in ctl.drain()} == {bytes([HB_OPERATIONAL])}
@@ -396,7 +396,8 @@ def test_raw_socket_path_same_logic() -> None:
         send(P.sync.frame_id, P.sync.pack(1))
         node.poll(0.1)
         got = recv_all()
-        assert [P.classify(cid) for cid, _ in got][:4] == [("feedback", n) for n in (1, 2, 3, 4)]
+        assert [P.classify(cid) for cid, _ in got] == [("truth", n) for n in (1, 2, 3, 4)] + [
+            ("feedback", n) for n in (1, 2, 3, 4)]
         send(P.frame_id("command", 1), P.kinds["command"].pack(7.5, 1, 0))
         send(P.frame_id("command", 1) | 0x40000000, b"")  # RTR
         send(0x7F0, b"\x00")
