@@ -27,7 +27,7 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -122,12 +122,26 @@ class BusRun:
     interrupted: bool = False
 
 
-def _open_socket(iface: str) -> socket.socket:
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; SCM_TIMESTAMPNS is the same
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+_TIMESPEC = struct.Struct("=qq")
+
+
+def _open_socket(iface: str, only_id: int | None = None, timestamps: bool = False) -> socket.socket:
+    """Raw CAN socket on iface; only_id sets a kernel filter for that one 11-bit ID."""
     check_interface(iface)
     s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-    # A deep receive buffer: the recorder must never drop a frame while Python is busy.
-    with contextlib.suppress(OSError):
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    if only_id is not None:
+        s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", only_id, _CAN_SFF_MASK))
+    else:
+        # A deep receive buffer: the recorder may lag the bus for a while but must never drop a frame.
+        try:
+            s.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, 32 << 20)
+        except OSError:
+            with contextlib.suppress(OSError):
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 32 << 20)
+    if timestamps:
+        s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
     s.bind((iface,))
     s.setblocking(False)
     return s
@@ -183,17 +197,22 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         raise RigError(f"controller binary {spec.controller_bin} not found: build it with "
                        "`cmake -S controller_c -B build/controller_c -G Ninja && "
                        "cmake --build build/controller_c` (scripts/setup.sh does it)")
-    sock = _open_socket(spec.interface)
-    rec = Recorder(out / "recording.mcap", metadata=dict(spec.metadata))
     sync_id = p.sync.frame_id
     hb_ids = {p.frame_id("heartbeat", n): n for n in spec.node_ids}
-    # Reference frames are packed up front: the hot loop only sends bytes.
     ref_codec = p.kinds["reference"]
     ref_ids = [p.frame_id("reference", n) for n in spec.node_ids]
     refs = np.asarray(spec.references_rad_s, dtype=float)
+    # Two sockets: one sees only SYNC and answers it with the references at once (it is on the
+    # lock-step critical path); the other records every frame, the references included (frames
+    # of one socket reach the process's other sockets), in true bus order with kernel timestamps.
+    # The recorder may lag behind the bus; it catches up whenever the SYNC socket is idle.
+    sync_sock = _open_socket(spec.interface, only_id=sync_id)
+    rec_sock = _open_socket(spec.interface, timestamps=True)
+    rec = Recorder(out / "recording.mcap", metadata=dict(spec.metadata), tx_ids=frozenset(ref_ids))
+    zero_row = np.zeros(N_CHANNELS)
 
     def ref_frames(k: int, counter: int) -> list[bytes]:
-        row = refs[k - 1] if 1 <= k <= len(refs) else np.zeros(N_CHANNELS)
+        row = refs[k - 1] if 1 <= k <= len(refs) else zero_row
         return [_CAN_FRAME.pack(ref_ids[c], ref_codec.length, ref_codec.pack(float(row[c]), counter))
                 for c in range(len(ref_ids))]
 
@@ -213,24 +232,37 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         with contextlib.suppress(ValueError):  # not in the main thread: leave handlers alone
             old_handlers[sig] = signal.signal(sig, on_signal)
 
-    def drain(until: float, on_frame: Callable[[int, bytes], None] | None = None) -> None:
-        while True:
+    anc_size = socket.CMSG_SPACE(_TIMESPEC.size)
+    add_raw = rec.add_raw
+    recvmsg = rec_sock.recvmsg
+
+    def record_pending(max_frames: int) -> int:
+        """Move up to max_frames queued frames from the recording socket into the recorder."""
+        n = 0
+        while n < max_frames:
             try:
-                raw = sock.recv(16)
+                raw, anc, _flags, _addr = recvmsg(16, anc_size)
             except BlockingIOError:
-                left = until - time.monotonic()
-                if left <= 0:
-                    return
-                select.select([sock], [], [], min(left, 0.05))
-                continue
+                break
+            n += 1
             if len(raw) != _CAN_FRAME.size:
-                continue
-            can_id, dlc, data = _CAN_FRAME.unpack(raw)
-            cid = can_id if can_id & _CAN_EFF_FLAG else can_id & _CAN_SFF_MASK
-            payload = data[: min(dlc, 8)]
-            rec.add(time.monotonic_ns(), cid, payload)
-            if on_frame is not None:
-                on_frame(cid, payload)
+                continue  # not a classic CAN frame (a read of the wrong size): ignored
+            t_ns = 0
+            for level, typ, data in anc:
+                if level == socket.SOL_SOCKET and typ == _SO_TIMESTAMPNS and len(data) >= 16:
+                    sec, nsec = _TIMESPEC.unpack_from(data)
+                    t_ns = sec * 1_000_000_000 + nsec
+            add_raw(t_ns or time.time_ns(), raw)
+        return n
+
+    booted: set[int] = set()
+
+    def note_boot(upto: int) -> None:
+        for _t, raw in rec.raw[upto:]:
+            cid, data = _CAN_FRAME.unpack(raw)[0] & _CAN_SFF_MASK, raw[8:9]
+            n = hb_ids.get(cid)
+            if n is not None and data in (bytes([HB_BOOTUP]), b"\x7f", b"\x05"):
+                booted.add(n)
 
     try:
         plant_cmd = [sys.executable, "-m", "plant_py", "--interface", spec.interface, "--mode", spec.mode,
@@ -245,13 +277,6 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         prog.say("starting plant emulator")
         plant = subprocess.Popen(plant_cmd, stdout=plant_log, stderr=subprocess.STDOUT, cwd=REPO,
                                  preexec_fn=_die_with_parent)
-        booted: set[int] = set()
-
-        def on_boot(cid: int, data: bytes) -> None:
-            n = hb_ids.get(cid)
-            if n is not None and data[:1] in (bytes([HB_BOOTUP]), b"\x7f", b"\x05"):
-                booted.add(n)
-
         deadline = time.monotonic() + spec.boot_timeout_s
         while len(booted) < len(spec.node_ids):
             if plant.poll() is not None:
@@ -260,7 +285,10 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
             if time.monotonic() > deadline:
                 raise ProcessError(f"plant emulator sent no boot-up within {spec.boot_timeout_s} s "
                                    f"(heard nodes {sorted(booted)}):\n" + _tail(out / "plant.log"))
-            drain(time.monotonic() + 0.2, on_boot)
+            select.select([rec_sock], [], [], 0.2)
+            before = len(rec.raw)
+            record_pending(1000)
+            note_boot(before)
 
         ctrl_cmd = [str(spec.controller_bin), "--config", str(spec.controller_config), "--interface",
                     spec.interface, "--mode", spec.mode, "--cycles", str(spec.cycles),
@@ -273,43 +301,39 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         t_start = time.monotonic()
         expect_counter = 1
         kill = spec.kill
+        sync_recv = sync_sock.recv
+        sync_send = sync_sock.send
+        rlist = [sync_sock, rec_sock]
 
         while True:
             try:
-                raw = sock.recv(16)
+                raw = sync_recv(16)
             except BlockingIOError:
+                if record_pending(64):
+                    continue
                 if ctrl.poll() is not None:
                     break
                 if plant.poll() is not None:
                     error = f"plant emulator died (status {plant.returncode}) at cycle {k}"
                     break
                 prog.cycles(k, spec.cycles)
-                select.select([sock], [], [], 0.05)
+                rec.flush_if_due()
+                select.select(rlist, [], [], 0.05)
                 continue
-            if len(raw) != _CAN_FRAME.size:
-                continue
-            can_id, dlc, data = _CAN_FRAME.unpack(raw)
-            cid = can_id if can_id & _CAN_EFF_FLAG else can_id & _CAN_SFF_MASK
-            payload = data[: min(dlc, 8)]
-            now = time.monotonic_ns()
-            rec.add(now, cid, payload)
-            if cid == sync_id and len(payload) == 1:
-                counter = payload[0]
-                k += 1
-                if counter != expect_counter:
-                    prog.say(f"SYNC counter {counter} where {expect_counter} was expected (cycle {k})")
-                expect_counter = next_sync_counter(counter)
-                for fr in ref_frames(k, counter):
-                    sock.send(fr)
-                    rid, rdlc, rdata = _CAN_FRAME.unpack(fr)
-                    rec.add(now, rid, rdata[:rdlc], tx=True)
-                if kill is not None and k >= kill[1]:
-                    victim = plant if kill[0] == "plant" else ctrl
-                    prog.say(f"test hook: SIGKILL to {kill[0]} at cycle {k}")
-                    victim.kill()
-                    kill = None
-        # Catch the controller's shutdown frames (0 V, NMT pre-op).
-        drain(time.monotonic() + 0.3)
+            if len(raw) != _CAN_FRAME.size or raw[4] != 1:
+                continue  # a SYNC of the wrong length is the controller's business, not ours
+            counter = raw[8]
+            k += 1
+            for fr in ref_frames(k, counter):
+                sync_send(fr)
+            if counter != expect_counter:
+                prog.say(f"SYNC counter {counter} where {expect_counter} was expected (cycle {k})")
+            expect_counter = next_sync_counter(counter)
+            if kill is not None and k >= kill[1]:
+                victim = plant if kill[0] == "plant" else ctrl
+                prog.say(f"test hook: SIGKILL to {kill[0]} at cycle {k}")
+                victim.kill()
+                kill = None
         prog.cycles(k, spec.cycles, force=True)
     except _Interrupted as exc:
         interrupted = True
@@ -320,9 +344,12 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         wall_s = time.monotonic() - t_start
         ctrl_rc = _stop(ctrl, 5.0)
         plant_rc = _stop(plant, 10.0)
+        # Everything sent is in the socket now (the controller's 0 V shutdown frames too).
         with contextlib.suppress(OSError):
-            drain(time.monotonic() + 0.05)
-        sock.close()
+            while record_pending(100000):
+                pass
+        sync_sock.close()
+        rec_sock.close()
         for fh in logs:
             fh.close()
         for signum, h in old_handlers.items():
@@ -358,50 +385,68 @@ class CycleData:
         return len(self.sync_t_ns)
 
 
-def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Sequence[int]) -> CycleData:
+def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Sequence[int],
+                   lookback: int = 3) -> CycleData:
+    """Per-cycle arrays from a recording in bus order.
+
+    Feedback, commands and references carry the SYNC counter of their cycle: each is matched to
+    the most recent cycle (within `lookback` SYNCs, so a frame that arrives late in real-time mode
+    is still placed right) with that counter. Truth has no counter: it is sent just before the
+    same node's Feedback and takes that Feedback's cycle.
+    """
     p = protocol()
     node_to_ch = {n: i for i, n in enumerate(node_ids)}
     rows: list[dict[str, Any]] = []
-    cur: dict[str, Any] | None = None
     fb_c, cmd_c, truth_c, ref_c = (p.kinds[x] for x in ("feedback", "command", "truth", "reference"))
+    pending_truth: dict[int, tuple[float, float, bytes]] = {}
+
+    def row_for(counter: int) -> dict[str, Any] | None:
+        for r in reversed(rows[-lookback:]):
+            if r["counter"] == counter:
+                return r
+        return None
+
     for t_ns, cid, data, _tx in frames:
         cls = p.classify(cid)
         if cls is None:
             continue
         kind, node = cls
         if kind == "sync":
-            if len(data) != 1:
-                continue
-            cur = {"t": t_ns, "counter": data[0], "counts": {}, "w": {}, "a": {}, "ref": {}, "u": {},
-                   "bytes": []}
-            rows.append(cur)
+            if len(data) == 1:
+                rows.append({"t": t_ns, "counter": data[0], "counts": {}, "w": {}, "a": {}, "ref": {},
+                             "u": {}, "bytes": []})
             continue
         ch = node_to_ch.get(node)
-        if ch is None or cur is None:
+        if ch is None or not rows:
             continue
         try:
-            if kind == "feedback":
-                n_counts, _status, ctr = fb_c.unpack(data)
-                if ctr == cur["counter"]:
-                    cur["counts"][ch] = int(n_counts)
-                    cur["bytes"].append(bytes([0x18, ch]) + data)
-            elif kind == "truth":
+            if kind == "truth":
                 w_t, a_t = truth_c.unpack(data)
-                cur["w"][ch] = w_t
-                cur["a"][ch] = a_t
-                cur["bytes"].append(bytes([0x28, ch]) + data)
+                pending_truth[ch] = (w_t, a_t, data)
+            elif kind == "feedback":
+                n_counts, _status, ctr = fb_c.unpack(data)
+                r = row_for(int(ctr))
+                if r is None:
+                    continue
+                r["counts"][ch] = int(n_counts)
+                r["bytes"].append(bytes([0x18, ch]) + data)
+                tr = pending_truth.pop(ch, None)
+                if tr is not None:
+                    r["w"][ch], r["a"][ch] = tr[0], tr[1]
+                    r["bytes"].append(bytes([0x28, ch]) + tr[2])
             elif kind == "command":
                 volts, ctr, _flags = cmd_c.unpack(data)
-                # Command(k) is tagged with SYNC(k)'s counter and arrives before SYNC(k+1).
-                if ctr == cur["counter"]:
-                    cur["u"][ch] = volts
-                cur["bytes"].append(bytes([0x20, ch]) + data)
+                r = row_for(int(ctr))
+                if r is not None and ch not in r["u"]:
+                    r["u"][ch] = volts
+                    r["bytes"].append(bytes([0x20, ch]) + data)
             elif kind == "reference":
                 w_r, ctr = ref_c.unpack(data)
-                if ctr == cur["counter"]:
-                    cur["ref"][ch] = w_r
+                r = row_for(int(ctr))
+                if r is not None:
+                    r["ref"][ch] = w_r
         except ValueError:
-            continue
+            continue  # malformed (wrong length): the controller and plant count these
     n = len(rows)
     counts = np.zeros((n, N_CHANNELS), dtype=np.int64)
     w = np.full((n, N_CHANNELS), np.nan)

@@ -1,6 +1,6 @@
 """Bus recording: every frame in memory during the run, one MCAP file at the end.
 
-The hot loop only appends ``(t_ns, can_id, data, direction)`` tuples (cheap even
+The hot loop only appends ``(t_ns, raw struct can_frame)`` tuples (cheap even
 in the emulated VM); :meth:`Recorder.finish` decodes them with the DBC-derived
 codec and writes an MCAP file with JSON schemas (Foxglove reads it directly):
 
@@ -15,8 +15,8 @@ codec and writes an MCAP file with JSON schemas (Foxglove reads it directly):
 
 Metadata records hold the scenario, the controller config and versions.
 Frames are also streamed to a raw ``.canlog`` beside the MCAP (24 bytes a
-frame, flushed each second), so a harness killed with SIGKILL still leaves
-the bus on disk: ``rig recover RUN_DIR`` turns it into an MCAP.
+frame: kernel receive time + struct can_frame, flushed each second), so a
+harness killed with SIGKILL still leaves the bus on disk: ``rig recover RUN_DIR`` turns it into an MCAP.
 """
 
 from __future__ import annotations
@@ -33,8 +33,20 @@ from mcap.writer import Writer
 
 from protocol import N_CHANNELS, ProtocolError, protocol
 
-_LOG_REC = struct.Struct("<qIB B8s 2x")  # t_ns, can_id, dlc, direction (0 rx, 1 tx), data
+# .canlog record: receive time (ns, CLOCK_REALTIME from the kernel) + the raw struct can_frame.
+_LOG_REC = struct.Struct("<q16s")
 assert _LOG_REC.size == 24
+_CAN_FRAME = struct.Struct("=IB3x8s")
+_CAN_EFF_FLAG = 0x80000000
+_CAN_SFF_MASK = 0x7FF
+
+
+def parse_can_frame(raw: bytes) -> tuple[int, bytes]:
+    """(11-bit ID, or 29-bit ID with the EFF flag kept; payload) of a 16-byte struct can_frame."""
+    can_id, dlc, data = _CAN_FRAME.unpack(raw)
+    cid = can_id if can_id & _CAN_EFF_FLAG else can_id & _CAN_SFF_MASK
+    return cid, data[: min(dlc, 8)]
+
 
 _SIGNAL_KEYS: dict[str, tuple[str, ...]] = {
     "feedback": ("counts", "status", "sync_counter"),
@@ -54,20 +66,16 @@ def _schema(props: dict[str, str], title: str) -> bytes:
 
 
 @dataclass
-class Frame:
-    t_ns: int
-    can_id: int
-    data: bytes
-    tx: bool = False
-
-
-@dataclass
 class Recorder:
-    """Collects frames; writes the MCAP on finish() (call it from a finally block)."""
+    """Collects raw frames; writes the MCAP on finish() (call it from a finally block).
+
+    ``add_raw`` is the hot path: one tuple append and one 24-byte buffered write.
+    """
 
     mcap_path: Path
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    frames: list[tuple[int, int, bytes, bool]] = field(default_factory=list)
+    tx_ids: frozenset[int] = frozenset()  # IDs this host sends itself (marked "tx")
+    raw: list[tuple[int, bytes]] = field(default_factory=list)
     _log: BinaryIO | None = None
     _last_flush: float = 0.0
     finished: bool = False
@@ -76,14 +84,25 @@ class Recorder:
         self.mcap_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.mcap_path.with_suffix(".canlog"), "wb")  # noqa: SIM115 (closed in finish)
 
-    def add(self, t_ns: int, can_id: int, data: bytes, tx: bool = False) -> None:
-        self.frames.append((t_ns, can_id, data, tx))
+    def add_raw(self, t_ns: int, frame16: bytes) -> None:
+        self.raw.append((t_ns, frame16))
         if self._log is not None:
-            self._log.write(_LOG_REC.pack(t_ns, can_id, len(data), 1 if tx else 0, data.ljust(8, b"\0")))
-            now = time.monotonic()
-            if now - self._last_flush > 1.0:
-                self._log.flush()
-                self._last_flush = now
+            self._log.write(_LOG_REC.pack(t_ns, frame16))
+
+    def flush_if_due(self) -> None:
+        now = time.monotonic()
+        if self._log is not None and now - self._last_flush > 1.0:
+            self._log.flush()
+            self._last_flush = now
+
+    @property
+    def frames(self) -> list[tuple[int, int, bytes, bool]]:
+        """Decoded (t_ns, can_id, payload, tx) in bus order."""
+        out = []
+        for t_ns, raw in self.raw:
+            cid, data = parse_can_frame(raw)
+            out.append((t_ns, cid, data, cid in self.tx_ids))
+        return out
 
     def finish(self) -> Path:
         """Write the MCAP (idempotent). Returns its path."""
@@ -97,13 +116,14 @@ class Recorder:
         return self.mcap_path
 
 
-def read_canlog(path: Path) -> list[tuple[int, int, bytes, bool]]:
-    """Frames of a raw .canlog (a partial last record is ignored)."""
+def read_canlog(path: Path, tx_ids: frozenset[int] = frozenset()) -> list[tuple[int, int, bytes, bool]]:
+    """Frames of a raw .canlog (a partial last record, as a kill leaves it, is ignored)."""
     raw = path.read_bytes()
     out = []
     for off in range(0, len(raw) - _LOG_REC.size + 1, _LOG_REC.size):
-        t_ns, can_id, dlc, direction, data = _LOG_REC.unpack_from(raw, off)
-        out.append((t_ns, can_id, data[: min(dlc, 8)], direction == 1))
+        t_ns, frame = _LOG_REC.unpack_from(raw, off)
+        cid, data = parse_can_frame(frame)
+        out.append((t_ns, cid, data, cid in tx_ids))
     return out
 
 
@@ -191,5 +211,5 @@ def read_metadata(path: Path) -> dict[str, dict[str, str]]:
         return {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
 
 
-__all__ = ["N_CHANNELS", "Frame", "Recorder", "decode", "read_canlog", "read_metadata", "read_topics",
-           "write_mcap"]
+__all__ = ["N_CHANNELS", "Recorder", "decode", "parse_can_frame", "read_canlog", "read_metadata",
+           "read_topics", "write_mcap"]
