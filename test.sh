@@ -12,7 +12,7 @@ step() {
 }
 step ruff check .
 step "$PY" -m mypy
-step clang-format --dry-run --Werror controller_c/src/*.c controller_c/src/*.h controller_c/tests/*.c
+step clang-format --dry-run --Werror controller_c/src/*.[ch] controller_c/tests/*.c controller_c/tools/*.c controller_c/bench/*.c
 step ctest --test-dir build/controller_c --output-on-failure
 step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
 export RIG_REQUIRE_HIL=1  # the HIL tier must not skip here: no vcan is a failure

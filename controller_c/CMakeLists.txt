@@ -62,3 +62,7 @@ add_test(NAME node_layout COMMAND test_layout)
 add_library(fakecan SHARED tests/fakecan.c)
 target_compile_options(fakecan PRIVATE -Wno-pedantic)
 target_link_libraries(fakecan PRIVATE dl)
+
+# The harness's real-time half: plays references on SYNC and records the bus (rig/harness.py).
+add_executable(rig_host tools/rig_host.c)
+target_link_libraries(rig_host PRIVATE actuator_codec)

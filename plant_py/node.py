@@ -21,6 +21,7 @@ import math
 import select
 import socket
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -119,6 +120,14 @@ class PlantNode:
         self._sync_id = p.sync.frame_id
         self._nmt_id = p.nmt.frame_id
         self._unknown_id = next(cid for cid in range(0x7FF, 0, -1) if p.classify(cid) is None)
+        # Whole struct can_frame in one pack (header + DBC payload + padding): the per-frame cost is
+        # what limits lock-step speed in the emulated VM. The payload layout is the DBC's; "=" is
+        # native order, so this is only used on little-endian hosts (the DBC is little-endian).
+        self._fast_frames = sys.byteorder == "little"
+        self._fb_frame = struct.Struct("=IB3x" + self._fb_codec.fmt.format.lstrip("<=")
+                                       + "x" * (8 - self._fb_codec.length))
+        self._truth_frame = struct.Struct("=IB3x" + self._truth_codec.fmt.format.lstrip("<=")
+                                          + "x" * (8 - self._truth_codec.length))
 
         self.nmt_state = [HB_PREOP] * n
         self.applied_V = [0.0] * n  # voltage applied from the last SYNC on
@@ -396,6 +405,49 @@ class PlantNode:
         self._t_last_sync = now
         self.stats["syncs"] += 1
 
+        if self._faults or self._sock is None or not self._fast_frames:
+            self._emit_general(k)
+        else:
+            self._emit_fast(k)
+        self._zoh_switch(k, prev)
+
+    def _emit_fast(self, k: int) -> None:
+        """Truth(k) then Feedback(k) for every operational node: no faults configured, raw socket."""
+        plant = self.plant
+        counts = plant.counts()
+        states = plant.states
+        ops = self.nmt_state
+        (wlo, alo), (whi, ahi) = self._truth_lims
+        tr_pack, tr_len, tr_ids = self._truth_frame.pack, self._truth_codec.length, self._truth_ids
+        fb_pack, fb_len, fb_ids = self._fb_frame.pack, self._fb_codec.length, self._fb_ids
+        frames = []
+        for i, st in enumerate(states):
+            if ops[i] == HB_OPERATIONAL:
+                frames.append(tr_pack(tr_ids[i], tr_len, min(max(st.w_rad_s, wlo), whi),
+                                      min(max(st.accel_rad_s2, alo), ahi)))
+        for i, st in enumerate(states):
+            if ops[i] != HB_OPERATIONAL:
+                continue
+            status = FB_CMD_MISSING if self._cmd_missing[i] else 0
+            if st.at_stop:
+                status |= FB_UPPER_STOP if st.at_stop > 0 else FB_LOWER_STOP
+            if st.stuck:
+                status |= FB_STUCK
+            frames.append(fb_pack(fb_ids[i], fb_len, _wrap_i32(counts[i]), status, k))
+        send = self._sock.send  # type: ignore[union-attr]
+        sent = 0
+        for fr in frames:
+            try:
+                send(fr)
+                sent += 1
+            except OSError:
+                can_id, dlc, data = _CAN_FRAME.unpack(fr)
+                self._send(can_id, data[:dlc])  # the retrying path counts its own result
+        self.stats["frames_sent"] += sent
+
+    def _emit_general(self, k: int) -> None:
+        """Truth(k) then Feedback(k), with fault injection."""
+        plant = self.plant
         n = len(self.nodes)
         active: list[list[PlantFault]] = [[] for _ in range(n)]
         if self._faults:
@@ -458,11 +510,13 @@ class PlantNode:
             if self._cmd_missing[i]:
                 status |= FB_CMD_MISSING
             send(self._fb_ids[i], pack_fb(_wrap_i32(c), status, k))
-        # ZOH switch: from this SYNC on, each channel applies the command for cycle k-1.
+
+    def _zoh_switch(self, k: int, prev: int | None) -> None:
+        """From this SYNC on, each channel applies the command for cycle k-1 (zero-order hold)."""
         want = _prev_counter(k)
         missing = self.stats["missing_commands"]
-        for i in range(n):
-            if not operational[i]:
+        for i, state in enumerate(self.nmt_state):
+            if state != HB_OPERATIONAL:
                 self._pending_V[i] = None
                 self._cmd_missing[i] = False
                 continue

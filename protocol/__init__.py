@@ -73,7 +73,7 @@ class FrameCodec:
             raise ProtocolError(f"{self.name}: {len(self.signals)} values expected, got {len(values)}")
         raw: list[float | int] = []
         for v, name, scale, lo, hi, isf in zip(values, self.signals, self.scales, self.mins,
-                                                self.maxs, self.is_float):
+                                                self.maxs, self.is_float, strict=True):
             if not (lo <= v <= hi):  # also rejects NaN
                 raise ProtocolError(f"{self.name}.{name}={v!r} outside [{lo}, {hi}]")
             raw.append(float(v) if isf else int(round(v / scale)))
@@ -85,7 +85,7 @@ class FrameCodec:
             raise ProtocolError(f"{self.name}: {len(data)} bytes, DBC says {self.length}")
         raw = self.fmt.unpack(data)
         return tuple(r if s == 1 and not f else r * s if not f else r
-                     for r, s, f in zip(raw, self.scales, self.is_float))
+                     for r, s, f in zip(raw, self.scales, self.is_float, strict=True))
 
     def unpack_raw(self, data: bytes) -> tuple[int | float, ...]:
         """Bytes to raw (unscaled) values; a wrong length raises ProtocolError."""

@@ -31,7 +31,7 @@ CASES: list[tuple[str, dict[str, float]]] = [
 ]
 
 HEADER = """\
-# Golden vectors shared by the Python and C tests: message, frame id (hex), data (hex), physical signal values.
+# Golden vectors shared by the Python and C tests: message, frame id (hex), data (hex), signal values.
 # Bytes were produced by cantools from protocol/actuator.dbc and checked by hand for the first rows;
 # regenerate with: python -m protocol.make_vectors (and review the diff).
 """

@@ -34,7 +34,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from protocol import HB_BOOTUP, N_CHANNELS, next_sync_counter, protocol
+from protocol import N_CHANNELS, protocol
 from rig.canif import check_interface
 from rig.errors import ProcessError, RigError
 from rig.recording import Recorder
@@ -122,26 +122,12 @@ class BusRun:
     interrupted: bool = False
 
 
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; SCM_TIMESTAMPNS is the same
-_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
-_TIMESPEC = struct.Struct("=qq")
-
-
-def _open_socket(iface: str, only_id: int | None = None, timestamps: bool = False) -> socket.socket:
-    """Raw CAN socket on iface; only_id sets a kernel filter for that one 11-bit ID."""
+def _open_socket(iface: str, only_ids: Sequence[int]) -> socket.socket:
+    """Non-blocking raw CAN socket on iface that receives only the given 11-bit IDs."""
     check_interface(iface)
     s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-    if only_id is not None:
-        s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", only_id, _CAN_SFF_MASK))
-    else:
-        # A deep receive buffer: the recorder may lag the bus for a while but must never drop a frame.
-        try:
-            s.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, 32 << 20)
-        except OSError:
-            with contextlib.suppress(OSError):
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 32 << 20)
-    if timestamps:
-        s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    filt = b"".join(struct.pack("=II", i, _CAN_SFF_MASK | _CAN_EFF_FLAG) for i in only_ids)
+    s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, filt)
     s.bind((iface,))
     s.setblocking(False)
     return s
@@ -197,27 +183,29 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         raise RigError(f"controller binary {spec.controller_bin} not found: build it with "
                        "`cmake -S controller_c -B build/controller_c -G Ninja && "
                        "cmake --build build/controller_c` (scripts/setup.sh does it)")
-    sync_id = p.sync.frame_id
     hb_ids = {p.frame_id("heartbeat", n): n for n in spec.node_ids}
     ref_codec = p.kinds["reference"]
     ref_ids = [p.frame_id("reference", n) for n in spec.node_ids]
     refs = np.asarray(spec.references_rad_s, dtype=float)
-    # Two sockets: one sees only SYNC and answers it with the references at once (it is on the
-    # lock-step critical path); the other records every frame, the references included (frames
-    # of one socket reach the process's other sockets), in true bus order with kernel timestamps.
-    # The recorder may lag behind the bus; it catches up whenever the SYNC socket is idle.
-    sync_sock = _open_socket(spec.interface, only_id=sync_id)
-    rec_sock = _open_socket(spec.interface, timestamps=True)
+    if refs.ndim != 2 or refs.shape[1] < len(spec.node_ids):
+        raise RigError(f"references: [cycles, {len(spec.node_ids)}] expected, got {refs.shape}")
+    # The reference table in raw LSBs, scaled and range-checked by the DBC codec (single source).
+    raw_rows = [[ref_codec.fmt.unpack(ref_codec.pack(float(v), 1))[0] for v in row[: len(spec.node_ids)]]
+                for row in refs]
+    refs_bin = out / "references.bin"
+    with open(refs_bin, "wb") as fh:
+        fh.write(b"RIGREFS1" + struct.pack("<II", len(raw_rows), len(spec.node_ids)))
+        fh.write(np.asarray(raw_rows, dtype="<i4").tobytes())
+
+    # Only heartbeats reach the harness's own socket: it watches the plant boot, then closes it.
+    # The per-frame work of the run (references on SYNC, recording) is rig_host's, in C.
+    sock: socket.socket | None = _open_socket(spec.interface, list(hb_ids))
+    canlog = out / "recording.canlog"
     rec = Recorder(out / "recording.mcap", metadata=dict(spec.metadata), tx_ids=frozenset(ref_ids))
-    zero_row = np.zeros(N_CHANNELS)
-
-    def ref_frames(k: int, counter: int) -> list[bytes]:
-        row = refs[k - 1] if 1 <= k <= len(refs) else zero_row
-        return [_CAN_FRAME.pack(ref_ids[c], ref_codec.length, ref_codec.pack(float(row[c]), counter))
-                for c in range(len(ref_ids))]
-
     plant: subprocess.Popen[bytes] | None = None
     ctrl: subprocess.Popen[bytes] | None = None
+    host: subprocess.Popen[bytes] | None = None
+    host_out = b""
     logs: list[IO[bytes]] = []
     error: str | None = None
     interrupted = False
@@ -232,39 +220,32 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         with contextlib.suppress(ValueError):  # not in the main thread: leave handlers alone
             old_handlers[sig] = signal.signal(sig, on_signal)
 
-    anc_size = socket.CMSG_SPACE(_TIMESPEC.size)
-    add_raw = rec.add_raw
-    recvmsg = rec_sock.recvmsg
-
-    def record_pending(max_frames: int) -> int:
-        """Move up to max_frames queued frames from the recording socket into the recorder."""
-        n = 0
-        while n < max_frames:
-            try:
-                raw, anc, _flags, _addr = recvmsg(16, anc_size)
-            except BlockingIOError:
-                break
-            n += 1
-            if len(raw) != _CAN_FRAME.size:
-                continue  # not a classic CAN frame (a read of the wrong size): ignored
-            t_ns = 0
-            for level, typ, data in anc:
-                if level == socket.SOL_SOCKET and typ == _SO_TIMESTAMPNS and len(data) >= 16:
-                    sec, nsec = _TIMESPEC.unpack_from(data)
-                    t_ns = sec * 1_000_000_000 + nsec
-            add_raw(t_ns or time.time_ns(), raw)
-        return n
-
-    booted: set[int] = set()
-
-    def note_boot(upto: int) -> None:
-        for _t, raw in rec.raw[upto:]:
-            cid, data = _CAN_FRAME.unpack(raw)[0] & _CAN_SFF_MASK, raw[8:9]
-            n = hb_ids.get(cid)
-            if n is not None and data in (bytes([HB_BOOTUP]), b"\x7f", b"\x05"):
-                booted.add(n)
+    def host_lines() -> list[str]:
+        """Complete lines rig_host has printed since the last call (non-blocking)."""
+        nonlocal host_out
+        assert host is not None and host.stdout is not None
+        with contextlib.suppress(BlockingIOError, TypeError):
+            chunk = os.read(host.stdout.fileno(), 65536)
+            host_out += chunk
+        *lines, host_out = host_out.split(b"\n")
+        return [ln.decode(errors="replace") for ln in lines]
 
     try:
+        host_bin = spec.controller_bin.parent / "rig_host"
+        if not host_bin.exists():
+            raise RigError(f"{host_bin} not found: build controller_c (scripts/setup.sh does it)")
+        host_log = open(out / "rig_host.log", "wb")  # noqa: SIM115 (closed in finally)
+        logs.append(host_log)
+        host = subprocess.Popen([str(host_bin), "--interface", spec.interface, "--canlog", str(canlog),
+                                 "--refs", str(refs_bin), "--nodes", ",".join(str(n) for n in spec.node_ids),
+                                 "--progress-every", "10"],
+                                stdout=subprocess.PIPE, stderr=host_log, cwd=REPO,
+                                preexec_fn=_die_with_parent)
+        assert host.stdout is not None
+        if host.stdout.readline().strip() != b"READY":
+            raise ProcessError(f"rig_host failed to start: {_tail(out / 'rig_host.log')}")
+        os.set_blocking(host.stdout.fileno(), False)
+
         plant_cmd = [sys.executable, "-m", "plant_py", "--interface", spec.interface, "--mode", spec.mode,
                      "--dt", repr(spec.dt_s), "--nodes", ",".join(str(n) for n in spec.node_ids),
                      "--idle-exit-s", "20", "--stats-json", str(out / "plant_stats.json")]
@@ -277,6 +258,8 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         prog.say("starting plant emulator")
         plant = subprocess.Popen(plant_cmd, stdout=plant_log, stderr=subprocess.STDOUT, cwd=REPO,
                                  preexec_fn=_die_with_parent)
+        booted: set[int] = set()
+        assert sock is not None
         deadline = time.monotonic() + spec.boot_timeout_s
         while len(booted) < len(spec.node_ids):
             if plant.poll() is not None:
@@ -285,10 +268,16 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
             if time.monotonic() > deadline:
                 raise ProcessError(f"plant emulator sent no boot-up within {spec.boot_timeout_s} s "
                                    f"(heard nodes {sorted(booted)}):\n" + _tail(out / "plant.log"))
-            select.select([rec_sock], [], [], 0.2)
-            before = len(rec.raw)
-            record_pending(1000)
-            note_boot(before)
+            if not select.select([sock], [], [], 0.2)[0]:
+                continue
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    raw = sock.recv(16)
+                    cid = _CAN_FRAME.unpack(raw)[0] & _CAN_SFF_MASK
+                    if cid in hb_ids and raw[4] == 1:
+                        booted.add(hb_ids[cid])
+        sock.close()
+        sock = None
 
         ctrl_cmd = [str(spec.controller_bin), "--config", str(spec.controller_config), "--interface",
                     spec.interface, "--mode", spec.mode, "--cycles", str(spec.cycles),
@@ -299,42 +288,27 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         ctrl = subprocess.Popen(ctrl_cmd, stdout=ctrl_log, stderr=subprocess.STDOUT, cwd=REPO,
                                 preexec_fn=_die_with_parent)
         t_start = time.monotonic()
-        expect_counter = 1
         kill = spec.kill
-        sync_recv = sync_sock.recv
-        sync_send = sync_sock.send
-        rlist = [sync_sock, rec_sock]
-
         while True:
-            try:
-                raw = sync_recv(16)
-            except BlockingIOError:
-                if record_pending(64):
-                    continue
-                if ctrl.poll() is not None:
-                    break
-                if plant.poll() is not None:
-                    error = f"plant emulator died (status {plant.returncode}) at cycle {k}"
-                    break
-                prog.cycles(k, spec.cycles)
-                rec.flush_if_due()
-                select.select(rlist, [], [], 0.05)
-                continue
-            if len(raw) != _CAN_FRAME.size or raw[4] != 1:
-                continue  # a SYNC of the wrong length is the controller's business, not ours
-            counter = raw[8]
-            k += 1
-            for fr in ref_frames(k, counter):
-                sync_send(fr)
-            if counter != expect_counter:
-                prog.say(f"SYNC counter {counter} where {expect_counter} was expected (cycle {k})")
-            expect_counter = next_sync_counter(counter)
+            for ln in host_lines():
+                if ln.startswith("cycle "):
+                    k = int(ln.split()[1])
             if kill is not None and k >= kill[1]:
                 victim = plant if kill[0] == "plant" else ctrl
                 prog.say(f"test hook: SIGKILL to {kill[0]} at cycle {k}")
                 victim.kill()
                 kill = None
-        prog.cycles(k, spec.cycles, force=True)
+            if ctrl.poll() is not None:
+                break
+            if plant.poll() is not None:
+                error = f"plant emulator died (status {plant.returncode}) at cycle {k}"
+                break
+            if host.poll() is not None:
+                error = (f"rig_host died (status {host.returncode}) at cycle {k}: "
+                         f"{_tail(out / 'rig_host.log')}")
+                break
+            prog.cycles(k, spec.cycles)
+            time.sleep(0.02)
     except _Interrupted as exc:
         interrupted = True
         error = f"interrupted by {exc}"
@@ -344,18 +318,38 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         wall_s = time.monotonic() - t_start
         ctrl_rc = _stop(ctrl, 5.0)
         plant_rc = _stop(plant, 10.0)
-        # Everything sent is in the socket now (the controller's 0 V shutdown frames too).
-        with contextlib.suppress(OSError):
-            while record_pending(100000):
-                pass
-        sync_sock.close()
-        rec_sock.close()
-        for fh in logs:
-            fh.close()
+        if sock is not None:
+            sock.close()
+        # Everything sent is queued at rig_host now (the controller's 0 V shutdown frames too): on
+        # SIGTERM it drains its socket, writes its statistics and exits.
+        time.sleep(0.05)
+        host_rc = _stop(host, 30.0)
+        host_stats: dict[str, Any] | None = None
+        if host is not None and host.stdout is not None:
+            os.set_blocking(host.stdout.fileno(), True)
+            host_out += host.stdout.read()
+            host.stdout.close()
+            for ln in host_out.decode(errors="replace").splitlines():
+                if ln.startswith("{"):
+                    with contextlib.suppress(json.JSONDecodeError):
+                        host_stats = json.loads(ln)
+        for log in logs:
+            log.close()
         for signum, h in old_handlers.items():
             signal.signal(signum, h)
-        rec.metadata.setdefault("run", {}).update({"cycles_done": str(k), "wall_s": f"{wall_s:.3f}"})
+        if canlog.exists():
+            rec.load_canlog(canlog)
+        k = sum(1 for _t, raw in rec.raw if raw[4] == 1 and (raw[0] | raw[1] << 8) == p.sync.frame_id
+                and not raw[3] & 0xE0) or k
+        if host_rc not in (0, None) and error is None:
+            error = f"rig_host exited with status {host_rc}: {_tail(out / 'rig_host.log')}"
+        if host_stats and host_stats.get("dropped") and error is None:
+            error = f"the recording dropped {host_stats['dropped']} frames (receive buffer overflow)"
+        rec.metadata.setdefault("run", {}).update({"cycles_done": str(k), "wall_s": f"{wall_s:.3f}",
+                                                   "rig_host": json.dumps(host_stats)})
         rec.finish()
+        if host_stats is not None:
+            (out / "rig_host_stats.json").write_text(json.dumps(host_stats) + "\n")
     ctrl_stats = _last_json_line(out / "controller.log")
     plant_stats = _last_json_line(out / "plant.log")
     if error is None and ctrl_rc not in (0, None):

@@ -1,7 +1,8 @@
-"""Bus recording: every frame in memory during the run, one MCAP file at the end.
+"""Bus recording: a raw .canlog streamed during the run, one MCAP file at the end.
 
-The hot loop only appends ``(t_ns, raw struct can_frame)`` tuples (cheap even
-in the emulated VM); :meth:`Recorder.finish` decodes them with the DBC-derived
+During the run a rig.busrecorder process streams every frame to a raw
+``.canlog`` (24 bytes a frame: kernel receive time + struct can_frame, flushed
+each second); afterwards :meth:`Recorder.finish` decodes them with the DBC-derived
 codec and writes an MCAP file with JSON schemas (Foxglove reads it directly):
 
 * ``/can``            every raw frame (id, dlc, data hex, direction)
@@ -13,21 +14,19 @@ codec and writes an MCAP file with JSON schemas (Foxglove reads it directly):
 * ``/chN/heartbeat``, ``/chN/emcy``, ``/nmt``
 * ``/malformed``      frames that did not decode (counted, kept raw)
 
-Metadata records hold the scenario, the controller config and versions.
-Frames are also streamed to a raw ``.canlog`` beside the MCAP (24 bytes a
-frame: kernel receive time + struct can_frame, flushed each second), so a
-harness killed with SIGKILL still leaves the bus on disk: ``rig recover RUN_DIR`` turns it into an MCAP.
+Metadata records hold the scenario, the controller config and versions. A
+harness killed with SIGKILL still leaves the .canlog on disk:
+``rig recover RUN_DIR`` turns it into an MCAP.
 """
 
 from __future__ import annotations
 
 import json
 import struct
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 from mcap.writer import Writer
 
@@ -67,33 +66,25 @@ def _schema(props: dict[str, str], title: str) -> bytes:
 
 @dataclass
 class Recorder:
-    """Collects raw frames; writes the MCAP on finish() (call it from a finally block).
+    """The frames of one run and its metadata; finish() writes the MCAP (call it from a finally).
 
-    ``add_raw`` is the hot path: one tuple append and one 24-byte buffered write.
+    Frames come from the .canlog that a rig.busrecorder process streamed during the run.
     """
 
     mcap_path: Path
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     tx_ids: frozenset[int] = frozenset()  # IDs this host sends itself (marked "tx")
     raw: list[tuple[int, bytes]] = field(default_factory=list)
-    _log: BinaryIO | None = None
-    _last_flush: float = 0.0
     finished: bool = False
 
     def __post_init__(self) -> None:
         self.mcap_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.mcap_path.with_suffix(".canlog"), "wb")  # noqa: SIM115 (closed in finish)
 
-    def add_raw(self, t_ns: int, frame16: bytes) -> None:
-        self.raw.append((t_ns, frame16))
-        if self._log is not None:
-            self._log.write(_LOG_REC.pack(t_ns, frame16))
-
-    def flush_if_due(self) -> None:
-        now = time.monotonic()
-        if self._log is not None and now - self._last_flush > 1.0:
-            self._log.flush()
-            self._last_flush = now
+    def load_canlog(self, path: Path) -> None:
+        """Take the frames of a .canlog (a partial last record, as a kill leaves it, is ignored)."""
+        raw = path.read_bytes()
+        self.raw.extend(_LOG_REC.unpack_from(raw, off)
+                        for off in range(0, len(raw) - _LOG_REC.size + 1, _LOG_REC.size))
 
     @property
     def frames(self) -> list[tuple[int, int, bytes, bool]]:
@@ -108,9 +99,6 @@ class Recorder:
         """Write the MCAP (idempotent). Returns its path."""
         if self.finished:
             return self.mcap_path
-        if self._log is not None:
-            self._log.close()
-            self._log = None
         write_mcap(self.mcap_path, self.frames, self.metadata)
         self.finished = True
         return self.mcap_path

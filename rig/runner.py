@@ -48,21 +48,31 @@ class ScenarioResult:
     controller_stats: dict[str, Any] | None
     plant_stats: dict[str, Any] | None
     data: CycleData | None = field(default=None, repr=False)
+    dt_s: float = 0.02
 
     @property
     def passed(self) -> bool:
         return self.error is None and all(c.passed for c in self.channels) and bool(self.channels)
 
     @property
+    def bus_rate_cycles_s(self) -> float:
+        """Cycles per second from the first to the last SYNC (kernel timestamps): start-up excluded."""
+        if self.data is None or self.data.cycles < 2:
+            return math.nan
+        t = self.data.sync_t_ns
+        span_s = (int(t[-1]) - int(t[0])) / 1e9
+        return (self.data.cycles - 1) / span_s if span_s > 0 else math.nan
+
+    @property
     def speed_x_realtime(self) -> float:
-        dt = 0.02
-        return self.cycles_done * dt / self.wall_s if self.wall_s > 0 else math.nan
+        return self.bus_rate_cycles_s * self.dt_s
 
     def summary(self) -> dict[str, Any]:
         return {
             "scenario": self.name, "file": str(self.path), "mode": self.mode, "passed": self.passed,
             "error": self.error, "cycles_expected": self.cycles_expected, "cycles_done": self.cycles_done,
-            "wall_s": round(self.wall_s, 3), "speed_x_realtime": round(self.speed_x_realtime, 2),
+            "wall_s": round(self.wall_s, 3), "bus_rate_cycles_s": _num(self.bus_rate_cycles_s),
+            "speed_x_realtime": _num(self.speed_x_realtime),
             "recording": str(self.out_dir / "recording.mcap"),
             "channels": [{
                 "channel": c.channel, "R_w": _num(c.score.R_w), "R_wdot": _num(c.score.R_wdot),
@@ -155,7 +165,7 @@ def run_scenario(path: Path, interface: str, out_root: Path, progress: Progress 
     res = ScenarioResult(name=scn.name, path=Path(path), out_dir=out_dir, mode=run_mode,
                          cycles_expected=cycles, cycles_done=data.cycles, wall_s=bus.wall_s,
                          channels=channels, error=error, controller_stats=bus.controller_stats,
-                         plant_stats=bus.plant_stats, data=data)
+                         plant_stats=bus.plant_stats, data=data, dt_s=dt)
     (out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
     return res
 
@@ -163,7 +173,7 @@ def run_scenario(path: Path, interface: str, out_root: Path, progress: Progress 
 def format_table(res: ScenarioResult) -> str:
     """Per-channel table with pass/fail and, for memo cases, the memo's values beside ours."""
     lines = [f"{res.name} ({res.mode}, {res.cycles_done}/{res.cycles_expected} cycles, "
-             f"{res.wall_s:.1f} s wall, {res.speed_x_realtime:.1f}x real time): "
+             f"{res.wall_s:.1f} s wall, bus at {res.speed_x_realtime:.1f}x real time): "
              f"{'PASS' if res.passed else 'FAIL'}"]
     if res.error:
         lines.append(f"  error: {res.error.splitlines()[0]}")

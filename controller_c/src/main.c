@@ -719,6 +719,9 @@ static int arm_timer(int tfd, int64_t first_ns, int64_t interval_ns) {
 
 typedef enum { END_CYCLES, END_SIGNAL, END_PEER, END_ERROR } end_t;
 
+/* Lock-step only: how long to keep reading without sleeping after a frame arrived. */
+#define LOCKSTEP_SPIN_NS 200000LL
+
 static end_t run_lockstep(ctl_t *c) {
     int64_t last_sync = 0;
     int64_t timeout_ns = (int64_t)(c->cfg.sync_timeout_s * 1e9);
@@ -730,6 +733,15 @@ static end_t run_lockstep(ctl_t *c) {
         while (!all_inputs_in(c) && now_ns() < deadline && !g_stop_signal) {
             if (wait_frames(c, deadline, -1) < 0) {
                 return END_ERROR;
+            }
+            /* The rest of a burst (4 feedback or 4 references back to back) usually follows
+             * within microseconds: look again for a short while before sleeping. Each sleep
+             * costs the sender a wake-up, which is most of a cycle in an emulated VM. */
+            int64_t spin_until = now_ns() + LOCKSTEP_SPIN_NS;
+            while (!all_inputs_in(c) && now_ns() < spin_until && !g_stop_signal) {
+                if (drain(c) < 0) {
+                    return END_ERROR;
+                }
             }
         }
         if (finish_cycle(c) != 0) {

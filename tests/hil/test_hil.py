@@ -158,8 +158,7 @@ def test_lockstep_throughput_is_reported(vcan: str, tmp_path: Path) -> None:
     """Not a timed assertion: prints the figure (bench/bench_lockstep.py records it)."""
     res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
     assert res.error is None
-    print(f"\nlock-step: {res.cycles_done} cycles in {res.wall_s:.2f} s = "
-          f"{res.cycles_done / res.wall_s:.0f} cycles/s = {res.speed_x_realtime:.1f}x real time "
-          f"(in VM: {os.environ.get('RIG_IN_VM') == '1'})")
+    print(f"\nlock-step: {res.cycles_done} cycles at {res.bus_rate_cycles_s:.0f} cycles/s = "
+          f"{res.speed_x_realtime:.1f}x real time (in VM: {os.environ.get('RIG_IN_VM') == '1'})")
     assert res.speed_x_realtime > 0
 
