@@ -386,13 +386,19 @@ def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Seq
     Feedback, commands and references carry the SYNC counter of their cycle: each is matched to
     the most recent cycle (within `lookback` SYNCs, so a frame that arrives late in real-time mode
     is still placed right) with that counter. Truth has no counter: it is sent just before the
-    same node's Feedback and takes that Feedback's cycle.
+    same node's Feedback and takes that Feedback's cycle; when that Feedback never comes (a
+    dropped-feedback fault), the cycle in which it arrived.
     """
     p = protocol()
     node_to_ch = {n: i for i, n in enumerate(node_ids)}
     rows: list[dict[str, Any]] = []
     fb_c, cmd_c, truth_c, ref_c = (p.kinds[x] for x in ("feedback", "command", "truth", "reference"))
-    pending_truth: dict[int, tuple[float, float, bytes]] = {}
+    pending_truth: dict[int, tuple[float, float, bytes, dict[str, Any]]] = {}
+
+    def settle(ch: int) -> None:
+        tr = pending_truth.pop(ch, None)
+        if tr is not None and ch not in tr[3]["w"]:
+            tr[3]["w"][ch], tr[3]["a"][ch] = tr[0], tr[1]
 
     def row_for(counter: int) -> dict[str, Any] | None:
         for r in reversed(rows[-lookback:]):
@@ -416,7 +422,8 @@ def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Seq
         try:
             if kind == "truth":
                 w_t, a_t = truth_c.unpack(data)
-                pending_truth[ch] = (w_t, a_t, data)
+                settle(ch)  # the previous one had no feedback after it (dropped): keep its cycle
+                pending_truth[ch] = (w_t, a_t, data, rows[-1])
             elif kind == "feedback":
                 n_counts, _status, ctr = fb_c.unpack(data)
                 r = row_for(int(ctr))
@@ -441,6 +448,8 @@ def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Seq
                     r["ref"][ch] = w_r
         except ValueError:
             continue  # malformed (wrong length): the controller and plant count these
+    for ch in list(pending_truth):
+        settle(ch)
     n = len(rows)
     counts = np.zeros((n, N_CHANNELS), dtype=np.int64)
     w = np.full((n, N_CHANNELS), np.nan)

@@ -49,6 +49,7 @@ class ScenarioResult:
     plant_stats: dict[str, Any] | None
     data: CycleData | None = field(default=None, repr=False)
     dt_s: float = 0.02
+    bounds: metrics.Bounds = field(default_factory=metrics.Bounds)
 
     @property
     def passed(self) -> bool:
@@ -165,7 +166,7 @@ def run_scenario(path: Path, interface: str, out_root: Path, progress: Progress 
     res = ScenarioResult(name=scn.name, path=Path(path), out_dir=out_dir, mode=run_mode,
                          cycles_expected=cycles, cycles_done=data.cycles, wall_s=bus.wall_s,
                          channels=channels, error=error, controller_stats=bus.controller_stats,
-                         plant_stats=bus.plant_stats, data=data, dt_s=dt)
+                         plant_stats=bus.plant_stats, data=data, dt_s=dt, bounds=scn.acceptance.bounds)
     (out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
     return res
 
@@ -197,5 +198,10 @@ def format_table(res: ScenarioResult) -> str:
         sp = st["sync_period_us"]
         lines.append(f"  SYNC period us: min {sp.get('min')} median {sp.get('median')} p99 {sp.get('p99')} "
                      f"max {sp.get('max')}")
+    b = res.bounds
+    limits = (("R_w", b.R_w_max), ("R_wdot", b.R_wdot_max), ("delay", b.delay_max_s))
+    off = [name for name, v in limits if v is None]
+    if off:
+        lines.append(f"  not gated in this scenario (scored only): {', '.join(off)}")
     lines.append(f"  recording: {res.out_dir / 'recording.mcap'}")
     return "\n".join(lines)

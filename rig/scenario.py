@@ -165,10 +165,15 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
         raise _err(src, "acceptance", "must be a table")
     _unknown(acc, _ACCEPT_KEYS, src, "acceptance.")
     d = Bounds()
-    bounds = Bounds(
-        R_w_max=_num(acc.get("R_w_max", d.R_w_max), src, "acceptance.R_w_max", positive=True),
-        R_wdot_max=_num(acc.get("R_wdot_max", d.R_wdot_max), src, "acceptance.R_wdot_max", positive=True),
-        delay_max_s=_num(acc.get("delay_max_s", d.delay_max_s), src, "acceptance.delay_max_s", nonneg=True))
+
+    def bound(key: str, default: float | None, **kw: bool) -> float | None:
+        # "off": scored and reported, not gated (the report says so); anything else is a number.
+        v = acc.get(key, default)
+        return None if v == "off" else _num(v, src, f"acceptance.{key}", **kw)
+
+    bounds = Bounds(R_w_max=bound("R_w_max", d.R_w_max, positive=True),
+                    R_wdot_max=bound("R_wdot_max", d.R_wdot_max, positive=True),
+                    delay_max_s=bound("delay_max_s", d.delay_max_s, nonneg=True))
     gated = acc.get("channels", [1, 2, 3, 4])
     if not isinstance(gated, list) or any(isinstance(c, bool) or not isinstance(c, int) or
                                           not 1 <= c <= N_CHANNELS for c in gated):
