@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from rig.errors import RigError
+from rig.errors import ConfigError, RigError
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = REPO / "scenarios"
@@ -40,6 +40,14 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
     from rig import canif, vm
 
     out_root = Path(ns.out).resolve()
+    files = [Path(s) for s in ns.scenarios] or acceptance_set()
+    # Bad input fails here, at once, before any VM boots or process starts.
+    from rig import ctrlconfig, scenario
+
+    for f in files:
+        if not f.exists():
+            raise ConfigError(f"{f}: no such scenario file")
+        ctrlconfig.load(scenario.load(f).controller)
     if not canif.kernel_has_can() and not vm.in_vm():
         if ns.no_vm:
             raise RigError(f"{ns.interface}: this kernel has no SocketCAN and --no-vm was given")
@@ -52,7 +60,6 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
     from rig.harness import Progress
     from rig.runner import format_table, run_scenario
 
-    files = [Path(s) for s in ns.scenarios] or acceptance_set()
     if ns.interface.startswith("vcan"):
         canif.bring_up_vcan(ns.interface)
     else:

@@ -1,0 +1,84 @@
+"""`rig` command line: help, listing, and clear errors (no bus needed)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rig.canif import kernel_has_can
+from rig.cli import acceptance_set
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def rig(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO)
+
+
+def test_help_lists_the_commands() -> None:
+    r = rig("--help")
+    assert r.returncode == 0
+    for cmd in ("run", "list", "analyze", "vm", "recover"):
+        assert cmd in r.stdout
+
+
+def test_list_marks_the_acceptance_set() -> None:
+    r = rig("list")
+    assert r.returncode == 0, r.stderr
+    assert "* scenarios/nominal_wr1.toml" in r.stdout
+    assert "invalid" not in r.stdout
+
+
+def test_acceptance_set_files_exist_and_load() -> None:
+    from rig import scenario
+
+    files = acceptance_set()
+    assert len(files) >= 5
+    for f in files:
+        scenario.load(f)
+
+
+@pytest.mark.skipif(kernel_has_can(), reason="checks the message of a kernel without SocketCAN")
+def test_run_without_socketcan_and_no_vm_is_a_clear_error() -> None:
+    r = rig("run", "--no-vm", "scenarios/nominal_wr1.toml")
+    assert r.returncode == 1
+    assert "no SocketCAN" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bad_scenario_is_exit_2_naming_the_key_before_any_vm(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nmode = "sometimes"\ncontroller = "nope.ini"\n[profile]\nkind = "wr1"\n')
+    r = rig("run", str(bad), timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "mode" in r.stderr and "Traceback" not in r.stderr
+    assert "booting" not in r.stderr  # failed before the VM
+
+
+def test_missing_scenario_file_is_exit_2() -> None:
+    r = rig("run", "scenarios/does_not_exist.toml", timeout=60)
+    assert r.returncode == 2 and "no such scenario" in r.stderr
+
+
+def test_bad_controller_config_in_scenario_is_exit_2(tmp_path: Path) -> None:
+    ini = tmp_path / "c.ini"
+    ini.write_text("[channel]\nkp = fast\n")
+    scn = tmp_path / "s.toml"
+    scn.write_text(f'name = "x"\ncontroller = "{ini}"\n[profile]\nkind = "wr1"\n')
+    r = rig("run", str(scn), timeout=60)
+    assert r.returncode == 2 and "kp" in r.stderr, r.stderr
+
+
+def test_analyze_bad_input_is_exit_2_without_traceback() -> None:
+    r = rig("analyze", "--J", "-1")
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and "J" in r.stderr
+
+
+def test_analyze_nominal_reports_margins(tmp_path: Path) -> None:
+    r = rig("analyze", "--json", "--no-df", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "gain_margin" in r.stdout or "gm" in r.stdout

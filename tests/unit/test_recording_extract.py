@@ -1,0 +1,110 @@
+"""Recording round trip and per-cycle extraction on synthetic bus traffic (no bus needed)."""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from protocol import next_sync_counter, protocol
+from rig.harness import extract_cycles
+from rig.recording import Recorder, read_canlog, read_metadata, read_topics
+
+P = protocol()
+NODES = (1, 2, 3, 4)
+FRAME = struct.Struct("=IB3x8s")
+
+
+def _cycle_frames(k: int, counter: int, drop_fb: set[int] = frozenset()) -> list[tuple[int, bytes]]:
+    out = [(P.sync.frame_id, P.sync.pack(counter))]
+    out += [(P.frame_id("reference", n), P.kinds["reference"].pack(0.5 * n, counter)) for n in NODES]
+    out += [(P.frame_id("truth", n), P.kinds["truth"].pack(float(k + n), 0.25)) for n in NODES]
+    out += [(P.frame_id("feedback", n), P.kinds["feedback"].pack(10 * k + n, 0, counter))
+            for n in NODES if n not in drop_fb]
+    out += [(P.frame_id("command", n), P.kinds["command"].pack(0.001 * k, counter, 0)) for n in NODES]
+    return out
+
+
+def _bus(cycles: int, drop: dict[int, set[int]] | None = None) -> list[tuple[int, int, bytes, bool]]:
+    frames = []
+    counter = 1
+    t = 0
+    for k in range(1, cycles + 1):
+        for cid, data in _cycle_frames(k, counter, (drop or {}).get(k, set())):
+            t += 1000
+            frames.append((t, cid, data, False))
+        counter = next_sync_counter(counter)
+    return frames
+
+
+def test_extraction_matches_cycles_across_counter_wrap() -> None:
+    d = extract_cycles(_bus(500), NODES)
+    assert d.cycles == 500
+    k = np.arange(1, 501)
+    for c, n in enumerate(NODES):
+        assert np.array_equal(d.counts[:, c], 10 * k + n)
+        assert np.array_equal(d.w_true_rad_s[:, c], (k + n).astype(float))
+        assert np.allclose(d.u_V[:, c], 0.001 * k, atol=1e-12)
+        assert np.allclose(d.w_ref_rad_s[:, c], 0.5 * n)
+    assert not d.fb_missing.any()
+
+
+def test_dropped_feedback_keeps_truth_and_holds_counts() -> None:
+    d = extract_cycles(_bus(10, drop={4: {2}, 5: {2}}), NODES)
+    assert d.fb_missing[3, 1] and d.fb_missing[4, 1] and not d.fb_missing[5, 1]
+    assert d.counts[3, 1] == d.counts[4, 1] == d.counts[2, 1] == 32  # held
+    assert d.w_true_rad_s[3, 1] == 6.0 and d.w_true_rad_s[4, 1] == 7.0  # truth stays in its cycle
+
+
+def test_late_feedback_in_the_next_window_lands_in_its_own_cycle() -> None:
+    frames = _bus(6)
+    # move cycle 3's feedback of node 4 (and its truth) after SYNC(4)
+    fb = next(f for f in frames if f[1] == P.frame_id("feedback", 4) and f[2][-1] == 3)
+    tr_i = frames.index(fb) - 4  # its truth: 4 truths come right before the 4 feedbacks
+    tr = frames[tr_i]
+    assert tr[1] == P.frame_id("truth", 4)
+    frames.remove(fb)
+    frames.remove(tr)
+    sync4 = next(i for i, f in enumerate(frames) if f[1] == P.sync.frame_id and f[2] == b"\x04")
+    frames[sync4 + 1:sync4 + 1] = [tr, fb]
+    d = extract_cycles(frames, NODES)
+    assert d.counts[2, 3] == 34 and not d.fb_missing[2, 3]
+
+
+def test_malformed_and_unknown_frames_are_ignored() -> None:
+    frames = _bus(3)
+    frames.insert(5, (0, P.frame_id("feedback", 1), b"\x01", False))  # wrong length
+    frames.insert(6, (0, 0x123, b"\xde\xad", False))  # unknown id
+    frames.insert(7, (0, P.sync.frame_id, b"", False))  # SYNC without counter
+    d = extract_cycles(frames, NODES)
+    assert d.cycles == 3 and not d.fb_missing.any()
+
+
+def test_mcap_round_trip_and_canlog_recovery(tmp_path: Path) -> None:
+    frames = _bus(20)
+    rec = Recorder(tmp_path / "recording.mcap", metadata={"run": {"scenario": "x"}},
+                   tx_ids=frozenset(P.frame_id("reference", n) for n in NODES))
+    log = tmp_path / "recording.canlog"
+    with open(log, "wb") as fh:
+        for t, cid, data, _tx in frames:
+            fh.write(struct.pack("<q", t) + FRAME.pack(cid, len(data), data.ljust(8, b"\0")))
+        fh.write(b"\x00" * 7)  # a partial record, as a kill leaves it
+    rec.load_canlog(log)
+    assert [(f[1], f[2]) for f in rec.frames] == [(f[1], f[2]) for f in frames]
+    rec.finish()
+    topics = read_topics(tmp_path / "recording.mcap")
+    assert len(topics["/can"]) == len(frames)
+    assert len(topics["/sync"]) == 20 and topics["/sync"][-1]["k"] == 20
+    assert topics["/ch3/feedback"][0] == {"counts": 13, "status": 0, "sync_counter": 1, "k": 1}
+    assert all(m["dir"] == "tx" for m in topics["/can"] if m["id"] == P.frame_id("reference", 2))
+    assert read_metadata(tmp_path / "recording.mcap")["run"]["scenario"] == "x"
+    assert len(read_canlog(log)) == len(frames)
+    # rig recover rebuilds an MCAP from the raw log alone
+    (tmp_path / "recording.mcap").unlink()
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "recover", str(tmp_path)], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    assert len(read_topics(tmp_path / "recording.mcap")["/sync"]) == 20
