@@ -13,11 +13,14 @@ command's.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
 import os
 import re
+import select
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -95,12 +98,38 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     print(f"[rig.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation, "
           f"~20-30 s) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
     t0 = time.monotonic()
-    # vng needs a standard input (it fails without one, as under CI): give it /dev/null.
+    # vng needs a standard input (it fails without one, as under CI): give it /dev/null. Its output
+    # is copied through a pipe: QEMU reopens its standard output, which would write over a log file
+    # from its start instead of appending to it.
+    deadline = None if timeout_s is None else t0 + timeout_s
+    out = sys.stdout.buffer
     with open(os.devnull, "rb") as devnull:
+        # Own process group: a timeout or Ctrl-C ends vng *and* its QEMU child.
+        proc = subprocess.Popen(cmd, stdin=devnull, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        assert proc.stdout is not None
         try:
-            proc = subprocess.run(cmd, stdin=devnull, timeout=timeout_s)
-        except subprocess.TimeoutExpired as exc:
-            raise RigError(f"VM run timed out after {timeout_s} s") from exc
+            while True:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    raise RigError(f"VM run timed out after {timeout_s} s")
+                ready, _, _ = select.select([proc.stdout], [], [], 1.0 if left is None else min(left, 1.0))
+                if not ready:
+                    continue
+                chunk = os.read(proc.stdout.fileno(), 65536)
+                if not chunk:
+                    break
+                out.write(chunk)
+                out.flush()
+            proc.wait()
+        finally:
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)  # QEMU, if vng left it behind
+            proc.stdout.close()
     print(f"[rig.vm] guest finished in {time.monotonic() - t0:.1f} s with status {proc.returncode}",
           file=sys.stderr, flush=True)
     return proc.returncode
