@@ -162,3 +162,38 @@ def test_lockstep_throughput_is_reported(vcan: str, tmp_path: Path) -> None:
           f"{res.speed_x_realtime:.1f}x real time (in VM: {os.environ.get('RIG_IN_VM') == '1'})")
     assert res.speed_x_realtime > 0
 
+
+
+def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path) -> None:
+    """ch2 loses feedback for 0.1 s, ch3 gets an encoder glitch: counted by both sides, and the
+    healthy channels still meet the bounds; the run is identical to the one-process simulation."""
+    from rig import closedloop, scenario
+
+    res = run_scenario(SCN / "fault_injection.toml", vcan, tmp_path, mode="lockstep")
+    assert res.error is None, res.error
+    st, pst = res.controller_stats or {}, res.plant_stats or {}
+    assert 5 <= st["missing_feedback"][1] <= 6  # 0.1 s of 20 ms cycles
+    assert st["missing_feedback"][0] == st["missing_feedback"][2] == st["missing_feedback"][3] == 0
+    assert pst["fault_cycles"].get("drop_feedback", 0) >= 5
+    assert pst["fault_cycles"].get("encoder_glitch", 0) >= 1
+    assert res.passed  # ch1 and ch4 gated
+    assert all(c.source == "truth" for c in res.channels)  # truth kept through the dropped feedback
+    assert res.data is not None
+    sim = closedloop.simulate(scenario.load(SCN / "fault_injection.toml"), law="c", wire=True)
+    n = res.data.cycles
+    assert np.array_equal(res.data.counts[:n, [0, 3]], np.asarray(sim.counts)[:n, [0, 3]])
+
+
+def test_scheduled_load_changes_apply_mid_run(vcan: str, tmp_path: Path) -> None:
+    res = run_scenario(SCN / "load_change.toml", vcan, tmp_path, mode="lockstep")
+    assert res.error is None, res.error
+    assert (res.plant_stats or {})["events_applied"] == 2
+    assert res.passed
+    base = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "base", mode="lockstep")
+    assert res.data is not None and base.data is not None
+    k_evt = int(round(2.5 / 0.02))
+    # identical before the change, different after it on the changed channels only
+    assert np.array_equal(res.data.counts[:k_evt], base.data.counts[:k_evt])
+    assert not np.array_equal(res.data.counts[:, 0], base.data.counts[:, 0])
+    assert not np.array_equal(res.data.counts[:, 1], base.data.counts[:, 1])
+    assert np.array_equal(res.data.counts[:, 2:], base.data.counts[:, 2:])
