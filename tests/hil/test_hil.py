@@ -197,3 +197,44 @@ def test_scheduled_load_changes_apply_mid_run(vcan: str, tmp_path: Path) -> None
     assert not np.array_equal(res.data.counts[:, 0], base.data.counts[:, 0])
     assert not np.array_equal(res.data.counts[:, 1], base.data.counts[:, 1])
     assert np.array_equal(res.data.counts[:, 2:], base.data.counts[:, 2:])
+
+
+def test_ctrl_c_stops_everything_and_keeps_the_recording(vcan: str, tmp_path: Path) -> None:
+    import signal
+    import time
+
+    cmd = [sys.executable, "-m", "rig.cli", "run", "--mode", "realtime", "--out", str(tmp_path),
+           str(SCN / "nominal_wr1.toml")]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        seen = ""
+        assert p.stderr is not None
+        while time.monotonic() < deadline:
+            line = p.stderr.readline()
+            seen += line
+            if "cycle " in line and "cycle 0/" not in line:
+                break
+        else:
+            pytest.fail(f"no progress within 120 s: {seen}")
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    runs = [d for d in tmp_path.iterdir() if d.is_dir()]
+    assert len(runs) == 1
+    topics = read_topics(runs[0] / "recording.mcap")
+    assert len(topics["/sync"]) > 0
+
+
+def test_a_failing_bound_makes_rig_run_exit_1(vcan: str, tmp_path: Path) -> None:
+    # 0.25 w_r1: our reconstruction misses R_wdot (docs/scoring.md), and the exit status says so.
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--out", str(tmp_path),
+                        str(SCN / "small_wr1.toml")], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stderr
+    assert "FAIL" in r.stdout and "R_wdot" in r.stdout
+    assert json.loads((tmp_path / "last_suite.json").read_text())["n_fail"] == 1
