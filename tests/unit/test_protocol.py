@@ -99,3 +99,24 @@ def test_checked_in_c_codec_regenerates_identically() -> None:
             fresh = (Path(tmp) / name).read_bytes()
             checked_in = (REPO / "controller_c" / "generated" / name).read_bytes()
             assert fresh == checked_in, f"generated/{name} is stale: run python -m protocol.gen_c"
+
+
+def test_c_and_python_bit_constants_agree_and_match_the_dbc() -> None:
+    """Status bits and NMT values live in both languages: one test keeps them the same."""
+    import re
+
+    import protocol as P
+
+    text = (REPO / "controller_c" / "src" / "proto_bits.h").read_text()
+    c_vals = {m[1]: int(m[2], 16) for m in re.finditer(r"#define (\w+) (0x[0-9A-Fa-f]+)u", text)}
+    c_vals.update({m[1]: int(m[2]) for m in re.finditer(r"#define (\w+) (\d+)u", text)})
+    assert len(c_vals) >= 17
+    for name, value in c_vals.items():
+        assert getattr(P, name) == value, name
+    choices = protocol().db.get_message_by_name("Heartbeat_Node1").get_signal_by_name("HB_State").choices
+    assert choices is not None
+    by_name = {str(v): k for k, v in choices.items()}
+    assert (by_name["BootUp"], by_name["Stopped"], by_name["Operational"], by_name["PreOperational"]) == (
+        P.HB_BOOTUP, P.HB_STOPPED, P.HB_OPERATIONAL, P.HB_PREOP)
+    assert protocol().db.get_message_by_name("SYNC").get_signal_by_name("SYNC_Counter").maximum == \
+        P.SYNC_COUNTER_MAX
