@@ -34,9 +34,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from protocol import N_CHANNELS, protocol
+from protocol import N_CHANNELS, ProtocolError, protocol
 from rig.canif import check_interface
-from rig.errors import ProcessError, RigError
+from rig.errors import ConfigError, ProcessError, RigError
 from rig.recording import Recorder
 
 REPO = Path(__file__).resolve().parent.parent
@@ -190,8 +190,13 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
     if refs.ndim != 2 or refs.shape[1] < len(spec.node_ids):
         raise RigError(f"references: [cycles, {len(spec.node_ids)}] expected, got {refs.shape}")
     # The reference table in raw LSBs, scaled and range-checked by the DBC codec (single source).
-    raw_rows = [[ref_codec.fmt.unpack(ref_codec.pack(float(v), 1))[0] for v in row[: len(spec.node_ids)]]
-                for row in refs]
+    try:
+        raw_rows = [[ref_codec.fmt.unpack(ref_codec.pack(float(v), 1))[0] for v in row[: len(spec.node_ids)]]
+                    for row in refs]
+    except ProtocolError as exc:
+        bad = np.argwhere(~(np.abs(refs[:, : len(spec.node_ids)]) <= ref_codec.maxs[0]))
+        where = f" (cycle {bad[0][0] + 1}, channel {bad[0][1] + 1})" if len(bad) else ""
+        raise ConfigError(f"{spec.name}: reference velocity out of the bus range{where}: {exc}") from None
     refs_bin = out / "references.bin"
     with open(refs_bin, "wb") as fh:
         fh.write(b"RIGREFS1" + struct.pack("<II", len(raw_rows), len(spec.node_ids)))

@@ -108,3 +108,18 @@ def test_mcap_round_trip_and_canlog_recovery(tmp_path: Path) -> None:
                        text=True)
     assert r.returncode == 0, r.stderr
     assert len(read_topics(tmp_path / "recording.mcap")["/sync"]) == 20
+
+
+def test_reference_outside_the_bus_range_is_a_config_error(tmp_path: Path, c_build: Path) -> None:
+    import pytest
+
+    from rig.errors import ConfigError
+    from rig.harness import RunSpec, run_bus
+
+    refs = np.zeros((10, 4))
+    refs[7, 2] = 450.0  # the DBC carries +-400 rad/s
+    spec = RunSpec(name="x", interface="vcan0", mode="lockstep", dt_s=0.02, cycles=10,
+                   controller_config=Path("controller_c/config/memo.ini"), node_ids=NODES,
+                   references_rad_s=refs, out_dir=tmp_path, controller_bin=c_build / "actuator_controller")
+    with pytest.raises(ConfigError, match=r"cycle 8, channel 3"):
+        run_bus(spec)
