@@ -224,17 +224,21 @@ def _load(d: dict[str, Any]) -> PlantConfig:
     return PlantConfig(tuple(channels), integrator, tuple(events), tuple(faults))
 
 
+def read_scenario_toml(path: str | Path) -> dict[str, Any]:
+    """The whole scenario document; PlantError with a one-line reason if unreadable or not TOML."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except OSError as exc:
+        raise PlantError(f"{p}: cannot read scenario: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PlantError(f"{p}: not valid TOML: {exc}") from None
+
+
 def load_plant_file(path: str | Path) -> PlantConfig:
     """Read a scenario TOML file and parse its ``[plant]`` table (absent: all defaults).
 
     The other tables belong to the rig and are not looked at here.
     """
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except OSError as exc:
-        raise PlantError(f"{p}: cannot read scenario: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise PlantError(f"{p}: not valid TOML: {exc}") from None
-    return load_plant_section(doc.get("plant", {}), str(p))
+    return load_plant_section(read_scenario_toml(path).get("plant", {}), str(Path(path)))

@@ -240,6 +240,15 @@ class _Channel:
         return co
 
 
+def _store(st: ChannelState, th: float, w: float, at: int, stuck: bool, accel: float) -> None:
+    """End-of-step state, written the same way by both integrators."""
+    st.theta_rad = th
+    st.w_rad_s = w
+    st.at_stop = at
+    st.stuck = stuck
+    st.accel_rad_s2 = accel
+
+
 class Plant:
     """Four (or any number of) independent channels stepped together under a ZOH voltage."""
 
@@ -397,11 +406,7 @@ class Plant:
                 w = 0.0
                 stuck = -Ts <= u - c.ks * th <= Ts
             break
-        st.theta_rad = th
-        st.w_rad_s = w
-        st.at_stop = at
-        st.stuck = stuck
-        st.accel_rad_s2 = g - k * th - cc * w if sliding and not stuck else 0.0
+        _store(st, th, w, at, stuck, g - k * th - cc * w if sliding and not stuck else 0.0)
 
     @staticmethod
     def _stop_time_exact(c: _Channel, th0: float, w0: float, g: float, s: float, stop: float,
@@ -472,11 +477,7 @@ class Plant:
         if not resting and w == 0.0:
             stuck = at == 0 and -Ts <= u - c.ks * th <= Ts
             sliding = not stuck and at == 0
-        st.theta_rad = th
-        st.w_rad_s = w
-        st.at_stop = at
-        st.stuck = stuck
-        st.accel_rad_s2 = g - k * th - cc * w if sliding and not stuck else 0.0
+        _store(st, th, w, at, stuck, g - k * th - cc * w if sliding and not stuck else 0.0)
 
     @staticmethod
     def _rk4_event(th0: float, w0: float, g: float, k: float, c: float, s: float, t_hi: float,

@@ -71,8 +71,7 @@ class Progress:
 
     def say(self, text: str) -> None:
         if not self.quiet:
-            end = "\n"
-            print(f"{self.prefix}: {text}", file=self.stream, end=end, flush=True)
+            print(f"{self.prefix}: {text}", file=self.stream, flush=True)
 
     def cycles(self, k: int, n: int, force: bool = False) -> None:
         now = time.monotonic()

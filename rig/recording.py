@@ -82,9 +82,7 @@ class Recorder:
 
     def load_canlog(self, path: Path) -> None:
         """Take the frames of a .canlog (a partial last record, as a kill leaves it, is ignored)."""
-        raw = path.read_bytes()
-        self.raw.extend(_LOG_REC.unpack_from(raw, off)
-                        for off in range(0, len(raw) - _LOG_REC.size + 1, _LOG_REC.size))
+        self.raw.extend(_canlog_records(path))
 
     @property
     def frames(self) -> list[tuple[int, int, bytes, bool]]:
@@ -104,12 +102,16 @@ class Recorder:
         return self.mcap_path
 
 
+def _canlog_records(path: Path) -> list[tuple[int, bytes]]:
+    """(t_ns, struct can_frame) records of a .canlog; a partial last record is ignored."""
+    raw = path.read_bytes()
+    return [_LOG_REC.unpack_from(raw, off) for off in range(0, len(raw) - _LOG_REC.size + 1, _LOG_REC.size)]
+
+
 def read_canlog(path: Path, tx_ids: frozenset[int] = frozenset()) -> list[tuple[int, int, bytes, bool]]:
     """Frames of a raw .canlog (a partial last record, as a kill leaves it, is ignored)."""
-    raw = path.read_bytes()
     out = []
-    for off in range(0, len(raw) - _LOG_REC.size + 1, _LOG_REC.size):
-        t_ns, frame = _LOG_REC.unpack_from(raw, off)
+    for t_ns, frame in _canlog_records(path):
         cid, data = parse_can_frame(frame)
         out.append((t_ns, cid, data, cid in tx_ids))
     return out

@@ -8,7 +8,6 @@ relative to the scenario file. Every error is a ConfigError naming the file and 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from plant_py.config import PlantConfig, load_plant_section
+from plant_py.config import PlantConfig, load_plant_section, read_scenario_toml
 from plant_py.errors import PlantError
 from rig import profiles
 from rig.errors import ConfigError
@@ -186,12 +185,9 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
 def load(path: str | Path) -> Scenario:
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read scenario: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+        doc = read_scenario_toml(p)
+    except PlantError as exc:
+        raise ConfigError(str(exc)) from None
     return loads(doc, p)
 
 
