@@ -19,7 +19,7 @@ export RIG_REQUIRE_HIL=1  # the HIL tier must not skip here: no vcan is a failur
 if "$PY" -c 'import socket; socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)' 2>/dev/null; then
   step "$PY" -m pytest tests/hil -p no:cacheprovider
 else
-  step "$PY" -m rig.vm --timeout-s 1500 -- "$PY" -m pytest tests/hil -p no:cacheprovider
+  step "$PY" -m rig.bus.vm --timeout-s 1500 -- "$PY" -m pytest tests/hil -p no:cacheprovider
 fi
 echo
 if [ ${#failed[@]} -gt 0 ]; then

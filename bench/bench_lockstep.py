@@ -3,7 +3,7 @@
     python bench/bench_lockstep.py [--runs 3] [--scenario scenarios/nominal_wr1.toml]
 
 Needs a CAN-capable kernel; on this project's machines run it inside the VM:
-    python -m rig.vm -- python bench/bench_lockstep.py
+    python -m rig.bus.vm -- python bench/bench_lockstep.py
 Prints cycles/s and the factor over real time (50 Hz) for each run, and the median.
 """
 
@@ -15,7 +15,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from rig.canif import bring_up_vcan
+from rig.bus.canif import bring_up_vcan
 from rig.runner import run_scenario
 
 REPO = Path(__file__).resolve().parent.parent

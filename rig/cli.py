@@ -17,8 +17,8 @@ import sys
 from pathlib import Path
 
 from rig.errors import ConfigError, RigError
+from rig.paths import REPO
 
-REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = REPO / "scenarios"
 ACCEPTANCE = SCENARIOS / "acceptance.txt"
 
@@ -37,12 +37,12 @@ def acceptance_set(path: Path = ACCEPTANCE) -> list[Path]:
 
 
 def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
-    from rig import canif, vm
+    from rig.bus import canif, vm
 
     out_root = Path(ns.out).resolve()
     files = [Path(s) for s in ns.scenarios] or acceptance_set()
     # Bad input fails here, at once, before any VM boots or process starts.
-    from rig import ctrlconfig, scenario
+    from rig.inputs import ctrlconfig, scenario
 
     for f in files:
         if not f.exists():
@@ -57,7 +57,7 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
         iface = [ns.interface] if ns.interface.startswith("vcan") else ["vcan0"]
         return vm.run_in_vm([sys.executable, "-m", "rig.cli", *argv], rwdirs=rw, interfaces=iface)
 
-    from rig.harness import Progress
+    from rig.bus.execute import Progress
     from rig.runner import format_table, run_scenario
 
     if ns.interface.startswith("vcan"):
@@ -85,7 +85,7 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
 
 
 def _cmd_list(_ns: argparse.Namespace) -> int:
-    from rig import scenario
+    from rig.inputs import scenario
 
     accepted = set(acceptance_set()) if ACCEPTANCE.exists() else set()
     for f in sorted(SCENARIOS.glob("*.toml")):
@@ -101,7 +101,7 @@ def _cmd_list(_ns: argparse.Namespace) -> int:
 
 
 def _cmd_recover(ns: argparse.Namespace) -> int:
-    from rig.recording import read_canlog, write_mcap
+    from rig.record.mcapfile import read_canlog, write_mcap
 
     d = Path(ns.run_dir)
     log = d / "recording.canlog"
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         if ns.cmd == "recover":
             return _cmd_recover(ns)
         if ns.cmd == "vm":
-            from rig import vm
+            from rig.bus import vm
 
             cmd = ns.command[1:] if ns.command[:1] == ["--"] else ns.command
             return vm.main(["--", *cmd])

@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from rig import ctrlconfig, metrics, scenario
-from rig.harness import CycleData, Progress, RunSpec, extract_cycles, run_bus
-
-REPO = Path(__file__).resolve().parent.parent
+from rig.bus.execute import CycleData, Progress, RunSpec, extract_cycles, run_bus
+from rig.inputs import ctrlconfig, scenario
+from rig.paths import REPO
+from rig.score import metrics
 
 
 @dataclass

@@ -24,8 +24,8 @@ from rig.analysis.margins import LoopReport, analyse
 from rig.analysis.model import Loop, LoopController, PlantParams, build_loop
 from rig.analysis.step import closed_loop_signals
 from rig.errors import AnalysisError, RigError
+from rig.paths import REPO
 
-REPO = Path(__file__).resolve().parent.parent.parent
 DEFAULT_CONFIG = REPO / "controller_c" / "config" / "memo.ini"
 
 
@@ -79,7 +79,7 @@ def _plant_from_args(args: argparse.Namespace) -> PlantParams:
 
 
 def _controller(path: str, channel: int) -> LoopController:
-    from rig.ctrlconfig import load
+    from rig.inputs.ctrlconfig import load
 
     return LoopController.from_config(load(path), channel)
 

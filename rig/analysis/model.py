@@ -144,7 +144,7 @@ class LoopController:
 
     @classmethod
     def from_config(cls, cfg: Any, channel: int = 1) -> LoopController:
-        """From a rig.ctrlconfig.ControllerConfig; channel is 1-based as in the INI file."""
+        """From a rig.inputs.ctrlconfig.ControllerConfig; channel is 1-based as in the INI file."""
         chans = cfg.channels
         if not 1 <= channel <= len(chans):
             raise AnalysisError(f"channel {channel} not in the config (it has channels 1..{len(chans)})")

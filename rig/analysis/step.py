@@ -101,7 +101,7 @@ def predict_step_response(config: Any, plant_params: Any, amplitude_rad_s: float
                           channel: int = 1, kind: str = "encoder") -> Array:
     """Velocity at samples k = 0..n_samples-1 for w_r(k) = amplitude (k >= 0), linear law.
 
-    config: a rig.ctrlconfig.ControllerConfig (channel is 1-based) or a LoopController;
+    config: a rig.inputs.ctrlconfig.ControllerConfig (channel is 1-based) or a LoopController;
     plant_params: a plant_py ChannelParams or a PlantParams (friction is ignored: linear).
     Raises AnalysisError if the loop is unstable or the step saturates the drive voltage.
     """

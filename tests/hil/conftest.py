@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.canif import bring_up_vcan
+from rig.bus.canif import bring_up_vcan
 from rig.errors import InterfaceError
 
 IFACE = os.environ.get("RIG_HIL_INTERFACE", "vcan0")

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from plant_py.config import load_plant_file
-from rig import ctrlconfig
 from rig.analysis.step import compare_step_response
+from rig.inputs import ctrlconfig
 from rig.runner import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]

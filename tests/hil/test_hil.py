@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.recording import read_metadata, read_topics
+from rig.record.mcapfile import read_metadata, read_topics
 from rig.runner import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]
@@ -61,7 +61,8 @@ def test_lockstep_is_repeatable_to_the_bit(vcan: str, tmp_path: Path) -> None:
 
 def test_lockstep_bus_run_equals_in_process_simulation(vcan: str, tmp_path: Path) -> None:
     """The bus changes nothing: same counts and same commands as the one-process closed loop."""
-    from rig import closedloop, scenario
+    from rig.inputs import scenario
+    from rig.sim import closedloop
 
     res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
     assert res.error is None and res.data is not None
@@ -101,7 +102,7 @@ def test_killing_a_process_mid_run_leaves_no_stray_and_a_readable_recording(
 
 def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, tmp_path: Path) -> None:
     """Junk on the bus during a run: counted by the controller, the run still completes."""
-    from rig.harness import Progress
+    from rig.bus.execute import Progress
 
     injector = subprocess.Popen([sys.executable, "-c", _INJECTOR, vcan])
     try:
@@ -167,7 +168,8 @@ def test_lockstep_throughput_is_reported(vcan: str, tmp_path: Path) -> None:
 def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path) -> None:
     """ch2 loses feedback for 0.1 s, ch3 gets an encoder glitch: counted by both sides, and the
     healthy channels still meet the bounds; the run is identical to the one-process simulation."""
-    from rig import closedloop, scenario
+    from rig.inputs import scenario
+    from rig.sim import closedloop
 
     res = run_scenario(SCN / "fault_injection.toml", vcan, tmp_path, mode="lockstep")
     assert res.error is None, res.error

@@ -19,7 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig import closedloop, metrics, scenario
+from rig.inputs import scenario
+from rig.score import metrics
+from rig.sim import closedloop
 
 REPO = Path(__file__).resolve().parents[2]
 SCN = REPO / "scenarios"
@@ -129,7 +131,7 @@ def test_timing_one_sample_delay_and_first_sync(c_lib: Path) -> None:
     """k = 0 is t = 0: the plant holds 0 V over [t0, t1) and u_k over [t_k+1, t_k+2)."""
     from plant_py.config import PlantConfig
     from plant_py.model import ChannelParams
-    from rig import ctrlconfig
+    from rig.inputs import ctrlconfig
 
     ctrl = ctrlconfig.load(REPO / "controller_c" / "config" / "memo.ini")
     free = ChannelParams(Ts_Nm=0.0, Tr_Nm=0.0)

@@ -33,7 +33,7 @@ NOMINAL = PlantParams()  # J 4e-3, ks 2.5e-2, kT/ra 0.15, f 1.82e-2
 
 
 def ctl(name: str, channel: int = 1) -> LoopController:
-    from rig.ctrlconfig import load
+    from rig.inputs.ctrlconfig import load
 
     return LoopController.from_config(load(CFG / f"{name}.ini"), channel)
 
@@ -104,7 +104,7 @@ def test_zoh_matches_memo_closed_forms(ks: float) -> None:
 
 @pytest.mark.parametrize("name", ["memo", "lead", "pi", "memo_nl"])
 def test_normalisation_matches_the_controllers(name: str) -> None:
-    from rig.ctrlconfig import load, normalized_dz
+    from rig.inputs.ctrlconfig import load, normalized_dz
 
     ch = load(CFG / f"{name}.ini").channels[0]
     assert normalise_compensator(ch.a, ch.b) == normalized_dz(ch)

@@ -1,6 +1,6 @@
 """The analysis tied to the rig: F_CL(z) step prediction vs the real law against the real plant.
 
-Friction off, fine encoder: the in-process lock-step simulation (rig.closedloop, the same cycle
+Friction off, fine encoder: the in-process lock-step simulation (rig.sim.closedloop, the same cycle
 semantics as the bus) must match predict_step_response to within the worst-case quantisation
 bound of rig.analysis.step (see docs/analysis.md for the derivation). The HIL version of this
 check lives with the HIL tests and calls compare_step_response on a recorded run.
@@ -29,7 +29,7 @@ AMP = 1.0
 
 
 def _cfg(name: str, cpr: int) -> Any:
-    from rig.ctrlconfig import load
+    from rig.inputs.ctrlconfig import load
 
     cfg = load(CFG / f"{name}.ini")
     return dataclasses.replace(cfg, channels=tuple(dataclasses.replace(c, counts_per_rev=cpr)
@@ -39,7 +39,7 @@ def _cfg(name: str, cpr: int) -> Any:
 def _run(name: str, cpr: int, law: str, wire: bool, J: float = 4e-3,
          ks: float = 2.5e-2) -> tuple[Any, Any, Any, np.ndarray]:
     from plant_py.model import ChannelParams
-    from rig.closedloop import simulate_core
+    from rig.sim.closedloop import simulate_core
 
     cfg = _cfg(name, cpr)
     p = ChannelParams(J_kgm2=J, ks_Nm_rad=ks, Ts_Nm=0.0, Tr_Nm=0.0, counts_per_rev=cpr)
@@ -68,8 +68,8 @@ def test_encoder_velocity_is_differenced_angle() -> None:
 @pytest.mark.parametrize("kind", ["encoder", "truth"])
 @pytest.mark.parametrize("J,ks", [(4e-3, 2.5e-2), (2e-3, 0.0), (6e-3, 3e-2)])
 def test_lockstep_matches_prediction_fine_encoder(law: str, kind: str, J: float, ks: float) -> None:
-    if law == "c" and importlib.util.find_spec("rig.claw") is None:
-        pytest.skip("rig.claw (ctypes to law.c) not available")
+    if law == "c" and importlib.util.find_spec("rig.law.claw") is None:
+        pytest.skip("rig.law.claw (ctypes to law.c) not available")
     try:
         cfg, p, res, w_enc = _run("memo", FINE, law, wire=False, J=J, ks=ks)
     except (OSError, RigError) as exc:  # C library not built

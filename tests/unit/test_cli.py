@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.canif import kernel_has_can
+from rig.bus.canif import kernel_has_can
 from rig.cli import acceptance_set
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,7 +34,7 @@ def test_list_marks_the_acceptance_set() -> None:
 
 
 def test_acceptance_set_files_exist_and_load() -> None:
-    from rig import scenario
+    from rig.inputs import scenario
 
     files = acceptance_set()
     assert len(files) >= 5

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from rig import ctrlconfig
-from rig.claw import CChannelLaw, find_library
-from rig.control_ref import FLAG_FB_MISSING, FLAG_REF_MISSING, FLAG_SATURATED, ChannelLaw
-from rig.ctrlconfig import ChannelConfig
 from rig.errors import ConfigError, RigError
+from rig.inputs import ctrlconfig
+from rig.inputs.ctrlconfig import ChannelConfig
+from rig.law.claw import CChannelLaw, find_library
+from rig.law.pylaw import FLAG_FB_MISSING, FLAG_REF_MISSING, FLAG_SATURATED, ChannelLaw
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = ["memo", "memo_nl", "lead", "pi"]

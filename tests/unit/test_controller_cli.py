@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from rig import ctrlconfig
-from rig.control_ref import ChannelLaw
+from rig.inputs import ctrlconfig
+from rig.law.pylaw import ChannelLaw
 
 REPO = Path(__file__).resolve().parents[2]
 MEMO = REPO / "controller_c" / "config" / "memo.ini"

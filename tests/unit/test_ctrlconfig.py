@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from rig import ctrlconfig
 from rig.errors import ConfigError
+from rig.inputs import ctrlconfig
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG_DIR = REPO / "controller_c" / "config"

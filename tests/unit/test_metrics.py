@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rig import metrics as M
+from rig.score import metrics as M
 
 DT = 0.02
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig import profiles as P
 from rig.errors import ConfigError
+from rig.inputs import profiles as P
 
 FINE_S = 1e-4
 

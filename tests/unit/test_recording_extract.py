@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from protocol import next_sync_counter, protocol
-from rig.harness import extract_cycles
-from rig.recording import Recorder, read_canlog, read_metadata, read_topics
+from rig.bus.execute import extract_cycles
+from rig.record.mcapfile import Recorder, read_canlog, read_metadata, read_topics
 
 P = protocol()
 NODES = (1, 2, 3, 4)
@@ -113,8 +113,8 @@ def test_mcap_round_trip_and_canlog_recovery(tmp_path: Path) -> None:
 def test_reference_outside_the_bus_range_is_a_config_error(tmp_path: Path, c_build: Path) -> None:
     import pytest
 
+    from rig.bus.execute import RunSpec, run_bus
     from rig.errors import ConfigError
-    from rig.harness import RunSpec, run_bus
 
     refs = np.zeros((10, 4))
     refs[7, 2] = 450.0  # the DBC carries +-400 rad/s

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig import profiles, scenario
 from rig.errors import ConfigError
+from rig.inputs import profiles, scenario
 
 REPO = Path(__file__).resolve().parents[2]
 SCN = REPO / "scenarios"

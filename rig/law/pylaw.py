@@ -2,7 +2,7 @@
 
 Every floating-point operation below is the one law.c performs, in the same order (law.c is built
 with -ffp-contract=off, so no fused multiply-add), and ``math.exp`` is the same libm ``exp``. The
-unit tests compare this class against the C library through ctypes (rig.claw) with ``==``.
+unit tests compare this class against the C library through ctypes (rig.law.claw) with ``==``.
 See docs/controller.md for the law, the anti-windup scheme and the documented operation order.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from rig.ctrlconfig import ChannelConfig, normalized_dz
+from rig.inputs.ctrlconfig import ChannelConfig, normalized_dz
 
 # Output flag bits: the same values as CMD_Flags bits 0..2 on the wire (actuator.dbc).
 FLAG_SATURATED = 1 << 0
@@ -122,7 +122,7 @@ class ChannelLaw:
         return u
 
     def state(self) -> dict[str, float]:
-        """Internal state with the same keys as rig.claw.CChannelLaw.state()."""
+        """Internal state with the same keys as rig.law.claw.CChannelLaw.state()."""
         return {"integral": self.integral, "e1": self.e1, "e2": self.e2, "y1": self.y1, "y2": self.y2,
                 "u_prev": self.u_prev, "saturated_prev": float(self.saturated_prev),
                 "cycles_since_fb": float(self.cycles_since_fb), "w_ref_held": self.w_ref_held,

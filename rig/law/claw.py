@@ -1,7 +1,7 @@
 """ctypes binding of the C control law (build/controller_c/libactuator_law.so).
 
 The same ``law.c`` that runs in actuator_controller, with the API of
-:class:`rig.control_ref.ChannelLaw`. Only the flat C API is used (law_channel_size / _init /
+:class:`rig.law.pylaw.ChannelLaw`. Only the flat C API is used (law_channel_size / _init /
 _step / _state in controller_c/src/law.h): parameters go in as a double array in a documented
 order, so no struct layout is mirrored here.
 """
@@ -13,10 +13,10 @@ import os
 from functools import cache
 from pathlib import Path
 
-from rig.ctrlconfig import ChannelConfig
 from rig.errors import ConfigError, RigError
+from rig.inputs.ctrlconfig import ChannelConfig
+from rig.paths import REPO
 
-REPO = Path(__file__).resolve().parent.parent
 DEFAULT_LIB = REPO / "build" / "controller_c" / "libactuator_law.so"
 BUILD_HINT = ("build it with: cmake -S controller_c -B build/controller_c -G Ninja && "
               "cmake --build build/controller_c")

@@ -17,10 +17,10 @@ import numpy.typing as npt
 
 from plant_py.config import PlantConfig, load_plant_section, read_scenario_toml
 from plant_py.errors import PlantError
-from rig import profiles
 from rig.errors import ConfigError
-from rig.metrics import MEMO_RESULTS, Bounds
-from rig.profiles import Profile
+from rig.inputs import profiles
+from rig.inputs.profiles import Profile
+from rig.score.metrics import MEMO_RESULTS, Bounds
 
 FloatArray = npt.NDArray[np.float64]
 N_CHANNELS = 4

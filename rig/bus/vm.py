@@ -7,7 +7,7 @@ packages and repository. The host filesystem is read-only in the guest except
 for the folders passed as ``--rwdir``; the guest's exit status is the
 command's.
 
-    python -m rig.vm [--rwdir DIR] -- COMMAND [ARGS...]
+    python -m rig.bus.vm [--rwdir DIR] -- COMMAND [ARGS...]
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import time
 from pathlib import Path
 
 from rig.errors import RigError
+from rig.paths import REPO
 
-REPO = Path(__file__).resolve().parent.parent
 IN_VM_ENV = "RIG_IN_VM"
 # Variables worth carrying into the guest (the guest starts with a bare environment).
 _PASS_ENV = ("CI", "ACTUATOR_BUILD_DIR", "ACTUATOR_LAW_LIB", "RIG_REQUIRE_HIL", "PYTEST_ADDOPTS",
@@ -69,7 +69,7 @@ def guest_script(argv: list[str], interfaces: list[str], cwd: Path) -> str:
         "set +e",
         " ".join(shlex.quote(a) for a in argv),
         "rc=$?",
-        "echo \"[rig.vm] guest command exited with status $rc\" >&2",
+        "echo \"[rig.bus.vm] guest command exited with status $rc\" >&2",
         "exit $rc",
     ]
     return "\n".join(lines)
@@ -95,7 +95,7 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     for d in dirs:
         cmd += ["--rwdir", str(d)]
     cmd += ["--exec", guest_script(argv, interfaces or ["vcan0"], Path.cwd())]
-    print(f"[rig.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation, "
+    print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation, "
           f"~20-30 s) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
     t0 = time.monotonic()
     # vng needs a standard input (it fails without one, as under CI): give it /dev/null. Its output
@@ -130,13 +130,13 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)  # QEMU, if vng left it behind
             proc.stdout.close()
-    print(f"[rig.vm] guest finished in {time.monotonic() - t0:.1f} s with status {proc.returncode}",
+    print(f"[rig.bus.vm] guest finished in {time.monotonic() - t0:.1f} s with status {proc.returncode}",
           file=sys.stderr, flush=True)
     return proc.returncode
 
 
 def main(args: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rig.vm", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m rig.bus.vm", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rwdir", action="append", type=Path, help="host folder writable in the guest "
                     "(repeatable; default: the repository)")
@@ -148,11 +148,11 @@ def main(args: list[str] | None = None) -> int:
     ns = ap.parse_args(args)
     argv = ns.command[1:] if ns.command[:1] == ["--"] else ns.command
     if not argv:
-        ap.error("no command given (use: python -m rig.vm -- COMMAND ...)")
+        ap.error("no command given (use: python -m rig.bus.vm -- COMMAND ...)")
     try:
         return run_in_vm(argv, ns.rwdir, ns.interface, ns.cpus, ns.memory, ns.timeout_s)
     except RigError as exc:
-        print(f"rig.vm: {exc}", file=sys.stderr)
+        print(f"rig.bus.vm: {exc}", file=sys.stderr)
         return 1
 
 

@@ -35,11 +35,11 @@ from typing import IO, Any
 import numpy as np
 
 from protocol import N_CHANNELS, ProtocolError, protocol
-from rig.canif import check_interface
+from rig.bus.canif import check_interface
 from rig.errors import ConfigError, ProcessError, RigError
-from rig.recording import Recorder
+from rig.paths import REPO
+from rig.record.mcapfile import Recorder
 
-REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONTROLLER = Path(os.environ.get("ACTUATOR_BUILD_DIR", REPO / "build" / "controller_c")) / \
     "actuator_controller"
 

@@ -35,9 +35,9 @@ import numpy.typing as npt
 
 from plant_py.config import PlantConfig, PlantEvent, PlantFault
 from plant_py.model import ChannelParams, Plant
-from rig import ctrlconfig, scenario
-from rig.ctrlconfig import ChannelConfig, ControllerConfig
-from rig.metrics import Bounds, Score, score
+from rig.inputs import ctrlconfig, scenario
+from rig.inputs.ctrlconfig import ChannelConfig, ControllerConfig
+from rig.score.metrics import Bounds, Score, score
 
 FloatArray = npt.NDArray[np.float64]
 N_CHANNELS = 4
@@ -71,14 +71,14 @@ def wire_voltage(u_V: float) -> float:
 
 
 def make_law(kind: str, ch: ChannelConfig, dt_s: float) -> Law:
-    """"c": the controller's own law.c through ctypes (rig.claw); "py": rig.control_ref."""
+    """"c": the controller's own law.c through ctypes (rig.law.claw); "py": rig.law.pylaw."""
     if kind == "c":
-        from rig.claw import CChannelLaw
+        from rig.law.claw import CChannelLaw
 
         law: Law = CChannelLaw(ch, dt_s, counts0=None)
         return law
     if kind == "py":
-        from rig.control_ref import ChannelLaw
+        from rig.law.pylaw import ChannelLaw
 
         return ChannelLaw(ch, dt_s, counts0=None)
     raise ValueError(f"law must be 'c' or 'py' (got {kind!r})")

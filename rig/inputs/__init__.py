@@ -1,0 +1,1 @@
+"""Inputs: scenario files, controller configs, reference profiles. Parsed once, passed down as objects."""

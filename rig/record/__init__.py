@@ -1,0 +1,1 @@
+"""Recordings: the raw .canlog, the MCAP file, per-cycle extraction, provenance."""
