@@ -18,6 +18,7 @@ from plant_py.config import PlantConfig, load_plant_file
 from plant_py.errors import PlantError
 from plant_py.model import INTEGRATORS
 from plant_py.node import MODES, PlantNode
+from protocol import N_CHANNELS, NODE_ID_MAX
 
 
 def _nodes(text: str) -> tuple[int, ...]:
@@ -26,8 +27,10 @@ def _nodes(text: str) -> tuple[int, ...]:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r}: comma-separated node IDs expected, e.g. 1,2,3,4") from None
-    if not 1 <= len(nodes) <= 4 or len(set(nodes)) != len(nodes) or not all(1 <= n <= 127 for n in nodes):
-        raise argparse.ArgumentTypeError(f"{text!r}: 1 to 4 distinct node IDs in 1..127 expected")
+    if not 1 <= len(nodes) <= N_CHANNELS or len(set(nodes)) != len(nodes) or \
+            not all(1 <= n <= NODE_ID_MAX for n in nodes):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: 1 to {N_CHANNELS} distinct node IDs in 1..{NODE_ID_MAX} expected")
     return nodes
 
 

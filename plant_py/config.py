@@ -33,8 +33,9 @@ from typing import Any
 
 from plant_py.errors import PlantError
 from plant_py.model import INTEGRATORS, PARAM_FIELDS, ChannelParams
+from protocol import N_CHANNELS
 
-N_CHANNELS = 4
+TIME_TOL_S = 1e-9  # plant time is a float sum of dt: 150 x 0.02 may land a hair below 3.0
 FAULT_KINDS = ("drop_feedback", "freeze_encoder", "encoder_glitch", "malformed_frames", "silence")
 _INT_FIELDS = ("counts_per_rev",)
 
@@ -59,7 +60,7 @@ class PlantFault:
     counts: int = 0  # encoder_glitch: counts added to the reported value
 
     def active(self, t_s: float) -> bool:
-        return self.t_s - 1e-9 <= t_s < self.t_s + self.duration_s - 1e-9
+        return self.t_s - TIME_TOL_S <= t_s < self.t_s + self.duration_s - TIME_TOL_S
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,10 @@ import cantools
 DBC_PATH = Path(__file__).with_name("actuator.dbc")
 VECTORS_PATH = Path(__file__).with_name("test_vectors.txt")
 
-N_CHANNELS = 4
+N_CHANNELS = 4  # actuator channels, one drive node each
+NODE_ID_MAX = 127  # CiA 301 node IDs are 1..127
 SYNC_COUNTER_MAX = 240  # CiA 301: counter runs 1..240 and wraps to 1
+RUN_MODES = ("lockstep", "realtime")  # the two timing modes of the bus contract (docs/architecture.md)
 
 # Status / flag bits. They are documented in the DBC comments of FB_Status and
 # CMD_Flags; the C side has the same values in controller_c/src/proto_bits.h.
@@ -39,6 +41,8 @@ CMD_SHUTDOWN = 1 << 3
 NMT_START = 0x01
 NMT_STOP = 0x02
 NMT_PREOP = 0x80
+NMT_RESET_NODE = 0x81
+NMT_RESET_COMM = 0x82
 HB_BOOTUP = 0x00
 HB_STOPPED = 0x04
 HB_OPERATIONAL = 0x05
@@ -146,9 +150,13 @@ class Protocol:
 
     def frame_id(self, kind: str, node: int) -> int:
         """COB-ID of a per-node message: function-code base + node ID (1..127)."""
-        if not 1 <= node <= 127:
-            raise ProtocolError(f"node id {node} outside 1..127")
+        if not 1 <= node <= NODE_ID_MAX:
+            raise ProtocolError(f"node id {node} outside 1..{NODE_ID_MAX}")
         return self.bases[kind] + node
+
+    def lsb(self, kind: str) -> float:
+        """Physical value of one LSB of a per-node message's first signal (its DBC scale)."""
+        return self.kinds[kind].scales[0]
 
     def classify(self, frame_id: int) -> tuple[str, int] | None:
         """(kind, node) of a frame ID, ('sync', 0) / ('nmt', 0), or None if unknown."""
@@ -158,7 +166,7 @@ class Protocol:
             return ("nmt", 0)
         for kind, base in self.bases.items():
             node = frame_id - base
-            if 1 <= node <= 127:
+            if 1 <= node <= NODE_ID_MAX:
                 return (kind, node)
         return None
 

@@ -5,7 +5,7 @@ first SYNC, counter 1; t_k = k dt):
 
 1. scenario events due at t_k (``t_s <= t_k``, i.e. the first sample instant at or after the
    event time) are applied to the plant; their effect starts with the physics of [t_k, t_k+1);
-   faults active at t_k change what the law receives (see _apply_fault); t_k is the plant's own
+   faults active at t_k change what the law receives (plant_py.faults, as the node applies them); t_k is the plant's own
    float sum of dt, exactly as in plant_py.node;
 2. the plant is at t_k: latch counts_k, and the truth w_k, wdot_k (wdot is the left limit, the
    acceleration the plant had just before t_k, as the Truth frame reports it);
@@ -34,15 +34,16 @@ import numpy as np
 import numpy.typing as npt
 
 from plant_py.config import PlantConfig, PlantEvent, PlantFault
+from plant_py.faults import EventSchedule, FaultInjector
 from plant_py.model import ChannelParams, Plant
+from protocol import N_CHANNELS, protocol
 from rig.inputs import ctrlconfig, scenario
 from rig.inputs.ctrlconfig import ChannelConfig, ControllerConfig
 from rig.score.metrics import Bounds, Score, score
 
 FloatArray = npt.NDArray[np.float64]
-N_CHANNELS = 4
-REF_LSB_RAD_S = 1e-4  # REF_Velocity scale in actuator.dbc
-CMD_LSB_V = 1e-3  # CMD_Voltage scale in actuator.dbc
+REF_LSB_RAD_S = protocol().lsb("reference")  # REF_Velocity scale in actuator.dbc (1e-4 rad/s)
+CMD_LSB_V = protocol().lsb("command")  # CMD_Voltage scale in actuator.dbc (1 mV)
 
 
 class Law(Protocol):
@@ -124,9 +125,8 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
     plant = Plant(list(params), integrator=integrator)
     laws = [make_law(law, ctrl.channels[c], dt) for c in range(N_CHANNELS)]
     ref_in = np.vectorize(wire_reference)(ref) if wire else ref
-    pending = sorted(events, key=lambda e: e.t_s)
-    frozen: dict[tuple[int, int], int] = {}  # (fault id, channel) -> frozen counts
-    ev_i = 0
+    schedule = EventSchedule(events)
+    injector = FaultInjector(faults, N_CHANNELS)
 
     w = np.zeros((n, N_CHANNELS))
     wdot = np.zeros((n, N_CHANNELS))
@@ -138,15 +138,13 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
     u_hold = [0.0] * N_CHANNELS  # u_{k-1} as the plant decodes it
     for k in range(n):
         # plant.t_s is the float sum of dt, as in the plant node: same event/fault instants
-        while ev_i < len(pending) and pending[ev_i].t_s <= plant.t_s + 1e-9:
-            ev = pending[ev_i]
-            for n_ch in ev.channels:
-                plant.set_params(n_ch - 1, **ev.changes)
-            ev_i += 1
+        if schedule.pending:
+            schedule.apply_due(plant)
         true_counts = plant.counts()
         cts: list[int | None] = list(true_counts)
-        for f in faults:
-            _apply_fault(f, plant.t_s, true_counts, cts, frozen)
+        if injector:  # what the law receives: the feedback the node would send (plant_py.faults)
+            active = injector.active(plant.t_s)
+            cts = [injector.report(c, true_counts[c], active[c]).counts for c in range(N_CHANNELS)]
         u_next = [0.0] * N_CHANNELS
         for c in range(N_CHANNELS):
             st = plant.states[c]
@@ -167,29 +165,6 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
     return SimResult(dt_s=dt, t_s=t_s, w_ref=ref, wdot_ref=refd, w=w, wdot=wdot,
                      theta_rad=theta, counts=counts, u_V=u, saturated=sat, stuck=stuck, scores=scores,
                      law=law, integrator=integrator)
-
-
-def _apply_fault(f: PlantFault, t_s: float, true_counts: list[int], cts: list[int | None],
-                 frozen: dict[tuple[int, int], int]) -> None:
-    """What the controller receives under a plant fault active at t_s, as plant_py.node does it.
-
-    drop_feedback, silence: no feedback that cycle (the law holds its output); freeze_encoder: the
-    counts latched when the fault began; encoder_glitch: counts + N; malformed_frames: junk frames
-    besides a valid feedback, so the law sees the true counts.
-    """
-    if not f.active(t_s):
-        for c in range(len(cts)):
-            frozen.pop((id(f), c), None)
-        return
-    for n_ch in f.channels:
-        c = n_ch - 1
-        if f.kind in ("drop_feedback", "silence"):
-            cts[c] = None
-        elif f.kind == "freeze_encoder":
-            key = (id(f), c)
-            cts[c] = frozen.setdefault(key, true_counts[c])
-        elif f.kind == "encoder_glitch":
-            cts[c] = true_counts[c] + f.counts
 
 
 def simulate(case: scenario.Scenario | tuple[ControllerConfig, PlantConfig, FloatArray],
