@@ -379,8 +379,8 @@ class PlantNode:
                 if r.junk:
                     self._send(self._fb_ids[i], b"\x00\x00\x00")  # wrong DLC on a feedback ID
                     self._send(self._unknown_id, b"\xde\xad")
-                if c is None:
-                    continue  # feedback dropped
+            if c is None:
+                continue  # feedback dropped
             if st.at_stop:
                 status |= FB_UPPER_STOP if st.at_stop > 0 else FB_LOWER_STOP
             if st.stuck:

@@ -5,8 +5,8 @@ first SYNC, counter 1; t_k = k dt):
 
 1. scenario events due at t_k (``t_s <= t_k``, i.e. the first sample instant at or after the
    event time) are applied to the plant; their effect starts with the physics of [t_k, t_k+1);
-   faults active at t_k change what the law receives (plant_py.faults, as the node applies them); t_k is the plant's own
-   float sum of dt, exactly as in plant_py.node;
+   faults active at t_k change what the law receives (plant_py.faults, as the node applies
+   them); t_k is the plant's own float sum of dt, exactly as in plant_py.node;
 2. the plant is at t_k: latch counts_k, and the truth w_k, wdot_k (wdot is the left limit, the
    acceleration the plant had just before t_k, as the Truth frame reports it);
 3. the law computes u_k = law.step(counts_k, w_r(t_k));
