@@ -225,16 +225,27 @@ def _load(d: dict[str, Any]) -> PlantConfig:
     return PlantConfig(tuple(channels), integrator, tuple(events), tuple(faults))
 
 
-def read_scenario_toml(path: str | Path) -> dict[str, Any]:
-    """The whole scenario document; PlantError with a one-line reason if unreadable or not TOML."""
+def read_scenario_text(path: str | Path) -> str:
+    """The scenario file's text; PlantError with a one-line reason if it cannot be read."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise PlantError(f"{p}: cannot read scenario: {exc.strerror or exc}") from None
+        return p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise PlantError(f"{p}: cannot read scenario: {reason}") from None
+
+
+def parse_scenario_text(text: str, path: str | Path) -> dict[str, Any]:
+    """The decoded TOML document; PlantError naming the file if it is not TOML."""
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise PlantError(f"{p}: not valid TOML: {exc}") from None
+        raise PlantError(f"{Path(path)}: not valid TOML: {exc}") from None
+
+
+def read_scenario_toml(path: str | Path) -> dict[str, Any]:
+    """The whole scenario document; PlantError with a one-line reason if unreadable or not TOML."""
+    return parse_scenario_text(read_scenario_text(path), path)
 
 
 def load_plant_file(path: str | Path) -> PlantConfig:

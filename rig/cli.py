@@ -17,48 +17,33 @@ import sys
 from pathlib import Path
 
 from rig.errors import ConfigError, RigError
-from rig.paths import REPO
-
-SCENARIOS = REPO / "scenarios"
-ACCEPTANCE = SCENARIOS / "acceptance.txt"
-
-
-def acceptance_set(path: Path = ACCEPTANCE) -> list[Path]:
-    """Scenario files listed in scenarios/acceptance.txt (one per line, '#' comments)."""
-    out = []
-    for ln in path.read_text().splitlines():
-        ln = ln.split("#", 1)[0].strip()
-        if ln:
-            p = (path.parent / ln).resolve()
-            if not p.exists():
-                raise RigError(f"{path}: listed scenario {ln} does not exist")
-            out.append(p)
-    return out
+from rig.inputs.suite import acceptance_set
+from rig.paths import ACCEPTANCE, REPO, SCENARIOS
 
 
 def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
     from rig.bus import canif, vm
+    from rig.inputs.suite import load_suite
 
     out_root = Path(ns.out).resolve()
-    files = [Path(s) for s in ns.scenarios] or acceptance_set()
-    # Bad input fails here, at once, before any VM boots or process starts.
-    from rig.inputs import ctrlconfig, scenario
-
-    for f in files:
-        if not f.exists():
-            raise ConfigError(f"{f}: no such scenario file")
-        ctrlconfig.load(scenario.load(f).controller)
+    # Bad input fails here, at once, before any VM boots or process starts: every case is loaded
+    # (scenario, controller config, profiles, references within the bus range).
+    cases = load_suite([Path(s) for s in ns.scenarios] or acceptance_set())
     if not canif.kernel_has_can() and not vm.in_vm():
+        if not ns.interface.startswith("vcan"):
+            raise ConfigError(f"{ns.interface}: this kernel has no SocketCAN, so a real CAN interface cannot "
+                              "be used here (the VM only has vcan): run on a host with SocketCAN, or use "
+                              "--interface vcan0")
         if ns.no_vm:
             raise RigError(f"{ns.interface}: this kernel has no SocketCAN and --no-vm was given")
-        # The job runs inside the VM of SPEC §7, over the same files: say so, then re-run there.
+        # The job runs inside the VM of docs/reference.md §7, over the same files: say so, then re-run there.
         out_root.mkdir(parents=True, exist_ok=True)
         rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
-        iface = [ns.interface] if ns.interface.startswith("vcan") else ["vcan0"]
-        return vm.run_in_vm([sys.executable, "-m", "rig.cli", *argv], rwdirs=rw, interfaces=iface)
+        return vm.run_in_vm([sys.executable, "-m", "rig.cli", *argv], rwdirs=rw, interfaces=[ns.interface])
 
-    from rig.bus.execute import Progress
-    from rig.runner import format_table, run_scenario
+    from rig.progress import Progress
+    from rig.runner import run_case
+    from rig.score.report import format_table
 
     if ns.interface.startswith("vcan"):
         canif.bring_up_vcan(ns.interface)
@@ -66,9 +51,9 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
         canif.check_interface(ns.interface)
     prog = Progress(quiet=ns.quiet)
     results = []
-    for i, f in enumerate(files, 1):
-        prog.case(i, len(files), f.stem)
-        res = run_scenario(f, ns.interface, out_root, prog, mode=ns.mode)
+    for i, case in enumerate(cases, 1):
+        prog.case(i, len(cases), case.path.stem)
+        res = run_case(case, ns.interface, out_root, prog, mode=ns.mode)
         results.append(res)
         if not ns.json:
             print(format_table(res), flush=True)
@@ -101,7 +86,8 @@ def _cmd_list(_ns: argparse.Namespace) -> int:
 
 
 def _cmd_recover(ns: argparse.Namespace) -> int:
-    from rig.record.mcapfile import read_canlog, write_mcap
+    from rig.record.canlog import read_canlog
+    from rig.record.mcapfile import write_mcap
 
     d = Path(ns.run_dir)
     log = d / "recording.canlog"

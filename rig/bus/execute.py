@@ -1,17 +1,17 @@
-"""The HIL harness: starts the plant and the controller on a CAN interface, plays the
-references, records the whole bus, and stops everything it started on every exit path.
+"""Execution of a run plan (rig.bus.plan): starts rig_host, the plant and the controller on a CAN
+interface, watches them, and stops everything it started on every exit path.
 
 One run (:func:`run_bus`):
 
-1. open a raw CAN socket on the interface (it records from before anyone speaks);
+1. write the reference table; start rig_host, which records every frame to a raw .canlog from
+   before anyone speaks and answers each SYNC(k) with Reference(k) for every channel;
 2. start the plant emulator (``python -m plant_py``) and wait for its boot-up frames;
-3. start the C controller (``actuator_controller --cycles N``);
-4. on every SYNC(k) send Reference(k) for every channel; record every frame;
-5. when the controller exits (or anything fails, or Ctrl-C), stop the plant, write the
-   MCAP, and return what happened.
+3. start the C controller (``actuator_controller --cycles N``) and follow rig_host's cycle count;
+4. when the controller exits (or anything fails, or Ctrl-C), stop the plant, let rig_host drain
+   and exit, turn the .canlog into the MCAP, and return what happened.
 
-The harness is a passive bus participant apart from the references: the controller does
-not know whether the other side is the emulator or real drives.
+The harness is a passive bus participant apart from the references: the controller does not know
+whether the other side is the emulator or real drives.
 """
 
 from __future__ import annotations
@@ -23,30 +23,33 @@ import os
 import select
 import signal
 import socket
-import struct
 import subprocess
-import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
-
-from protocol import N_CHANNELS, ProtocolError, protocol
+from protocol import protocol
+from protocol.frames import (
+    CAN_EFF_FLAG,
+    CAN_ERR_FLAG,
+    CAN_FRAME_SIZE,
+    CAN_RTR_FLAG,
+    filters,
+    frame_id_and_payload,
+    unpack_frame,
+)
 from rig.bus.canif import check_interface
-from rig.errors import ConfigError, ProcessError, RigError
-from rig.paths import REPO
+from rig.bus.plan import RunPlan
+from rig.errors import ProcessError, RigError
+from rig.paths import BUILD_HINT, REPO
+from rig.progress import Progress
+from rig.record.canlog import Frame
 from rig.record.mcapfile import Recorder
 
-DEFAULT_CONTROLLER = Path(os.environ.get("ACTUATOR_BUILD_DIR", REPO / "build" / "controller_c")) / \
-    "actuator_controller"
-
-_CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame
-_CAN_EFF_FLAG = 0x80000000
-_CAN_SFF_MASK = 0x7FF
 _PR_SET_PDEATHSIG = 1
+_SUPERVISE_S = 0.02  # how often the harness looks at its processes during the loop
 
 
 def _die_with_parent() -> None:
@@ -55,64 +58,26 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-class Progress:
-    """One-line progress on stderr: which case of how many, cycles done. At most 1 line/s."""
-
-    def __init__(self, stream: IO[str] | None = None, quiet: bool = False) -> None:
-        self.stream = stream or sys.stderr
-        self.quiet = quiet
-        self.tty = self.stream.isatty()
-        self.prefix = ""
-        self._last = 0.0
-
-    def case(self, i: int, n: int, name: str) -> None:
-        self.prefix = f"[{i}/{n}] {name}"
-        self.say("starting")
-
-    def say(self, text: str) -> None:
-        if not self.quiet:
-            print(f"{self.prefix}: {text}", file=self.stream, flush=True)
-
-    def cycles(self, k: int, n: int, force: bool = False) -> None:
-        now = time.monotonic()
-        if self.quiet or (not force and now - self._last < (0.5 if self.tty else 2.0)):
-            return
-        self._last = now
-        msg = f"{self.prefix}: cycle {k}/{n} ({100.0 * k / max(n, 1):.0f} %)"
-        if self.tty:
-            print("\r" + msg, file=self.stream, end="\n" if force else "", flush=True)
-        else:
-            print(msg, file=self.stream, flush=True)
-
-
 @dataclass
-class RunSpec:
-    """Everything one bus run needs (built from a scenario by rig.run)."""
+class Processes:
+    """The processes of one run (None until started); what an ``on_cycle`` hook may act on."""
 
-    name: str
-    interface: str
-    mode: str  # "lockstep" | "realtime"
-    dt_s: float
-    cycles: int
-    controller_config: Path
-    node_ids: Sequence[int]
-    references_rad_s: np.ndarray  # [cycles, 4]: Reference(k) carries row k-1
-    out_dir: Path
-    plant_scenario: Path | None = None  # TOML with a [plant] table
-    plant_integrator: str | None = None
-    controller_bin: Path = DEFAULT_CONTROLLER
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    boot_timeout_s: float = 90.0  # Python start-up in the emulated VM is slow
-    kill: tuple[str, int] | None = None  # test hook: ("plant"|"controller", at cycle k) -> SIGKILL
+    host: subprocess.Popen[bytes] | None = None
+    plant: subprocess.Popen[bytes] | None = None
+    controller: subprocess.Popen[bytes] | None = None
+    logs: list[IO[bytes]] = field(default_factory=list)
+
+
+OnCycle = Callable[[int, Processes], None]  # called with the current cycle while the loop runs
 
 
 @dataclass
 class BusRun:
-    spec: RunSpec
-    frames: list[tuple[int, int, bytes, bool]]
+    plan: RunPlan
+    frames: list[Frame]
     mcap_path: Path
     cycles_done: int
-    wall_s: float
+    wall_s: float  # from the controller's start to its exit: the control loop and its start-up
     controller_rc: int | None
     plant_rc: int | None
     controller_stats: dict[str, Any] | None
@@ -125,8 +90,7 @@ def _open_socket(iface: str, only_ids: Sequence[int]) -> socket.socket:
     """Non-blocking raw CAN socket on iface that receives only the given 11-bit IDs."""
     check_interface(iface)
     s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-    filt = b"".join(struct.pack("=II", i, _CAN_SFF_MASK | _CAN_EFF_FLAG) for i in only_ids)
-    s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, filt)
+    s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, filters(list(only_ids)))
     s.bind((iface,))
     s.setblocking(False)
     return s
@@ -172,45 +136,131 @@ class _Interrupted(Exception):
     pass
 
 
-def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
-    """Run one scenario over the bus. Never leaves a process behind; always writes the MCAP."""
-    prog = progress or Progress(quiet=True)
-    p = protocol()
-    out = spec.out_dir
-    out.mkdir(parents=True, exist_ok=True)
-    if not spec.controller_bin.exists():
-        raise RigError(f"controller binary {spec.controller_bin} not found: build it with "
-                       "`cmake -S controller_c -B build/controller_c -G Ninja && "
-                       "cmake --build build/controller_c` (scripts/setup.sh does it)")
-    hb_ids = {p.frame_id("heartbeat", n): n for n in spec.node_ids}
-    ref_codec = p.kinds["reference"]
-    ref_ids = [p.frame_id("reference", n) for n in spec.node_ids]
-    refs = np.asarray(spec.references_rad_s, dtype=float)
-    if refs.ndim != 2 or refs.shape[1] < len(spec.node_ids):
-        raise RigError(f"references: [cycles, {len(spec.node_ids)}] expected, got {refs.shape}")
-    # The reference table in raw LSBs, scaled and range-checked by the DBC codec (single source).
-    try:
-        raw_rows = [[ref_codec.fmt.unpack(ref_codec.pack(float(v), 1))[0] for v in row[: len(spec.node_ids)]]
-                    for row in refs]
-    except ProtocolError as exc:
-        bad = np.argwhere(~(np.abs(refs[:, : len(spec.node_ids)]) <= ref_codec.maxs[0]))
-        where = f" (cycle {bad[0][0] + 1}, channel {bad[0][1] + 1})" if len(bad) else ""
-        raise ConfigError(f"{spec.name}: reference velocity out of the bus range{where}: {exc}") from None
-    refs_bin = out / "references.bin"
-    with open(refs_bin, "wb") as fh:
-        fh.write(b"RIGREFS1" + struct.pack("<II", len(raw_rows), len(spec.node_ids)))
-        fh.write(np.asarray(raw_rows, dtype="<i4").tobytes())
+class _HostOutput:
+    """rig_host's stdout: 'READY', 'cycle k' lines, a final JSON line of statistics."""
 
-    # Only heartbeats reach the harness's own socket: it watches the plant boot, then closes it.
-    # The per-frame work of the run (references on SYNC, recording) is rig_host's, in C.
-    sock: socket.socket | None = _open_socket(spec.interface, list(hb_ids))
-    canlog = out / "recording.canlog"
-    rec = Recorder(out / "recording.mcap", metadata=dict(spec.metadata), tx_ids=frozenset(ref_ids))
-    plant: subprocess.Popen[bytes] | None = None
-    ctrl: subprocess.Popen[bytes] | None = None
-    host: subprocess.Popen[bytes] | None = None
-    host_out = b""
-    logs: list[IO[bytes]] = []
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        assert proc.stdout is not None
+        self.proc = proc
+        self.buf = b""
+
+    def lines(self) -> list[str]:
+        """Complete lines printed since the last call (non-blocking)."""
+        assert self.proc.stdout is not None
+        with contextlib.suppress(BlockingIOError, TypeError):
+            self.buf += os.read(self.proc.stdout.fileno(), 65536)
+        *lines, self.buf = self.buf.split(b"\n")
+        return [ln.decode(errors="replace") for ln in lines]
+
+    def final_stats(self) -> dict[str, Any] | None:
+        """After the process ended: the last JSON line it printed."""
+        if self.proc.stdout is None:
+            return None
+        os.set_blocking(self.proc.stdout.fileno(), True)
+        self.buf += self.proc.stdout.read()
+        self.proc.stdout.close()
+        stats = None
+        for ln in self.buf.decode(errors="replace").splitlines():
+            if ln.startswith("{"):
+                with contextlib.suppress(json.JSONDecodeError):
+                    stats = json.loads(ln)
+        return stats
+
+
+def _start(cmd: list[str], log: Path, procs: Processes, stdout: int | None = None) -> subprocess.Popen[bytes]:
+    fh = open(log, "wb")  # noqa: SIM115 (closed by _finish)
+    procs.logs.append(fh)
+    return subprocess.Popen(cmd, stdout=stdout if stdout is not None else fh,
+                            stderr=fh if stdout is not None else subprocess.STDOUT, cwd=REPO,
+                            preexec_fn=_die_with_parent)
+
+
+def _start_host(plan: RunPlan, procs: Processes) -> _HostOutput:
+    if not plan.host_bin.exists():
+        raise RigError(f"{plan.host_bin} not found: {BUILD_HINT}")
+    plan.refs_file.write_bytes(plan.refs_bytes())
+    procs.host = _start(plan.host_cmd(), plan.out_dir / "rig_host.log", procs, stdout=subprocess.PIPE)
+    assert procs.host.stdout is not None
+    if procs.host.stdout.readline().strip() != b"READY":
+        raise ProcessError(f"rig_host failed to start: {_tail(plan.out_dir / 'rig_host.log')}")
+    os.set_blocking(procs.host.stdout.fileno(), False)
+    return _HostOutput(procs.host)
+
+
+def _start_plant(plan: RunPlan, procs: Processes, prog: Progress) -> None:
+    """Start the emulator and wait until every node has sent its boot-up frame."""
+    p = protocol()
+    hb_ids = {p.frame_id("heartbeat", n): n for n in plan.node_ids}
+    # Only heartbeats reach this socket: it watches the plant boot, then closes.
+    with _open_socket(plan.interface, list(hb_ids)) as sock:
+        prog.say("starting plant emulator")
+        plant = procs.plant = _start(plan.plant_cmd(), plan.out_dir / "plant.log", procs)
+        booted: set[int] = set()
+        deadline = time.monotonic() + plan.boot_timeout_s
+        while len(booted) < len(plan.node_ids):
+            if plant.poll() is not None:
+                raise ProcessError(f"plant emulator exited with status {plant.returncode} before boot-up:\n"
+                                   + _tail(plan.out_dir / "plant.log"))
+            if time.monotonic() > deadline:
+                raise ProcessError(f"plant emulator sent no boot-up within {plan.boot_timeout_s} s "
+                                   f"(heard nodes {sorted(booted)}):\n" + _tail(plan.out_dir / "plant.log"))
+            if not select.select([sock], [], [], 0.2)[0]:
+                continue
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    cid, data = frame_id_and_payload(sock.recv(CAN_FRAME_SIZE))
+                    if cid in hb_ids and len(data) == 1:  # boot-up or heartbeat: the node is up
+                        booted.add(hb_ids[cid])
+
+
+def _supervise(plan: RunPlan, procs: Processes, host: _HostOutput, prog: Progress,
+               on_cycle: OnCycle | None) -> tuple[int, str | None]:
+    """Follow the loop until the controller exits or another process dies: (last cycle, error)."""
+    assert procs.controller is not None and procs.plant is not None and procs.host is not None
+    k = 0
+    while True:
+        for ln in host.lines():
+            if ln.startswith("cycle "):
+                k = int(ln.split()[1])
+        if on_cycle is not None:
+            on_cycle(k, procs)
+        if procs.controller.poll() is not None:
+            return k, None
+        if procs.plant.poll() is not None:
+            return k, f"plant emulator died (status {procs.plant.returncode}) at cycle {k}"
+        if procs.host.poll() is not None:
+            return k, (f"rig_host died (status {procs.host.returncode}) at cycle {k}: "
+                       f"{_tail(plan.out_dir / 'rig_host.log')}")
+        prog.cycles(k, plan.cycles)
+        time.sleep(_SUPERVISE_S)
+
+
+def _sync_count(rec: Recorder) -> int:
+    """SYNC frames in the recording (the cycles that really ran)."""
+    sync_id = protocol().sync.frame_id
+    flags = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
+    n = 0
+    for _t, raw in rec.raw:
+        can_id, dlc, _data = unpack_frame(raw)
+        n += dlc == 1 and can_id & 0xFFFF == sync_id and not can_id & flags
+    return n
+
+
+def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle | None = None) -> BusRun:
+    """Run one plan over the bus. Never leaves a process behind; always writes the MCAP.
+
+    ``on_cycle(k, processes)`` is called while the loop runs (tests use it to kill a process).
+    """
+    prog = progress or Progress(quiet=True)
+    out = plan.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    if not plan.controller_bin.exists():
+        raise RigError(f"controller binary {plan.controller_bin} not found: {BUILD_HINT}")
+    p = protocol()
+    rec = Recorder(out / "recording.mcap", metadata=dict(plan.metadata),
+                   tx_ids=frozenset(p.frame_id("reference", n) for n in plan.node_ids))
+    procs = Processes()
+    host: _HostOutput | None = None
     error: str | None = None
     interrupted = False
     k = 0
@@ -223,96 +273,13 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError):  # not in the main thread: leave handlers alone
             old_handlers[sig] = signal.signal(sig, on_signal)
-
-    def host_lines() -> list[str]:
-        """Complete lines rig_host has printed since the last call (non-blocking)."""
-        nonlocal host_out
-        assert host is not None and host.stdout is not None
-        with contextlib.suppress(BlockingIOError, TypeError):
-            chunk = os.read(host.stdout.fileno(), 65536)
-            host_out += chunk
-        *lines, host_out = host_out.split(b"\n")
-        return [ln.decode(errors="replace") for ln in lines]
-
     try:
-        host_bin = spec.controller_bin.parent / "rig_host"
-        if not host_bin.exists():
-            raise RigError(f"{host_bin} not found: build controller_c (scripts/setup.sh does it)")
-        host_log = open(out / "rig_host.log", "wb")  # noqa: SIM115 (closed in finally)
-        logs.append(host_log)
-        host = subprocess.Popen([str(host_bin), "--interface", spec.interface, "--canlog", str(canlog),
-                                 "--refs", str(refs_bin), "--nodes", ",".join(str(n) for n in spec.node_ids),
-                                 "--progress-every", "10"],
-                                stdout=subprocess.PIPE, stderr=host_log, cwd=REPO,
-                                preexec_fn=_die_with_parent)
-        assert host.stdout is not None
-        if host.stdout.readline().strip() != b"READY":
-            raise ProcessError(f"rig_host failed to start: {_tail(out / 'rig_host.log')}")
-        os.set_blocking(host.stdout.fileno(), False)
-
-        plant_cmd = [sys.executable, "-m", "plant_py", "--interface", spec.interface, "--mode", spec.mode,
-                     "--dt", repr(spec.dt_s), "--nodes", ",".join(str(n) for n in spec.node_ids),
-                     "--idle-exit-s", "20", "--stats-json", str(out / "plant_stats.json")]
-        if spec.plant_scenario is not None:
-            plant_cmd += ["--scenario", str(spec.plant_scenario)]
-        if spec.plant_integrator is not None:
-            plant_cmd += ["--integrator", spec.plant_integrator]
-        plant_log = open(out / "plant.log", "wb")  # noqa: SIM115 (closed in finally)
-        logs.append(plant_log)
-        prog.say("starting plant emulator")
-        plant = subprocess.Popen(plant_cmd, stdout=plant_log, stderr=subprocess.STDOUT, cwd=REPO,
-                                 preexec_fn=_die_with_parent)
-        booted: set[int] = set()
-        assert sock is not None
-        deadline = time.monotonic() + spec.boot_timeout_s
-        while len(booted) < len(spec.node_ids):
-            if plant.poll() is not None:
-                raise ProcessError(f"plant emulator exited with status {plant.returncode} before boot-up:\n"
-                                   + _tail(out / "plant.log"))
-            if time.monotonic() > deadline:
-                raise ProcessError(f"plant emulator sent no boot-up within {spec.boot_timeout_s} s "
-                                   f"(heard nodes {sorted(booted)}):\n" + _tail(out / "plant.log"))
-            if not select.select([sock], [], [], 0.2)[0]:
-                continue
-            with contextlib.suppress(BlockingIOError):
-                while True:
-                    raw = sock.recv(16)
-                    cid = _CAN_FRAME.unpack(raw)[0] & _CAN_SFF_MASK
-                    if cid in hb_ids and raw[4] == 1:
-                        booted.add(hb_ids[cid])
-        sock.close()
-        sock = None
-
-        ctrl_cmd = [str(spec.controller_bin), "--config", str(spec.controller_config), "--interface",
-                    spec.interface, "--mode", spec.mode, "--cycles", str(spec.cycles),
-                    "--stats-json", str(out / "controller_stats.json")]
-        ctrl_log = open(out / "controller.log", "wb")  # noqa: SIM115
-        logs.append(ctrl_log)
-        prog.say(f"plant up; starting controller ({spec.mode}, {spec.cycles} cycles)")
-        ctrl = subprocess.Popen(ctrl_cmd, stdout=ctrl_log, stderr=subprocess.STDOUT, cwd=REPO,
-                                preexec_fn=_die_with_parent)
+        host = _start_host(plan, procs)
+        _start_plant(plan, procs, prog)
+        prog.say(f"plant up; starting controller ({plan.mode}, {plan.cycles} cycles)")
+        procs.controller = _start(plan.controller_cmd(), out / "controller.log", procs)
         t_start = time.monotonic()
-        kill = spec.kill
-        while True:
-            for ln in host_lines():
-                if ln.startswith("cycle "):
-                    k = int(ln.split()[1])
-            if kill is not None and k >= kill[1]:
-                victim = plant if kill[0] == "plant" else ctrl
-                prog.say(f"test hook: SIGKILL to {kill[0]} at cycle {k}")
-                victim.kill()
-                kill = None
-            if ctrl.poll() is not None:
-                break
-            if plant.poll() is not None:
-                error = f"plant emulator died (status {plant.returncode}) at cycle {k}"
-                break
-            if host.poll() is not None:
-                error = (f"rig_host died (status {host.returncode}) at cycle {k}: "
-                         f"{_tail(out / 'rig_host.log')}")
-                break
-            prog.cycles(k, spec.cycles)
-            time.sleep(0.02)
+        k, error = _supervise(plan, procs, host, prog, on_cycle)
     except _Interrupted as exc:
         interrupted = True
         error = f"interrupted by {exc}"
@@ -320,159 +287,46 @@ def run_bus(spec: RunSpec, progress: Progress | None = None) -> BusRun:
         error = str(exc)
     finally:
         wall_s = time.monotonic() - t_start
-        ctrl_rc = _stop(ctrl, 5.0)
-        plant_rc = _stop(plant, 10.0)
-        if sock is not None:
-            sock.close()
-        # Everything sent is queued at rig_host now (the controller's 0 V shutdown frames too): on
-        # SIGTERM it drains its socket, writes its statistics and exits.
-        time.sleep(0.05)
-        host_rc = _stop(host, 30.0)
-        host_stats: dict[str, Any] | None = None
-        if host is not None and host.stdout is not None:
-            os.set_blocking(host.stdout.fileno(), True)
-            host_out += host.stdout.read()
-            host.stdout.close()
-            for ln in host_out.decode(errors="replace").splitlines():
-                if ln.startswith("{"):
-                    with contextlib.suppress(json.JSONDecodeError):
-                        host_stats = json.loads(ln)
-        for log in logs:
-            log.close()
+        ctrl_rc, plant_rc, host_rc, host_stats = _stop_all(procs, host)
         for signum, h in old_handlers.items():
             signal.signal(signum, h)
-        if canlog.exists():
-            rec.load_canlog(canlog)
-        k = sum(1 for _t, raw in rec.raw if raw[4] == 1 and (raw[0] | raw[1] << 8) == p.sync.frame_id
-                and not raw[3] & 0xE0) or k
-        if host_rc not in (0, None) and error is None:
-            error = f"rig_host exited with status {host_rc}: {_tail(out / 'rig_host.log')}"
-        if host_stats and host_stats.get("dropped") and error is None:
-            error = f"the recording dropped {host_stats['dropped']} frames (receive buffer overflow)"
+        if plan.canlog.exists():
+            rec.load_canlog(plan.canlog)
+        k = _sync_count(rec) or k
+        error = error or _host_error(host_rc, host_stats, out)
         rec.metadata.setdefault("run", {}).update({"cycles_done": str(k), "wall_s": f"{wall_s:.3f}",
                                                    "rig_host": json.dumps(host_stats)})
         rec.finish()
         if host_stats is not None:
             (out / "rig_host_stats.json").write_text(json.dumps(host_stats) + "\n")
-    ctrl_stats = _last_json_line(out / "controller.log")
-    plant_stats = _last_json_line(out / "plant.log")
     if error is None and ctrl_rc not in (0, None):
         error = f"controller exited with status {ctrl_rc}:\n{_tail(out / 'controller.log')}"
     if interrupted:
         raise KeyboardInterrupt(error)
-    return BusRun(spec=spec, frames=rec.frames, mcap_path=rec.mcap_path, cycles_done=k, wall_s=wall_s,
-                  controller_rc=ctrl_rc, plant_rc=plant_rc, controller_stats=ctrl_stats,
-                  plant_stats=plant_stats, error=error, interrupted=interrupted)
+    return BusRun(plan=plan, frames=rec.frames, mcap_path=rec.mcap_path, cycles_done=k, wall_s=wall_s,
+                  controller_rc=ctrl_rc, plant_rc=plant_rc,
+                  controller_stats=_last_json_line(out / "controller.log"),
+                  plant_stats=_last_json_line(out / "plant.log"), error=error, interrupted=interrupted)
 
 
-@dataclass
-class CycleData:
-    """Per-cycle arrays extracted from a recording; row k-1 is SYNC(k), t = (k-1)·dt."""
-
-    counts: np.ndarray  # [K, 4] int64, NaN-free; missing -> previous value
-    w_true_rad_s: np.ndarray  # [K, 4], NaN where the emulator sent no truth
-    a_true_rad_s2: np.ndarray
-    u_V: np.ndarray  # [K, 4] command computed for cycle k (NaN if missing)
-    w_ref_rad_s: np.ndarray  # [K, 4] as sent on the bus (NaN if missing)
-    fb_missing: np.ndarray  # [K, 4] bool
-    sync_t_ns: np.ndarray  # [K]
-    fb_bytes: list[bytes]  # per cycle: concatenated feedback+truth+command payloads, for bit-exact checks
-
-    @property
-    def cycles(self) -> int:
-        return len(self.sync_t_ns)
+def _stop_all(procs: Processes, host: _HostOutput | None
+              ) -> tuple[int | None, int | None, int | None, dict[str, Any] | None]:
+    """Stop controller, plant, then rig_host (which drains its socket first): their statuses."""
+    ctrl_rc = _stop(procs.controller, 5.0)
+    plant_rc = _stop(procs.plant, 10.0)
+    # Everything sent is queued at rig_host now (the controller's 0 V shutdown frames too): on
+    # SIGTERM it drains its socket, writes its statistics and exits.
+    time.sleep(0.05)
+    host_rc = _stop(procs.host, 30.0)
+    host_stats = host.final_stats() if host is not None else None
+    for log in procs.logs:
+        log.close()
+    return ctrl_rc, plant_rc, host_rc, host_stats
 
 
-def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Sequence[int],
-                   lookback: int = 3) -> CycleData:
-    """Per-cycle arrays from a recording in bus order.
-
-    Feedback, commands and references carry the SYNC counter of their cycle: each is matched to
-    the most recent cycle (within `lookback` SYNCs, so a frame that arrives late in real-time mode
-    is still placed right) with that counter. Truth has no counter: it is sent just before the
-    same node's Feedback and takes that Feedback's cycle; when that Feedback never comes (a
-    dropped-feedback fault), the cycle in which it arrived.
-    """
-    p = protocol()
-    node_to_ch = {n: i for i, n in enumerate(node_ids)}
-    rows: list[dict[str, Any]] = []
-    fb_c, cmd_c, truth_c, ref_c = (p.kinds[x] for x in ("feedback", "command", "truth", "reference"))
-    pending_truth: dict[int, tuple[float, float, bytes, dict[str, Any]]] = {}
-
-    def settle(ch: int) -> None:
-        tr = pending_truth.pop(ch, None)
-        if tr is not None and ch not in tr[3]["w"]:
-            tr[3]["w"][ch], tr[3]["a"][ch] = tr[0], tr[1]
-
-    def row_for(counter: int) -> dict[str, Any] | None:
-        for r in reversed(rows[-lookback:]):
-            if r["counter"] == counter:
-                return r
-        return None
-
-    for t_ns, cid, data, _tx in frames:
-        cls = p.classify(cid)
-        if cls is None:
-            continue
-        kind, node = cls
-        if kind == "sync":
-            if len(data) == 1:
-                rows.append({"t": t_ns, "counter": data[0], "counts": {}, "w": {}, "a": {}, "ref": {},
-                             "u": {}, "bytes": []})
-            continue
-        ch = node_to_ch.get(node)
-        if ch is None or not rows:
-            continue
-        try:
-            if kind == "truth":
-                w_t, a_t = truth_c.unpack(data)
-                settle(ch)  # the previous one had no feedback after it (dropped): keep its cycle
-                pending_truth[ch] = (w_t, a_t, data, rows[-1])
-            elif kind == "feedback":
-                n_counts, _status, ctr = fb_c.unpack(data)
-                r = row_for(int(ctr))
-                if r is None:
-                    continue
-                r["counts"][ch] = int(n_counts)
-                r["bytes"].append(bytes([0x18, ch]) + data)
-                tr = pending_truth.pop(ch, None)
-                if tr is not None:
-                    r["w"][ch], r["a"][ch] = tr[0], tr[1]
-                    r["bytes"].append(bytes([0x28, ch]) + tr[2])
-            elif kind == "command":
-                volts, ctr, _flags = cmd_c.unpack(data)
-                r = row_for(int(ctr))
-                if r is not None and ch not in r["u"]:
-                    r["u"][ch] = volts
-                    r["bytes"].append(bytes([0x20, ch]) + data)
-            elif kind == "reference":
-                w_r, ctr = ref_c.unpack(data)
-                r = row_for(int(ctr))
-                if r is not None:
-                    r["ref"][ch] = w_r
-        except ValueError:
-            continue  # malformed (wrong length): the controller and plant count these
-    for ch in list(pending_truth):
-        settle(ch)
-    n = len(rows)
-    counts = np.zeros((n, N_CHANNELS), dtype=np.int64)
-    w = np.full((n, N_CHANNELS), np.nan)
-    a = np.full((n, N_CHANNELS), np.nan)
-    u = np.full((n, N_CHANNELS), np.nan)
-    wr = np.full((n, N_CHANNELS), np.nan)
-    miss = np.zeros((n, N_CHANNELS), dtype=bool)
-    last = [0] * N_CHANNELS
-    for i, r in enumerate(rows):
-        for c in range(N_CHANNELS):
-            if c in r["counts"]:
-                last[c] = r["counts"][c]
-            else:
-                miss[i, c] = True
-            counts[i, c] = last[c]
-            w[i, c] = r["w"].get(c, np.nan)
-            a[i, c] = r["a"].get(c, np.nan)
-            wr[i, c] = r["ref"].get(c, np.nan)
-            u[i, c] = r["u"].get(c, np.nan)
-    return CycleData(counts=counts, w_true_rad_s=w, a_true_rad_s2=a, u_V=u, w_ref_rad_s=wr,
-                     fb_missing=miss, sync_t_ns=np.array([r["t"] for r in rows], dtype=np.int64),
-                     fb_bytes=[b"".join(r["bytes"]) for r in rows])
+def _host_error(host_rc: int | None, host_stats: dict[str, Any] | None, out: Path) -> str | None:
+    if host_rc not in (0, None):
+        return f"rig_host exited with status {host_rc}: {_tail(out / 'rig_host.log')}"
+    if host_stats and host_stats.get("dropped"):
+        return f"the recording dropped {host_stats['dropped']} frames (receive buffer overflow)"
+    return None

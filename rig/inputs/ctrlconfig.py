@@ -233,14 +233,16 @@ def _latest(cands: list[tuple[str, int]]) -> tuple[str, int]:
     return best
 
 
-def load(path: str | Path) -> ControllerConfig:
-    name = str(path)
+def read_text(path: str | Path) -> str:
+    """The file's bytes as text, one char per byte (latin-1), like the C parser's byte view."""
     try:
-        data = Path(path).read_bytes()
+        return Path(path).read_bytes().decode("latin-1")
     except OSError as e:
-        raise ConfigError(f"{name}: cannot open: {os.strerror(e.errno or 0)}") from None
-    # latin-1 maps every byte to one char, like the C parser's byte view of the file.
-    return loads(data.decode("latin-1"), name)
+        raise ConfigError(f"{path}: cannot open: {os.strerror(e.errno or 0)}") from None
+
+
+def load(path: str | Path) -> ControllerConfig:
+    return loads(read_text(path), str(path))
 
 
 def normalized_dz(ch: ChannelConfig) -> tuple[tuple[float, float, float], tuple[float, float]]:

@@ -8,7 +8,7 @@ relative to the scenario file. Every error is a ConfigError naming the file and 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +19,9 @@ from plant_py.config import PlantConfig, load_plant_section, read_scenario_toml
 from plant_py.errors import PlantError
 from rig.errors import ConfigError
 from rig.inputs import profiles
+from rig.inputs.acceptance import Acceptance, Bounds
+from rig.inputs.memo import MEMO_RESULTS
 from rig.inputs.profiles import Profile
-from rig.score.metrics import MEMO_RESULTS, Bounds
 
 FloatArray = npt.NDArray[np.float64]
 N_CHANNELS = 4
@@ -32,12 +33,6 @@ _TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_ca
              "acceptance")
 _PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
 _ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels")
-
-
-@dataclass(frozen=True)
-class Acceptance:
-    bounds: Bounds = field(default_factory=Bounds)
-    channels: tuple[int, ...] = (1, 2, 3, 4)  # scored against bounds; the others are reported only
 
 
 @dataclass(frozen=True)

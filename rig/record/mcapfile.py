@@ -22,7 +22,6 @@ harness killed with SIGKILL still leaves the .canlog on disk:
 from __future__ import annotations
 
 import json
-import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,22 +29,8 @@ from typing import Any
 
 from mcap.writer import Writer
 
-from protocol import N_CHANNELS, ProtocolError, protocol
-
-# .canlog record: receive time (ns, CLOCK_REALTIME from the kernel) + the raw struct can_frame.
-_LOG_REC = struct.Struct("<q16s")
-assert _LOG_REC.size == 24
-_CAN_FRAME = struct.Struct("=IB3x8s")
-_CAN_EFF_FLAG = 0x80000000
-_CAN_SFF_MASK = 0x7FF
-
-
-def parse_can_frame(raw: bytes) -> tuple[int, bytes]:
-    """(11-bit ID, or 29-bit ID with the EFF flag kept; payload) of a 16-byte struct can_frame."""
-    can_id, dlc, data = _CAN_FRAME.unpack(raw)
-    cid = can_id if can_id & _CAN_EFF_FLAG else can_id & _CAN_SFF_MASK
-    return cid, data[: min(dlc, 8)]
-
+from protocol import ProtocolError, protocol
+from rig.record.canlog import Frame, canlog_records, decode_records
 
 _SIGNAL_KEYS: dict[str, tuple[str, ...]] = {
     "feedback": ("counts", "status", "sync_counter"),
@@ -82,16 +67,12 @@ class Recorder:
 
     def load_canlog(self, path: Path) -> None:
         """Take the frames of a .canlog (a partial last record, as a kill leaves it, is ignored)."""
-        self.raw.extend(_canlog_records(path))
+        self.raw.extend(canlog_records(path))
 
     @property
-    def frames(self) -> list[tuple[int, int, bytes, bool]]:
+    def frames(self) -> list[Frame]:
         """Decoded (t_ns, can_id, payload, tx) in bus order."""
-        out = []
-        for t_ns, raw in self.raw:
-            cid, data = parse_can_frame(raw)
-            out.append((t_ns, cid, data, cid in self.tx_ids))
-        return out
+        return decode_records(self.raw, self.tx_ids)
 
     def finish(self) -> Path:
         """Write the MCAP (idempotent). Returns its path."""
@@ -100,21 +81,6 @@ class Recorder:
         write_mcap(self.mcap_path, self.frames, self.metadata)
         self.finished = True
         return self.mcap_path
-
-
-def _canlog_records(path: Path) -> list[tuple[int, bytes]]:
-    """(t_ns, struct can_frame) records of a .canlog; a partial last record is ignored."""
-    raw = path.read_bytes()
-    return [_LOG_REC.unpack_from(raw, off) for off in range(0, len(raw) - _LOG_REC.size + 1, _LOG_REC.size)]
-
-
-def read_canlog(path: Path, tx_ids: frozenset[int] = frozenset()) -> list[tuple[int, int, bytes, bool]]:
-    """Frames of a raw .canlog (a partial last record, as a kill leaves it, is ignored)."""
-    out = []
-    for t_ns, frame in _canlog_records(path):
-        cid, data = parse_can_frame(frame)
-        out.append((t_ns, cid, data, cid in tx_ids))
-    return out
 
 
 def decode(can_id: int, data: bytes) -> tuple[str, int, dict[str, Any]] | None:
@@ -139,7 +105,7 @@ def decode(can_id: int, data: bytes) -> tuple[str, int, dict[str, Any]] | None:
     return (kind, node, fields)
 
 
-def write_mcap(path: Path, frames: Iterable[tuple[int, int, bytes, bool]],
+def write_mcap(path: Path, frames: Iterable[Frame],
                metadata: dict[str, dict[str, str]]) -> None:
     tmp = path.with_suffix(".mcap.part")
     with open(tmp, "wb") as fh:
@@ -201,5 +167,4 @@ def read_metadata(path: Path) -> dict[str, dict[str, str]]:
         return {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
 
 
-__all__ = ["N_CHANNELS", "Recorder", "decode", "parse_can_frame", "read_canlog", "read_metadata",
-           "read_topics", "write_mcap"]
+__all__ = ["Recorder", "decode", "read_metadata", "read_topics", "write_mcap"]

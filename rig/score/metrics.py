@@ -41,33 +41,6 @@ class Score:
     at_limit: bool = False  # l hit the maximum shift: the true optimum may lie beyond
 
 
-@dataclass(frozen=True)
-class Bounds:
-    """Acceptance bounds (SPEC §4). ``None`` disables one bound (scored but not gated)."""
-
-    R_w_max: float | None = 0.1
-    R_wdot_max: float | None = 0.5
-    delay_max_s: float | None = 0.06
-
-    def violations(self, s: Score) -> list[str]:
-        """Human-readable list of the bounds ``s`` misses (empty = pass)."""
-        out: list[str] = []
-        checks = (("R_w", s.R_w, self.R_w_max), ("R_wdot", s.R_wdot, self.R_wdot_max),
-                  ("delay_s", s.delay_s, self.delay_max_s))
-        for name, value, limit in checks:
-            if limit is None:
-                continue
-            # 1e-9 absorbs float noise in l*dt (0.06 s is 3 samples exactly, 3*0.02 > 0.06 in binary)
-            if not math.isfinite(value) or value > limit + 1e-9:
-                out.append(f"{name} = {value:.4g} > {limit:g}")
-        if s.at_limit:
-            out.append(f"delay search hit its limit (l = {s.l})")
-        return out
-
-    def passes(self, s: Score) -> bool:
-        return not self.violations(s)
-
-
 def _pad(x: FloatArray, n: int) -> FloatArray:
     out = np.zeros(n, dtype=np.float64)
     out[: x.size] = x
@@ -151,51 +124,5 @@ def score_from_encoder(counts: npt.ArrayLike, counts_per_rev: int, w_ref: npt.Ar
     return score(w, w_ref, differentiate(w, dt_s), wdot_ref, dt_s, max_shift_s)
 
 
-@dataclass(frozen=True)
-class MemoResult:
-    delay_ms: float
-    R_w: float
-    R_wdot: float
-    table: str  # "A1" (linear law) or "A2" (with the nonlinear term)
-    note: str = ""
-
-
-def memo_key(profile: str, J_kgm2: float, ks_Nm_rad: float, nonlinear: bool = False) -> str:
-    """Case key into MEMO_RESULTS, e.g. memo_key("0.25wr1", 4e-3, 2.5e-2) = "0.25wr1/J4e-3/ks2.5e-2"."""
-    return f"{profile}{'_nl' if nonlinear else ''}/J{_sci(J_kgm2)}/ks{_sci(ks_Nm_rad)}"
-
-
-def _sci(x: float) -> str:
-    """4e-3 -> "4e-3", 2.5e-2 -> "2.5e-2", 0 -> "0" (the memo's notation)."""
-    if x == 0.0:
-        return "0"
-    mant, exp = f"{x:.6e}".split("e")
-    mant = mant.rstrip("0").rstrip(".")
-    return f"{mant}e{int(exp)}"
-
-
-_A2_NOTE = "Table A2 prints R_w = 0.9; 0.09 is meant (SPEC §4)"
-
-# SPEC §4 table = memo Tables A1 and A2 (with the memo's own, unpublished profiles).
-MEMO_RESULTS: dict[str, MemoResult] = {
-    "wr1/J4e-3/ks2.5e-2": MemoResult(40, 0.07, 0.20, "A1"),
-    "wr2/J4e-3/ks2.5e-2": MemoResult(60, 0.08, 0.27, "A1"),
-    "0.25wr1/J4e-3/ks2.5e-2": MemoResult(60, 0.10, 0.34, "A1"),
-    "wr1/J2e-3/ks2.5e-2": MemoResult(40, 0.05, 0.29, "A1"),
-    "wr2/J2e-3/ks2.5e-2": MemoResult(40, 0.06, 0.43, "A1"),
-    "0.25wr1/J2e-3/ks2.5e-2": MemoResult(40, 0.09, 0.59, "A1", "memo: R_wdot over (friction)"),
-    "wr1/J6e-3/ks2.5e-2": MemoResult(60, 0.12, 0.28, "A1", "memo: R_w over bound (initial overshoot)"),
-    "wr2/J6e-3/ks2.5e-2": MemoResult(60, 0.12, 0.33, "A1", "memo: R_w over bound (initial overshoot)"),
-    "0.25wr1/J6e-3/ks2.5e-2": MemoResult(60, 0.10, 0.35, "A1"),
-    "wr1/J4e-3/ks0": MemoResult(40, 0.10, 0.35, "A1"),
-    "wr2/J4e-3/ks0": MemoResult(60, 0.08, 0.26, "A1"),
-    "0.25wr1_nl/J4e-3/ks2.5e-2": MemoResult(60, 0.09, 0.33, "A2", _A2_NOTE),
-    "0.25wr1_nl/J2e-3/ks2.5e-2": MemoResult(40, 0.09, 0.53, "A2", _A2_NOTE),
-}
-
-
-def memo_bounds_met(key: str, bounds: Bounds | None = None) -> bool:
-    """Did the memo's own result for this case meet the bounds?"""
-    b = bounds or Bounds()
-    m = MEMO_RESULTS[key]
-    return b.passes(Score(R_w=m.R_w, R_wdot=m.R_wdot, delay_s=m.delay_ms / 1000.0, l=0, N=1))
+__all__ = ["MAX_SHIFT_S", "Score", "differentiate", "encoder_velocity", "score",
+           "score_from_encoder"]

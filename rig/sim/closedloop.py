@@ -38,8 +38,9 @@ from plant_py.faults import EventSchedule, FaultInjector
 from plant_py.model import ChannelParams, Plant
 from protocol import N_CHANNELS, protocol
 from rig.inputs import ctrlconfig, scenario
+from rig.inputs.acceptance import Bounds
 from rig.inputs.ctrlconfig import ChannelConfig, ControllerConfig
-from rig.score.metrics import Bounds, Score, score
+from rig.score.metrics import Score, score
 
 FloatArray = npt.NDArray[np.float64]
 REF_LSB_RAD_S = protocol().lsb("reference")  # REF_Velocity scale in actuator.dbc (1e-4 rad/s)

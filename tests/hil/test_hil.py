@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.bus.execute import Processes
 from rig.record.mcapfile import read_metadata, read_topics
 from rig.runner import run_scenario
 
@@ -91,7 +92,16 @@ def test_realtime_run_completes_with_jitter_statistics(vcan: str, tmp_path: Path
 @pytest.mark.parametrize("victim", ["plant", "controller"])
 def test_killing_a_process_mid_run_leaves_no_stray_and_a_readable_recording(
         vcan: str, tmp_path: Path, victim: str) -> None:
-    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep", kill=(victim, 100))
+    killed: list[int] = []
+
+    def kill_at_100(k: int, procs: Processes) -> None:  # SIGKILL to the victim once at cycle 100
+        proc = procs.plant if victim == "plant" else procs.controller
+        if k >= 100 and not killed and proc is not None:
+            proc.kill()
+            killed.append(k)
+
+    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep", on_cycle=kill_at_100)
+    assert killed
     assert res.error is not None  # the run is reported as failed, not scored as a pass
     assert not res.passed
     assert 100 <= res.cycles_done < res.cycles_expected
@@ -102,7 +112,7 @@ def test_killing_a_process_mid_run_leaves_no_stray_and_a_readable_recording(
 
 def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, tmp_path: Path) -> None:
     """Junk on the bus during a run: counted by the controller, the run still completes."""
-    from rig.bus.execute import Progress
+    from rig.progress import Progress
 
     injector = subprocess.Popen([sys.executable, "-c", _INJECTOR, vcan])
     try:

@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.inputs import scenario
-from rig.score import metrics
+from rig.inputs import memo, scenario
 from rig.sim import closedloop
 
 REPO = Path(__file__).resolve().parents[2]
@@ -51,7 +50,7 @@ def test_memo_table_row(name: str, c_lib: Path) -> None:
     s, r = _sim(name)
     sc = r.scores[0]
     assert s.memo_case is not None
-    m = metrics.MEMO_RESULTS[s.memo_case]
+    m = memo.MEMO_RESULTS[s.memo_case]
     print(f"\n{name:20s} ours: delay {sc.delay_s * 1e3:3.0f} ms R_w {sc.R_w:.3f} R_wdot {sc.R_wdot:.3f} | "
           f"memo ({m.table}): {m.delay_ms:3.0f} ms {m.R_w:.2f} {m.R_wdot:.2f}")
     # four identical channels give identical scores (the channels do not interact)
@@ -66,11 +65,11 @@ def test_memo_table_row(name: str, c_lib: Path) -> None:
     elif kind == "deviation":
         # memo met the bounds, our reconstruction does not: pinned, so an improvement or a
         # regression both show up here (docs/scenarios.md "Memo rows we do not reproduce")
-        assert metrics.memo_bounds_met(s.memo_case)
+        assert memo.memo_bounds_met(s.memo_case)
         assert not s.acceptance.bounds.passes(sc)
         assert sc.R_w < 0.13 and sc.delay_s <= 0.06 + 1e-9
     else:
-        assert not metrics.memo_bounds_met(s.memo_case) and s.acceptance.channels == ()
+        assert not memo.memo_bounds_met(s.memo_case) and s.acceptance.channels == ()
 
 
 def test_nominal_wr1_close_to_memo(c_lib: Path) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from rig.bus.canif import kernel_has_can
-from rig.cli import acceptance_set
+from rig.inputs.suite import acceptance_set
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from rig.inputs import memo
+from rig.inputs.acceptance import Bounds
 from rig.score import metrics as M
 
 DT = 0.02
@@ -58,17 +60,17 @@ def test_shift_limit_flagged() -> None:
     s = M.score(np.concatenate([np.zeros(40), r]), r, np.concatenate([np.zeros(40), rd]), rd, DT,
                 max_shift_s=0.2)
     assert s.l == 10 and s.at_limit
-    assert M.Bounds(R_w_max=10, R_wdot_max=10, delay_max_s=1).violations(s)
+    assert Bounds(R_w_max=10, R_wdot_max=10, delay_max_s=1).violations(s)
 
 
 def test_bounds() -> None:
-    b = M.Bounds()
+    b = Bounds()
     ok = M.Score(R_w=0.1, R_wdot=0.5, delay_s=3 * DT, l=3, N=100)
     assert b.passes(ok)  # at the bounds passes (60 ms = 3 samples despite binary rounding)
     assert not b.passes(M.Score(R_w=0.1001, R_wdot=0.1, delay_s=0.0, l=0, N=1))
     assert not b.passes(M.Score(R_w=0.0, R_wdot=0.1, delay_s=4 * DT, l=4, N=1))
     assert not b.passes(M.Score(R_w=math.nan, R_wdot=0.1, delay_s=0.0, l=0, N=1))
-    assert M.Bounds(R_w_max=None).passes(M.Score(R_w=5.0, R_wdot=0.1, delay_s=0.0, l=0, N=1))
+    assert Bounds(R_w_max=None).passes(M.Score(R_w=5.0, R_wdot=0.1, delay_s=0.0, l=0, N=1))
 
 
 def test_zero_reference_is_nan() -> None:
@@ -94,9 +96,9 @@ def test_encoder_velocity_and_fallback() -> None:
 
 
 def test_memo_table() -> None:
-    assert len(M.MEMO_RESULTS) == 13
-    m = M.MEMO_RESULTS[M.memo_key("wr1", 4e-3, 2.5e-2)]
+    assert len(memo.MEMO_RESULTS) == 13
+    m = memo.MEMO_RESULTS[memo.memo_key("wr1", 4e-3, 2.5e-2)]
     assert (m.delay_ms, m.R_w, m.R_wdot) == (40, 0.07, 0.20)
-    assert M.memo_key("0.25wr1", 2e-3, 2.5e-2, nonlinear=True) == "0.25wr1_nl/J2e-3/ks2.5e-2"
-    assert M.MEMO_RESULTS["0.25wr1_nl/J4e-3/ks2.5e-2"].R_w == 0.09  # not the printed 0.9
-    assert not M.memo_bounds_met("wr1/J6e-3/ks2.5e-2") and M.memo_bounds_met("wr1/J4e-3/ks2.5e-2")
+    assert memo.memo_key("0.25wr1", 2e-3, 2.5e-2, nonlinear=True) == "0.25wr1_nl/J2e-3/ks2.5e-2"
+    assert memo.MEMO_RESULTS["0.25wr1_nl/J4e-3/ks2.5e-2"].R_w == 0.09  # not the printed 0.9
+    assert not memo.memo_bounds_met("wr1/J6e-3/ks2.5e-2") and memo.memo_bounds_met("wr1/J4e-3/ks2.5e-2")

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from protocol import next_sync_counter, protocol
-from rig.bus.execute import extract_cycles
-from rig.record.mcapfile import Recorder, read_canlog, read_metadata, read_topics
+from rig.record.canlog import read_canlog
+from rig.record.extract import extract_cycles
+from rig.record.mcapfile import Recorder, read_metadata, read_topics
 
 P = protocol()
 NODES = (1, 2, 3, 4)
@@ -113,13 +114,12 @@ def test_mcap_round_trip_and_canlog_recovery(tmp_path: Path) -> None:
 def test_reference_outside_the_bus_range_is_a_config_error(tmp_path: Path, c_build: Path) -> None:
     import pytest
 
-    from rig.bus.execute import RunSpec, run_bus
+    from rig.bus.plan import plan_references
     from rig.errors import ConfigError
 
     refs = np.zeros((10, 4))
     refs[7, 2] = 450.0  # the DBC carries +-400 rad/s
-    spec = RunSpec(name="x", interface="vcan0", mode="lockstep", dt_s=0.02, cycles=10,
-                   controller_config=Path("controller_c/config/memo.ini"), node_ids=NODES,
-                   references_rad_s=refs, out_dir=tmp_path, controller_bin=c_build / "actuator_controller")
+    # the plan is pure: the bad reference is caught before any process could start
     with pytest.raises(ConfigError, match=r"cycle 8, channel 3"):
-        run_bus(spec)
+        plan_references("x", "vcan0", "lockstep", 0.02, Path("controller_c/config/memo.ini"), refs, tmp_path,
+                        node_ids=NODES, controller_bin=c_build / "actuator_controller")

@@ -1,0 +1,133 @@
+"""What one bus run starts, with which files and arguments: pure, no I/O (the execution is
+rig.bus.execute).
+
+A plan is made from a loaded case (rig.inputs.case) or, for tools and tests without a scenario,
+from a reference table. Three processes take part: rig_host (C: plays the references on SYNC and
+records every frame to a raw .canlog), the plant emulator (python -m plant_py) and the controller
+(actuator_controller), which is the SYNC master and does not know what is on the other side.
+"""
+
+from __future__ import annotations
+
+import struct
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from protocol import N_CHANNELS, RUN_MODES
+from rig.errors import ConfigError
+from rig.inputs.case import Case, reference_lsbs
+from rig.paths import BUILD_DIR
+from rig.record.provenance import versions
+
+DEFAULT_CONTROLLER = BUILD_DIR / "actuator_controller"
+REFS_MAGIC = b"RIGREFS1"  # references.bin: magic, rows u32, columns u32, then i32 LSBs row by row
+HOST_PROGRESS_EVERY = 10  # rig_host prints "cycle k" every this many SYNCs
+PLANT_IDLE_EXIT_S = 20  # the plant exits by itself when the bus has been silent this long
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything one bus run needs; the commands and files follow from it."""
+
+    name: str
+    interface: str
+    mode: str  # "lockstep" | "realtime"
+    dt_s: float
+    cycles: int
+    controller_config: Path
+    node_ids: tuple[int, ...]
+    ref_lsb: npt.NDArray[np.int32]  # [cycles, len(node_ids)]: Reference(k) carries row k-1
+    out_dir: Path
+    plant_scenario: Path | None = None  # TOML with a [plant] table
+    plant_integrator: str | None = None
+    controller_bin: Path = DEFAULT_CONTROLLER
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    boot_timeout_s: float = 90.0  # Python start-up in the emulated VM is slow
+
+    @property
+    def host_bin(self) -> Path:
+        return self.controller_bin.parent / "rig_host"
+
+    @property
+    def canlog(self) -> Path:
+        return self.out_dir / "recording.canlog"
+
+    @property
+    def refs_file(self) -> Path:
+        return self.out_dir / "references.bin"
+
+    def refs_bytes(self) -> bytes:
+        rows, cols = self.ref_lsb.shape
+        return REFS_MAGIC + struct.pack("<II", rows, cols) + np.asarray(self.ref_lsb, dtype="<i4").tobytes()
+
+    def host_cmd(self) -> list[str]:
+        return [str(self.host_bin), "--interface", self.interface, "--canlog", str(self.canlog),
+                "--refs", str(self.refs_file), "--nodes", _ids(self.node_ids),
+                "--progress-every", str(HOST_PROGRESS_EVERY)]
+
+    def plant_cmd(self) -> list[str]:
+        cmd = [sys.executable, "-m", "plant_py", "--interface", self.interface, "--mode", self.mode,
+               "--dt", repr(self.dt_s), "--nodes", _ids(self.node_ids), "--idle-exit-s",
+               str(PLANT_IDLE_EXIT_S), "--stats-json", str(self.out_dir / "plant_stats.json")]
+        if self.plant_scenario is not None:
+            cmd += ["--scenario", str(self.plant_scenario)]
+        if self.plant_integrator is not None:
+            cmd += ["--integrator", self.plant_integrator]
+        return cmd
+
+    def controller_cmd(self) -> list[str]:
+        return [str(self.controller_bin), "--config", str(self.controller_config), "--interface",
+                self.interface, "--mode", self.mode, "--cycles", str(self.cycles),
+                "--stats-json", str(self.out_dir / "controller_stats.json")]
+
+
+def _ids(nodes: Sequence[int]) -> str:
+    return ",".join(str(n) for n in nodes)
+
+
+def run_dir(out_root: Path, name: str, stamp: str | None = None) -> Path:
+    """A fresh folder name for a run: <time>-<scenario>, with -2, -3... if it exists."""
+    stamp = stamp or time.strftime("%Y%m%d-%H%M%S")
+    out = out_root / f"{stamp}-{name}"
+    n = 1
+    while out.exists():
+        n += 1
+        out = out_root / f"{stamp}-{name}-{n}"
+    return out
+
+
+def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None,
+              controller_bin: Path = DEFAULT_CONTROLLER) -> RunPlan:
+    """The plan of a loaded case; ``mode`` overrides the scenario's."""
+    run_mode = mode or case.scenario.mode
+    if run_mode not in RUN_MODES:
+        raise ConfigError(f"mode: must be one of {', '.join(RUN_MODES)} (got {run_mode!r})")
+    meta = {
+        "run": {"scenario": case.name, "mode": run_mode, "interface": interface, "dt_s": repr(case.dt_s),
+                "cycles": str(case.cycles)},
+        "scenario": {"path": str(case.path), "text": case.scenario_text},
+        "controller_config": {"path": str(case.scenario.controller), "text": case.controller_text},
+        "versions": versions(),
+    }
+    return RunPlan(name=case.name, interface=interface, mode=run_mode, dt_s=case.dt_s, cycles=case.cycles,
+                   controller_config=case.scenario.controller, node_ids=case.node_ids, ref_lsb=case.ref_lsb,
+                   out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta)
+
+
+def plan_references(name: str, interface: str, mode: str, dt_s: float, controller_config: Path,
+                    references_rad_s: npt.ArrayLike, out_dir: Path, node_ids: Sequence[int] | None = None,
+                    **kw: object) -> RunPlan:
+    """A plan from a bare reference table [cycles, n]: for tools and tests without a scenario."""
+    refs = np.asarray(references_rad_s, dtype=float)
+    nodes = tuple(node_ids) if node_ids is not None else tuple(range(1, N_CHANNELS + 1))
+    if refs.ndim != 2 or refs.shape[1] < len(nodes):
+        raise ConfigError(f"references: [cycles, {len(nodes)}] expected, got {refs.shape}")
+    return RunPlan(name=name, interface=interface, mode=mode, dt_s=dt_s, cycles=refs.shape[0],
+                   controller_config=controller_config, node_ids=nodes,
+                   ref_lsb=reference_lsbs(refs[:, :len(nodes)], name), out_dir=out_dir, **kw)  # type: ignore[arg-type]

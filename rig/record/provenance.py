@@ -1,0 +1,30 @@
+"""What produced a recording: git commit, package versions, kernel and host (MCAP metadata)."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+import sys
+
+import numpy as np
+
+from rig.paths import REPO
+
+
+def versions() -> dict[str, str]:
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
+                                  timeout=5).stdout.strip()
+        except (OSError, subprocess.TimeoutExpired):
+            return "unknown"
+
+    import can
+    import cantools
+    import mcap
+
+    return {"git_commit": git("rev-parse", "HEAD") or "unknown",
+            "git_dirty": str(bool(git("status", "--porcelain"))), "python": sys.version.split()[0],
+            "python_can": can.__version__, "cantools": cantools.__version__,
+            "mcap": getattr(mcap, "__version__", "unknown"), "numpy": np.__version__,
+            "kernel": platform.release(), "host": platform.node()}

@@ -1,0 +1,41 @@
+"""The text report of a scenario result: the table `rig run` prints."""
+
+from __future__ import annotations
+
+from rig.score.result import ScenarioResult
+
+
+def format_table(res: ScenarioResult) -> str:
+    """Per-channel table with pass/fail and, for memo cases, the memo's values beside ours."""
+    lines = [f"{res.name} ({res.mode}, {res.cycles_done}/{res.cycles_expected} cycles, "
+             f"{res.wall_s:.1f} s wall, bus at {res.speed_x_realtime:.1f}x real time): "
+             f"{'PASS' if res.passed else 'FAIL'}"]
+    if res.error:
+        lines.append(f"  error: {res.error.splitlines()[0]}")
+    hdr = f"  {'ch':>2} {'delay ms':>8} {'R_w':>7} {'R_wdot':>7} {'src':>7}  {'result':<6}"
+    has_memo = any(c.memo for c in res.channels)
+    if has_memo:
+        hdr += f" | memo: {'delay':>5} {'R_w':>5} {'R_wdot':>6}"
+    lines.append(hdr)
+    for c in res.channels:
+        s = c.score
+        verdict = ("pass" if c.passed else "FAIL") if c.gated else "(info)"
+        row = (f"  {c.channel:>2} {s.delay_s * 1000:>8.0f} {s.R_w:>7.3f} {s.R_wdot:>7.3f} {c.source:>7}  "
+               f"{verdict:<6}")
+        if has_memo and c.memo:
+            row += f" | {c.memo.delay_ms:>11.0f} {c.memo.R_w:>5.2f} {c.memo.R_wdot:>6.2f}"
+        if c.violations:
+            row += "  (" + "; ".join(c.violations) + ")"
+        lines.append(row)
+    st = res.controller_stats or {}
+    if "sync_period_us" in st:
+        sp = st["sync_period_us"]
+        lines.append(f"  SYNC period us: min {sp.get('min')} median {sp.get('median')} p99 {sp.get('p99')} "
+                     f"max {sp.get('max')}")
+    b = res.bounds
+    limits = (("R_w", b.R_w_max), ("R_wdot", b.R_wdot_max), ("delay", b.delay_max_s))
+    off = [name for name, v in limits if v is None]
+    if off:
+        lines.append(f"  not gated in this scenario (scored only): {', '.join(off)}")
+    lines.append(f"  recording: {res.out_dir / 'recording.mcap'}")
+    return "\n".join(lines)

@@ -1,0 +1,108 @@
+"""Per-scenario results: scores per channel against the bounds, the memo's values beside them."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol import N_CHANNELS
+from rig.inputs.acceptance import Bounds
+from rig.inputs.case import Case
+from rig.inputs.memo import MEMO_RESULTS, MemoResult
+from rig.record.extract import CycleData
+from rig.score import metrics
+
+
+@dataclass
+class ChannelResult:
+    channel: int
+    score: metrics.Score
+    source: str  # "truth" (emulator's TPDO2) or "encoder" (fallback for real drives)
+    gated: bool
+    violations: list[str]
+    memo: MemoResult | None
+
+    @property
+    def passed(self) -> bool:
+        return not self.gated or not self.violations
+
+
+@dataclass
+class ScenarioResult:
+    name: str
+    path: Path
+    out_dir: Path
+    mode: str
+    cycles_expected: int
+    cycles_done: int
+    wall_s: float
+    channels: list[ChannelResult]
+    error: str | None
+    controller_stats: dict[str, Any] | None
+    plant_stats: dict[str, Any] | None
+    data: CycleData | None = field(default=None, repr=False)
+    dt_s: float = 0.02
+    bounds: Bounds = field(default_factory=Bounds)
+
+    @property
+    def passed(self) -> bool:
+        return self.error is None and all(c.passed for c in self.channels) and bool(self.channels)
+
+    @property
+    def bus_rate_cycles_s(self) -> float:
+        """Cycles per second from the first to the last SYNC (kernel timestamps): start-up excluded."""
+        if self.data is None or self.data.cycles < 2:
+            return math.nan
+        t = self.data.sync_t_ns
+        span_s = (int(t[-1]) - int(t[0])) / 1e9
+        return (self.data.cycles - 1) / span_s if span_s > 0 else math.nan
+
+    @property
+    def speed_x_realtime(self) -> float:
+        return self.bus_rate_cycles_s * self.dt_s
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "scenario": self.name, "file": str(self.path), "mode": self.mode, "passed": self.passed,
+            "error": self.error, "cycles_expected": self.cycles_expected, "cycles_done": self.cycles_done,
+            "wall_s": round(self.wall_s, 3), "bus_rate_cycles_s": _num(self.bus_rate_cycles_s),
+            "speed_x_realtime": _num(self.speed_x_realtime),
+            "recording": str(self.out_dir / "recording.mcap"),
+            "channels": [{
+                "channel": c.channel, "R_w": _num(c.score.R_w), "R_wdot": _num(c.score.R_wdot),
+                "delay_s": _num(c.score.delay_s), "l": c.score.l, "N": c.score.N, "source": c.source,
+                "gated": c.gated, "passed": c.passed, "violations": c.violations,
+                "memo": None if c.memo is None else {"delay_ms": c.memo.delay_ms, "R_w": c.memo.R_w,
+                                                     "R_wdot": c.memo.R_wdot, "table": c.memo.table},
+            } for c in self.channels],
+            "controller_stats": self.controller_stats, "plant_stats": self.plant_stats,
+        }
+
+
+def _num(x: float) -> float | None:
+    return None if not math.isfinite(x) else round(float(x), 6)
+
+
+def score_cycles(case: Case, data: CycleData) -> list[ChannelResult]:
+    """Score each channel of a run (docs/reference.md §4); truth from the emulator, else the encoder."""
+    n = data.cycles
+    ref, ref_acc, dt_s = case.w_ref_rad_s, case.wdot_ref_rad_s2, case.dt_s
+    acc = case.scenario.acceptance
+    memo = MEMO_RESULTS.get(case.scenario.memo_case) if case.scenario.memo_case else None
+    out = []
+    for c in range(N_CHANNELS):
+        w_true = data.w_true_rad_s[:n, c]
+        if n and np.all(np.isfinite(w_true)):
+            s = metrics.score(w_true, ref[:, c], data.a_true_rad_s2[:n, c], ref_acc[:, c], dt_s)
+            source = "truth"
+        else:
+            s = metrics.score_from_encoder(data.counts[:n, c], case.controller.channels[c].counts_per_rev,
+                                           ref[:, c], ref_acc[:, c], dt_s)
+            source = "encoder"
+        gated = (c + 1) in acc.channels
+        out.append(ChannelResult(c + 1, s, source, gated, acc.bounds.violations(s) if gated else [], memo))
+    return out
