@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # All tests: set up, lint, C unit tests, Python unit + simulation tiers natively, then the HIL
-# tier over real vcan (natively when this kernel has SocketCAN, else inside the VM of SPEC §7).
+# tier over real vcan (natively when this kernel has SocketCAN, else inside the VM of docs/reference.md §7).
 set -uo pipefail
 cd "$(dirname "$0")"
 PY=${PYTHON:-python3}

@@ -1,4 +1,4 @@
-"""Plant emulator: four screw-jack actuator channels (SPEC §1) as a pure model and as a CAN node."""
+"""Plant emulator: four screw-jack actuator channels (docs/reference.md §1), a pure model and a CAN node."""
 
 from plant_py.errors import PlantError
 from plant_py.model import ChannelParams, ChannelState, Plant

@@ -1,4 +1,4 @@
-"""Pure physics of the four actuator channels (SPEC §1); no I/O, no clock.
+"""Pure physics of the four actuator channels (docs/reference.md §1); no I/O, no clock.
 
 Per channel (motor shaft angle theta, velocity w):
 
@@ -40,7 +40,7 @@ INTEGRATORS = ("exact", "rk4")
 
 @dataclass(frozen=True)
 class ChannelParams:
-    """Physical parameters of one channel, referred to the motor shaft (SPEC §1 nominal values)."""
+    """Physical parameters of one channel, referred to the motor shaft (nominal: docs/reference.md §1)."""
 
     J_kgm2: float = 4e-3  # inertia referred to the motor shaft
     ks_Nm_rad: float = 2.5e-2  # spring restoring rate (0 for pitch and yaw)

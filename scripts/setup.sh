@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up of everything the rig needs on a Debian-like machine:
 # system packages (apt), Python packages (pip, editable install of this repo), the C build.
-# On a kernel without SocketCAN it also installs what the VM of SPEC §7 needs
+# On a kernel without SocketCAN it also installs what the VM of docs/reference.md §7 needs
 # (QEMU, Debian's kernel with vcan.ko, virtme-ng).
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,4 +1,4 @@
-"""Linear z-domain model of one actuator channel (SPEC §2, §3; memo eq. 3.3-3.8).
+"""Linear z-domain model of one actuator channel (docs/reference.md §2, §3; memo eq. 3.3-3.8).
 
 Polynomials are numpy arrays in descending powers of z.
 
@@ -22,17 +22,19 @@ import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
+from plant_py.model import ChannelParams
 from rig.errors import AnalysisError
 
 Poly = npt.NDArray[np.float64]
 
-#: Memo's plant values (SPEC §1): kT/ra, f, nominal J and ks, Coulomb friction.
-KT_RA_NOMINAL = 0.15
-F_NOMINAL = 1.82e-2
-J_NOMINAL = 4e-3
-KS_NOMINAL = 2.5e-2
-TS_NOMINAL = 0.25
-TR_NOMINAL = 0.20
+#: Memo's plant values (docs/reference.md §1), from the plant model's defaults (one source).
+_NOMINAL = ChannelParams()
+KT_RA_NOMINAL = _NOMINAL.kt_ra_Nm_V
+F_NOMINAL = _NOMINAL.f_Nms_rad
+J_NOMINAL = _NOMINAL.J_kgm2
+KS_NOMINAL = _NOMINAL.ks_Nm_rad
+TS_NOMINAL = _NOMINAL.Ts_Nm
+TR_NOMINAL = _NOMINAL.Tr_Nm
 
 
 def _finite(name: str, value: float) -> float:
@@ -117,7 +119,7 @@ def normalise_compensator(a: Sequence[float], b: Sequence[float]) -> tuple[tuple
 
 @dataclass(frozen=True)
 class LoopController:
-    """The linear part of the control law of one channel (SPEC §2)."""
+    """The linear part of the control law of one channel (docs/reference.md §2)."""
 
     dt: float = 0.02
     kp: float = 2.5

@@ -1,6 +1,6 @@
 """Closed-loop step response predicted from F_CL(z), and the tolerance a real run must meet.
 
-Alignment (the rig's lock-step semantics, SPEC §2, §6): sample k = 0 is t = 0, the plant is at
+Alignment (the rig's lock-step semantics, docs/reference.md §2, §6): sample k = 0 is t = 0, the plant is at
 rest with theta = 0 (encoder count 0), the reference is w_r(k) = A for k >= 0, the controller's
 u(k) is computed from the samples of cycle k and applied by the plant from sample k + 1 (so
 w(0) = w(1) = 0 and w(2) is the first nonzero value).

@@ -12,7 +12,7 @@ from rig.errors import InterfaceError
 
 _NO_CAN_KERNEL = (
     "this kernel has no SocketCAN (AF_CAN: address family not supported). "
-    "Run inside the VM of SPEC §7: `rig vm -- <command>` (./run.sh and ./test.sh do it for you)"
+    "Run inside the VM of docs/reference.md §7: `rig vm -- <command>` (./run.sh and ./test.sh do it for you)"
 )
 
 

@@ -1,4 +1,4 @@
-"""Run a command inside a virtme-ng guest that has vcan (SPEC §7).
+"""Run a command inside a virtme-ng guest that has vcan (docs/reference.md §7).
 
 This machine's kernel has no SocketCAN. Debian's ``linux-image-amd64`` ships
 ``vcan.ko``; virtme-ng boots that kernel over the host's own filesystem under

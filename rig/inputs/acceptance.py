@@ -29,7 +29,7 @@ class ScoreLike(Protocol):
 
 @dataclass(frozen=True)
 class Bounds:
-    """Acceptance bounds (SPEC §4). ``None`` disables one bound (scored but not gated)."""
+    """Acceptance bounds (docs/reference.md §4). ``None`` disables one bound (scored but not gated)."""
 
     R_w_max: float | None = 0.1
     R_wdot_max: float | None = 0.5

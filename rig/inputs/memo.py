@@ -35,9 +35,9 @@ def _sci(x: float) -> str:
     return f"{mant}e{int(exp)}"
 
 
-_A2_NOTE = "Table A2 prints R_w = 0.9; 0.09 is meant (SPEC §4)"
+_A2_NOTE = "Table A2 prints R_w = 0.9; 0.09 is meant (docs/reference.md §4)"
 
-# SPEC §4 table = memo Tables A1 and A2 (with the memo's own, unpublished profiles).
+# docs/reference.md §4 table = memo Tables A1 and A2 (with the memo's own, unpublished profiles).
 MEMO_RESULTS: dict[str, MemoResult] = {
     "wr1/J4e-3/ks2.5e-2": MemoResult(40, 0.07, 0.20, "A1"),
     "wr2/J4e-3/ks2.5e-2": MemoResult(60, 0.08, 0.27, "A1"),

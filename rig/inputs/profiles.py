@@ -1,7 +1,7 @@
 """Reference velocity profiles: the memo's w_r1 (heave) and w_r2 (rotational), reconstructed, and
 user profiles from a plain CSV file.
 
-The memo's Figure 2.4 is not in the text, so w_r1 and w_r2 are rebuilt from what SPEC §5 and
+The memo's Figure 2.4 is not in the text, so w_r1 and w_r2 are rebuilt from what docs/reference.md §5 and
 memo §2.5 fix (derivation, numbers and plot in docs/profiles.md):
 
 * an onset ("alerting") phase of 0.25 s producing the cue, then washout back to neutral;
@@ -30,13 +30,16 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from protocol import protocol
 from rig.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 
 LEAD_MM = 25.0
 RAD_PER_MM = 2.0 * math.pi / LEAD_MM  # 1 mm of jack = 2 pi / 25 rad of motor
-W_ABS_MAX_RAD_S = 400.0  # CSV sanity bound: far beyond the 47 V drive (~ 47 * 0.15 / 1.82e-2 = 387 rad/s)
+# CSV sanity bound: what the Reference frame can carry (REF_Velocity range in the DBC, 400 rad/s),
+# far beyond the 47 V drive (~ 47 * 0.15 / 1.82e-2 = 387 rad/s)
+W_ABS_MAX_RAD_S = protocol().kinds["reference"].maxs[0]
 
 # --- design inputs (docs/profiles.md, "Design inputs") ---------------------------------------
 T_ONSET_S = 0.25  # memo §2.5: onset time

@@ -17,6 +17,7 @@ import numpy.typing as npt
 
 from plant_py.config import PlantConfig, load_plant_section, read_scenario_toml
 from plant_py.errors import PlantError
+from protocol import N_CHANNELS, RUN_MODES
 from rig.errors import ConfigError
 from rig.inputs import profiles
 from rig.inputs.acceptance import Acceptance, Bounds
@@ -24,8 +25,7 @@ from rig.inputs.memo import MEMO_RESULTS
 from rig.inputs.profiles import Profile
 
 FloatArray = npt.NDArray[np.float64]
-N_CHANNELS = 4
-MODES = ("lockstep", "realtime")
+MODES = RUN_MODES
 PROFILE_KINDS = ("wr1", "wr2", "csv", "zero")
 TAIL_S = 1.0  # default duration = longest profile + this (lets the response settle)
 
@@ -168,10 +168,11 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
     bounds = Bounds(R_w_max=bound("R_w_max", d.R_w_max, positive=True),
                     R_wdot_max=bound("R_wdot_max", d.R_wdot_max, positive=True),
                     delay_max_s=bound("delay_max_s", d.delay_max_s, nonneg=True))
-    gated = acc.get("channels", [1, 2, 3, 4])
+    gated = acc.get("channels", list(range(1, N_CHANNELS + 1)))
     if not isinstance(gated, list) or any(isinstance(c, bool) or not isinstance(c, int) or
                                           not 1 <= c <= N_CHANNELS for c in gated):
-        raise _err(src, "acceptance.channels", f"must be a list of channel numbers 1..4 (got {gated!r})")
+        raise _err(src, "acceptance.channels",
+                   f"must be a list of channel numbers 1..{N_CHANNELS} (got {gated!r})")
     return Scenario(name=name, description=description, path=path, mode=mode, duration_s=duration,
                     controller=controller, memo_case=memo_case, profiles=tuple(chans), plant=plant,
                     acceptance=Acceptance(bounds, tuple(sorted(set(gated)))))

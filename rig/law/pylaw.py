@@ -24,7 +24,7 @@ def _wrap_i32(x: int) -> int:
 
 
 class ChannelLaw:
-    """One channel of SPEC §2: u(k) from counts(k) and w_ref(k). ``None`` = frame missing.
+    """One channel of docs/reference.md §2: u(k) from counts(k) and w_ref(k). ``None`` = frame missing.
 
     ``counts0=None`` leaves the channel unprimed: the first valid feedback only sets the counts
     baseline (w = 0 that cycle), which is what the C controller does at start-up.

@@ -1,4 +1,4 @@
-"""Tracking measures of SPEC §4 (memo §2.4): R_w, R_wdot and the average delay l dt.
+"""Tracking measures of docs/reference.md §4 (memo §2.4): R_w, R_wdot and the average delay l dt.
 
 For a response w(k dt) and a reference w_r(k dt), k = 0 .. N-1:
 
@@ -64,7 +64,7 @@ def _ratio(sse: float, ref: FloatArray, n: int) -> float:
 
 def score(w: npt.ArrayLike, w_ref: npt.ArrayLike, wdot: npt.ArrayLike, wdot_ref: npt.ArrayLike,
           dt_s: float, max_shift_s: float = MAX_SHIFT_S) -> Score:
-    """SPEC §4 score of a response (w, wdot) against a reference (w_ref, wdot_ref), all sampled at dt_s."""
+    """Score (docs/reference.md §4) of a response (w, wdot) against a reference (w_ref, wdot_ref), at dt_s."""
     wa = np.asarray(w, dtype=np.float64).ravel()
     ra = np.asarray(w_ref, dtype=np.float64).ravel()
     da = np.asarray(wdot, dtype=np.float64).ravel()
@@ -87,7 +87,7 @@ def score(w: npt.ArrayLike, w_ref: npt.ArrayLike, wdot: npt.ArrayLike, wdot_ref:
 
 def encoder_velocity(counts: npt.ArrayLike, counts_per_rev: int, dt_s: float,
                      counts0: int | None = None) -> FloatArray:
-    """Velocity from encoder counts by simple differencing, exactly as the controller does (SPEC §2).
+    """Velocity from encoder counts by simple differencing, as the controller does (docs/reference.md §2).
 
     w(k) = (counts(k) - counts(k-1)) 2 pi / cpr / dt, with counts(-1) = counts0 (default counts(0),
     so w(0) = 0). Counts are unwrapped integers. It estimates the velocity at t_k - dt/2.

@@ -1,6 +1,6 @@
 """The sim tier: controller law and plant closed in one process, no bus, with the bus's timing.
 
-Timing (SPEC §6, docs/architecture.md "The cycle"), per cycle k = 0, 1, ... (k = 0 is t = 0, the
+Timing (docs/reference.md §6, docs/architecture.md "The cycle"), per cycle k = 0, 1, ... (k = 0 is t = 0, the
 first SYNC, counter 1; t_k = k dt):
 
 1. scenario events due at t_k (``t_s <= t_k``, i.e. the first sample instant at or after the

@@ -2,7 +2,7 @@
 
 Never falls back to a mock bus. Without a usable vcan0 these tests skip with a loud reason,
 and fail instead when RIG_REQUIRE_HIL=1 (test.sh sets it: there the tier must really run,
-natively on a kernel with vcan, or inside the VM of SPEC §7).
+natively on a kernel with vcan, or inside the VM of docs/reference.md §7).
 """
 
 from __future__ import annotations

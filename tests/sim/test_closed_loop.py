@@ -2,7 +2,7 @@
 docs/scoring.md). Our values are printed beside the memo's (pytest -s, or the -ra summary).
 
 What is asserted, and why:
-* SPEC §4 bounds wherever the memo met them AND our reconstruction meets them (the shipped
+* docs/reference.md §4 bounds wherever the memo met them AND our reconstruction meets them (the shipped
   acceptance set); rows we do not reproduce are pinned as known deviations so a change shows.
 * C law (libactuator_law.so, the controller's own law.c) == Python reference, bit for bit.
 * the drive never saturates on the memo's profiles (47 V).
@@ -25,7 +25,7 @@ from rig.sim import closedloop
 REPO = Path(__file__).resolve().parents[2]
 SCN = REPO / "scenarios"
 
-# scenario -> gated (must pass the SPEC bounds) / deviation (memo met or not; ours known to miss)
+# scenario -> gated (must pass the bounds of docs/reference.md §4) / deviation (memo met or not; ours miss)
 ROWS = {
     "nominal_wr1": "gated", "nominal_wr2": "gated", "small_wr1": "deviation",
     "j2e-3_wr1": "gated", "j2e-3_wr2": "deviation", "j2e-3_small_wr1": "memo_over",

@@ -38,7 +38,7 @@ def ctl(name: str, channel: int = 1) -> LoopController:
     return LoopController.from_config(load(CFG / f"{name}.ini"), channel)
 
 
-# ---------------------------------------------------------------- the memo's claims (SPEC §3)
+# ---------------------------------------------------------------- the memo's claims (docs/reference.md §3)
 
 def test_pi_alone_is_unstable() -> None:
     for J in (2e-3, 4e-3, 6e-3):
@@ -69,7 +69,7 @@ def test_second_order_design_meets_spec() -> None:
 
 
 def test_ks_misprint_does_not_matter() -> None:
-    """SPEC §1: the memo's 2.5e-3 vs 2.5e-2 for ks is not distinguished by the margins."""
+    """docs/reference.md §1: the memo's 2.5e-3 vs 2.5e-2 for ks is not distinguished by the margins."""
     a = analyse(build_loop(ctl("memo"), NOMINAL))
     b = analyse(build_loop(ctl("memo"), NOMINAL.replace(ks=2.5e-3)))
     assert a.gain_margin_db is not None and b.gain_margin_db is not None

@@ -1,4 +1,4 @@
-"""SPEC §4 measures on synthetic signals with known answers."""
+"""docs/reference.md §4 measures on synthetic signals with known answers."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Reconstructed reference profiles (SPEC §5) and the CSV loader."""
+"""Reconstructed reference profiles (docs/reference.md §5) and the CSV loader."""
 
 from __future__ import annotations
 
