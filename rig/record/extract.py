@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from protocol import N_CHANNELS, protocol
+from rig.record.canlog import Frame
 
 
 @dataclass
@@ -29,8 +29,115 @@ class CycleData:
         return len(self.sync_t_ns)
 
 
-def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Sequence[int],
-                   lookback: int = 3) -> CycleData:
+@dataclass
+class _Cycle:
+    """What one SYNC window gathered, per channel index."""
+
+    t_ns: int
+    counter: int
+    counts: dict[int, int] = field(default_factory=dict)
+    w: dict[int, float] = field(default_factory=dict)
+    a: dict[int, float] = field(default_factory=dict)
+    ref: dict[int, float] = field(default_factory=dict)
+    u: dict[int, float] = field(default_factory=dict)
+    raw: list[bytes] = field(default_factory=list)
+
+
+class _Matcher:
+    """Places each frame of a recording in its cycle (see extract_cycles)."""
+
+    def __init__(self, node_ids: Sequence[int], lookback: int) -> None:
+        p = protocol()
+        self.p = p
+        self.node_to_ch = {n: i for i, n in enumerate(node_ids)}
+        self.lookback = lookback
+        self.rows: list[_Cycle] = []
+        self.fb, self.cmd, self.truth, self.ref = (p.kinds[x] for x in ("feedback", "command", "truth",
+                                                                        "reference"))
+        # truth waiting for the same node's feedback: (w, a, payload, cycle it arrived in)
+        self.pending_truth: dict[int, tuple[float, float, bytes, _Cycle]] = {}
+
+    def settle(self, ch: int) -> None:
+        """A truth frame whose feedback never came (a dropped feedback) keeps the cycle it arrived in."""
+        tr = self.pending_truth.pop(ch, None)
+        if tr is not None and ch not in tr[3].w:
+            tr[3].w[ch], tr[3].a[ch] = tr[0], tr[1]
+
+    def row_for(self, counter: int) -> _Cycle | None:
+        for r in reversed(self.rows[-self.lookback:]):
+            if r.counter == counter:
+                return r
+        return None
+
+    def add(self, t_ns: int, cid: int, data: bytes) -> None:
+        cls = self.p.classify(cid)
+        if cls is None:
+            return
+        kind, node = cls
+        if kind == "sync":
+            if len(data) == 1:
+                self.rows.append(_Cycle(t_ns, data[0]))
+            return
+        ch = self.node_to_ch.get(node)
+        if ch is None or not self.rows:
+            return
+        try:
+            self._add_kind(kind, ch, data)
+        except ValueError:
+            return  # malformed (wrong length): the controller and plant count these
+
+    def _add_kind(self, kind: str, ch: int, data: bytes) -> None:
+        if kind == "truth":
+            w_t, a_t = self.truth.unpack(data)
+            self.settle(ch)  # the previous one had no feedback after it (dropped): keep its cycle
+            self.pending_truth[ch] = (w_t, a_t, data, self.rows[-1])
+        elif kind == "feedback":
+            n_counts, _status, ctr = self.fb.unpack(data)
+            r = self.row_for(int(ctr))
+            if r is None:
+                return
+            r.counts[ch] = int(n_counts)
+            r.raw.append(bytes([0x18, ch]) + data)
+            tr = self.pending_truth.pop(ch, None)
+            if tr is not None:
+                r.w[ch], r.a[ch] = tr[0], tr[1]
+                r.raw.append(bytes([0x28, ch]) + tr[2])
+        elif kind == "command":
+            volts, ctr, _flags = self.cmd.unpack(data)
+            r = self.row_for(int(ctr))
+            if r is not None and ch not in r.u:
+                r.u[ch] = volts
+                r.raw.append(bytes([0x20, ch]) + data)
+        elif kind == "reference":
+            w_r, ctr = self.ref.unpack(data)
+            r = self.row_for(int(ctr))
+            if r is not None:
+                r.ref[ch] = w_r
+
+
+def _arrays(rows: list[_Cycle]) -> CycleData:
+    n = len(rows)
+    counts = np.zeros((n, N_CHANNELS), dtype=np.int64)
+    w, a, u, wr = (np.full((n, N_CHANNELS), np.nan) for _ in range(4))
+    miss = np.zeros((n, N_CHANNELS), dtype=bool)
+    last = [0] * N_CHANNELS
+    for i, r in enumerate(rows):
+        for c in range(N_CHANNELS):
+            if c in r.counts:
+                last[c] = r.counts[c]
+            else:
+                miss[i, c] = True
+            counts[i, c] = last[c]
+            w[i, c] = r.w.get(c, np.nan)
+            a[i, c] = r.a.get(c, np.nan)
+            wr[i, c] = r.ref.get(c, np.nan)
+            u[i, c] = r.u.get(c, np.nan)
+    return CycleData(counts=counts, w_true_rad_s=w, a_true_rad_s2=a, u_V=u, w_ref_rad_s=wr,
+                     fb_missing=miss, sync_t_ns=np.array([r.t_ns for r in rows], dtype=np.int64),
+                     fb_bytes=[b"".join(r.raw) for r in rows])
+
+
+def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: int = 3) -> CycleData:
     """Per-cycle arrays from a recording in bus order.
 
     Feedback, commands and references carry the SYNC counter of their cycle: each is matched to
@@ -39,86 +146,9 @@ def extract_cycles(frames: Sequence[tuple[int, int, bytes, bool]], node_ids: Seq
     same node's Feedback and takes that Feedback's cycle; when that Feedback never comes (a
     dropped-feedback fault), the cycle in which it arrived.
     """
-    p = protocol()
-    node_to_ch = {n: i for i, n in enumerate(node_ids)}
-    rows: list[dict[str, Any]] = []
-    fb_c, cmd_c, truth_c, ref_c = (p.kinds[x] for x in ("feedback", "command", "truth", "reference"))
-    pending_truth: dict[int, tuple[float, float, bytes, dict[str, Any]]] = {}
-
-    def settle(ch: int) -> None:
-        tr = pending_truth.pop(ch, None)
-        if tr is not None and ch not in tr[3]["w"]:
-            tr[3]["w"][ch], tr[3]["a"][ch] = tr[0], tr[1]
-
-    def row_for(counter: int) -> dict[str, Any] | None:
-        for r in reversed(rows[-lookback:]):
-            if r["counter"] == counter:
-                return r
-        return None
-
+    m = _Matcher(node_ids, lookback)
     for t_ns, cid, data, _tx in frames:
-        cls = p.classify(cid)
-        if cls is None:
-            continue
-        kind, node = cls
-        if kind == "sync":
-            if len(data) == 1:
-                rows.append({"t": t_ns, "counter": data[0], "counts": {}, "w": {}, "a": {}, "ref": {},
-                             "u": {}, "bytes": []})
-            continue
-        ch = node_to_ch.get(node)
-        if ch is None or not rows:
-            continue
-        try:
-            if kind == "truth":
-                w_t, a_t = truth_c.unpack(data)
-                settle(ch)  # the previous one had no feedback after it (dropped): keep its cycle
-                pending_truth[ch] = (w_t, a_t, data, rows[-1])
-            elif kind == "feedback":
-                n_counts, _status, ctr = fb_c.unpack(data)
-                r = row_for(int(ctr))
-                if r is None:
-                    continue
-                r["counts"][ch] = int(n_counts)
-                r["bytes"].append(bytes([0x18, ch]) + data)
-                tr = pending_truth.pop(ch, None)
-                if tr is not None:
-                    r["w"][ch], r["a"][ch] = tr[0], tr[1]
-                    r["bytes"].append(bytes([0x28, ch]) + tr[2])
-            elif kind == "command":
-                volts, ctr, _flags = cmd_c.unpack(data)
-                r = row_for(int(ctr))
-                if r is not None and ch not in r["u"]:
-                    r["u"][ch] = volts
-                    r["bytes"].append(bytes([0x20, ch]) + data)
-            elif kind == "reference":
-                w_r, ctr = ref_c.unpack(data)
-                r = row_for(int(ctr))
-                if r is not None:
-                    r["ref"][ch] = w_r
-        except ValueError:
-            continue  # malformed (wrong length): the controller and plant count these
-    for ch in list(pending_truth):
-        settle(ch)
-    n = len(rows)
-    counts = np.zeros((n, N_CHANNELS), dtype=np.int64)
-    w = np.full((n, N_CHANNELS), np.nan)
-    a = np.full((n, N_CHANNELS), np.nan)
-    u = np.full((n, N_CHANNELS), np.nan)
-    wr = np.full((n, N_CHANNELS), np.nan)
-    miss = np.zeros((n, N_CHANNELS), dtype=bool)
-    last = [0] * N_CHANNELS
-    for i, r in enumerate(rows):
-        for c in range(N_CHANNELS):
-            if c in r["counts"]:
-                last[c] = r["counts"][c]
-            else:
-                miss[i, c] = True
-            counts[i, c] = last[c]
-            w[i, c] = r["w"].get(c, np.nan)
-            a[i, c] = r["a"].get(c, np.nan)
-            wr[i, c] = r["ref"].get(c, np.nan)
-            u[i, c] = r["u"].get(c, np.nan)
-    return CycleData(counts=counts, w_true_rad_s=w, a_true_rad_s2=a, u_V=u, w_ref_rad_s=wr,
-                     fb_missing=miss, sync_t_ns=np.array([r["t"] for r in rows], dtype=np.int64),
-                     fb_bytes=[b"".join(r["bytes"]) for r in rows])
+        m.add(t_ns, cid, data)
+    for ch in list(m.pending_truth):
+        m.settle(ch)
+    return _arrays(m.rows)
