@@ -155,14 +155,13 @@ def _load(d: dict[str, Any]) -> PlantConfig:
             if not isinstance(v, dict):
                 raise PlantError(f"{where}: must be a table")
             overrides[ch_keys[key]] = {k2: _param_value(k2, v2, f"{where}.{k2}") for k2, v2 in v.items()}
-        elif key == "events":
+        elif key in ("events", "faults"):
             if not isinstance(v, list):
-                raise PlantError(f"{where}: must be an array of tables ([[plant.events]])")
-            events_raw = v
-        elif key == "faults":
-            if not isinstance(v, list):
-                raise PlantError(f"{where}: must be an array of tables ([[plant.faults]])")
-            faults_raw = v
+                raise PlantError(f"{where}: must be an array of tables ([[plant.{key}]])")
+            if key == "events":
+                events_raw = v
+            else:
+                faults_raw = v
         elif key in PARAM_FIELDS:
             base[key] = _param_value(key, v, where)
         else:
@@ -173,7 +172,12 @@ def _load(d: dict[str, Any]) -> PlantConfig:
     for n in range(1, N_CHANNELS + 1):
         p = _with(default, overrides.get(n, {}))
         channels.append(_validated(p, f"plant.ch{n}" if n in overrides else "plant"))
+    events = _load_events(events_raw, channels)
+    faults = [_load_fault(f, i) for i, f in enumerate(faults_raw)]
+    return PlantConfig(tuple(channels), integrator, tuple(events), tuple(faults))
 
+
+def _load_events(events_raw: list[Any], channels: list[ChannelParams]) -> list[PlantEvent]:
     indexed: list[tuple[int, PlantEvent]] = []
     for i, e in enumerate(events_raw):
         where = f"plant.events[{i}]"
@@ -196,33 +200,32 @@ def _load(d: dict[str, Any]) -> PlantConfig:
     for i, ev in indexed:
         for n in ev.channels:
             trial[n - 1] = _validated(_with(trial[n - 1], ev.changes), f"plant.events[{i}].set")
-    events = [ev for _, ev in indexed]
+    return [ev for _, ev in indexed]
 
-    faults: list[PlantFault] = []
-    for i, f in enumerate(faults_raw):
-        where = f"plant.faults[{i}]"
-        if not isinstance(f, dict):
-            raise PlantError(f"{where}: must be a table")
-        _check_keys(f, ("kind", "channel", "t_s", "duration_s", "counts"), where)
-        kind = _required(f, "kind", where)
-        if kind not in FAULT_KINDS:
-            raise PlantError(f"{where}.kind: must be one of {', '.join(FAULT_KINDS)} (got {kind!r})")
-        chans = _channels(f.get("channel", "all"), f"{where}.channel")
-        t = _number(_required(f, "t_s", where), f"{where}.t_s")
-        if t < 0:
-            raise PlantError(f"{where}.t_s: must be >= 0 (got {t!r})")
-        dur = _number(_required(f, "duration_s", where), f"{where}.duration_s")
-        if not dur > 0:
-            raise PlantError(f"{where}.duration_s: must be > 0 (got {dur!r})")
-        counts = 0
-        if kind == "encoder_glitch":
-            counts = int(_number(_required(f, "counts", where), f"{where}.counts", integer=True))
-            if not -(1 << 31) <= counts < 1 << 31:
-                raise PlantError(f"{where}.counts: must fit in int32 (got {counts!r})")
-        elif "counts" in f:
-            raise PlantError(f"{where}.counts: only for kind = \"encoder_glitch\"")
-        faults.append(PlantFault(kind, chans, float(t), float(dur), counts))
-    return PlantConfig(tuple(channels), integrator, tuple(events), tuple(faults))
+
+def _load_fault(f: Any, i: int) -> PlantFault:
+    where = f"plant.faults[{i}]"
+    if not isinstance(f, dict):
+        raise PlantError(f"{where}: must be a table")
+    _check_keys(f, ("kind", "channel", "t_s", "duration_s", "counts"), where)
+    kind = _required(f, "kind", where)
+    if kind not in FAULT_KINDS:
+        raise PlantError(f"{where}.kind: must be one of {', '.join(FAULT_KINDS)} (got {kind!r})")
+    chans = _channels(f.get("channel", "all"), f"{where}.channel")
+    t = _number(_required(f, "t_s", where), f"{where}.t_s")
+    if t < 0:
+        raise PlantError(f"{where}.t_s: must be >= 0 (got {t!r})")
+    dur = _number(_required(f, "duration_s", where), f"{where}.duration_s")
+    if not dur > 0:
+        raise PlantError(f"{where}.duration_s: must be > 0 (got {dur!r})")
+    counts = 0
+    if kind == "encoder_glitch":
+        counts = int(_number(_required(f, "counts", where), f"{where}.counts", integer=True))
+        if not -(1 << 31) <= counts < 1 << 31:
+            raise PlantError(f"{where}.counts: must fit in int32 (got {counts!r})")
+    elif "counts" in f:
+        raise PlantError(f"{where}.counts: only for kind = \"encoder_glitch\"")
+    return PlantFault(kind, chans, float(t), float(dur), counts)
 
 
 def read_scenario_text(path: str | Path) -> str:
