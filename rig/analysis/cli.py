@@ -137,6 +137,24 @@ def run(args: argparse.Namespace) -> int:
         return int(getattr(exc, "exit_code", 2)) or 2
 
 
+def _write_outputs(d: Path, items: list[tuple[str, Loop, LoopReport, DFReport | None]],
+                   sweep_res: Any, out: dict[str, Any]) -> list[str]:
+    """The PNG figures and analysis.json in folder d: the paths written."""
+    from rig.analysis import plots
+
+    d.mkdir(parents=True, exist_ok=True)
+    lr = [(n, lp, r) for n, lp, r, _ in items]
+    files = [plots.nyquist(lr, d / "analysis_nyquist.png"), plots.closed_loop(lr, d / "analysis_closed_loop.png")]
+    name, loop, _, df = items[0]
+    if df is not None and df.tr > 0:
+        files.append(plots.describing_function(loop, df, d / "analysis_describing_function.png"))
+    if sweep_res is not None:
+        files.append(plots.stability_map(sweep_res, d / "analysis_sweep.png",
+                                         title=f"Stability map of {name} over J x ks"))
+    (d / "analysis.json").write_text(json.dumps(_json_safe(out), indent=2) + "\n")
+    return [str(f) for f in files] + [str(d / "analysis.json")]
+
+
 def _run(args: argparse.Namespace) -> int:
     plant = _plant_from_args(args)
     nl = args.nl == "small-signal"
@@ -183,21 +201,7 @@ def _run(args: argparse.Namespace) -> int:
         out["sweep"] = sweep_res.to_dict()
 
     if args.out:
-        from rig.analysis import plots
-
-        d = Path(args.out)
-        d.mkdir(parents=True, exist_ok=True)
-        lr = [(n, lp, r) for n, lp, r, _ in items]
-        files = [plots.nyquist(lr, d / "analysis_nyquist.png"),
-                 plots.closed_loop(lr, d / "analysis_closed_loop.png")]
-        name, loop, _, df = items[0]
-        if df is not None and df.tr > 0:
-            files.append(plots.describing_function(loop, df, d / "analysis_describing_function.png"))
-        if sweep_res is not None:
-            files.append(plots.stability_map(sweep_res, d / "analysis_sweep.png",
-                                             title=f"Stability map of {name} over J x ks"))
-        (d / "analysis.json").write_text(json.dumps(_json_safe(out), indent=2) + "\n")
-        out["files"] = [str(f) for f in files] + [str(d / "analysis.json")]
+        out["files"] = _write_outputs(Path(args.out), items, sweep_res, out)
 
     if args.json:
         print(json.dumps(_json_safe(out), indent=2))

@@ -5,15 +5,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from protocol import N_CHANNELS
 from rig.inputs.acceptance import Bounds
 from rig.inputs.case import Case
 from rig.inputs.memo import MEMO_RESULTS, MemoResult
-from rig.record.extract import CycleData
 from rig.score import metrics
 
 
@@ -44,7 +44,7 @@ class ScenarioResult:
     error: str | None
     controller_stats: dict[str, Any] | None
     plant_stats: dict[str, Any] | None
-    data: CycleData | None = field(default=None, repr=False)
+    data: Any = field(default=None, repr=False)  # the run's rig.record.extract.CycleData
     dt_s: float = 0.02
     bounds: Bounds = field(default_factory=Bounds)
 
@@ -87,7 +87,18 @@ def _num(x: float) -> float | None:
     return None if not math.isfinite(x) else round(float(x), 6)
 
 
-def score_cycles(case: Case, data: CycleData) -> list[ChannelResult]:
+class CycleArrays(Protocol):
+    """What scoring reads of a run's per-cycle data (rig.record.extract.CycleData has it)."""
+
+    counts: npt.NDArray[np.int64]  # [K, 4]
+    w_true_rad_s: npt.NDArray[np.float64]  # [K, 4], NaN where no truth
+    a_true_rad_s2: npt.NDArray[np.float64]
+
+    @property
+    def cycles(self) -> int: ...
+
+
+def score_cycles(case: Case, data: CycleArrays) -> list[ChannelResult]:
     """Score each channel of a run (docs/reference.md §4); truth from the emulator, else the encoder."""
     n = data.cycles
     ref, ref_acc, dt_s = case.w_ref_rad_s, case.wdot_ref_rad_s2, case.dt_s
