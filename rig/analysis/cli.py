@@ -144,7 +144,8 @@ def _write_outputs(d: Path, items: list[tuple[str, Loop, LoopReport, DFReport | 
 
     d.mkdir(parents=True, exist_ok=True)
     lr = [(n, lp, r) for n, lp, r, _ in items]
-    files = [plots.nyquist(lr, d / "analysis_nyquist.png"), plots.closed_loop(lr, d / "analysis_closed_loop.png")]
+    files = [plots.nyquist(lr, d / "analysis_nyquist.png"),
+             plots.closed_loop(lr, d / "analysis_closed_loop.png")]
     name, loop, _, df = items[0]
     if df is not None and df.tr > 0:
         files.append(plots.describing_function(loop, df, d / "analysis_describing_function.png"))
