@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # All tests: set up, lint, C unit tests, Python unit + simulation tiers natively, then the HIL
-# tier over real vcan (natively when this kernel has SocketCAN, else inside the VM of SPEC §7).
+# tier over real vcan (natively when this kernel has SocketCAN, else inside the VM of docs/reference.md §7).
 set -uo pipefail
 cd "$(dirname "$0")"
 PY=${PYTHON:-python3}
@@ -10,9 +10,17 @@ step() {
   echo; echo "== $*"
   "$@" || failed+=("$*")
 }
-step ruff check .
+# Linters at the versions pinned in pyproject.toml's dev extras (installed by setup.sh): ruff and
+# mypy through this interpreter, clang-format as the binary inside the pinned PyPI wheel, never
+# whatever clang-format the distribution has on PATH (its output differs between versions).
+step "$PY" -m ruff --version
+step "$PY" -m ruff check .
+step "$PY" -m mypy --version
 step "$PY" -m mypy
-step clang-format --dry-run --Werror controller_c/src/*.[ch] controller_c/tests/*.c controller_c/tools/*.c controller_c/bench/*.c
+CLANG_FORMAT=$("$PY" -c 'import clang_format; print(clang_format.get_executable("clang-format"))')
+step "$CLANG_FORMAT" --version
+step "$CLANG_FORMAT" --dry-run --Werror controller_c/src/*.[ch] controller_c/tests/*.[ch] \
+  controller_c/tools/*.c controller_c/bench/*.c
 step ctest --test-dir build/controller_c --output-on-failure
 step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
 export RIG_REQUIRE_HIL=1  # the HIL tier must not skip here: no vcan is a failure

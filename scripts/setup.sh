@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up of everything the rig needs on a Debian-like machine:
 # system packages (apt), Python packages (pip, editable install of this repo), the C build.
-# On a kernel without SocketCAN it also installs what the VM of SPEC §7 needs
+# On a kernel without SocketCAN it also installs what the VM of docs/reference.md §7 needs
 # (QEMU, Debian's kernel with vcan.ko, virtme-ng).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -9,7 +9,7 @@ PY=${PYTHON:-python3}
 SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO="sudo"
 
-need=(cmake ninja-build gcc iproute2 kmod clang-format)
+need=(cmake ninja-build gcc iproute2 kmod)  # clang-format: the pinned PyPI wheel (pyproject.toml)
 if ! "$PY" -c 'import socket; socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)' 2>/dev/null; then
   echo "[setup] this kernel has no SocketCAN: the bus runs in a virtme-ng VM (QEMU + Debian kernel with vcan)"
   need+=(qemu-system-x86 linux-image-amd64 busybox-static)
@@ -28,10 +28,10 @@ fi
 mkdir -p build
 stamp=build/.pip-stamp
 want=$(sha256sum pyproject.toml | cut -d' ' -f1)-$("$PY" -c 'import sys; print(sys.executable)')
-if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! "$PY" -c 'import can, numpy, scipy, mcap, cantools, matplotlib, pytest, rig, plant_py' 2>/dev/null; then
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! "$PY" -c 'import can, numpy, scipy, mcap, cantools, matplotlib, pytest, clang_format, rig, plant_py' 2>/dev/null; then
   echo "[setup] pip: installing the rig and its dependencies"
   "$PY" -m pip install -q --disable-pip-version-check -e '.[dev]' 2>&1 | grep -v "Running pip as the 'root' user" || true
-  "$PY" -c 'import can, numpy, scipy, mcap, cantools, matplotlib, pytest, rig, plant_py'
+  "$PY" -c 'import can, numpy, scipy, mcap, cantools, matplotlib, pytest, clang_format, rig, plant_py'
   echo "$want" > "$stamp"
 fi
 
