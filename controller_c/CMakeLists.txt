@@ -31,8 +31,13 @@ add_library(actuator_law SHARED src/law.c src/config.c)
 target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
 
+# The raw CAN socket and checked number parsing, shared by actuator_controller and rig_host
+# (like can-utils' lib.o).
+add_library(canio STATIC src/canio.c src/numparse.c)
+target_include_directories(canio PUBLIC src)
+
 add_executable(actuator_controller src/main.c)
-target_link_libraries(actuator_controller PRIVATE law_core actuator_codec)
+target_link_libraries(actuator_controller PRIVATE law_core canio actuator_codec)
 
 add_executable(bench_controller bench/bench_controller.c)
 target_link_libraries(bench_controller PRIVATE law_core)
@@ -65,4 +70,4 @@ target_link_libraries(fakecan PRIVATE dl)
 
 # The harness's real-time half: plays references on SYNC and records the bus (rig/harness.py).
 add_executable(rig_host tools/rig_host.c)
-target_link_libraries(rig_host PRIVATE actuator_codec)
+target_link_libraries(rig_host PRIVATE canio actuator_codec)

@@ -20,11 +20,14 @@ import cantools
 DBC_PATH = Path(__file__).with_name("actuator.dbc")
 VECTORS_PATH = Path(__file__).with_name("test_vectors.txt")
 
-N_CHANNELS = 4
+N_CHANNELS = 4  # the DBC's per-node messages: Command_Node1..4, Reference_Ch1..4
 SYNC_COUNTER_MAX = 240  # CiA 301: counter runs 1..240 and wraps to 1
+NODE_ID_MAX = 127  # CiA 301: node IDs 1..127
+CMD_VOLTAGE_MAX_V = 200  # CMD_Voltage range [-200|200] V in the DBC
 
 # Status / flag bits. They are documented in the DBC comments of FB_Status and
-# CMD_Flags; the C side has the same values in controller_c/src/proto_bits.h.
+# CMD_Flags; the C side has the same values (and the ones above) in
+# controller_c/src/proto_bits.h.
 FB_LOWER_STOP = 1 << 0
 FB_UPPER_STOP = 1 << 1
 FB_STUCK = 1 << 2

@@ -1,5 +1,6 @@
-/* Status / flag bits and CiA 301 constants documented in the DBC comments (actuator.dbc);
- * the Python side has the same values in protocol/__init__.py. */
+/* Status / flag bits, CiA 301 constants and ranges of the DBC (actuator.dbc); the Python side has
+ * the same values in protocol/__init__.py (tests/unit/test_protocol.py checks both against the
+ * DBC). */
 #ifndef PROTO_BITS_H
 #define PROTO_BITS_H
 
@@ -24,5 +25,9 @@
 #define HB_PREOP 0x7Fu
 
 #define SYNC_COUNTER_MAX 240u /* CiA 301: 1..240, wraps to 1 */
+#define NODE_ID_MAX 127u      /* CiA 301: node IDs 1..127 */
+
+#define N_CHANNELS 4          /* the DBC's per-node messages: Command_Node1..4, Reference_Ch1..4 */
+#define CMD_VOLTAGE_MAX_V 200 /* CMD_Voltage range [-200|200] V in the DBC */
 
 #endif

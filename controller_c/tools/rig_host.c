@@ -5,9 +5,9 @@
  *   rig_host --interface IF --canlog OUT.canlog --refs REFS.bin [--nodes 1,2,3,4]
  *            [--progress-every N]
  *
- * Why C: in the emulated VM of SPEC §7 Python runs ~40x slower than natively and every frame
- * it touches costs ~100 us; the Python harness (rig/harness.py) orchestrates, this process does
- * the per-frame work, as the controller does. REFS.bin is written by rig/harness.py:
+ * Why C: in the emulated VM of docs/reference.md §7 Python runs ~40x slower than natively and every
+ * frame it touches costs ~100 us; the Python harness (rig/harness.py) orchestrates, this process
+ * does the per-frame work, as the controller does. REFS.bin is written by rig/harness.py:
  * "RIGREFS1", u32 rows, u32 channels, then rows x channels int32 raw reference values
  * (REF_Velocity LSBs, scaled by the DBC on the Python side). Reference(k) carries row k-1;
  * after the last row it carries 0.
@@ -20,25 +20,23 @@
  * once bound, "cycle K" every N SYNCs, and one JSON line of statistics on exit.
  */
 #include <errno.h>
-#include <fcntl.h>
 #include <inttypes.h>
-#include <linux/can.h>
-#include <linux/can/raw.h>
-#include <net/if.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/ioctl.h>
 #include <sys/socket.h>
 #include <time.h>
 #include <unistd.h>
 
 #include "actuator.h"
+#include "canio.h"
+#include "numparse.h"
+#include "proto_bits.h"
 
-#define MAX_NODES 4
+#define MAX_NODES N_CHANNELS
 #define BATCH 64
 
 static volatile sig_atomic_t g_stop = 0;
@@ -63,7 +61,8 @@ static int load_refs(const char *path, refs_t *r) {
     uint32_t hdr[2];
     if (fread(magic, 1, 8, f) != 8 || memcmp(magic, "RIGREFS1", 8) != 0 ||
         fread(hdr, sizeof hdr[0], 2, f) != 2 || hdr[1] == 0 || hdr[1] > MAX_NODES) {
-        fprintf(stderr, "rig_host: %s: not a reference file (RIGREFS1, 1..4 channels)\n", path);
+        fprintf(stderr, "rig_host: %s: not a reference file (RIGREFS1, 1..%d channels)\n", path,
+                MAX_NODES);
         fclose(f);
         return -1;
     }
@@ -80,19 +79,24 @@ static int load_refs(const char *path, refs_t *r) {
     return 0;
 }
 
+/* "1,2,3,4": 1..MAX_NODES node IDs in 1..NODE_ID_MAX, comma-separated. Returns how many, or -1. */
 static int parse_nodes(const char *s, int nodes[MAX_NODES]) {
-    int n = 0;
-    while (*s && n < MAX_NODES) {
-        char *end;
-        long v = strtol(s, &end, 10);
-        if (end == s || v < 1 || v > 127)
+    for (int n = 0; n < MAX_NODES;) {
+        uint64_t v;
+        const char *end;
+        if (parse_uint_prefix(s, 1, NODE_ID_MAX, &v, &end) != 0) {
             return -1;
+        }
         nodes[n++] = (int)v;
-        s = (*end == ',') ? end + 1 : end;
-        if (*end && *end != ',')
+        if (*end == '\0') {
+            return n;
+        }
+        if (*end != ',') {
             return -1;
+        }
+        s = end + 1;
     }
-    return *s ? -1 : n;
+    return -1; /* more than MAX_NODES */
 }
 
 static void usage(FILE *to) {
@@ -100,211 +104,261 @@ static void usage(FILE *to) {
                 "[--nodes 1,2,3,4] [--progress-every N]\n");
 }
 
-int main(int argc, char **argv) {
-    const char *iface = NULL, *canlog = NULL, *refs_path = NULL;
-    int nodes[MAX_NODES] = {1, 2, 3, 4}, n_nodes = 4;
-    long progress_every = 25;
-    for (int i = 1; i < argc; i++) {
+typedef struct {
+    const char *iface, *canlog, *refs_path;
+    int nodes[MAX_NODES], n_nodes;
+    uint64_t progress_every;
+} options_t;
+
+/* Returns 0 to run, -1 after --help, or the exit code 2 (message printed). */
+static int parse_options(int argc, char **argv, options_t *o) {
+    *o = (options_t){.nodes = {1, 2, 3, 4}, .n_nodes = MAX_NODES, .progress_every = 25};
+    for (int i = 1; i < argc; i += 2) {
         const char *a = argv[i];
         const char *v = (i + 1 < argc) ? argv[i + 1] : NULL;
         if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
             usage(stdout);
-            return 0;
+            return -1;
         } else if (!v) {
             usage(stderr);
             return 2;
         } else if (!strcmp(a, "--interface")) {
-            iface = v;
+            o->iface = v;
         } else if (!strcmp(a, "--canlog")) {
-            canlog = v;
+            o->canlog = v;
         } else if (!strcmp(a, "--refs")) {
-            refs_path = v;
+            o->refs_path = v;
         } else if (!strcmp(a, "--nodes")) {
-            n_nodes = parse_nodes(v, nodes);
-            if (n_nodes < 1) {
-                fprintf(stderr, "rig_host: --nodes: 1..4 node IDs in 1..127 expected\n");
+            o->n_nodes = parse_nodes(v, o->nodes);
+            if (o->n_nodes < 1) {
+                fprintf(stderr, "rig_host: --nodes: 1..%d node IDs in 1..%u expected, got '%s'\n",
+                        MAX_NODES, NODE_ID_MAX, v);
                 return 2;
             }
         } else if (!strcmp(a, "--progress-every")) {
-            progress_every = strtol(v, NULL, 10);
-            if (progress_every < 1) {
-                fprintf(stderr, "rig_host: --progress-every: must be >= 1\n");
+            if (parse_uint(v, 1, UINT32_MAX, &o->progress_every) != 0) {
+                fprintf(stderr,
+                        "rig_host: --progress-every: must be an integer 1..%" PRIu32 ", got '%s'\n",
+                        UINT32_MAX, v);
                 return 2;
             }
         } else {
             usage(stderr);
             return 2;
         }
-        i++;
     }
-    if (!iface || !canlog || !refs_path) {
+    if (!o->iface || !o->canlog || !o->refs_path) {
         usage(stderr);
         return 2;
     }
-    refs_t refs;
-    if (load_refs(refs_path, &refs) < 0)
-        return 2;
-    if ((int)refs.channels != n_nodes) {
-        fprintf(stderr, "rig_host: %s has %u channels, --nodes names %d\n", refs_path,
-                refs.channels, n_nodes);
-        return 2;
-    }
+    return 0;
+}
 
-    int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);  /* records everything */
-    int sy = socket(PF_CAN, SOCK_RAW, CAN_RAW); /* SYNC only: wakes us, sends references */
-    if (s < 0 || sy < 0) {
-        fprintf(stderr, "%s: cannot open CAN socket: %s; see README\n", iface, strerror(errno));
-        return 1;
+/* Two sockets (see the top of this file): *rec records everything, *sy receives SYNC only and
+ * sends the references. Returns 0, or -1 (message printed). */
+static int open_sockets(const char *iface, int *rec, int *sy) {
+    struct can_filter sync_only = {.can_id = ACTUATOR_SYNC_FRAME_ID,
+                                   .can_mask = CANIO_SFF_EXACT_MASK};
+    *rec = canio_open(iface, NULL, 0, CANIO_NONBLOCK);
+    if (*rec < 0) {
+        return -1;
     }
-    unsigned ifindex = if_nametoindex(iface);
-    if (ifindex == 0) {
-        fprintf(stderr, "%s: no such device; see README\n", iface);
-        return 1;
+    *sy = canio_open(iface, &sync_only, 1, CANIO_NONBLOCK);
+    if (*sy < 0) {
+        return -1;
     }
     int one = 1, big = 64 << 20;
     /* Deep buffer: frames wait here between SYNCs or if we are descheduled; root may exceed
      * rmem_max. */
-    if (setsockopt(s, SOL_SOCKET, SO_RCVBUFFORCE, &big, sizeof big) < 0 &&
-        setsockopt(s, SOL_SOCKET, SO_RCVBUF, &big, sizeof big) < 0)
-        perror("setsockopt SO_RCVBUF");
-    if (setsockopt(s, SOL_SOCKET, SO_TIMESTAMPNS, &one, sizeof one) < 0 ||
-        setsockopt(s, SOL_SOCKET, SO_RXQ_OVFL, &one, sizeof one) < 0) {
-        perror("setsockopt");
-        return 1;
+    if (setsockopt(*rec, SOL_SOCKET, SO_RCVBUFFORCE, &big, sizeof big) < 0 &&
+        setsockopt(*rec, SOL_SOCKET, SO_RCVBUF, &big, sizeof big) < 0) {
+        fprintf(stderr, "%s: setsockopt SO_RCVBUF: %s\n", iface, strerror(errno));
     }
-    struct can_filter sync_only = {.can_id = ACTUATOR_SYNC_FRAME_ID,
-                                   .can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG};
-    if (setsockopt(sy, SOL_CAN_RAW, CAN_RAW_FILTER, &sync_only, sizeof sync_only) < 0) {
-        perror("setsockopt CAN_RAW_FILTER");
-        return 1;
+    if (setsockopt(*rec, SOL_SOCKET, SO_TIMESTAMPNS, &one, sizeof one) < 0 ||
+        setsockopt(*rec, SOL_SOCKET, SO_RXQ_OVFL, &one, sizeof one) < 0) {
+        fprintf(stderr, "%s: setsockopt SO_TIMESTAMPNS/SO_RXQ_OVFL: %s\n", iface, strerror(errno));
+        return -1;
     }
-    struct sockaddr_can addr = {.can_family = AF_CAN, .can_ifindex = (int)ifindex};
-    if (bind(s, (struct sockaddr *)&addr, sizeof addr) < 0 ||
-        bind(sy, (struct sockaddr *)&addr, sizeof addr) < 0) {
-        perror("bind");
-        return 1;
-    }
-    FILE *out = fopen(canlog, "wb");
-    if (!out) {
-        fprintf(stderr, "rig_host: %s: %s\n", canlog, strerror(errno));
-        return 1;
-    }
-    static char outbuf[1 << 20];
-    setvbuf(out, outbuf, _IOFBF, sizeof outbuf);
+    return 0;
+}
 
+typedef struct {
+    const options_t *opt;
+    refs_t refs;
+    uint32_t ref_ids[MAX_NODES];
+    int rec, sy;
+    FILE *out;
+    uint64_t n_frames, n_syncs, n_refs, bad_reads, tx_errors;
+    uint32_t dropped;
+} host_t;
+
+/* SYNC(k): Reference(k) for every channel, at once (lock-step critical path). */
+static void send_references(host_t *h, uint8_t sync_counter) {
+    h->n_syncs++;
+    const int32_t *row =
+        (h->n_syncs <= h->refs.rows) ? &h->refs.raw[(h->n_syncs - 1) * h->refs.channels] : NULL;
+    for (int c = 0; c < h->opt->n_nodes; c++) {
+        struct actuator_reference_ch1_t m = {.ref_velocity = row ? row[c] : 0,
+                                             .ref_sync_counter = sync_counter};
+        struct can_frame r = {.can_id = h->ref_ids[c]};
+        int len = actuator_reference_ch1_pack(r.data, &m, sizeof r.data);
+        if (len < 0) {
+            h->tx_errors++;
+            continue;
+        }
+        r.can_dlc = (uint8_t)len;
+        if (canio_send(h->sy, h->opt->iface, &r) != CANIO_SENT) {
+            h->tx_errors++; /* queue full or error: the controller counts the missing reference */
+        } else {
+            h->n_refs++;
+        }
+    }
+    if (h->n_syncs % h->opt->progress_every == 0) {
+        printf("cycle %" PRIu64 "\n", h->n_syncs);
+        fflush(stdout);
+    }
+}
+
+/* Every SYNC queued on the SYNC socket. Returns -1 on a fatal read error (message printed). */
+static int serve_syncs(host_t *h) {
+    struct can_frame f;
+    int rc;
+    while ((rc = canio_read(h->sy, h->opt->iface, &f)) != CANIO_NONE) {
+        if (rc == CANIO_ERROR) {
+            return -1;
+        }
+        if (rc == CANIO_FRAME && f.can_dlc == ACTUATOR_SYNC_LENGTH) {
+            send_references(h, f.data[0]);
+        } /* else a short read or a SYNC of the wrong length: the controller counts it */
+    }
+    return 0;
+}
+
+/* One received record: the kernel's receive time (and the drop counter) from its cmsgs. */
+static int64_t record_time_ns(host_t *h, struct msghdr *mh) {
+    int64_t t_ns = 0;
+    for (struct cmsghdr *cm = CMSG_FIRSTHDR(mh); cm; cm = CMSG_NXTHDR(mh, cm)) {
+        if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SO_TIMESTAMPNS) {
+            struct timespec ts;
+            memcpy(&ts, CMSG_DATA(cm), sizeof ts);
+            t_ns = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+        } else if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SO_RXQ_OVFL) {
+            memcpy(&h->dropped, CMSG_DATA(cm), sizeof h->dropped);
+        }
+    }
+    return t_ns;
+}
+
+/* Everything queued on the recording socket goes to the log, in bus order. Returns -1 on a
+ * fatal receive error (message printed). */
+static int record_frames(host_t *h) {
+    static struct can_frame frames[BATCH];
+    static struct iovec iov[BATCH];
+    static struct mmsghdr msgs[BATCH];
+    static char ctrl[BATCH][CMSG_SPACE(sizeof(struct timespec)) + CMSG_SPACE(sizeof(uint32_t))];
+    int n;
+    do {
+        for (int i = 0; i < BATCH; i++) {
+            iov[i] = (struct iovec){.iov_base = &frames[i], .iov_len = sizeof frames[i]};
+            msgs[i].msg_hdr = (struct msghdr){.msg_iov = &iov[i],
+                                              .msg_iovlen = 1,
+                                              .msg_control = ctrl[i],
+                                              .msg_controllen = sizeof ctrl[i]};
+        }
+        n = recvmmsg(h->rec, msgs, BATCH, MSG_DONTWAIT, NULL);
+        for (int i = 0; i < n; i++) {
+            if (msgs[i].msg_len != sizeof(struct can_frame)) {
+                h->bad_reads++; /* CAN FD or short read: not a classic frame */
+                continue;
+            }
+            int64_t t_ns = record_time_ns(h, &msgs[i].msg_hdr);
+            fwrite(&t_ns, sizeof t_ns, 1, h->out);
+            fwrite(&frames[i], sizeof frames[i], 1, h->out);
+            h->n_frames++;
+        }
+    } while (n == BATCH);
+    if (n < 0 && errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR) {
+        fprintf(stderr, "%s: recvmmsg: %s\n", h->opt->iface, strerror(errno));
+        return -1;
+    }
+    return 0;
+}
+
+/* Until a signal: sleep on the SYNC socket, answer SYNCs, record the bus. */
+static void run(host_t *h) {
+    time_t last_flush = time(NULL);
+    for (;;) {
+        struct pollfd pfd = {.fd = h->sy, .events = POLLIN};
+        int pr = poll(&pfd, 1, g_stop ? 0 : 200);
+        if (pr < 0 && errno != EINTR) {
+            perror("rig_host: poll");
+            return;
+        }
+        if (serve_syncs(h) < 0 || record_frames(h) < 0) {
+            return;
+        }
+        time_t now = time(NULL);
+        if (now != last_flush) {
+            fflush(h->out);
+            last_flush = now;
+        }
+        if (g_stop && pr == 0) {
+            return; /* stopped, and nothing was left on either socket */
+        }
+    }
+}
+
+static void install_signals(void) {
     struct sigaction sa = {.sa_handler = on_signal};
     sigemptyset(&sa.sa_mask);
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
     signal(SIGPIPE, SIG_IGN);
+}
 
-    uint32_t ref_ids[MAX_NODES];
-    for (int c = 0; c < n_nodes; c++)
-        ref_ids[c] = ACTUATOR_REFERENCE_CH1_FRAME_ID - 1u + (uint32_t)nodes[c];
-
-    struct can_frame frames[BATCH];
-    struct iovec iov[BATCH];
-    struct mmsghdr msgs[BATCH];
-    char ctrl[BATCH][CMSG_SPACE(sizeof(struct timespec)) + CMSG_SPACE(sizeof(uint32_t))];
-    uint64_t n_frames = 0, n_syncs = 0, n_refs = 0, bad_reads = 0, tx_errors = 0;
-    uint32_t dropped = 0;
-    time_t last_flush = time(NULL);
+int main(int argc, char **argv) {
+    static host_t h;
+    static options_t opt;
+    int rc = parse_options(argc, argv, &opt);
+    if (rc != 0) {
+        return rc < 0 ? 0 : rc;
+    }
+    h.opt = &opt;
+    if (load_refs(opt.refs_path, &h.refs) < 0) {
+        return 2;
+    }
+    if ((int)h.refs.channels != opt.n_nodes) {
+        fprintf(stderr, "rig_host: %s has %u channels, --nodes names %d\n", opt.refs_path,
+                h.refs.channels, opt.n_nodes);
+        return 2;
+    }
+    if (open_sockets(opt.iface, &h.rec, &h.sy) < 0) {
+        return 1;
+    }
+    h.out = fopen(opt.canlog, "wb");
+    if (!h.out) {
+        fprintf(stderr, "rig_host: %s: %s\n", opt.canlog, strerror(errno));
+        return 1;
+    }
+    static char outbuf[1 << 20];
+    setvbuf(h.out, outbuf, _IOFBF, sizeof outbuf);
+    install_signals();
+    for (int c = 0; c < opt.n_nodes; c++) {
+        h.ref_ids[c] = ACTUATOR_REFERENCE_CH1_FRAME_ID - 1u + (uint32_t)opt.nodes[c];
+    }
 
     printf("READY\n");
     fflush(stdout);
-    for (;;) {
-        struct pollfd pfd = {.fd = sy, .events = POLLIN};
-        int pr = poll(&pfd, 1, g_stop ? 0 : 200);
-        if (pr < 0 && errno != EINTR) {
-            perror("poll");
-            break;
-        }
-        /* SYNC(k): Reference(k) for every channel, at once (lock-step critical path). */
-        struct can_frame f;
-        ssize_t got;
-        while ((got = recv(sy, &f, sizeof f, MSG_DONTWAIT)) >= 0) {
-            if (got != (ssize_t)sizeof f || f.can_dlc != ACTUATOR_SYNC_LENGTH)
-                continue; /* short read or a SYNC of the wrong length: the controller counts it */
-            n_syncs++;
-            const int32_t *row =
-                (n_syncs <= refs.rows) ? &refs.raw[(n_syncs - 1) * refs.channels] : NULL;
-            for (int c = 0; c < n_nodes; c++) {
-                struct actuator_reference_ch1_t m = {.ref_velocity = row ? row[c] : 0,
-                                                     .ref_sync_counter = f.data[0]};
-                struct can_frame r = {.can_id = ref_ids[c]};
-                int len = actuator_reference_ch1_pack(r.data, &m, sizeof r.data);
-                if (len < 0) {
-                    tx_errors++;
-                    continue;
-                }
-                r.can_dlc = (uint8_t)len;
-                if (write(sy, &r, sizeof r) != (ssize_t)sizeof r)
-                    tx_errors++; /* ENOBUFS etc.: the controller counts the missing reference */
-                else
-                    n_refs++;
-            }
-            if (n_syncs % (uint64_t)progress_every == 0) {
-                printf("cycle %" PRIu64 "\n", n_syncs);
-                fflush(stdout);
-            }
-        }
-        if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR) {
-            perror("recv");
-            break;
-        }
-        /* Everything queued on the recording socket goes to the log, in bus order. */
-        int n;
-        do {
-            for (int i = 0; i < BATCH; i++) {
-                iov[i] = (struct iovec){.iov_base = &frames[i], .iov_len = sizeof frames[i]};
-                msgs[i].msg_hdr = (struct msghdr){.msg_iov = &iov[i],
-                                                  .msg_iovlen = 1,
-                                                  .msg_control = ctrl[i],
-                                                  .msg_controllen = sizeof ctrl[i]};
-            }
-            n = recvmmsg(s, msgs, BATCH, MSG_DONTWAIT, NULL);
-            for (int i = 0; i < n; i++) {
-                if (msgs[i].msg_len != sizeof(struct can_frame)) {
-                    bad_reads++; /* CAN FD or short read: not a classic frame */
-                    continue;
-                }
-                int64_t t_ns = 0;
-                for (struct cmsghdr *cm = CMSG_FIRSTHDR(&msgs[i].msg_hdr); cm;
-                     cm = CMSG_NXTHDR(&msgs[i].msg_hdr, cm)) {
-                    if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SO_TIMESTAMPNS) {
-                        struct timespec ts;
-                        memcpy(&ts, CMSG_DATA(cm), sizeof ts);
-                        t_ns = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-                    } else if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SO_RXQ_OVFL) {
-                        memcpy(&dropped, CMSG_DATA(cm), sizeof dropped);
-                    }
-                }
-                fwrite(&t_ns, sizeof t_ns, 1, out);
-                fwrite(&frames[i], sizeof frames[i], 1, out);
-                n_frames++;
-            }
-        } while (n == BATCH);
-        if (n < 0 && errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR) {
-            perror("recvmmsg");
-            break;
-        }
-        time_t now = time(NULL);
-        if (now != last_flush) {
-            fflush(out);
-            last_flush = now;
-        }
-        if (g_stop && pr == 0)
-            break; /* stopped, and nothing was left on either socket */
-    }
-    fflush(out);
-    int rc = ferror(out) ? 1 : 0;
-    fclose(out);
-    close(s);
-    close(sy);
+    run(&h);
+    fflush(h.out);
+    rc = ferror(h.out) ? 1 : 0;
+    fclose(h.out);
+    close(h.rec);
+    close(h.sy);
     printf("{\"frames\":%" PRIu64 ",\"syncs\":%" PRIu64 ",\"refs_sent\":%" PRIu64
            ",\"tx_errors\":%" PRIu64 ",\"bad_reads\":%" PRIu64 ",\"dropped\":%u}\n",
-           n_frames, n_syncs, n_refs, tx_errors, bad_reads, dropped);
+           h.n_frames, h.n_syncs, h.n_refs, h.tx_errors, h.bad_reads, h.dropped);
     fflush(stdout);
-    free(refs.raw);
+    free(h.refs.raw);
     return rc;
 }

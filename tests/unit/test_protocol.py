@@ -109,8 +109,8 @@ def test_c_and_python_bit_constants_agree_and_match_the_dbc() -> None:
 
     text = (REPO / "controller_c" / "src" / "proto_bits.h").read_text()
     c_vals = {m[1]: int(m[2], 16) for m in re.finditer(r"#define (\w+) (0x[0-9A-Fa-f]+)u", text)}
-    c_vals.update({m[1]: int(m[2]) for m in re.finditer(r"#define (\w+) (\d+)u", text)})
-    assert len(c_vals) >= 17
+    c_vals.update({m[1]: int(m[2]) for m in re.finditer(r"#define (\w+) (\d+)u?\b", text)})
+    assert len(c_vals) >= 20
     for name, value in c_vals.items():
         assert getattr(P, name) == value, name
     choices = protocol().db.get_message_by_name("Heartbeat_Node1").get_signal_by_name("HB_State").choices
@@ -120,3 +120,12 @@ def test_c_and_python_bit_constants_agree_and_match_the_dbc() -> None:
         P.HB_BOOTUP, P.HB_STOPPED, P.HB_OPERATIONAL, P.HB_PREOP)
     assert protocol().db.get_message_by_name("SYNC").get_signal_by_name("SYNC_Counter").maximum == \
         P.SYNC_COUNTER_MAX
+    # The ranges the config parsers take from here (rig/ctrlconfig.py, controller_c/src/config.c).
+    db = protocol().db
+    for n in range(1, P.N_CHANNELS + 1):
+        volts = db.get_message_by_name(f"Command_Node{n}").get_signal_by_name("CMD_Voltage")
+        assert (volts.minimum, volts.maximum) == (-P.CMD_VOLTAGE_MAX_V, P.CMD_VOLTAGE_MAX_V)
+    for kind in ("Command_Node", "Feedback_Node", "Heartbeat_Node", "EMCY_Node", "Reference_Ch"):
+        assert sum(m.name.startswith(kind) for m in db.messages) == P.N_CHANNELS, kind
+    assert P.NODE_ID_MAX == 127  # CiA 301; a node's COB-IDs base + node_id stay in their ranges
+    assert all(m.frame_id - 1 + P.NODE_ID_MAX < 0x800 for m in db.messages if m.name.endswith("1"))
