@@ -1,15 +1,15 @@
-/* actuator_controller: the C velocity controller on SocketCAN (docs/architecture.md, SPEC §6).
+/* actuator_controller: the C velocity controller on SocketCAN (docs/architecture.md,
+ * docs/reference.md §6).
  *
- * This file owns the socket, the timers and the signals; the law is in law.c, the config parser
- * in config.c, and every frame goes through the cantools codec in generated/actuator.[ch].
+ * This file owns the timers, the signals and the cycle; the socket is opened, read and written
+ * through canio.c (shared with tools/rig_host.c), the law is in law.c, the config parser in
+ * config.c, and every frame goes through the cantools codec in generated/actuator.[ch].
  * Style follows can-utils (candump.c / cangen.c): raw socket, CAN_RAW_FILTER, poll(), every
  * read and write size checked against sizeof(struct can_frame). */
 #include <errno.h>
-#include <fcntl.h>
 #include <getopt.h>
 #include <inttypes.h>
 #include <math.h>
-#include <net/if.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdarg.h>
@@ -17,17 +17,15 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/socket.h>
 #include <sys/timerfd.h>
 #include <time.h>
 #include <unistd.h>
 
-#include <linux/can.h>
-#include <linux/can/raw.h>
-
 #include "actuator.h"
+#include "canio.h"
 #include "config.h"
 #include "law.h"
+#include "numparse.h"
 #include "proto_bits.h"
 
 #define N_CH LAW_N_CHANNELS
@@ -63,7 +61,8 @@ static void usage(FILE *f) {
         f, "usage: actuator_controller --config FILE --interface IFACE [--mode lockstep|realtime]\n"
            "                           [--cycles N] [--stats-json FILE] [--verbose]\n"
            "\n"
-           "Four-channel velocity controller (SPEC §2) on SocketCAN; the time master of the rig.\n"
+           "Four-channel velocity controller (docs/reference.md §2) on SocketCAN; the time master "
+           "of the rig.\n"
            "  --config FILE       controller INI (docs/architecture.md), e.g. config/memo.ini\n"
            "  --interface IFACE   CAN interface, e.g. vcan0\n"
            "  --mode MODE         lockstep (default): next SYNC as soon as the cycle is complete;\n"
@@ -75,20 +74,6 @@ static void usage(FILE *f) {
            "\n"
            "exit codes: 0 done (cycles or signal), 1 runtime error (CAN socket, interface,\n"
            "silent nodes, peer timeout), 2 bad usage or bad config\n");
-}
-
-static int parse_u64(const char *s, uint64_t *out) {
-    if (*s < '0' || *s > '9') {
-        return -1;
-    }
-    errno = 0;
-    char *end;
-    unsigned long long v = strtoull(s, &end, 10);
-    if (errno != 0 || *end != '\0' || v == 0) {
-        return -1;
-    }
-    *out = v;
-    return 0;
 }
 
 static int parse_options(int argc, char **argv, options_t *o) {
@@ -125,7 +110,7 @@ static int parse_options(int argc, char **argv, options_t *o) {
             }
             break;
         case 'n':
-            if (parse_u64(optarg, &o->cycles) != 0) {
+            if (parse_uint(optarg, 1, UINT64_MAX, &o->cycles) != 0) {
                 fprintf(stderr,
                         "actuator_controller: --cycles must be a positive integer, got '%s'\n",
                         optarg);
@@ -218,12 +203,16 @@ static void series_json(FILE *f, const char *name, series_t *s, size_t cap) {
             s->min / 1e3, med / 1e3, s->ns[i99] / 1e3, s->max / 1e3);
 }
 
+/* The two per-cycle inputs of a channel, each stamped with the SYNC counter of its cycle. */
+typedef enum { IN_FEEDBACK, IN_REFERENCE, N_INPUTS } input_kind_t;
+static const char *const INPUT_NAME[N_INPUTS] = {"feedback", "reference"};
+
 typedef struct {
     uint64_t cycles;
     series_t sync_period, compute;
     size_t cap;
-    uint64_t late_feedback[N_CH], missing_feedback[N_CH], missing_reference[N_CH];
-    uint64_t late_reference[N_CH], saturated_cycles[N_CH];
+    uint64_t late[N_INPUTS][N_CH], missing_feedback[N_CH], missing_reference[N_CH];
+    uint64_t saturated_cycles[N_CH];
     uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
 } stats_t;
 
@@ -238,7 +227,7 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
     fputc(',', f);
     series_json(f, "compute_us", &st->compute, st->cap);
     fputc(',', f);
-    print_u64_array(f, "late_feedback", st->late_feedback);
+    print_u64_array(f, "late_feedback", st->late[IN_FEEDBACK]);
     fputc(',', f);
     print_u64_array(f, "missing_feedback", st->missing_feedback);
     fputc(',', f);
@@ -250,7 +239,7 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
             st->stale_frames, st->malformed_frames, st->unknown_ids);
     print_u64_array(f, "saturated_cycles", st->saturated_cycles);
     fputc(',', f);
-    print_u64_array(f, "late_reference", st->late_reference);
+    print_u64_array(f, "late_reference", st->late[IN_REFERENCE]);
     fprintf(f,
             ",\"emcy_frames\":%" PRIu64 ",\"tx_dropped\":%" PRIu64 ",\"overruns\":%" PRIu64
             ",\"exit\":\"%s\"}\n",
@@ -272,7 +261,7 @@ typedef struct {
     uint8_t counter;      /* SYNC counter of the current cycle, 0 before the first SYNC */
     uint8_t prev_counter; /* of the previous cycle */
     int computed;         /* u(k) of the current cycle has been computed and sent */
-    int have_fb[N_CH], have_ref[N_CH], have_fb_prev[N_CH], have_ref_prev[N_CH];
+    int have[N_INPUTS][N_CH], have_prev[N_INPUTS][N_CH]; /* input of this / the last cycle seen */
     law_input_t in[N_CH];
     law_state_t law[N_CH];
     law_output_t out[N_CH];
@@ -300,38 +289,23 @@ static uint32_t node_id_of(uint32_t node1_frame_id, int node_id) {
     return (node1_frame_id - 1u) + (uint32_t)node_id;
 }
 
-/* Write one frame. A full TX queue (ENOBUFS/EAGAIN) is waited out briefly, then counted as a
- * drop; any other error is fatal (the interface went away). */
+/* Write one frame (canio_send: a full TX queue is waited out briefly, then counted as a drop);
+ * any other error is fatal (the interface went away). */
 static int send_frame(ctl_t *c, uint32_t id, const uint8_t *data, int len) {
     struct can_frame fr;
     memset(&fr, 0, sizeof fr);
     fr.can_id = id;
     fr.can_dlc = (uint8_t)len;
     memcpy(fr.data, data, (size_t)len);
-    for (int attempt = 0; attempt < 20; attempt++) {
-        ssize_t n = write(c->fd, &fr, sizeof fr);
-        if (n == (ssize_t)sizeof fr) {
-            return 0;
-        }
-        if (n >= 0) {
-            fprintf(stderr, "%s: write: short write of CAN frame (%zd bytes)\n", c->opt.iface, n);
-            c->fatal = 1;
-            return -1;
-        }
-        if (errno == EINTR) {
-            continue;
-        }
-        if (errno == ENOBUFS || errno == EAGAIN) {
-            struct pollfd p = {c->fd, POLLOUT, 0};
-            (void)poll(&p, 1, 5);
-            continue;
-        }
-        fprintf(stderr, "%s: write: %s\n", c->opt.iface, strerror(errno));
+    int rc = canio_send(c->fd, c->opt.iface, &fr);
+    if (rc == CANIO_ERROR) {
         c->fatal = 1;
         return -1;
     }
-    c->st.tx_dropped++;
-    vlog(c, "TX queue full, dropped frame 0x%03x", id);
+    if (rc == CANIO_DROPPED) {
+        c->st.tx_dropped++;
+        vlog(c, "TX queue full, dropped frame 0x%03x", id);
+    }
     return 0;
 }
 
@@ -383,23 +357,8 @@ static void build_id_table(ctl_t *c) {
     }
 }
 
-/* Open, filter and bind the raw CAN socket. Returns an exit code (0 = ok). */
+/* Open, filter and bind the raw CAN socket (non-blocking). Returns an exit code (0 = ok). */
 static int open_can(ctl_t *c) {
-    const char *ifc = c->opt.iface;
-    c->fd = socket(PF_CAN, SOCK_RAW, CAN_RAW);
-    if (c->fd < 0) {
-        fprintf(stderr, "%s: cannot open CAN socket: %s; see README\n", ifc, strerror(errno));
-        return EXIT_RUNTIME;
-    }
-    unsigned ifindex = strlen(ifc) < IFNAMSIZ ? if_nametoindex(ifc) : 0;
-    if (ifindex == 0) {
-        if (strlen(ifc) >= IFNAMSIZ || errno == ENODEV || errno == ENXIO) {
-            fprintf(stderr, "%s: no such device; see README\n", ifc);
-        } else {
-            fprintf(stderr, "%s: cannot look up interface: %s; see README\n", ifc, strerror(errno));
-        }
-        return EXIT_RUNTIME;
-    }
     /* Only the frames this controller consumes: feedback, references, heartbeats, EMCY of its
      * nodes. The mask includes EFF and RTR so extended and remote frames never match. */
     struct can_filter flt[4 * N_CH];
@@ -407,89 +366,69 @@ static int open_can(ctl_t *c) {
     for (uint32_t id = 0; id <= CAN_SFF_MASK; id++) {
         if (c->id_kind[id] != ID_UNKNOWN && nf < sizeof flt / sizeof flt[0]) {
             flt[nf].can_id = id;
-            flt[nf].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+            flt[nf].can_mask = CANIO_SFF_EXACT_MASK;
             nf++;
         }
     }
-    if (setsockopt(c->fd, SOL_CAN_RAW, CAN_RAW_FILTER, flt, (socklen_t)(nf * sizeof flt[0])) < 0) {
-        fprintf(stderr, "%s: setsockopt CAN_RAW_FILTER: %s\n", ifc, strerror(errno));
-        return EXIT_RUNTIME;
+    c->fd = canio_open(c->opt.iface, flt, nf, CANIO_NONBLOCK);
+    return c->fd < 0 ? EXIT_RUNTIME : 0;
+}
+
+/* Unpack fr into m as the codec's message `name` (NAME in capitals), its exact length checked.
+ * 0 for a malformed frame, which is counted. */
+#define UNPACKED(c, fr, name, NAME, m)                                                             \
+    (((fr)->can_dlc == ACTUATOR_##NAME##_LENGTH &&                                                 \
+      actuator_##name##_unpack(&(m), (fr)->data, (fr)->can_dlc) == 0)                              \
+         ? 1                                                                                       \
+         : ((c)->st.malformed_frames++, 0))
+
+/* An input of channel ch stamped with counter: 1 if it belongs to the current cycle and came in
+ * time (the caller stores it), 0 if it came late (after u(k) went out, or of the last cycle) or is
+ * stale (a duplicate or of no recent cycle); both are counted. Marks the input as seen. */
+static int accept_input(ctl_t *c, input_kind_t kind, int ch, uint8_t counter) {
+    if (c->counter != 0 && counter == c->counter && !c->have[kind][ch]) {
+        c->have[kind][ch] = 1;
+        if (!c->computed) {
+            return 1;
+        } /* else u(k) already went out without it: late */
+    } else if (c->prev_counter != 0 && counter == c->prev_counter && !c->have_prev[kind][ch]) {
+        c->have_prev[kind][ch] = 1;
+    } else {
+        c->st.stale_frames++;
+        vlog(c, "channel %d: stale %s, counter %u (cycle %u)", ch + 1, INPUT_NAME[kind], counter,
+             c->counter);
+        return 0;
     }
-    struct sockaddr_can addr;
-    memset(&addr, 0, sizeof addr);
-    addr.can_family = AF_CAN;
-    addr.can_ifindex = (int)ifindex;
-    if (bind(c->fd, (struct sockaddr *)&addr, sizeof addr) < 0) {
-        fprintf(stderr, "%s: bind: %s; see README\n", ifc, strerror(errno));
-        return EXIT_RUNTIME;
-    }
-    int fl = fcntl(c->fd, F_GETFL);
-    if (fl < 0 || fcntl(c->fd, F_SETFL, fl | O_NONBLOCK) < 0) {
-        fprintf(stderr, "%s: fcntl O_NONBLOCK: %s\n", ifc, strerror(errno));
-        return EXIT_RUNTIME;
-    }
+    c->st.late[kind][ch]++;
+    vlog(c, "channel %d: %s for counter %u late", ch + 1, INPUT_NAME[kind], counter);
     return 0;
 }
 
 static void on_feedback(ctl_t *c, int ch, const struct can_frame *fr) {
     struct actuator_feedback_node1_t m;
-    if (fr->can_dlc != ACTUATOR_FEEDBACK_NODE1_LENGTH ||
-        actuator_feedback_node1_unpack(&m, fr->data, fr->can_dlc) != 0) {
-        c->st.malformed_frames++;
+    if (!UNPACKED(c, fr, feedback_node1, FEEDBACK_NODE1, m)) {
         return;
     }
-    if (c->counter != 0 && m.fb_sync_counter == c->counter && !c->have_fb[ch]) {
-        c->have_fb[ch] = 1;
-        if (c->computed) { /* u(k) already went out without it */
-            c->st.late_feedback[ch]++;
-            vlog(c, "channel %d: feedback for counter %u late", ch + 1, m.fb_sync_counter);
-            return;
-        }
+    if (accept_input(c, IN_FEEDBACK, ch, m.fb_sync_counter)) {
         c->in[ch].counts = m.fb_counts;
         c->in[ch].fb_valid = 1;
-    } else if (c->prev_counter != 0 && m.fb_sync_counter == c->prev_counter &&
-               !c->have_fb_prev[ch]) {
-        c->have_fb_prev[ch] = 1;
-        c->st.late_feedback[ch]++;
-        vlog(c, "channel %d: feedback for counter %u late", ch + 1, m.fb_sync_counter);
-    } else {
-        c->st.stale_frames++;
-        vlog(c, "channel %d: stale feedback, counter %u (cycle %u)", ch + 1, m.fb_sync_counter,
-             c->counter);
     }
 }
 
 static void on_reference(ctl_t *c, int ch, const struct can_frame *fr) {
     struct actuator_reference_ch1_t m;
-    if (fr->can_dlc != ACTUATOR_REFERENCE_CH1_LENGTH ||
-        actuator_reference_ch1_unpack(&m, fr->data, fr->can_dlc) != 0) {
-        c->st.malformed_frames++;
+    if (!UNPACKED(c, fr, reference_ch1, REFERENCE_CH1, m)) {
         return;
     }
-    if (c->counter != 0 && m.ref_sync_counter == c->counter && !c->have_ref[ch]) {
-        c->have_ref[ch] = 1;
-        if (c->computed) {
-            c->st.late_reference[ch]++;
-            return;
-        }
+    if (accept_input(c, IN_REFERENCE, ch, m.ref_sync_counter)) {
         c->in[ch].w_ref_rad_s = actuator_reference_ch1_ref_velocity_decode(m.ref_velocity);
         c->in[ch].ref_valid = 1;
-    } else if (c->prev_counter != 0 && m.ref_sync_counter == c->prev_counter &&
-               !c->have_ref_prev[ch]) {
-        c->have_ref_prev[ch] = 1;
-        c->st.late_reference[ch]++;
-    } else {
-        c->st.stale_frames++;
-        vlog(c, "channel %d: stale reference, counter %u (cycle %u)", ch + 1, m.ref_sync_counter,
-             c->counter);
     }
 }
 
 static void on_heartbeat(ctl_t *c, int ch, const struct can_frame *fr) {
     struct actuator_heartbeat_node1_t m;
-    if (fr->can_dlc != ACTUATOR_HEARTBEAT_NODE1_LENGTH ||
-        actuator_heartbeat_node1_unpack(&m, fr->data, fr->can_dlc) != 0) {
-        c->st.malformed_frames++;
+    if (!UNPACKED(c, fr, heartbeat_node1, HEARTBEAT_NODE1, m)) {
         return;
     }
     int node = c->cfg.ch[ch].node_id;
@@ -506,9 +445,7 @@ static void on_heartbeat(ctl_t *c, int ch, const struct can_frame *fr) {
 
 static void on_emcy(ctl_t *c, int ch, const struct can_frame *fr) {
     struct actuator_emcy_node1_t m;
-    if (fr->can_dlc != ACTUATOR_EMCY_NODE1_LENGTH ||
-        actuator_emcy_node1_unpack(&m, fr->data, fr->can_dlc) != 0) {
-        c->st.malformed_frames++;
+    if (!UNPACKED(c, fr, emcy_node1, EMCY_NODE1, m)) {
         return;
     }
     c->st.emcy_frames++;
@@ -522,19 +459,15 @@ static void on_emcy(ctl_t *c, int ch, const struct can_frame *fr) {
 static int drain(ctl_t *c) {
     for (;;) {
         struct can_frame fr;
-        ssize_t n = read(c->fd, &fr, sizeof fr);
-        if (n < 0) {
-            if (errno == EAGAIN || errno == EWOULDBLOCK) {
-                return 0;
-            }
-            if (errno == EINTR) {
-                return 0; /* the caller looks at the stop flag */
-            }
-            fprintf(stderr, "%s: read: %s\n", c->opt.iface, strerror(errno));
+        int rc = canio_read(c->fd, c->opt.iface, &fr);
+        if (rc == CANIO_NONE) {
+            return 0; /* nothing queued, or a signal: the caller looks at the stop flag */
+        }
+        if (rc == CANIO_ERROR) {
             c->fatal = 1;
             return -1;
         }
-        if (n != (ssize_t)sizeof fr) {
+        if (rc == CANIO_BAD) {
             c->st.malformed_frames++; /* CAN FD or truncated: not ours */
             continue;
         }
@@ -623,18 +556,17 @@ static int all_inputs_in(const ctl_t *c) {
     return 1;
 }
 
-static int peer_timed_out(const ctl_t *c) {
-    return now_ns() - c->last_rx_ns >= (int64_t)(c->cfg.peer_timeout_s * 1e9);
+static int peer_timed_out(const ctl_t *c, int64_t now) {
+    return now - c->last_rx_ns >= (int64_t)(c->cfg.peer_timeout_s * 1e9);
 }
 
 /* Start cycle k: next counter, SYNC out, inputs cleared. */
 static int start_cycle(ctl_t *c, int64_t *last_sync_ns) {
     c->prev_counter = c->counter;
     c->counter = (uint8_t)(c->counter % SYNC_COUNTER_MAX + 1u);
+    memcpy(c->have_prev, c->have, sizeof c->have);
+    memset(c->have, 0, sizeof c->have);
     for (int i = 0; i < N_CH; i++) {
-        c->have_fb_prev[i] = c->have_fb[i];
-        c->have_ref_prev[i] = c->have_ref[i];
-        c->have_fb[i] = c->have_ref[i] = 0;
         c->in[i].fb_valid = c->in[i].ref_valid = 0;
     }
     c->computed = 0;
@@ -717,7 +649,30 @@ static int arm_timer(int tfd, int64_t first_ns, int64_t interval_ns) {
     return timerfd_settime(tfd, TFD_TIMER_ABSTIME, &its, NULL);
 }
 
-typedef enum { END_CYCLES, END_SIGNAL, END_PEER, END_ERROR } end_t;
+typedef enum { END_CYCLES, END_SIGNAL, END_PEER, END_ERROR, END_NONE } end_t;
+
+/* After cycle k's commands went out: why the run ends, or END_NONE to go on. Reads no clock and
+ * no global: the stop signal and the time are the caller's (as CANopenNode's X_process()). */
+static end_t run_verdict(const ctl_t *c, int stop_signal, int64_t now) {
+    if (stop_signal) {
+        return END_SIGNAL;
+    }
+    if (c->opt.cycles && c->st.cycles >= c->opt.cycles) {
+        return END_CYCLES;
+    }
+    if (peer_timed_out(c, now)) {
+        return END_PEER;
+    }
+    return END_NONE;
+}
+
+/* The end of a cycle, the same in both modes: u(k) out, then the verdict. */
+static end_t end_cycle(ctl_t *c) {
+    if (finish_cycle(c) != 0) {
+        return END_ERROR;
+    }
+    return run_verdict(c, g_stop_signal, now_ns());
+}
 
 /* Lock-step only: how long to keep reading without sleeping after a frame arrived. */
 #define LOCKSTEP_SPIN_NS 200000LL
@@ -744,17 +699,9 @@ static end_t run_lockstep(ctl_t *c) {
                 }
             }
         }
-        if (finish_cycle(c) != 0) {
-            return END_ERROR;
-        }
-        if (g_stop_signal) {
-            return END_SIGNAL;
-        }
-        if (c->opt.cycles && c->st.cycles >= c->opt.cycles) {
-            return END_CYCLES;
-        }
-        if (peer_timed_out(c)) {
-            return END_PEER;
+        end_t end = end_cycle(c);
+        if (end != END_NONE) {
+            return end;
         }
     }
 }
@@ -783,7 +730,7 @@ static end_t run_realtime(ctl_t *c) {
             if (fired < 0) {
                 goto out;
             }
-            if (peer_timed_out(c) && c->counter != 0) {
+            if (peer_timed_out(c, now_ns()) && c->counter != 0) {
                 end = END_PEER;
                 goto out;
             }
@@ -807,19 +754,9 @@ static end_t run_realtime(ctl_t *c) {
                 goto out;
             }
         }
-        if (finish_cycle(c) != 0) {
-            goto out;
-        }
-        if (g_stop_signal) {
-            end = END_SIGNAL;
-            goto out;
-        }
-        if (c->opt.cycles && c->st.cycles >= c->opt.cycles) {
-            end = END_CYCLES;
-            goto out;
-        }
-        if (peer_timed_out(c)) {
-            end = END_PEER;
+        end_t verdict = end_cycle(c);
+        if (verdict != END_NONE) {
+            end = verdict;
             goto out;
         }
     }
