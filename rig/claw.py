@@ -21,7 +21,7 @@ DEFAULT_LIB = REPO / "build" / "controller_c" / "libactuator_law.so"
 BUILD_HINT = ("build it with: cmake -S controller_c -B build/controller_c -G Ninja && "
               "cmake --build build/controller_c")
 
-N_PARAMS = 16
+N_PARAMS = 15
 N_OUT = 4
 N_STATE = 11
 _LAW_ERRORS = {-1: "a1 = a2 = a3 = 0 (D(z) has no denominator)",
@@ -69,7 +69,7 @@ class CChannelLaw:
         params = (ctypes.c_double * N_PARAMS)(
             ch.kp, ch.ki, ch.a[0], ch.a[1], ch.a[2], ch.b[0], ch.b[1], ch.b[2],
             1.0 if ch.nl_enable else 0.0, ch.nl_c, ch.nl_alpha, ch.nl_beta,
-            float(ch.counts_per_rev), ch.v_limit_volt, float(ch.node_id), float(dt_s))
+            float(ch.counts_per_rev), ch.v_limit_volt, float(dt_s))
         rc = self._lib.law_channel_init(self._obj, params, N_PARAMS,
                                         _wrap_i32(counts0) if counts0 is not None else 0,
                                         1 if counts0 is not None else 0)

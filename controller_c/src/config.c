@@ -1,13 +1,19 @@
 /* INI parser of the controller config; mirrors rig/ctrlconfig.py step by step (same checks in
- * the same order, same messages). */
+ * the same order, same messages). The key tables below and rig/ctrlconfig.py's _CONTROLLER_KEYS /
+ * _CHANNEL_KEYS are one table written twice: tests/unit/test_ctrlconfig.py fails when they differ.
+ * The limits that belong to the wire format (CMD_Voltage range, node IDs, channels) come from
+ * proto_bits.h, which tests/unit/test_protocol.py checks against the DBC. */
 #include "config.h"
 
 #include <errno.h>
 #include <math.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "proto_bits.h"
 
 enum { KIND_F, KIND_I };
 enum { RULE_ANY, RULE_POS, RULE_NONNEG, RULE_VLIM, RULE_BOOL, RULE_CPR, RULE_NODE };
@@ -66,16 +72,12 @@ enum {
 static const char *const SECTIONS[] = {"controller", "channel",   "channel.1",
                                        "channel.2",  "channel.3", "channel.4"};
 enum { N_SECTIONS = 6, SEC_CONTROLLER = 0, SEC_CHANNEL = 1 };
+_Static_assert(N_SECTIONS == 2 + LAW_N_CHANNELS, "one [channel.N] section per channel");
 
-static const char *const RULE_TEXT[] = {
-    "",
-    "must be > 0",
-    "must be >= 0",
-    "must be > 0 and <= 200 (CMD_Voltage range)",
-    "must be 0 or 1",
-    "must be 1..2147483647",
-    "must be 1..127",
-};
+/* Range of the integer rules (RULE_BOOL, RULE_CPR, RULE_NODE). */
+static const struct {
+    long long lo, hi;
+} INT_RANGE[] = {[RULE_BOOL] = {0, 1}, [RULE_CPR] = {1, INT32_MAX}, [RULE_NODE] = {1, NODE_ID_MAX}};
 
 typedef struct {
     int set;
@@ -107,56 +109,64 @@ static int is_digit(char c) {
     return c >= '0' && c <= '9';
 }
 
-/* [+-]?[0-9]+ */
-static int match_int(const char *s) {
-    if (*s == '+' || *s == '-') {
-        s++;
-    }
-    if (!is_digit(*s)) {
-        return 0;
-    }
+static const char *skip_sign(const char *s) {
+    return (*s == '+' || *s == '-') ? s + 1 : s;
+}
+
+static const char *skip_digits(const char *s) {
     while (is_digit(*s)) {
         s++;
     }
-    return *s == '\0';
+    return s;
+}
+
+/* [+-]?[0-9]+ */
+static int match_int(const char *s) {
+    s = skip_sign(s);
+    return is_digit(*s) && *skip_digits(s) == '\0';
 }
 
 /* [+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)? -- no inf/nan/hex, unlike strtod. */
 static int match_float(const char *s) {
-    if (*s == '+' || *s == '-') {
-        s++;
-    }
+    s = skip_sign(s);
     if (is_digit(*s)) {
-        while (is_digit(*s)) {
-            s++;
-        }
+        s = skip_digits(s);
         if (*s == '.') {
-            s++;
-            while (is_digit(*s)) {
-                s++;
-            }
+            s = skip_digits(s + 1);
         }
     } else if (*s == '.' && is_digit(s[1])) {
-        s++;
-        while (is_digit(*s)) {
-            s++;
-        }
+        s = skip_digits(s + 1);
     } else {
         return 0;
     }
     if (*s == 'e' || *s == 'E') {
-        s++;
-        if (*s == '+' || *s == '-') {
-            s++;
-        }
+        s = skip_sign(s + 1);
         if (!is_digit(*s)) {
             return 0;
         }
-        while (is_digit(*s)) {
-            s++;
-        }
+        s = skip_digits(s);
     }
     return *s == '\0';
+}
+
+/* "key 'k': must be ..., got 'text'": a value that breaks its key's rule. */
+static int fail_rule(char *err, size_t err_len, const char *name, int line, const key_def_t *k,
+                     const char *text) {
+    switch (k->rule) {
+    case RULE_POS:
+        return fail(err, err_len, name, line, "key '%s': must be > 0, got '%s'", k->name, text);
+    case RULE_NONNEG:
+        return fail(err, err_len, name, line, "key '%s': must be >= 0, got '%s'", k->name, text);
+    case RULE_VLIM:
+        return fail(err, err_len, name, line,
+                    "key '%s': must be > 0 and <= %d (CMD_Voltage range), got '%s'", k->name,
+                    CMD_VOLTAGE_MAX_V, text);
+    case RULE_BOOL:
+        return fail(err, err_len, name, line, "key '%s': must be 0 or 1, got '%s'", k->name, text);
+    default: /* RULE_CPR, RULE_NODE */
+        return fail(err, err_len, name, line, "key '%s': must be %lld..%lld, got '%s'", k->name,
+                    INT_RANGE[k->rule].lo, INT_RANGE[k->rule].hi, text);
+    }
 }
 
 static int parse_value(const char *name, int line, const key_def_t *k, const char *text,
@@ -168,17 +178,8 @@ static int parse_value(const char *name, int line, const key_def_t *k, const cha
         }
         errno = 0;
         long long v = strtoll(text, NULL, 10);
-        long long lo = 0, hi = 1;
-        if (k->rule == RULE_CPR) {
-            lo = 1;
-            hi = 2147483647LL;
-        } else if (k->rule == RULE_NODE) {
-            lo = 1;
-            hi = 127;
-        }
-        if (errno == ERANGE || v < lo || v > hi) {
-            return fail(err, err_len, name, line, "key '%s': %s, got '%s'", k->name,
-                        RULE_TEXT[k->rule], text);
+        if (errno == ERANGE || v < INT_RANGE[k->rule].lo || v > INT_RANGE[k->rule].hi) {
+            return fail_rule(err, err_len, name, line, k, text);
         }
         *out = (double)v;
         return 0;
@@ -199,14 +200,13 @@ static int parse_value(const char *name, int line, const key_def_t *k, const cha
         ok = v >= 0.0;
         break;
     case RULE_VLIM:
-        ok = v > 0.0 && v <= 200.0;
+        ok = v > 0.0 && v <= (double)CMD_VOLTAGE_MAX_V;
         break;
     default:
         break;
     }
     if (!ok) {
-        return fail(err, err_len, name, line, "key '%s': %s, got '%s'", k->name, RULE_TEXT[k->rule],
-                    text);
+        return fail_rule(err, err_len, name, line, k, text);
     }
     *out = v;
     return 0;
@@ -227,61 +227,83 @@ static slot_t chan(const parse_t *p, int n, int key) {
 
 #define SYNTAX_MSG "syntax: expected 'key = value' or '[section]'"
 
-static int parse_line(parse_t *p, int *section, const char *name, int lineno, char *line, char *err,
-                      size_t err_len) {
+/* Remove trailing whitespace from s[0..len); returns the new length. */
+static size_t rtrim(char *s, size_t len) {
+    while (len > 0 && is_ws(s[len - 1])) {
+        s[--len] = '\0';
+    }
+    return len;
+}
+
+/* Cut the comment off and trim: the line's content, *len its length. */
+static char *strip_line(char *line, size_t *len) {
     /* A ';' or '#' preceded by whitespace starts a comment (so "a#b" stays a value). */
-    size_t len = strlen(line);
-    for (size_t i = 1; i < len; i++) {
+    size_t n = strlen(line);
+    for (size_t i = 1; i < n; i++) {
         if ((line[i] == ';' || line[i] == '#') && (line[i - 1] == ' ' || line[i - 1] == '\t')) {
             line[i] = '\0';
-            len = i;
+            n = i;
             break;
         }
     }
-    while (len > 0 && is_ws(line[len - 1])) {
-        line[--len] = '\0';
-    }
+    n = rtrim(line, n);
     while (is_ws(*line)) {
         line++;
-        len--;
+        n--;
     }
-    if (len == 0 || line[0] == '#' || line[0] == ';') {
-        return 0;
+    *len = n;
+    return line;
+}
+
+/* "[name]" (line trimmed, len >= 1): the current section becomes name. */
+static int parse_section(parse_t *p, int *section, const char *name, int lineno, char *line,
+                         size_t len, char *err, size_t err_len) {
+    if (line[len - 1] != ']' || len < 2) {
+        return fail(err, err_len, name, lineno, SYNTAX_MSG);
     }
-    if (line[0] == '[') {
-        if (line[len - 1] != ']' || len < 2) {
-            return fail(err, err_len, name, lineno, SYNTAX_MSG);
-        }
-        line[len - 1] = '\0';
-        char *sec = line + 1;
-        while (is_ws(*sec)) {
-            sec++;
-        }
-        size_t sl = strlen(sec);
-        while (sl > 0 && is_ws(sec[sl - 1])) {
-            sec[--sl] = '\0';
-        }
-        int found = -1;
-        for (int i = 0; i < N_SECTIONS; i++) {
-            if (strcmp(sec, SECTIONS[i]) == 0) {
-                found = i;
-            }
-        }
-        if (found < 0) {
-            return fail(err, err_len, name, lineno,
-                        "section '%s': unknown section (expected controller, channel, "
-                        "channel.1..4)",
-                        sec);
-        }
-        if (p->section_line[found]) {
-            return fail(err, err_len, name, lineno,
-                        "section '%s': duplicate section (first at line %d)", sec,
-                        p->section_line[found]);
-        }
-        p->section_line[found] = lineno;
-        *section = found;
-        return 0;
+    line[len - 1] = '\0';
+    char *sec = line + 1;
+    while (is_ws(*sec)) {
+        sec++;
     }
+    rtrim(sec, strlen(sec));
+    int found = -1;
+    for (int i = 0; i < N_SECTIONS; i++) {
+        if (strcmp(sec, SECTIONS[i]) == 0) {
+            found = i;
+        }
+    }
+    if (found < 0) {
+        return fail(err, err_len, name, lineno,
+                    "section '%s': unknown section (expected controller, channel, "
+                    "channel.1..%d)",
+                    sec, LAW_N_CHANNELS);
+    }
+    if (p->section_line[found]) {
+        return fail(err, err_len, name, lineno,
+                    "section '%s': duplicate section (first at line %d)", sec,
+                    p->section_line[found]);
+    }
+    p->section_line[found] = lineno;
+    *section = found;
+    return 0;
+}
+
+/* Index of key in the key table of section, or -1. */
+static int find_key(int section, const char *key) {
+    const key_def_t *table = section == SEC_CONTROLLER ? CONTROLLER_KEYS : CHANNEL_KEYS;
+    int n_keys = section == SEC_CONTROLLER ? N_CONTROLLER_KEYS : N_CHANNEL_KEYS;
+    for (int i = 0; i < n_keys; i++) {
+        if (strcmp(key, table[i].name) == 0) {
+            return i;
+        }
+    }
+    return -1;
+}
+
+/* "key = value" (line trimmed) in the current section. */
+static int parse_key_value(parse_t *p, int section, const char *name, int lineno, char *line,
+                           char *err, size_t err_len) {
     char *eq = strchr(line, '=');
     if (eq == NULL) {
         return fail(err, err_len, name, lineno, SYNTAX_MSG);
@@ -289,45 +311,47 @@ static int parse_line(parse_t *p, int *section, const char *name, int lineno, ch
     *eq = '\0';
     char *key = line;
     char *val = eq + 1;
-    size_t kl = strlen(key);
-    while (kl > 0 && is_ws(key[kl - 1])) {
-        key[--kl] = '\0';
-    }
+    size_t kl = rtrim(key, strlen(key));
     while (is_ws(*val)) {
         val++;
     }
     if (kl == 0) {
         return fail(err, err_len, name, lineno, SYNTAX_MSG);
     }
-    if (*section < 0) {
+    if (section < 0) {
         return fail(err, err_len, name, lineno, "key '%s': outside any section", key);
     }
-    const key_def_t *table = *section == SEC_CONTROLLER ? CONTROLLER_KEYS : CHANNEL_KEYS;
-    int n_keys = *section == SEC_CONTROLLER ? N_CONTROLLER_KEYS : N_CHANNEL_KEYS;
-    int k = -1;
-    for (int i = 0; i < n_keys; i++) {
-        if (strcmp(key, table[i].name) == 0) {
-            k = i;
-        }
-    }
+    int k = find_key(section, key);
     if (k < 0) {
         return fail(err, err_len, name, lineno, "key '%s': unknown key in [%s]", key,
-                    SECTIONS[*section]);
+                    SECTIONS[section]);
     }
-    slot_t *slot = &p->v[*section][k];
+    slot_t *slot = &p->v[section][k];
     if (slot->set) {
         return fail(err, err_len, name, lineno,
-                    "key '%s': duplicate key in [%s] (first at line %d)", key, SECTIONS[*section],
+                    "key '%s': duplicate key in [%s] (first at line %d)", key, SECTIONS[section],
                     slot->line);
     }
+    const key_def_t *def = section == SEC_CONTROLLER ? &CONTROLLER_KEYS[k] : &CHANNEL_KEYS[k];
     double v = 0.0;
-    if (parse_value(name, lineno, &table[k], val, &v, err, err_len) != 0) {
+    if (parse_value(name, lineno, def, val, &v, err, err_len) != 0) {
         return -1;
     }
-    slot->set = 1;
-    slot->value = v;
-    slot->line = lineno;
+    *slot = (slot_t){1, v, lineno};
     return 0;
+}
+
+static int parse_line(parse_t *p, int *section, const char *name, int lineno, char *raw, char *err,
+                      size_t err_len) {
+    size_t len;
+    char *line = strip_line(raw, &len);
+    if (len == 0 || line[0] == '#' || line[0] == ';') {
+        return 0;
+    }
+    if (line[0] == '[') {
+        return parse_section(p, section, name, lineno, line, len, err, err_len);
+    }
+    return parse_key_value(p, *section, name, lineno, line, err, err_len);
 }
 
 typedef struct {
@@ -394,7 +418,7 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
         }
         slot_t node = chan(p, n, K_NODE_ID);
         node_line[n - 1] = node.line;
-        c->node_id = (int)node.value;
+        cfg->chan[n - 1].node_id = (int)node.value;
         c->kp = chan(p, n, K_KP).value;
         c->ki = chan(p, n, K_KI).value;
         c->nl_enable = chan(p, n, K_NL_ENABLE).value != 0.0;
@@ -406,11 +430,11 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
     }
     for (int j = 0; j < LAW_N_CHANNELS; j++) {
         for (int i = 0; i < j; i++) {
-            if (cfg->ch[i].node_id == cfg->ch[j].node_id) {
+            if (cfg->chan[i].node_id == cfg->chan[j].node_id) {
                 int line = node_line[i] > node_line[j] ? node_line[i] : node_line[j];
                 return fail(err, err_len, name, line,
                             "key 'node_id': node_id %d used by channels %d and %d",
-                            cfg->ch[j].node_id, i + 1, j + 1);
+                            cfg->chan[j].node_id, i + 1, j + 1);
             }
         }
     }
@@ -510,8 +534,9 @@ void config_get_controller(const ctrl_config_t *cfg, double *out) {
 
 void config_get_channel(const ctrl_config_t *cfg, int ch, double *out) {
     const law_cfg_t *c = &cfg->ch[ch];
-    const double v[] = {c->kp,       c->ki,      c->a[0],           c->a[1],         c->a[2],
-                        c->b[0],     c->b[1],    c->b[2],           c->nl_enable,    c->nl_c,
-                        c->nl_alpha, c->nl_beta, c->counts_per_rev, c->v_limit_volt, c->node_id};
+    const double v[CONFIG_N_CHANNEL_VALUES] = {
+        c->kp,       c->ki,      c->a[0],           c->a[1],         c->a[2],
+        c->b[0],     c->b[1],    c->b[2],           c->nl_enable,    c->nl_c,
+        c->nl_alpha, c->nl_beta, c->counts_per_rev, c->v_limit_volt, cfg->chan[ch].node_id};
     memcpy(out, v, sizeof v);
 }

@@ -7,12 +7,18 @@
 
 #include "law.h"
 
+/* The controller's own settings of one channel (the law's are in law_cfg_t). */
+typedef struct {
+    int node_id; /* CANopen node 1..NODE_ID_MAX */
+} ctrl_channel_t;
+
 typedef struct {
     double dt_s;
     double sync_timeout_s;
     double peer_timeout_s;
     double node_wait_s;
     law_cfg_t ch[LAW_N_CHANNELS]; /* prepared (law_prepare() done) */
+    ctrl_channel_t chan[LAW_N_CHANNELS];
 } ctrl_config_t;
 
 /* Parse path into cfg. Returns 0, or -1 with "FILE:LINE: key 'k': reason" in err. */
@@ -25,7 +31,9 @@ int config_parse(const char *text, size_t len, const char *name, ctrl_config_t *
 size_t config_size(void);
 /* out[4] = dt_s, sync_timeout_s, peer_timeout_s, node_wait_s. */
 void config_get_controller(const ctrl_config_t *cfg, double *out);
-/* out[LAW_N_PARAMS - 1] = channel parameters in the law_channel_init() order, without dt_s. */
+/* out[CONFIG_N_CHANNEL_VALUES] = the law parameters in the law_channel_init() order without dt_s
+ * (LAW_N_PARAMS - 1 of them), then node_id. */
+#define CONFIG_N_CHANNEL_VALUES LAW_N_PARAMS
 void config_get_channel(const ctrl_config_t *cfg, int ch, double *out);
 
 #endif

@@ -1,6 +1,6 @@
-/* Control law of SPEC §2; see law.h. Every expression below is written in the evaluation order
- * that rig/control_ref.py repeats; compile with -ffp-contract=off (CMakeLists.txt) so the
- * compiler cannot fuse a*b+c into an FMA, which would change the last bit. */
+/* Control law of docs/reference.md §2; see law.h. Every expression below is written in the
+ * evaluation order that rig/control_ref.py repeats; compile with -ffp-contract=off (CMakeLists.txt)
+ * so the compiler cannot fuse a*b+c into an FMA, which would change the last bit. */
 #include "law.h"
 
 #include <math.h>
@@ -181,8 +181,7 @@ int law_channel_init(void *obj, const double *p, size_t n_params, int32_t counts
     }
     ch->cfg.counts_per_rev = (int32_t)p[12];
     ch->cfg.v_limit_volt = p[13];
-    ch->cfg.node_id = (int)p[14];
-    ch->dt_s = p[15];
+    ch->dt_s = p[14];
     if (!(ch->dt_s > 0.0) || !isfinite(ch->dt_s)) {
         return LAW_ERR_RANGE;
     }

@@ -1,4 +1,5 @@
-/* Per-channel velocity control law of SPEC §2 as a pure function: no I/O, no clock reads.
+/* Per-channel velocity control law of docs/reference.md §2 as a pure function: no I/O, no clock
+ * reads.
  *
  * The caller passes dt_s and the inputs of cycle k; law_step() returns u(k). The one-sample
  * computation delay of the memo is NOT in here: the bus applies u(k) from SYNC(k+1).
@@ -9,16 +10,18 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "proto_bits.h"
+
 #ifdef __cplusplus
 extern "C" {
 #endif
 
-#define LAW_N_CHANNELS 4
+#define LAW_N_CHANNELS N_CHANNELS
 
-/* Output flags; same values as the CMD_Flags bits 0..2 in actuator.dbc (proto_bits.h). */
-#define LAW_FLAG_SATURATED 0x01u
-#define LAW_FLAG_FB_MISSING 0x02u
-#define LAW_FLAG_REF_MISSING 0x04u
+/* Output flags: the CMD_Flags bits 0..2 of actuator.dbc, sent as they are. */
+#define LAW_FLAG_SATURATED CMD_SATURATED
+#define LAW_FLAG_FB_MISSING CMD_FB_MISSING
+#define LAW_FLAG_REF_MISSING CMD_REF_MISSING
 
 typedef struct {
     double kp;       /* V/V */
@@ -31,7 +34,6 @@ typedef struct {
     double nl_beta;  /* s^2/rad^2 */
     int32_t counts_per_rev;
     double v_limit_volt; /* symmetric saturation */
-    int node_id;         /* CANopen node 1..127 (not used by the law itself) */
     /* Filled by law_prepare(): */
     double n[3];          /* normalised numerator n0, n1, n2 */
     double d[2];          /* normalised denominator d1, d2 (leading 1 implied) */
@@ -81,8 +83,8 @@ void law_step4(const law_cfg_t cfg[LAW_N_CHANNELS], law_state_t st[LAW_N_CHANNEL
 
 /* ---- Flat API for ctypes (rig/claw.py): no struct layout is mirrored in Python. ----
  * params, in this order (LAW_N_PARAMS doubles): kp, ki, a1, a2, a3, b1, b2, b3, nl_enable,
- * nl_c, nl_alpha, nl_beta, counts_per_rev, v_limit_volt, node_id, dt_s. */
-#define LAW_N_PARAMS 16
+ * nl_c, nl_alpha, nl_beta, counts_per_rev, v_limit_volt, dt_s. */
+#define LAW_N_PARAMS 15
 /* out, in this order (LAW_N_OUT doubles): u_V, w_rad_s, e_w, flags. */
 #define LAW_N_OUT 4
 /* state, in this order (LAW_N_STATE doubles): integral_rad, e1, e2, y1, y2, u_prev_V,

@@ -334,14 +334,14 @@ static int send_command(ctl_t *c, int ch, double u_V, uint8_t counter, uint8_t f
     if (len < 0) {
         return -1;
     }
-    return send_frame(c, node_id_of(ACTUATOR_COMMAND_NODE1_FRAME_ID, c->cfg.ch[ch].node_id), d,
+    return send_frame(c, node_id_of(ACTUATOR_COMMAND_NODE1_FRAME_ID, c->cfg.chan[ch].node_id), d,
                       len);
 }
 
 static void build_id_table(ctl_t *c) {
     memset(c->id_kind, ID_UNKNOWN, sizeof c->id_kind);
     for (int i = 0; i < N_CH; i++) {
-        int n = c->cfg.ch[i].node_id;
+        int n = c->cfg.chan[i].node_id;
         const struct {
             uint32_t base;
             uint8_t kind;
@@ -431,7 +431,7 @@ static void on_heartbeat(ctl_t *c, int ch, const struct can_frame *fr) {
     if (!UNPACKED(c, fr, heartbeat_node1, HEARTBEAT_NODE1, m)) {
         return;
     }
-    int node = c->cfg.ch[ch].node_id;
+    int node = c->cfg.chan[ch].node_id;
     if (!c->heard[ch]) {
         vlog(c, "node %d (channel %d): heartbeat, state 0x%02x", node, ch + 1, m.hb_state);
     }
@@ -452,7 +452,7 @@ static void on_emcy(ctl_t *c, int ch, const struct can_frame *fr) {
     fprintf(stderr,
             "actuator_controller: EMCY from node %d: error code 0x%04x, register 0x%02x, "
             "vendor 0x%08x\n",
-            c->cfg.ch[ch].node_id, m.emcy_error_code, m.emcy_error_register, m.emcy_vendor);
+            c->cfg.chan[ch].node_id, m.emcy_error_code, m.emcy_error_register, m.emcy_vendor);
 }
 
 /* Read every frame that is queued (non-blocking). Returns -1 on a fatal read error. */
@@ -629,7 +629,7 @@ static int wait_for_nodes(ctl_t *c) {
                 if (!c->heard[i] && off < sizeof names) {
                     off +=
                         (size_t)snprintf(names + off, sizeof names - off, "%snode %d (channel %d)",
-                                         off ? ", " : "", c->cfg.ch[i].node_id, i + 1);
+                                         off ? ", " : "", c->cfg.chan[i].node_id, i + 1);
                 }
             }
             fprintf(stderr,

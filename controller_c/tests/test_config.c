@@ -74,7 +74,7 @@ static void test_good(const char *dir) {
         }
         CHECK(cfg.dt_s == 0.02);
         for (int n = 0; n < LAW_N_CHANNELS; n++) {
-            CHECK(cfg.ch[n].node_id == n + 1);
+            CHECK(cfg.chan[n].node_id == n + 1);
             CHECK(cfg.ch[n].counts_per_rev == 600);
         }
         CHECK(cfg.ch[0].nl_enable == (i == 1));
@@ -86,7 +86,7 @@ static void test_good(const char *dir) {
     char err[512] = "";
     CHECK(config_parse(t, strlen(t), "t", &cfg, err, sizeof err) == 0);
     CHECK(cfg.ch[0].kp == 3.0 && cfg.ch[1].kp == 4.0 && cfg.ch[2].kp == 3.0);
-    CHECK(cfg.dt_s == 0.01 && cfg.ch[3].node_id == 4 && cfg.ch[0].ki == 15.0);
+    CHECK(cfg.dt_s == 0.01 && cfg.chan[3].node_id == 4 && cfg.ch[0].ki == 15.0);
     char missing[] = "/nonexistent/x.ini";
     CHECK(config_load(missing, &cfg, err, sizeof err) != 0);
     CHECK(strstr(err, "/nonexistent/x.ini: cannot open: No such file or directory") != NULL);

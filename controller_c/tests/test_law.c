@@ -15,7 +15,6 @@ static law_cfg_t base_cfg(void) {
     c.nl_beta = 0.65;
     c.counts_per_rev = 600;
     c.v_limit_volt = 47.0;
-    c.node_id = 1;
     return c;
 }
 
