@@ -21,10 +21,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocol import CMD_VOLTAGE_MAX_V, N_CHANNELS, NODE_ID_MAX
 from rig.errors import ConfigError
 
-N_CHANNELS = 4
-V_LIMIT_MAX_V = 200.0  # CMD_Voltage range in actuator.dbc
+# The key tables below and those of controller_c/src/config.c are one table written twice:
+# tests/unit/test_ctrlconfig.py fails when they differ. Wire-format limits come from protocol.
+V_LIMIT_MAX_V = float(CMD_VOLTAGE_MAX_V)  # CMD_Voltage range in actuator.dbc
 COUNTS_PER_REV_MAX = 2147483647
 
 _FLOAT_RE = re.compile(r"[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?")
@@ -81,14 +83,14 @@ _CHANNEL_KEYS: dict[str, tuple[str, str, float]] = {
     "v_limit_volt": ("f", "vlim", 47.0),
     "node_id": ("i", "node", 0),  # 0 = channel number
 }
-_SECTIONS = ("controller", "channel", "channel.1", "channel.2", "channel.3", "channel.4")
+_SECTIONS = ("controller", "channel", *(f"channel.{n}" for n in range(1, N_CHANNELS + 1)))
 _RULE_TEXT = {
     "pos": "must be > 0",
     "nonneg": "must be >= 0",
-    "vlim": "must be > 0 and <= 200 (CMD_Voltage range)",
+    "vlim": f"must be > 0 and <= {CMD_VOLTAGE_MAX_V} (CMD_Voltage range)",
     "bool": "must be 0 or 1",
     "cpr": "must be 1..2147483647",
-    "node": "must be 1..127",
+    "node": f"must be 1..{NODE_ID_MAX}",
 }
 
 
@@ -113,7 +115,7 @@ def _parse_value(name: str, lineno: int, key: str, kind: str, rule: str, text: s
                 raise _err(name, lineno, what, f"not an integer: '{text}'")
             raise _err(name, lineno, what, f"not a number: '{text}'")
         value = int(text)
-        lo, hi = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, 127)}[rule]
+        lo, hi = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, NODE_ID_MAX)}[rule]
         if not lo <= value <= hi:
             raise _err(name, lineno, what, f"{_RULE_TEXT[rule]}, got '{text}'")
         return value
@@ -149,7 +151,7 @@ def loads(text: str, name: str = "<string>") -> ControllerConfig:
             sec = line[1:-1].strip(_WS)
             if sec not in values:
                 raise _err(name, lineno, f"section '{sec}'",
-                           "unknown section (expected controller, channel, channel.1..4)")
+                           f"unknown section (expected controller, channel, channel.1..{N_CHANNELS})")
             if sec in section_line:
                 raise _err(name, lineno, f"section '{sec}'",
                            f"duplicate section (first at line {section_line[sec]})")

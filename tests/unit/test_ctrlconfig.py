@@ -105,6 +105,21 @@ def _flat(cfg: ctrlconfig.ControllerConfig) -> list[float]:
     return out
 
 
+def test_key_tables_are_the_same_in_c_and_python() -> None:
+    """One table of keys, kinds, rules and defaults, written in config.c and in ctrlconfig.py."""
+    import re
+
+    text = (REPO / "controller_c" / "src" / "config.c").read_text()
+    for c_table, py_table in (("CONTROLLER_KEYS", ctrlconfig._CONTROLLER_KEYS),
+                              ("CHANNEL_KEYS", ctrlconfig._CHANNEL_KEYS)):
+        body = re.search(rf"static const key_def_t {c_table}\[\] = \{{(.*?)\n\}};", text, re.S)
+        assert body is not None, c_table
+        rows = re.findall(r'\{"(\w+)", KIND_([FI]), RULE_(\w+), ([-+0-9.eE]+)\}', body[1])
+        c_keys = [(name, kind.lower(), rule.lower(), float(default)) for name, kind, rule, default in rows]
+        py_keys = [(name, kind, rule, float(default)) for name, (kind, rule, default) in py_table.items()]
+        assert c_keys == py_keys, c_table
+
+
 @pytest.mark.parametrize("name", ["memo", "memo_nl", "lead", "pi"])
 def test_shipped_configs(cparse: CParse, name: str) -> None:
     path = CONFIG_DIR / f"{name}.ini"
