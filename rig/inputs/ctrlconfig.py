@@ -135,9 +135,11 @@ def _parse_value(name: str, lineno: int, key: str, kind: str, rule: str, text: s
     return value
 
 
-def loads(text: str, name: str = "<string>") -> ControllerConfig:
-    """Parse config text; ``name`` is used in error messages in place of the file name."""
-    # section -> key -> (value, line)
+_Values = dict[str, dict[str, tuple[float | int, int]]]  # section -> key -> (value, line)
+
+
+def _read_values(text: str, name: str) -> _Values:
+    """Every key = value of the text by section, checked line by line."""
     values: dict[str, dict[str, tuple[float | int, int]]] = {s: {} for s in _SECTIONS}
     section_line: dict[str, int] = {}
     section: str | None = None
@@ -175,47 +177,64 @@ def loads(text: str, name: str = "<string>") -> ControllerConfig:
                        f"duplicate key in [{section}] (first at line {values[section][key][1]})")
         kind, rule, _ = table[key]
         values[section][key] = (_parse_value(name, lineno, key, kind, rule, val), lineno)
+    return values
+
+
+def _chan(values: _Values, n: int, key: str) -> tuple[float | int, int]:
+    """A channel value: [channel.N], else [channel], else the default ((value, line); line 0)."""
+    own = values[f"channel.{n}"]
+    if key in own:
+        return own[key]
+    if key in values["channel"]:
+        return values["channel"][key]
+    default = _CHANNEL_KEYS[key][2]
+    return (n if key == "node_id" else default), 0
+
+
+def _channel(values: _Values, name: str, n: int) -> tuple[ChannelConfig, int]:
+    """Channel n's config, its D(z) checked; and the line of its node_id."""
+    def chan(key: str) -> tuple[float | int, int]:
+        return _chan(values, n, key)
+
+    a = tuple(float(chan(f"a{i}")[0]) for i in (1, 2, 3))
+    b = tuple(float(chan(f"b{i}")[0]) for i in (1, 2, 3))
+    a_lines = [chan(f"a{i}")[1] for i in (1, 2, 3)]
+    b_lines = [chan(f"b{i}")[1] for i in (1, 2, 3)]
+    if a[0] == 0.0 and a[1] == 0.0 and a[2] == 0.0:
+        cands = [(f"a{i + 1}", a_lines[i]) for i in range(3)]
+        bad_key, bad_line = _latest(cands)
+        raise _err(name, bad_line, f"key '{bad_key}'",
+                   f"a1 = a2 = a3 = 0 in channel {n} (D(z) has no denominator)")
+    lead = next(i for i in range(3) if a[i] != 0.0)
+    for j in range(lead):
+        if b[j] != 0.0:
+            cands = [(f"a{i + 1}", a_lines[i]) for i in range(lead)] + [(f"b{j + 1}", b_lines[j])]
+            bad_key, bad_line = _latest(cands)
+            raise _err(name, bad_line, f"key '{bad_key}'",
+                       f"numerator degree exceeds denominator degree in channel {n} (D(z) not causal)")
+    node, node_line = chan("node_id")
+    cfg = ChannelConfig(
+        kp=float(chan("kp")[0]), ki=float(chan("ki")[0]), a=(a[0], a[1], a[2]), b=(b[0], b[1], b[2]),
+        nl_enable=bool(chan("nl_enable")[0]), nl_c=float(chan("nl_c")[0]),
+        nl_alpha=float(chan("nl_alpha")[0]), nl_beta=float(chan("nl_beta")[0]),
+        counts_per_rev=int(chan("counts_per_rev")[0]), v_limit_volt=float(chan("v_limit_volt")[0]),
+        node_id=int(node))
+    return cfg, node_line
+
+
+def loads(text: str, name: str = "<string>") -> ControllerConfig:
+    """Parse config text; ``name`` is used in error messages in place of the file name."""
+    values = _read_values(text, name)
 
     def ctl(key: str) -> float:
         return float(values["controller"].get(key, (_CONTROLLER_KEYS[key][2], 0))[0])
 
-    def chan(n: int, key: str) -> tuple[float | int, int]:
-        own = values[f"channel.{n}"]
-        if key in own:
-            return own[key]
-        if key in values["channel"]:
-            return values["channel"][key]
-        default = _CHANNEL_KEYS[key][2]
-        return (n if key == "node_id" else default), 0
-
     channels: list[ChannelConfig] = []
     node_src: list[tuple[int, int]] = []
     for n in range(1, N_CHANNELS + 1):
-        a = tuple(float(chan(n, f"a{i}")[0]) for i in (1, 2, 3))
-        b = tuple(float(chan(n, f"b{i}")[0]) for i in (1, 2, 3))
-        a_lines = [chan(n, f"a{i}")[1] for i in (1, 2, 3)]
-        b_lines = [chan(n, f"b{i}")[1] for i in (1, 2, 3)]
-        if a[0] == 0.0 and a[1] == 0.0 and a[2] == 0.0:
-            cands = [(f"a{i + 1}", a_lines[i]) for i in range(3)]
-            bad_key, bad_line = _latest(cands)
-            raise _err(name, bad_line, f"key '{bad_key}'",
-                       f"a1 = a2 = a3 = 0 in channel {n} (D(z) has no denominator)")
-        lead = next(i for i in range(3) if a[i] != 0.0)
-        for j in range(lead):
-            if b[j] != 0.0:
-                cands = [(f"a{i + 1}", a_lines[i]) for i in range(lead)] + [(f"b{j + 1}", b_lines[j])]
-                bad_key, bad_line = _latest(cands)
-                raise _err(name, bad_line, f"key '{bad_key}'",
-                           f"numerator degree exceeds denominator degree in channel {n} (D(z) not causal)")
-        node, node_line = chan(n, "node_id")
-        node_src.append((int(node), node_line))
-        channels.append(ChannelConfig(
-            kp=float(chan(n, "kp")[0]), ki=float(chan(n, "ki")[0]),
-            a=(a[0], a[1], a[2]), b=(b[0], b[1], b[2]),
-            nl_enable=bool(chan(n, "nl_enable")[0]), nl_c=float(chan(n, "nl_c")[0]),
-            nl_alpha=float(chan(n, "nl_alpha")[0]), nl_beta=float(chan(n, "nl_beta")[0]),
-            counts_per_rev=int(chan(n, "counts_per_rev")[0]),
-            v_limit_volt=float(chan(n, "v_limit_volt")[0]), node_id=int(node)))
+        cfg, node_line = _channel(values, name, n)
+        channels.append(cfg)
+        node_src.append((cfg.node_id, node_line))
     for j in range(N_CHANNELS):
         for i in range(j):
             if node_src[i][0] == node_src[j][0]:
