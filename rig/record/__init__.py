@@ -1,0 +1,1 @@
+"""Bus recordings: raw .canlog, MCAP and the standard CAN log formats (python-can)."""

@@ -1,0 +1,1 @@
+"""Reports people look at: run figures, the suite report (HTML), JUnit, compare, replay."""
