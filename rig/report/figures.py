@@ -93,6 +93,8 @@ class FigureMaker:
         for ax in axs:
             ax.legend(loc="upper right", fontsize=7, framealpha=0.6)
         self.title = fig.suptitle("", fontsize=9)
+        fig.text(0.01, 0.005, "grey: stuck (status bit 2)   red: fault injected / feedback missing   "
+                 "purple: scheduled change", fontsize=7, color="0.3")
         fig.subplots_adjust(left=0.09, right=0.98, top=0.88, bottom=0.07, hspace=0.12)
         self._extra: list[Any] = []
 
