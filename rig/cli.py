@@ -5,6 +5,7 @@
     rig analyze ...             frequency-domain / describing-function analysis of a config
     rig vm -- COMMAND ...       run a command inside the vcan VM (kernels without SocketCAN)
     rig recover RUN_DIR         rebuild recording.mcap from the raw .canlog of a killed run
+    rig report | export | import | replay | compare    figures, HTML, log formats (docs/reports.md)
 
 Exit status: 0 all pass, 1 a bound failed or a run failed, 2 bad input (scenario, config).
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from rig.errors import ConfigError, RigError
@@ -55,7 +57,12 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
         out_root.mkdir(parents=True, exist_ok=True)
         rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
         iface = [ns.interface] if ns.interface.startswith("vcan") else ["vcan0"]
-        return vm.run_in_vm([sys.executable, "-m", "rig.cli", *argv], rwdirs=rw, interfaces=iface)
+        started = time.time()
+        rc = vm.run_in_vm([sys.executable, "-m", "rig.cli", *argv], rwdirs=rw, interfaces=iface)
+        from rig.report.hooks import after_vm_suite  # figures, report.html, JUnit: natively, on the host
+
+        after_vm_suite(out_root, started, Path(ns.junit) if ns.junit else None)
+        return rc
 
     from rig.harness import Progress
     from rig.runner import format_table, run_scenario
@@ -77,6 +84,9 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
              "cases": [r.summary() for r in results]}
     out_root.mkdir(parents=True, exist_ok=True)
     (out_root / "last_suite.json").write_text(json.dumps(suite, indent=2) + "\n")
+    from rig.report.hooks import after_suite
+
+    after_suite(results, out_root, Path(ns.junit) if ns.junit else None)
     if ns.json:
         print(json.dumps(suite))
     else:
@@ -124,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--mode", choices=("lockstep", "realtime"), help="override the scenarios' mode")
     r.add_argument("--json", action="store_true", help="print one JSON summary instead of tables")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    r.add_argument("--junit", help="also write JUnit XML here (one testcase per scenario)")
     r.add_argument("--no-vm", action="store_true", help="fail instead of using the VM when the kernel "
                    "has no SocketCAN")
     sub.add_parser("list", help="list scenarios")
@@ -137,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
         analysis_cli = None  # type: ignore[assignment]
     if analysis_cli is not None:
         analysis_cli.add_parser(sub)
+    from rig.report import cli as report_cli
+
+    report_cli.add_parsers(sub)
     return ap
 
 
@@ -160,6 +174,10 @@ def main(argv: list[str] | None = None) -> int:
             from rig.analysis import cli as analysis_cli
 
             return int(analysis_cli.run(ns))
+        from rig.report import cli as report_cli
+
+        if ns.cmd in report_cli.COMMANDS:
+            return report_cli.run(ns)
     except KeyboardInterrupt as exc:
         print(f"rig: interrupted{': ' + str(exc) if str(exc) else ''}; processes stopped, recording kept",
               file=sys.stderr)

@@ -168,6 +168,9 @@ def run_scenario(path: Path, interface: str, out_root: Path, progress: Progress 
                          channels=channels, error=error, controller_stats=bus.controller_stats,
                          plant_stats=bus.plant_stats, data=data, dt_s=dt, bounds=scn.acceptance.bounds)
     (out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
+    from rig.report.hooks import after_run  # recording.log (candump) and figures
+
+    after_run(res)
     return res
 
 

@@ -36,11 +36,19 @@ def format_of(path: Path, fmt: str | None = None) -> str:
     return key
 
 
-def to_message(t_ns: int, can_id: int, data: bytes, tx: bool, channel: str | int | None = None) -> can.Message:
+def to_message(
+    t_ns: int, can_id: int, data: bytes, tx: bool, channel: str | int | None = None
+) -> can.Message:
     """One rig frame as a python-can Message (29-bit IDs keep the EFF flag in can_id)."""
     ext = bool(can_id & _EFF_FLAG)
-    return can.Message(timestamp=t_ns / 1e9, arbitration_id=can_id & 0x1FFFFFFF if ext else can_id,
-                       is_extended_id=ext, data=data, is_rx=not tx, channel=channel)
+    return can.Message(
+        timestamp=t_ns / 1e9,
+        arbitration_id=can_id & 0x1FFFFFFF if ext else can_id,
+        is_extended_id=ext,
+        data=data,
+        is_rx=not tx,
+        channel=channel,
+    )
 
 
 def from_message(msg: can.Message) -> Frame | None:
@@ -108,8 +116,6 @@ def unknown_ids(frames: Sequence[Frame]) -> dict[int, int]:
     return out
 
 
-
-
 # --- rig export / rig import ---------------------------------------------------------------------
 
 
@@ -123,8 +129,13 @@ def export_run(run_dir: Path, fmt: str, out: Path | None = None) -> tuple[Path, 
     return dest, write_log(dest, frames, key)
 
 
-def import_log(log: Path, out_dir: Path, scenario_path: Path | None = None, ignore_unknown: bool = False,
-               fmt: str | None = None) -> Path:
+def import_log(
+    log: Path,
+    out_dir: Path,
+    scenario_path: Path | None = None,
+    ignore_unknown: bool = False,
+    fmt: str | None = None,
+) -> Path:
     """A run folder from a candump/ASC (or BLF/CSV) log of a real bus, that `rig report` understands.
 
     Unknown IDs (outside the rig's DBC) are an error naming the file and the IDs unless
@@ -142,8 +153,10 @@ def import_log(log: Path, out_dir: Path, scenario_path: Path | None = None, igno
     if unk:
         if not ignore_unknown:
             ids = ", ".join(f"0x{i:03X} ({n}x)" for i, n in sorted(unk.items())[:8])
-            raise LogFormatError(f"{log}: {sum(unk.values())} frames with IDs outside the rig's DBC: {ids}"
-                                 f"{' …' if len(unk) > 8 else ''} (--ignore-unknown drops them)")
+            raise LogFormatError(
+                f"{log}: {sum(unk.values())} frames with IDs outside the rig's DBC: {ids}"
+                f"{' …' if len(unk) > 8 else ''} (--ignore-unknown drops them)"
+            )
         frames = [f for f in frames if f[1] not in unk]
     if not any(f[1] == 0x080 and len(f[2]) == 1 for f in frames):
         raise LogFormatError(f"{log}: no SYNC frame (0x080) of the rig's protocol in this log")
@@ -152,15 +165,19 @@ def import_log(log: Path, out_dir: Path, scenario_path: Path | None = None, igno
 
     ref_ids = {protocol().frame_id("reference", n) for n in range(1, 5)}
     frames = [(t, c, d, c in ref_ids) for t, c, d, _tx in frames]
-    meta: dict[str, dict[str, str]] = {"run": {"scenario": log.stem, "mode": "imported",
-                                               "imported_from": str(log)}}
+    meta: dict[str, dict[str, str]] = {
+        "run": {"scenario": log.stem, "mode": "imported", "imported_from": str(log)}
+    }
     scn = None
     if scenario_path is not None:
         from rig import scenario
 
         scn = scenario.load(scenario_path)
         meta["run"]["scenario"] = scn.name
-        meta["scenario"] = {"path": str(Path(scenario_path).resolve()), "text": Path(scenario_path).read_text()}
+        meta["scenario"] = {
+            "path": str(Path(scenario_path).resolve()),
+            "text": Path(scenario_path).read_text(),
+        }
         meta["controller_config"] = {"path": str(scn.controller), "text": Path(scn.controller).read_text()}
     out_dir.mkdir(parents=True, exist_ok=True)
     write_log(out_dir / "recording.log", frames, "log")
@@ -172,5 +189,16 @@ def import_log(log: Path, out_dir: Path, scenario_path: Path | None = None, igno
     return out_dir
 
 
-__all__ = ["FORMATS", "Frame", "LogFormatError", "export_run", "format_of", "from_message", "import_log",
-           "read_log", "to_message", "unknown_ids", "write_log"]
+__all__ = [
+    "FORMATS",
+    "Frame",
+    "LogFormatError",
+    "export_run",
+    "format_of",
+    "from_message",
+    "import_log",
+    "read_log",
+    "to_message",
+    "unknown_ids",
+    "write_log",
+]

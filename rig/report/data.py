@@ -107,7 +107,9 @@ def read_mcap(path: Path) -> tuple[list[Frame], dict[str, dict[str, str]], bool]
                     can_ch.add(rec.id)
                 elif isinstance(rec, Message) and rec.channel_id in can_ch:
                     m = json.loads(rec.data)
-                    frames.append((rec.log_time, int(m["id"]), bytes.fromhex(m["data"]), m.get("dir") == "tx"))
+                    frames.append(
+                        (rec.log_time, int(m["id"]), bytes.fromhex(m["data"]), m.get("dir") == "tx")
+                    )
                 elif isinstance(rec, Metadata):
                     meta[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Footer):
@@ -116,7 +118,9 @@ def read_mcap(path: Path) -> tuple[list[Frame], dict[str, dict[str, str]], bool]
         raise RunFolderError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except Exception as exc:  # mcap raises EndOfFile, InvalidMagic, struct.error on damaged files
         if not frames:
-            raise RunFolderError(f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc})") from None
+            raise RunFolderError(
+                f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc})"
+            ) from None
     return frames, meta, complete
 
 
@@ -147,8 +151,9 @@ def read_frames(run_dir: Path) -> tuple[list[Frame], dict[str, dict[str, str]], 
         return mcap_frames, meta, "recording.mcap", notes
     if notes:
         raise RunFolderError(notes[-1])
-    raise RunFolderError(f"{run_dir}: no recording in this folder (recording.canlog, recording.log or "
-                         "recording.mcap)")
+    raise RunFolderError(
+        f"{run_dir}: no recording in this folder (recording.canlog, recording.log or recording.mcap)"
+    )
 
 
 def _tx_ids() -> frozenset[int]:
@@ -171,8 +176,9 @@ def scenario_from_metadata(meta: dict[str, dict[str, str]]) -> scenario.Scenario
     return None
 
 
-def controller_from_metadata(meta: dict[str, dict[str, str]],
-                             scn: scenario.Scenario | None) -> ctrlconfig.ControllerConfig:
+def controller_from_metadata(
+    meta: dict[str, dict[str, str]], scn: scenario.Scenario | None
+) -> ctrlconfig.ControllerConfig:
     md = meta.get("controller_config", {})
     if md.get("text"):
         return ctrlconfig.loads(md["text"], md.get("path", "<recording>"))
@@ -181,8 +187,9 @@ def controller_from_metadata(meta: dict[str, dict[str, str]],
     return ctrlconfig.loads("", "<defaults>")
 
 
-def per_cycle_flags(frames: list[Frame], node_ids: list[int], n: int,
-                    lookback: int = 3) -> tuple[BoolArray, BoolArray, BoolArray]:
+def per_cycle_flags(
+    frames: list[Frame], node_ids: list[int], n: int, lookback: int = 3
+) -> tuple[BoolArray, BoolArray, BoolArray]:
     """(stuck, fault, saturated) [n, 4] from feedback status bits and command flags, by sync counter."""
     p = protocol()
     node_to_ch = {nd: i for i, nd in enumerate(node_ids)}
@@ -203,8 +210,14 @@ def per_cycle_flags(frames: list[Frame], node_ids: list[int], n: int,
         if not (is_fb or is_cmd):
             continue
         ctr = data[6] if is_fb else data[4]
-        row = next((i for i in range(len(counters) - 1, max(-1, len(counters) - 1 - lookback), -1)
-                    if counters[i] == ctr), None)
+        row = next(
+            (
+                i
+                for i in range(len(counters) - 1, max(-1, len(counters) - 1 - lookback), -1)
+                if counters[i] == ctr
+            ),
+            None,
+        )
         if row is None or row >= n:
             continue
         if is_fb:
@@ -220,15 +233,23 @@ def per_cycle_flags(frames: list[Frame], node_ids: list[int], n: int,
 def markers_of(scn: scenario.Scenario | None) -> list[Marker]:
     if scn is None:
         return []
-    out = [Marker(e.t_s, None, e.channels, ", ".join(f"{k}={v:g}" for k, v in e.changes.items()))
-           for e in scn.plant.events]
+    out = [
+        Marker(e.t_s, None, e.channels, ", ".join(f"{k}={v:g}" for k, v in e.changes.items()))
+        for e in scn.plant.events
+    ]
     out += [Marker(f.t_s, f.t_s + f.duration_s, f.channels, f.kind) for f in scn.plant.faults]
     return out
 
 
-def score_references(data: CycleData, w_ref: FloatArray, a_ref: FloatArray, dt_s: float,
-                     cfg: ctrlconfig.ControllerConfig, bounds: metrics.Bounds,
-                     gated: tuple[int, ...] = (1, 2, 3, 4)) -> list[ChannelResult]:
+def score_references(
+    data: CycleData,
+    w_ref: FloatArray,
+    a_ref: FloatArray,
+    dt_s: float,
+    cfg: ctrlconfig.ControllerConfig,
+    bounds: metrics.Bounds,
+    gated: tuple[int, ...] = (1, 2, 3, 4),
+) -> list[ChannelResult]:
     """Scores against given reference arrays (an imported log without a scenario)."""
     n = data.cycles
     out = []
@@ -238,17 +259,24 @@ def score_references(data: CycleData, w_ref: FloatArray, a_ref: FloatArray, dt_s
             s = metrics.score(w_true, w_ref[:, c], data.a_true_rad_s2[:n, c], a_ref[:, c], dt_s)
             src = "truth"
         else:
-            s = metrics.score_from_encoder(data.counts[:n, c], cfg.channels[c].counts_per_rev, w_ref[:, c],
-                                           a_ref[:, c], dt_s)
+            s = metrics.score_from_encoder(
+                data.counts[:n, c], cfg.channels[c].counts_per_rev, w_ref[:, c], a_ref[:, c], dt_s
+            )
             src = "encoder"
         g = (c + 1) in gated and bool(np.any(w_ref[:, c] != 0.0))
         out.append(ChannelResult(c + 1, s, src, g, bounds.violations(s) if g else [], None))
     return out
 
 
-def from_frames(frames: list[Frame], name: str, meta: dict[str, dict[str, str]] | None = None,
-                scn: scenario.Scenario | None = None, source: str = "recording",
-                run_dir: Path | None = None, notes: list[str] | None = None) -> RunData:
+def from_frames(
+    frames: list[Frame],
+    name: str,
+    meta: dict[str, dict[str, str]] | None = None,
+    scn: scenario.Scenario | None = None,
+    source: str = "recording",
+    run_dir: Path | None = None,
+    notes: list[str] | None = None,
+) -> RunData:
     """Everything the figures and tables need, from the bus frames of one run."""
     meta = meta or {}
     notes = list(notes or [])
@@ -292,11 +320,29 @@ def from_frames(frames: list[Frame], name: str, meta: dict[str, dict[str, str]] 
     if m < n:  # the run went on past the profile: the reference is zero after its end
         w_ref = np.vstack([w_ref, np.zeros((n - m, N_CHANNELS))])
         a_ref = np.vstack([a_ref, np.zeros((n - m, N_CHANNELS))])
-    rd = RunData(name=name, source=source, dt_s=dt, w=w, a=a, w_ref=w_ref[:n], a_ref=a_ref[:n], u_V=data.u_V,
-                 stuck=stuck, fault=fault, saturated=sat,
-                 v_limit=tuple(ch.v_limit_volt for ch in cfg.channels), channels=channels,
-                 response_src=tuple(srcs), cycles_expected=expected, markers=markers_of(scn), metadata=meta,
-                 run_dir=run_dir, scn=scn, notes=notes, mode=meta.get("run", {}).get("mode", ""))
+    rd = RunData(
+        name=name,
+        source=source,
+        dt_s=dt,
+        w=w,
+        a=a,
+        w_ref=w_ref[:n],
+        a_ref=a_ref[:n],
+        u_V=data.u_V,
+        stuck=stuck,
+        fault=fault,
+        saturated=sat,
+        v_limit=tuple(ch.v_limit_volt for ch in cfg.channels),
+        channels=channels,
+        response_src=tuple(srcs),
+        cycles_expected=expected,
+        markers=markers_of(scn),
+        metadata=meta,
+        run_dir=run_dir,
+        scn=scn,
+        notes=notes,
+        mode=meta.get("run", {}).get("mode", ""),
+    )
     if rd.partial:
         rd.notes.append(f"partial recording: {n} of {expected} cycles")
     return rd
@@ -327,8 +373,11 @@ def from_sim(scn: scenario.Scenario, res: Any) -> RunData:
         s = res.scores[c]
         gated = (c + 1) in scn.acceptance.channels
         memo = metrics.MEMO_RESULTS.get(scn.memo_case) if scn.memo_case else None
-        chans.append(ChannelResult(c + 1, s, "truth", gated, scn.acceptance.bounds.violations(s) if gated else [],
-                                   memo))
+        chans.append(
+            ChannelResult(
+                c + 1, s, "truth", gated, scn.acceptance.bounds.violations(s) if gated else [], memo
+            )
+        )
     n = res.w.shape[0]
     fault = np.zeros((n, N_CHANNELS), dtype=bool)
     for f in scn.plant.faults:
@@ -336,11 +385,26 @@ def from_sim(scn: scenario.Scenario, res: Any) -> RunData:
             if f.active(k * dt):
                 for ch in f.channels:
                     fault[k, ch - 1] = True
-    return RunData(name=scn.name, source="simulation", dt_s=dt, w=res.w, a=res.wdot, w_ref=res.w_ref,
-                   a_ref=res.wdot_ref, u_V=res.u_V, stuck=res.stuck, fault=fault, saturated=res.saturated,
-                   v_limit=tuple(ch.v_limit_volt for ch in cfg.channels), channels=chans,
-                   response_src=("truth",) * N_CHANNELS, cycles_expected=n, markers=markers_of(scn),
-                   scn=scn, mode="sim")
+    return RunData(
+        name=scn.name,
+        source="simulation",
+        dt_s=dt,
+        w=res.w,
+        a=res.wdot,
+        w_ref=res.w_ref,
+        a_ref=res.wdot_ref,
+        u_V=res.u_V,
+        stuck=res.stuck,
+        fault=fault,
+        saturated=res.saturated,
+        v_limit=tuple(ch.v_limit_volt for ch in cfg.channels),
+        channels=chans,
+        response_src=("truth",) * N_CHANNELS,
+        cycles_expected=n,
+        markers=markers_of(scn),
+        scn=scn,
+        mode="sim",
+    )
 
 
 def finite(x: float) -> float | None:

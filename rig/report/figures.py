@@ -59,10 +59,13 @@ def title_of(rd: RunData, c: int) -> str:
     cr = rd.channels[c]
     s = cr.score
     verdict = ("PASS" if cr.passed else "FAIL") if cr.gated else "not gated"
-    t = (f"{rd.name} ch{c + 1} ({rd.source}, {cr.source}): R_w {_fmt(s.R_w, '.3f')}  "
-         f"R_wdot {_fmt(s.R_wdot, '.3f')}  delay {s.delay_s * 1000:.0f} ms  {verdict}")
+    t = (
+        f"{rd.name} ch{c + 1} ({rd.source}, {cr.source}): R_w {_fmt(s.R_w, '.3f')}  "
+        f"R_wdot {_fmt(s.R_wdot, '.3f')}  delay {s.delay_s * 1000:.0f} ms  {verdict}"
+    )
     if cr.memo is not None:
-        t += f"\nmemo {cr.memo.table}: R_w {cr.memo.R_w:.2f}  R_wdot {cr.memo.R_wdot:.2f}  delay {cr.memo.delay_ms:.0f} ms"
+        m = cr.memo
+        t += f"\nmemo {m.table}: R_w {m.R_w:.2f}  R_wdot {m.R_wdot:.2f}  delay {m.delay_ms:.0f} ms"
     if cr.violations:
         t += "\nviolated: " + "; ".join(cr.violations)
     if rd.partial:
@@ -77,13 +80,13 @@ class FigureMaker:
         fig = Figure(figsize=SIZE_IN, dpi=DPI)
         axs = fig.subplots(4, 1, sharex=True)
         self.fig, self.axs = fig, axs
-        self.l_ref, = axs[0].plot([], [], color="0.6", lw=1.0, label="reference w_r")
-        self.l_refs, = axs[0].plot([], [], color="tab:blue", lw=1.0, ls="--", label="w_r(t − l·Δt)")
-        self.l_w, = axs[0].plot([], [], color="tab:orange", lw=1.2, label="response w")
-        self.l_err, = axs[1].plot([], [], color="tab:red", lw=1.0, label="w − w_r(t − l·Δt)")
-        self.l_aref, = axs[2].plot([], [], color="tab:blue", lw=1.0, ls="--", label="ẇ_r(t − l·Δt)")
-        self.l_a, = axs[2].plot([], [], color="tab:orange", lw=1.0, label="ẇ")
-        self.l_u, = axs[3].plot([], [], color="tab:green", lw=1.0, label="command u")
+        (self.l_ref,) = axs[0].plot([], [], color="0.6", lw=1.0, label="reference w_r")
+        (self.l_refs,) = axs[0].plot([], [], color="tab:blue", lw=1.0, ls="--", label="w_r(t − l·Δt)")
+        (self.l_w,) = axs[0].plot([], [], color="tab:orange", lw=1.2, label="response w")
+        (self.l_err,) = axs[1].plot([], [], color="tab:red", lw=1.0, label="w − w_r(t − l·Δt)")
+        (self.l_aref,) = axs[2].plot([], [], color="tab:blue", lw=1.0, ls="--", label="ẇ_r(t − l·Δt)")
+        (self.l_a,) = axs[2].plot([], [], color="tab:orange", lw=1.0, label="ẇ")
+        (self.l_u,) = axs[3].plot([], [], color="tab:green", lw=1.0, label="command u")
         self.l_hi = axs[3].axhline(0, color="k", lw=0.8, ls=":", label="±v_limit")
         self.l_lo = axs[3].axhline(0, color="k", lw=0.8, ls=":")
         for ax, yl in zip(axs, ("w (rad/s)", "error (rad/s)", "ẇ (rad/s²)", "u (V)"), strict=True):
@@ -93,8 +96,13 @@ class FigureMaker:
         for ax in axs:
             ax.legend(loc="upper right", fontsize=7, framealpha=0.6)
         self.title = fig.suptitle("", fontsize=9)
-        fig.text(0.01, 0.005, "grey: stuck (status bit 2)   red: fault injected / feedback missing   "
-                 "purple: scheduled change", fontsize=7, color="0.3")
+        fig.text(
+            0.01,
+            0.005,
+            "grey: stuck (status bit 2)   red: fault injected / feedback missing   purple: scheduled change",
+            fontsize=7,
+            color="0.3",
+        )
         fig.subplots_adjust(left=0.09, right=0.98, top=0.88, bottom=0.07, hspace=0.12)
         self._extra: list[Any] = []
 
@@ -124,25 +132,51 @@ class FigureMaker:
         spans: list[tuple[float, float, str]] = []
         spans += [(a * dt, b * dt, "0.75") for a, b in intervals(rd.stuck[:, c])]
         spans += [(a * dt, b * dt, "tab:red") for a, b in intervals(rd.fault[:, c])]
-        spans += [(m.t0_s, m.t1_s, "tab:red") for m in rd.markers if m.t1_s is not None and c + 1 in m.channels]
+        spans += [
+            (m.t0_s, m.t1_s, "tab:red") for m in rd.markers if m.t1_s is not None and c + 1 in m.channels
+        ]
         for ax in self.axs:
             for t0, t1, col in spans:
-                self._extra.append(ax.axvspan(t0, max(t1, t0 + dt), color=col, alpha=0.25 if col != "0.75" else 0.35,
-                                              lw=0))
+                self._extra.append(
+                    ax.axvspan(t0, max(t1, t0 + dt), color=col, alpha=0.25 if col != "0.75" else 0.35, lw=0)
+                )
             for m in rd.markers:
                 if m.t1_s is None and c + 1 in m.channels:
                     self._extra.append(ax.axvline(m.t0_s, color="tab:purple", lw=1.0, ls="-."))
         ax0 = self.axs[0]
         for m in rd.markers:
             if c + 1 in m.channels:
-                self._extra.append(ax0.annotate(m.label, (m.t0_s, 1.0), xycoords=("data", "axes fraction"),
-                                                fontsize=7, color="tab:purple", va="top", ha="left"))
+                self._extra.append(
+                    ax0.annotate(
+                        m.label,
+                        (m.t0_s, 1.0),
+                        xycoords=("data", "axes fraction"),
+                        fontsize=7,
+                        color="tab:purple",
+                        va="top",
+                        ha="left",
+                    )
+                )
         if rd.partial:
-            self._extra.append(ax0.text(0.5, 0.5, "PARTIAL", transform=ax0.transAxes, fontsize=28, alpha=0.2,
-                                        ha="center", va="center", color="tab:red"))
+            self._extra.append(
+                ax0.text(
+                    0.5,
+                    0.5,
+                    "PARTIAL",
+                    transform=ax0.transAxes,
+                    fontsize=28,
+                    alpha=0.2,
+                    ha="center",
+                    va="center",
+                    color="tab:red",
+                )
+            )
         tmax = max(t[-1] if len(t) else 1.0, (rd.cycles_expected or 0) * dt - dt, dt)
-        for ax, ys in zip(self.axs, ((ref, refs, w), (w - refs,), (rd.a_ref[:, c], rd.a[:, c]),
-                                    (rd.u_V[:, c], np.array([vl, -vl]))), strict=True):
+        for ax, ys in zip(
+            self.axs,
+            ((ref, refs, w), (w - refs,), (rd.a_ref[:, c], rd.a[:, c]), (rd.u_V[:, c], np.array([vl, -vl]))),
+            strict=True,
+        ):
             lo, hi = _limits(ys)
             ax.set_ylim(lo, hi)
         self.axs[0].set_xlim(0.0, tmax)

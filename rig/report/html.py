@@ -76,58 +76,80 @@ def summary_rows(cases: Sequence[dict[str, Any]], base: Path) -> list[str]:
             cells = []
             if j == 0:
                 span = len(chans)
-                cells += [f'<td class="l" rowspan="{span}"><a href="#case{i}">{_e(case["scenario"])}</a>'
-                          f'<br><span class="info">{_e(case.get("mode", ""))}, '
-                          f'{_e(case.get("cycles_done"))}/{_e(case.get("cycles_expected"))} cycles</span></td>',
-                          f'<td class="v verdict" rowspan="{span}" data-scenario="{_e(case["scenario"])}">'
-                          f'{verdict}</td>']
+                cells += [
+                    f'<td class="l" rowspan="{span}"><a href="#case{i}">{_e(case["scenario"])}</a>'
+                    f'<br><span class="info">{_e(case.get("mode", ""))}, '
+                    f"{_e(case.get('cycles_done'))}/{_e(case.get('cycles_expected'))} cycles</span></td>",
+                    f'<td class="v verdict" rowspan="{span}" data-scenario="{_e(case["scenario"])}">'
+                    f"{verdict}</td>",
+                ]
             memo = c.get("memo") or {}
             if not c:
-                cells += ['<td colspan="9" class="l">' + _e(case.get("error") or "no channel scored") + "</td>"]
+                cells += [
+                    '<td colspan="9" class="l">' + _e(case.get("error") or "no channel scored") + "</td>"
+                ]
             else:
                 gated = c.get("gated")
                 res = ("pass" if c.get("passed") else "FAIL") if gated else "info"
                 viol = "; ".join(c.get("violations") or []) if gated else ""
                 d = c.get("delay_s")
-                cells += [f"<td>{_e(c.get('channel'))}</td>", f"<td>{_num(c.get('R_w'))}</td>",
-                          f"<td>{_num(c.get('R_wdot'))}</td>",
-                          f"<td>{'n/a' if d is None else format(d * 1000, '.0f')}</td>",
-                          f"<td>{_e(c.get('source', ''))}</td>",
-                          f"<td>{_num(memo.get('R_w'), '.2f') if memo else ''}</td>",
-                          f"<td>{_num(memo.get('R_wdot'), '.2f') if memo else ''}</td>",
-                          f"<td>{_num(memo.get('delay_ms'), '.0f') if memo else ''}</td>",
-                          f'<td class="l">{res} <span class="viol">{_e(viol)}</span></td>']
+                cells += [
+                    f"<td>{_e(c.get('channel'))}</td>",
+                    f"<td>{_num(c.get('R_w'))}</td>",
+                    f"<td>{_num(c.get('R_wdot'))}</td>",
+                    f"<td>{'n/a' if d is None else format(d * 1000, '.0f')}</td>",
+                    f"<td>{_e(c.get('source', ''))}</td>",
+                    f"<td>{_num(memo.get('R_w'), '.2f') if memo else ''}</td>",
+                    f"<td>{_num(memo.get('R_wdot'), '.2f') if memo else ''}</td>",
+                    f"<td>{_num(memo.get('delay_ms'), '.0f') if memo else ''}</td>",
+                    f'<td class="l">{res} <span class="viol">{_e(viol)}</span></td>',
+                ]
             if j == 0:
                 span = len(chans)
-                cells += [f'<td rowspan="{span}">{_bound(b.get("R_w"))} / {_bound(b.get("R_wdot"))} / '
-                          f'{"off" if b.get("delay_s") is None else format(b["delay_s"] * 1000, "g")}</td>',
-                          f'<td rowspan="{span}">{link}</td>']
+                cells += [
+                    f'<td rowspan="{span}">{_bound(b.get("R_w"))} / {_bound(b.get("R_wdot"))} / '
+                    f"{'off' if b.get('delay_s') is None else format(b['delay_s'] * 1000, 'g')}</td>",
+                    f'<td rowspan="{span}">{link}</td>',
+                ]
             rows.append(f'<tr class="{cls}">' + "".join(cells) + "</tr>")
     return rows
 
 
-def write_html(cases: Sequence[dict[str, Any]], path: Path, figures: dict[int, list[Path]] | None = None,
-               metadata: dict[str, dict[str, str]] | None = None, title: str = "rig suite report") -> Path:
+def write_html(
+    cases: Sequence[dict[str, Any]],
+    path: Path,
+    figures: dict[int, list[Path]] | None = None,
+    metadata: dict[str, dict[str, str]] | None = None,
+    title: str = "rig suite report",
+) -> Path:
     """Write the report. figures: case index -> PNGs to embed (default: fig_ch*.png of its run_dir)."""
     base = path.parent
     n_pass = sum(bool(c.get("passed")) for c in cases)
-    parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'>", f"<title>{_e(title)}</title>",
-             f"<style>{_CSS}</style><script>{_SCRIPT}</script></head><body>",
-             f"<h1>{_e(title)}</h1>",
-             f'<p id="totals" data-passed="{n_pass}" data-failed="{len(cases) - n_pass}"><b>{n_pass} passed, '
-             f"{len(cases) - n_pass} failed</b> &mdash; written {_e(time.strftime('%Y-%m-%d %H:%M:%S'))}. "
-             '<span id="img-status">figures not counted (scripts off)</span></p>',
-             "<table id='summary'><tr><th>scenario</th><th>verdict</th><th>ch</th><th>R_w</th><th>R_ẇ</th>"
-             "<th>delay ms</th><th>source</th><th>memo R_w</th><th>memo R_ẇ</th><th>memo delay</th>"
-             "<th>channel result (violated bounds)</th><th>bounds R_w / R_ẇ / delay ms</th><th>recording</th></tr>"]
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        f"<title>{_e(title)}</title>",
+        f"<style>{_CSS}</style><script>{_SCRIPT}</script></head><body>",
+        f"<h1>{_e(title)}</h1>",
+        f'<p id="totals" data-passed="{n_pass}" data-failed="{len(cases) - n_pass}"><b>{n_pass} passed, '
+        f"{len(cases) - n_pass} failed</b> &mdash; written {_e(time.strftime('%Y-%m-%d %H:%M:%S'))}. "
+        '<span id="img-status">figures not counted (scripts off)</span></p>',
+        "<table id='summary'><tr><th>scenario</th><th>verdict</th><th>ch</th><th>R_w</th><th>R_ẇ</th>"
+        "<th>delay ms</th><th>source</th><th>memo R_w</th><th>memo R_ẇ</th><th>memo delay</th>"
+        "<th>channel result (violated bounds)</th><th>bounds R_w / R_ẇ / delay ms</th>"
+        "<th>recording</th></tr>",
+    ]
     parts += summary_rows(cases, base)
     parts.append("</table>")
     for i, case in enumerate(cases):
-        parts.append(f'<h2 id="case{i}">{_e(case["scenario"])}: {"PASS" if case.get("passed") else "FAIL"}</h2>')
+        parts.append(
+            f'<h2 id="case{i}">{_e(case["scenario"])}: {"PASS" if case.get("passed") else "FAIL"}</h2>'
+        )
         fl = failure_lines(case)
         if fl:
             parts.append("<ul>" + "".join(f'<li class="viol">{_e(x)}</li>' for x in fl) + "</ul>")
-        parts.append(f'<p class="info">{_e(case.get("file", ""))} &mdash; run folder {_e(case.get("run_dir", ""))}</p>')
+        parts.append(
+            f'<p class="info">{_e(case.get("file", ""))} &mdash; run folder {_e(case.get("run_dir", ""))}</p>'
+        )
         pngs = (figures or {}).get(i)
         if pngs is None and case.get("run_dir"):
             pngs = sorted(Path(case["run_dir"]).glob("fig_ch*.png"))
@@ -138,16 +160,24 @@ def write_html(cases: Sequence[dict[str, Any]], path: Path, figures: dict[int, l
     md = metadata or {}
     parts.append("<h2>Versions and configuration</h2>")
     if md.get("versions"):
-        parts.append("<table>" + "".join(f'<tr><td class="l">{_e(k)}</td><td class="l">{_e(v)}</td></tr>'
-                                         for k, v in md["versions"].items()) + "</table>")
+        parts.append(
+            "<table>"
+            + "".join(
+                f'<tr><td class="l">{_e(k)}</td><td class="l">{_e(v)}</td></tr>'
+                for k, v in md["versions"].items()
+            )
+            + "</table>"
+        )
     for key in ("run", "controller_config", "scenario"):
         sec = md.get(key)
         if not sec:
             continue
         text = sec.get("text")
         body = text if text is not None else "\n".join(f"{k} = {v}" for k, v in sec.items())
-        parts.append(f"<details><summary>{_e(key)} {_e(sec.get('path', ''))} (of the first run)</summary>"
-                     f"<pre>{_e(body)}</pre></details>")
+        parts.append(
+            f"<details><summary>{_e(key)} {_e(sec.get('path', ''))} (of the first run)</summary>"
+            f"<pre>{_e(body)}</pre></details>"
+        )
     parts.append("</body></html>")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(parts), encoding="utf-8")

@@ -34,9 +34,18 @@ def junit_tree(cases: Sequence[dict[str, Any]], name: str = "rig") -> ET.Element
         fails = [ln for ln in failure_lines(case) if not ln.startswith("run error")]
         t = float(case.get("wall_s") or 0.0)
         total_t += t
-        ts = ET.SubElement(root, "testsuite", name=f"{name}.{case['scenario']}", tests="1",
-                           failures="1" if fails and not err else "0", errors="1" if err else "0",
-                           skipped="0", time=f"{t:.3f}", timestamp=stamp, hostname=socket.gethostname())
+        ts = ET.SubElement(
+            root,
+            "testsuite",
+            name=f"{name}.{case['scenario']}",
+            tests="1",
+            failures="1" if fails and not err else "0",
+            errors="1" if err else "0",
+            skipped="0",
+            time=f"{t:.3f}",
+            timestamp=stamp,
+            hostname=socket.gethostname(),
+        )
         props = ET.SubElement(ts, "properties")
 
         def prop(k: str, v: Any, _p: ET.Element = props) -> None:
@@ -60,8 +69,13 @@ def junit_tree(cases: Sequence[dict[str, Any]], name: str = "rig") -> ET.Element
                 prop(p + "memo.R_w", memo["R_w"])
                 prop(p + "memo.R_wdot", memo["R_wdot"])
                 prop(p + "memo.delay_ms", memo["delay_ms"])
-        tc = ET.SubElement(ts, "testcase", name=str(case["scenario"]), classname=f"{name}.{case.get('mode') or 'run'}",
-                           time=f"{t:.3f}")
+        tc = ET.SubElement(
+            ts,
+            "testcase",
+            name=str(case["scenario"]),
+            classname=f"{name}.{case.get('mode') or 'run'}",
+            time=f"{t:.3f}",
+        )
         if err:
             n_err += 1
             e = ET.SubElement(tc, "error", type="RunError", message=str(err).splitlines()[0])

@@ -62,17 +62,42 @@ def case_from_rundata(rd: Any) -> dict[str, Any]:
     chans = []
     for c in rd.channels:
         s = c.score
-        chans.append({"channel": c.channel, "R_w": finite(s.R_w), "R_wdot": finite(s.R_wdot),
-                      "delay_s": finite(s.delay_s), "l": s.l, "N": s.N, "source": c.source, "gated": c.gated,
-                      "passed": c.passed, "violations": c.violations,
-                      "memo": None if c.memo is None else {"delay_ms": c.memo.delay_ms, "R_w": c.memo.R_w,
-                                                           "R_wdot": c.memo.R_wdot, "table": c.memo.table}})
-    return {"scenario": rd.name, "file": str(rd.scn.path) if rd.scn is not None else "", "mode": rd.mode,
-            "passed": rd.passed and err is None, "error": err, "cycles_expected": rd.cycles_expected,
-            "cycles_done": rd.cycles, "wall_s": 0.0,
-            "recording": str(rd.run_dir / "recording.mcap") if rd.run_dir is not None else "",
-            "channels": chans, "bounds": bounds_dict(bounds),
-            "run_dir": str(rd.run_dir) if rd.run_dir is not None else ""}
+        chans.append(
+            {
+                "channel": c.channel,
+                "R_w": finite(s.R_w),
+                "R_wdot": finite(s.R_wdot),
+                "delay_s": finite(s.delay_s),
+                "l": s.l,
+                "N": s.N,
+                "source": c.source,
+                "gated": c.gated,
+                "passed": c.passed,
+                "violations": c.violations,
+                "memo": None
+                if c.memo is None
+                else {
+                    "delay_ms": c.memo.delay_ms,
+                    "R_w": c.memo.R_w,
+                    "R_wdot": c.memo.R_wdot,
+                    "table": c.memo.table,
+                },
+            }
+        )
+    return {
+        "scenario": rd.name,
+        "file": str(rd.scn.path) if rd.scn is not None else "",
+        "mode": rd.mode,
+        "passed": rd.passed and err is None,
+        "error": err,
+        "cycles_expected": rd.cycles_expected,
+        "cycles_done": rd.cycles,
+        "wall_s": 0.0,
+        "recording": str(rd.run_dir / "recording.mcap") if rd.run_dir is not None else "",
+        "channels": chans,
+        "bounds": bounds_dict(bounds),
+        "run_dir": str(rd.run_dir) if rd.run_dir is not None else "",
+    }
 
 
 def failure_lines(case: dict[str, Any]) -> list[str]:

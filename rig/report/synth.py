@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from protocol import (
+    CMD_SATURATED,
     FB_FAULT,
     FB_STUCK,
     HB_BOOTUP,
     HB_OPERATIONAL,
     N_CHANNELS,
     NMT_START,
-    CMD_SATURATED,
     next_sync_counter,
     protocol,
 )
@@ -37,7 +37,9 @@ _CAN = struct.Struct("=IB3x8s")
 T0_NS = 1_700_000_000_000_000_000
 
 
-def sim_frames(scn: scenario.Scenario, res: object, t0_ns: int = T0_NS, cycles: int | None = None) -> list[Frame]:
+def sim_frames(
+    scn: scenario.Scenario, res: object, t0_ns: int = T0_NS, cycles: int | None = None
+) -> list[Frame]:
     """The bus traffic of a simulated run (res: rig.closedloop.SimResult), in bus order."""
     p = protocol()
     cfg = ctrlconfig.load(scn.controller)
@@ -45,7 +47,7 @@ def sim_frames(scn: scenario.Scenario, res: object, t0_ns: int = T0_NS, cycles: 
     dt_ns = int(round(cfg.dt_s * 1e9))
     fb, tr, cmd, ref = (p.kinds[k] for k in ("feedback", "truth", "command", "reference"))
     w, a, counts, u, wr = (np.asarray(getattr(res, k)) for k in ("w", "wdot", "counts", "u_V", "w_ref"))
-    sat, stuck = np.asarray(getattr(res, "saturated")), np.asarray(getattr(res, "stuck"))
+    sat, stuck = (np.asarray(getattr(res, k)) for k in ("saturated", "stuck"))
     n = w.shape[0] if cycles is None else min(cycles, w.shape[0])
     out: list[Frame] = []
     t = t0_ns - 2_000_000_000
@@ -60,7 +62,9 @@ def sim_frames(scn: scenario.Scenario, res: object, t0_ns: int = T0_NS, cycles: 
         tk = k * cfg.dt_s
         if k % 50 == 0:
             for i, nd in enumerate(nodes):
-                out.append((ts - 5_000_000 + i * 1000, p.frame_id("heartbeat", nd), bytes([HB_OPERATIONAL]), False))
+                out.append(
+                    (ts - 5_000_000 + i * 1000, p.frame_id("heartbeat", nd), bytes([HB_OPERATIONAL]), False)
+                )
         out.append((ts, p.sync.frame_id, bytes([ctr]), False))
         off = 50_000
         for c, nd in enumerate(nodes):
@@ -71,9 +75,17 @@ def sim_frames(scn: scenario.Scenario, res: object, t0_ns: int = T0_NS, cycles: 
         for c, nd in enumerate(nodes):
             if any(f.kind == "silence" for f in act[c]):
                 continue
-            out.append((ts + off, p.frame_id("truth", nd), tr.pack(float(np.clip(w[k, c], tr.mins[0], tr.maxs[0])),
-                                                                   float(np.clip(a[k, c], tr.mins[1], tr.maxs[1]))),
-                        False))
+            out.append(
+                (
+                    ts + off,
+                    p.frame_id("truth", nd),
+                    tr.pack(
+                        float(np.clip(w[k, c], tr.mins[0], tr.maxs[0])),
+                        float(np.clip(a[k, c], tr.mins[1], tr.maxs[1])),
+                    ),
+                    False,
+                )
+            )
             off += 20_000
         for c, nd in enumerate(nodes):
             kinds = {f.kind for f in act[c]}
@@ -86,8 +98,14 @@ def sim_frames(scn: scenario.Scenario, res: object, t0_ns: int = T0_NS, cycles: 
             off += 20_000
         for c, nd in enumerate(nodes):
             volts = float(np.clip(u[k, c], cmd.mins[0], cmd.maxs[0]))
-            out.append((ts + off, p.frame_id("command", nd), cmd.pack(volts, ctr, CMD_SATURATED if sat[k, c] else 0),
-                        False))
+            out.append(
+                (
+                    ts + off,
+                    p.frame_id("command", nd),
+                    cmd.pack(volts, ctr, CMD_SATURATED if sat[k, c] else 0),
+                    False,
+                )
+            )
             off += 20_000
         ctr = next_sync_counter(ctr)
     return out
@@ -105,15 +123,29 @@ def metadata_for(scn: scenario.Scenario, cycles: int, mode: str = "lockstep") ->
     from rig.runner import versions
 
     cfg = ctrlconfig.load(scn.controller)
-    return {"run": {"scenario": scn.name, "mode": mode, "interface": "synthetic", "dt_s": repr(cfg.dt_s),
-                    "cycles": str(cycles), "cycles_done": str(cycles)},
-            "scenario": {"path": str(scn.path), "text": Path(scn.path).read_text()},
-            "controller_config": {"path": str(scn.controller), "text": Path(scn.controller).read_text()},
-            "versions": versions()}
+    return {
+        "run": {
+            "scenario": scn.name,
+            "mode": mode,
+            "interface": "synthetic",
+            "dt_s": repr(cfg.dt_s),
+            "cycles": str(cycles),
+            "cycles_done": str(cycles),
+        },
+        "scenario": {"path": str(scn.path), "text": Path(scn.path).read_text()},
+        "controller_config": {"path": str(scn.controller), "text": Path(scn.controller).read_text()},
+        "versions": versions(),
+    }
 
 
-def make_run(scenario_path: Path, out_dir: Path, cycles: int | None = None, mcap: bool = True, law: str = "py",
-             summary: bool = True) -> Path:
+def make_run(
+    scenario_path: Path,
+    out_dir: Path,
+    cycles: int | None = None,
+    mcap: bool = True,
+    law: str = "py",
+    summary: bool = True,
+) -> Path:
     """A run folder like `rig run` leaves, from the one-process simulation of a scenario.
 
     cycles < the scenario's: a partial recording (a run that stopped early); mcap=False: a folder
@@ -135,9 +167,20 @@ def make_run(scenario_path: Path, out_dir: Path, cycles: int | None = None, mcap
         from rig.report.data import from_frames
 
         rd = from_frames(frames, scn.name, meta, scn, run_dir=out_dir)
-        sr = ScenarioResult(name=scn.name, path=Path(scenario_path), out_dir=out_dir, mode=scn.mode,
-                            cycles_expected=full, cycles_done=rd.cycles, wall_s=0.0, channels=rd.channels,
-                            error=None if not rd.partial else f"only {rd.cycles} of {full} cycles completed",
-                            controller_stats=None, plant_stats=None, dt_s=rd.dt_s, bounds=scn.acceptance.bounds)
+        sr = ScenarioResult(
+            name=scn.name,
+            path=Path(scenario_path),
+            out_dir=out_dir,
+            mode=scn.mode,
+            cycles_expected=full,
+            cycles_done=rd.cycles,
+            wall_s=0.0,
+            channels=rd.channels,
+            error=None if not rd.partial else f"only {rd.cycles} of {full} cycles completed",
+            controller_stats=None,
+            plant_stats=None,
+            dt_s=rd.dt_s,
+            bounds=scn.acceptance.bounds,
+        )
         (out_dir / "summary.json").write_text(json.dumps(sr.summary(), indent=2) + "\n")
     return out_dir
