@@ -29,3 +29,19 @@ def c_build() -> Path:
     if r.returncode != 0:
         pytest.fail(f"controller_c build failed:\n{r.stdout}\n{r.stderr}")
     return BUILD_DIR
+
+
+@pytest.fixture(scope="session")
+def synthetic_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Run folders like `rig run` leaves (canlog, MCAP, summary.json), made without a bus from the
+    one-process simulation (rig.report.synth): nominal_wr1, fault_injection, load_change, a partial
+    one (100 of 333 cycles) and a crash-recovered one (.canlog only)."""
+    from rig.report.synth import make_run
+
+    root = tmp_path_factory.mktemp("synthetic_runs")
+    scn = REPO / "scenarios"
+    out = {name: make_run(scn / f"{name}.toml", root / name) for name in ("nominal_wr1", "fault_injection",
+                                                                           "load_change")}
+    out["partial"] = make_run(scn / "nominal_wr1.toml", root / "partial", cycles=100)
+    out["canlog_only"] = make_run(scn / "nominal_wr1.toml", root / "canlog_only", mcap=False, summary=False)
+    return out

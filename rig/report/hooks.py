@@ -25,15 +25,15 @@ def _in_vm() -> bool:
 def run_artifacts(run_dir: Path) -> list[Path]:
     """recording.log (candump -L, python-can) and fig_ch*.png of one run folder, from its recording."""
     from rig.record.logformats import write_log
-    from rig.report.data import load_run, read_frames
+    from rig.report.data import from_frames, read_frames
     from rig.report.figures import write_figures
 
-    frames, _meta, src, _notes = read_frames(run_dir)
+    frames, meta, src, notes = read_frames(run_dir)
     out = []
     if src != "recording.log":
         write_log(run_dir / "recording.log", frames)
         out.append(run_dir / "recording.log")
-    rd = load_run(run_dir)
+    rd = from_frames(frames, meta.get("run", {}).get("scenario") or run_dir.name, meta, None, src, run_dir, notes)
     out += write_figures(rd, run_dir)
     return out
 
