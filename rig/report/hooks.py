@@ -33,7 +33,8 @@ def run_artifacts(run_dir: Path) -> list[Path]:
     if src != "recording.log":
         write_log(run_dir / "recording.log", frames)
         out.append(run_dir / "recording.log")
-    rd = from_frames(frames, meta.get("run", {}).get("scenario") or run_dir.name, meta, None, src, run_dir, notes)
+    name = meta.get("run", {}).get("scenario") or run_dir.name
+    rd = from_frames(frames, name, meta, None, src, run_dir, notes)
     out += write_figures(rd, run_dir)
     return out
 

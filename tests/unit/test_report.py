@@ -53,8 +53,8 @@ def test_partial_and_crash_recovered_runs_give_labelled_figures(synthetic_runs: 
     assert len(write_figures(rd, tmp_path)) == 4
     rc = load_run(synthetic_runs["canlog_only"])  # no MCAP, no metadata: references from the bus
     assert rc.source == "recording.canlog" and rc.cycles == 333
-    assert rc.channels[0].score.R_w == pytest.approx(load_run(synthetic_runs["nominal_wr1"]).channels[0].score.R_w,
-                                                     abs=2e-3)
+    ref = load_run(synthetic_runs["nominal_wr1"]).channels[0].score.R_w
+    assert rc.channels[0].score.R_w == pytest.approx(ref, abs=2e-3)
     assert rig_main(["report", str(synthetic_runs["canlog_only"]), "--scenario",
                      str(REPO / "scenarios" / "nominal_wr1.toml"), "--out", str(tmp_path / "r")]) == 0
 
@@ -66,7 +66,7 @@ def test_truncated_mcap_gives_frames_up_to_its_end(synthetic_runs: dict[str, Pat
     raw = src.read_bytes()
     (d / "recording.mcap").write_bytes(raw[: len(raw) // 2])
     frames, _meta, source, notes = read_frames(d)
-    assert source == "recording.mcap" and 0 < len(frames) and any("truncated" in n for n in notes)
+    assert source == "recording.mcap" and len(frames) > 0 and any("truncated" in n for n in notes)
     rd = load_run(d, REPO / "scenarios" / "nominal_wr1.toml")
     assert rd.partial
 
@@ -132,7 +132,7 @@ def test_candump_log_is_what_candump_writes(synthetic_runs: dict[str, Path], tmp
     (d / "recording.canlog").write_bytes((synthetic_runs["nominal_wr1"] / "recording.canlog").read_bytes())
     run_artifacts(d)
     first = [ln for ln in (d / "recording.log").read_text().splitlines() if "#" in ln][0]
-    assert first.startswith("(") and ") vcan0 " in first and "#" in first  # (1700000000.000000) vcan0 080#01 R
+    assert first.startswith("(") and ") vcan0 " in first and "#" in first  # (1700000000.000000) vcan0 080#01
     assert (d / "fig_ch1.png").is_file()
 
 
@@ -218,7 +218,8 @@ def test_replay_selects_sides_and_keeps_the_recorded_timing(synthetic_runs: dict
     assert sch[-1][0] == pytest.approx((drives[-1][0] - drives[0][0]) / 2e9)
     pre, cyc = by_cycle(frames, frozenset({"drives"}))
     assert len(cyc) == 333 and all(f[1] >> 8 == 7 for f in pre)
-    assert sorted(f[1] for f in cyc[0] if f[1] < 0x700) == [0x181, 0x182, 0x183, 0x184, 0x281, 0x282, 0x283, 0x284]
+    ids = sorted(f[1] for f in cyc[0] if f[1] < 0x700)
+    assert ids == [0x181, 0x182, 0x183, 0x184, 0x281, 0x282, 0x283, 0x284]
     with pytest.raises(Exception, match="not a side"):
         parse_sides("drives,plant")
 
