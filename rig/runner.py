@@ -1,4 +1,4 @@
-"""The chain of one case: load → plan → run over the bus → extract → score → summary.
+"""The chain of one case: load → plan → run over the bus → extract → score → summary → report.
 
 Each stage is a module of its own (rig.inputs, rig.bus.plan, rig.bus.execute, rig.record.extract,
 rig.score); this module only connects them, in that order, so the way from a scenario file to a
@@ -34,6 +34,9 @@ def run_case(case: Case, interface: str, out_root: Path, progress: Progress | No
                          plant_stats=bus.plant_stats, data=data, dt_s=case.dt_s,
                          bounds=case.scenario.acceptance.bounds)
     (plan.out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
+    from rig.report.hooks import after_run  # recording.log (candump) and figures
+
+    after_run(res)
     return res
 
 

@@ -82,10 +82,16 @@ def load_case(path: str | Path) -> Case:
         raise ConfigError(str(exc)) from None
     scn = scenario.loads(doc, p)
     ctrl_text = ctrlconfig.read_text(scn.controller)
-    ctrl = ctrlconfig.loads(ctrl_text, str(scn.controller))
+    return make_case(scn, ctrlconfig.loads(ctrl_text, str(scn.controller)), text, ctrl_text)
+
+
+def make_case(scn: Scenario, ctrl: ControllerConfig, scenario_text: str = "",
+              controller_text: str = "") -> Case:
+    """A case from a scenario and a controller config already parsed (e.g. from a recording's metadata)."""
     dt = ctrl.dt_s
     cycles = scenario.n_cycles(scn, dt)
     w_ref = scenario.reference_matrix(scn, dt)[:cycles]
     wdot_ref = scenario.reference_accel_matrix(scn, dt)[:cycles]
-    return Case(scenario=scn, controller=ctrl, scenario_text=text, controller_text=ctrl_text, cycles=cycles,
+    return Case(scenario=scn, controller=ctrl, scenario_text=scenario_text, controller_text=controller_text,
+                cycles=cycles,
                 w_ref_rad_s=w_ref, wdot_ref_rad_s2=wdot_ref, ref_lsb=reference_lsbs(w_ref, scn.name))

@@ -1,1 +1,1 @@
-"""Recordings: the raw .canlog, the MCAP file, per-cycle extraction, provenance."""
+"""Recordings: raw .canlog, MCAP, standard CAN log formats, per-cycle extraction, provenance."""

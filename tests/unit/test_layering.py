@@ -17,10 +17,12 @@ ALLOWED: dict[str, set[str]] = {
     "rig.inputs": {"protocol", "plant_py"},
     "rig.law": {"protocol", "rig.inputs"},
     "rig.sim": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.score"},
-    "rig.record": {"protocol"},
+    "rig.record": {"protocol", "rig.inputs"},
     "rig.score": {"protocol", "rig.inputs"},
     "rig.bus": {"protocol", "rig.inputs", "rig.record"},
     "rig.analysis": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.sim"},
+    "rig.report": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.sim", "rig.record", "rig.score",
+                   "rig.bus"},
 }
 SHARED = {"rig.errors", "rig.paths", "rig.progress"}  # utilities every rig stage may use
 TOP = {"rig.cli", "rig.runner"}  # only these sit on top of the stages

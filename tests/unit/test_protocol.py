@@ -120,7 +120,7 @@ def test_c_and_python_bit_constants_agree_and_match_the_dbc() -> None:
         P.HB_BOOTUP, P.HB_STOPPED, P.HB_OPERATIONAL, P.HB_PREOP)
     assert protocol().db.get_message_by_name("SYNC").get_signal_by_name("SYNC_Counter").maximum == \
         P.SYNC_COUNTER_MAX
-    # The ranges the config parsers take from here (rig/ctrlconfig.py, controller_c/src/config.c).
+    # The ranges the config parsers take from here (rig/inputs/ctrlconfig.py, controller_c/src/config.c).
     db = protocol().db
     for n in range(1, P.N_CHANNELS + 1):
         volts = db.get_message_by_name(f"Command_Node{n}").get_signal_by_name("CMD_Voltage")
