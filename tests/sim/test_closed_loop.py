@@ -14,6 +14,8 @@ What is asserted, and why:
 
 from __future__ import annotations
 
+import functools
+import re
 from pathlib import Path
 
 import numpy as np
@@ -33,15 +35,36 @@ ROWS = {
     "nl_small_wr1": "deviation", "nl_j2e-3_small_wr1": "memo_over",
 }
 
+# docs/scoring.md "Our values vs the memo", every row as printed: scenario -> (delay ms, R_w, R_wdot)
+# of channel 1 (all four channels are identical), C law, exact integrator, wire quantisation.
+# Any drift of the plant, the law, the profiles, the loop timing or the score fails here (the doc
+# is checked against this table in test_scoring_doc_table_is_the_pinned_table).
+PINNED = {
+    "nominal_wr1": ("20", "0.054", "0.267"), "nominal_wr2": ("40", "0.065", "0.318"),
+    "small_wr1": ("40", "0.103", "0.599"), "j2e-3_wr1": ("20", "0.049", "0.325"),
+    "j2e-3_wr2": ("20", "0.059", "0.502"), "j2e-3_small_wr1": ("40", "0.099", "1.062"),
+    "j6e-3_wr1": ("40", "0.067", "0.276"), "j6e-3_wr2": ("40", "0.078", "0.338"),
+    "j6e-3_small_wr1": ("40", "0.118", "0.555"), "ks0_wr1": ("40", "0.048", "0.244"),
+    "ks0_wr2": ("40", "0.059", "0.353"), "nl_small_wr1": ("40", "0.098", "1.033"),
+    "nl_j2e-3_small_wr1": ("40", "0.162", "3.265"),
+}
+
 
 @pytest.fixture(scope="module")
 def c_lib(c_build: Path) -> Path:
     return c_build
 
 
+@functools.cache
 def _sim(name: str, law: str = "c") -> tuple[scenario.Scenario, closedloop.SimResult]:
+    """Cached per module: several tests read the same run (none of them modifies it)."""
     s = scenario.load(SCN / f"{name}.toml")
     return s, closedloop.simulate(s, law=law)
+
+
+def _printed(sc: metrics.Score) -> tuple[str, str, str]:
+    """A score as docs/scoring.md prints it: delay in ms, R_w and R_wdot to three decimals."""
+    return f"{sc.delay_s * 1e3:.0f}", f"{sc.R_w:.3f}", f"{sc.R_wdot:.3f}"
 
 
 @pytest.mark.parametrize("name", list(ROWS))
@@ -52,11 +75,11 @@ def test_memo_table_row(name: str, c_lib: Path) -> None:
     m = metrics.MEMO_RESULTS[s.memo_case]
     print(f"\n{name:20s} ours: delay {sc.delay_s * 1e3:3.0f} ms R_w {sc.R_w:.3f} R_wdot {sc.R_wdot:.3f} | "
           f"memo ({m.table}): {m.delay_ms:3.0f} ms {m.R_w:.2f} {m.R_wdot:.2f}")
+    assert _printed(sc) == PINNED[name], "docs/scoring.md table drifted"
     # four identical channels give identical scores (the channels do not interact)
     assert all(x == sc for x in r.scores)
     assert not r.saturated.any(), "saturation engaged on a memo profile"
     assert np.max(np.abs(r.u_V)) < 30.0
-    assert not sc.at_limit
     kind = ROWS[name]
     if kind == "gated":
         assert s.acceptance.bounds.passes(sc), s.acceptance.bounds.violations(sc)
@@ -66,16 +89,30 @@ def test_memo_table_row(name: str, c_lib: Path) -> None:
         # regression both show up here (docs/scenarios.md "Memo rows we do not reproduce")
         assert metrics.memo_bounds_met(s.memo_case)
         assert not s.acceptance.bounds.passes(sc)
-        assert sc.R_w < 0.13 and sc.delay_s <= 0.06 + 1e-9
     else:
         assert not metrics.memo_bounds_met(s.memo_case) and s.acceptance.channels == ()
 
 
-def test_nominal_wr1_close_to_memo(c_lib: Path) -> None:
-    _, r = _sim("nominal_wr1")
-    sc = r.scores[0]
-    assert sc.R_w <= 0.1 and sc.R_wdot <= 0.5 and sc.delay_s <= 0.06 + 1e-9
-    assert abs(sc.R_w - 0.07) < 0.03 and 0.02 - 1e-9 <= sc.delay_s <= 0.04 + 1e-9
+def _doc_rows() -> dict[str, tuple[str, str, str]]:
+    """scenario -> (delay ms, R_w, R_wdot) from the table in docs/scoring.md."""
+    text = (REPO / "docs" / "scoring.md").read_text()
+    rows = {}
+    for m in re.finditer(r"^\| [^|]+ \| ([\w.-]+) \| (\d+) / (\d\.\d{3}) / (\d\.\d{3}) \|", text, re.M):
+        assert m[1] not in rows, f"{m[1]} twice in docs/scoring.md"
+        rows[m[1]] = (m[2], m[3], m[4])
+    return rows
+
+
+def test_scoring_doc_table_is_the_pinned_table() -> None:
+    """Every row of the docs/scoring.md table is pinned above, and nothing else is."""
+    assert _doc_rows() == PINNED
+    assert set(PINNED) == set(ROWS)
+    # the VM lock-step values quoted above the table are the table's own values
+    text = (REPO / "docs" / "scoring.md").read_text()
+    quoted = re.findall(r"([\w.-]+) (\d+) / (\d\.\d{3}) / (\d\.\d{3})[,)]", text.split("| case |")[0])
+    assert len(quoted) == 7
+    for name, *vals in quoted:
+        assert tuple(vals) == PINNED[name], name
 
 
 @pytest.mark.parametrize("name", ["nominal_wr1", "nl_small_wr1", "fault_injection", "load_change",

@@ -49,8 +49,7 @@ def test_pi_alone_is_unstable() -> None:
 
 def test_lead_little_gain_margin_nominal_unstable_at_small_inertia() -> None:
     rep = analyse(build_loop(ctl("lead"), NOMINAL))
-    assert rep.stable
-    assert rep.gain_margin_db is not None and 0.5 < rep.gain_margin_db < 3.0  # memo: 1.6 dB
+    assert rep.stable  # the memo's 1.6 dB: pinned in test_docs_analysis_table_pinned
     small = analyse(build_loop(ctl("lead"), NOMINAL.replace(J=2e-3)))
     assert not small.stable and small.pole_radius > 1.0
 
@@ -60,8 +59,7 @@ def test_second_order_design_meets_spec() -> None:
     assert rep.stable
     assert rep.gain_margin_db is not None and rep.gain_margin_db >= 8.0
     assert rep.phase_margin_deg is not None and rep.phase_margin_deg >= 45.0
-    assert rep.bandwidth_hz is not None and 6.0 <= rep.bandwidth_hz <= 8.0  # memo: 7 Hz
-    assert rep.phase_2hz_deg is not None and -55.0 <= rep.phase_2hz_deg <= -40.0  # memo: 45 deg
+    # bandwidth (memo: 7 Hz) and phase at 2 Hz (memo: 45 deg): pinned in test_docs_analysis_table_pinned
     # and over the memo's load range it stays stable (Fig. 3.9)
     for J in (2e-3, 4e-3, 6e-3):
         for ks in (0.0, 2e-2, 2.5e-2, 3e-2):
@@ -74,6 +72,62 @@ def test_ks_misprint_does_not_matter() -> None:
     b = analyse(build_loop(ctl("memo"), NOMINAL.replace(ks=2.5e-3)))
     assert a.gain_margin_db is not None and b.gain_margin_db is not None
     assert abs(a.gain_margin_db - b.gain_margin_db) < 0.1
+
+
+# ---------------------------------------------------------------- docs/analysis.md §3, as printed
+
+# (config, plant overrides) -> the figures docs/analysis.md §3 prints, at the printed precision:
+# (status, pole radius, GM dB, GM Hz, PM deg, PM Hz, 3 dB bandwidth Hz, phase at 2 Hz deg);
+# None = not printed for that row. A change in rig.analysis, a config or the nominal plant that
+# moves a printed figure fails here: update the doc and this table together.
+DOC_TABLE: list[tuple[str, dict[str, float], tuple[object, ...]]] = [
+    ("pi", {}, ("unstable", "1.46", None, None, None, None, None, None)),
+    ("pi", {"J": 2e-3}, ("unstable", "1.84", None, None, None, None, None, None)),
+    ("pi", {"J": 6e-3}, ("unstable", "1.29", None, None, None, None, None, None)),
+    ("lead", {}, ("stable", None, "1.62", "7.95", "30.9", "5.98", None, None)),
+    ("lead", {"J": 2e-3}, ("unstable", "1.205", None, None, None, None, None, None)),
+    ("memo", {}, ("stable", "0.833", "8.06", "7.07", "46.6", "2.55", "6.87", "-47.1")),
+    ("memo", {"J": 2e-3}, ("stable", None, "2.5", None, "33", None, None, None)),
+    ("memo", {"J": 3e-3}, ("stable", None, "5.7", None, None, None, None, None)),
+    ("memo", {"J": 6e-3}, ("stable", None, "11.4", None, "43", None, None, None)),
+    ("memo", {"J": 1e-3}, ("unstable", "1.13", None, None, None, None, None, None)),
+    ("memo", {"ks": 2.5e-3}, ("stable", None, "8.08", None, None, None, None, None)),
+]
+
+
+def _fmt(x: float | None, like: object) -> object:
+    """x printed with as many decimals as the pinned string has (None stays None)."""
+    if like is None or x is None:
+        return None if like is None else x
+    assert isinstance(like, str)
+    decimals = len(like.split(".")[1]) if "." in like else 0
+    return f"{x:.{decimals}f}"
+
+
+@pytest.mark.parametrize("name,over,expected", DOC_TABLE,
+                         ids=[f"{n}-{'-'.join(f'{k}{v:g}' for k, v in o.items()) or 'nominal'}"
+                              for n, o, _ in DOC_TABLE])
+def test_docs_analysis_table_pinned(name: str, over: dict[str, float], expected: tuple[object, ...]) -> None:
+    rep = analyse(build_loop(ctl(name), NOMINAL.replace(**over)))
+    got = (rep.status, rep.pole_radius, rep.gain_margin_db, rep.gain_margin_hz, rep.phase_margin_deg,
+           rep.phase_margin_hz, rep.bandwidth_hz, rep.phase_2hz_deg)
+    assert got[0] == expected[0]
+    assert tuple(_fmt(g, e) for g, e in zip(got[1:], expected[1:], strict=True)) == expected[1:]
+
+
+def test_docs_analysis_table_printed_as_pinned() -> None:
+    """The pinned strings are the ones docs/analysis.md prints (bold or plain)."""
+    text = (REPO / "docs" / "analysis.md").read_text().replace("**", "")
+    for needle in ("pole radius 1.46 (J = 2e-3: 1.84, J = 6e-3: 1.29)",
+                   "GM 1.62 dB at 7.95 Hz, PM 30.9° at 5.98 Hz", "pole radius 1.205",
+                   "GM 8.06 dB at 7.07 Hz, PM 46.6° at 2.55 Hz, pole radius 0.833",
+                   "bandwidth 6.87 Hz, phase at 2 Hz −47.1°",
+                   "GM 2.5 dB / PM 33° at J = 2e-3, 11.4 dB / 43° at J = 6e-3",
+                   "unstable at J = 1e-3 (pole radius 1.13)", "(43° at 6e-3)", "GM 8.08 vs 8.06 dB",
+                   "5.7 dB at 3e-3",
+                   "0.537 for T_S = T_R and 0.498 for the memo's"):
+        assert needle in text, needle
+    assert f"{lambda_max(0.2, 0.2):.3f}" == "0.537" and f"{lambda_max(0.25, 0.2):.3f}" == "0.498"
 
 
 # ---------------------------------------------------------------- model

@@ -95,6 +95,37 @@ def test_memo_steps_by_hand() -> None:
     assert nl.step(0, 1.0) == pytest.approx(2.2 / 12 * 3.25 + 1.56 * math.exp(-0.1), abs=1e-12)
 
 
+# (counts after one period from counts0 = 0, w_ref) -> u_NL = C e_w exp(-alpha e_w^2 - beta w^2), worked
+# out by hand with C = 1.56, alpha = 0.1 s^2/rad^2, beta = 0.65 s^2/rad^2 (SPEC §2, memo_nl.ini),
+# w = counts 2 pi / 600 / 0.02 s, e_w = w_ref - w:
+#   1 count:  w = 0.52359878 rad/s, e_w = 0.97640122:  1.56 0.97640122 exp(-0.0953359 - 0.1781981)
+#   -3:       w = -1.57079633,      e_w = -2.42920367: -3.78955773 exp(-0.5900830 - 1.6038203)
+#   7:        w = 3.66519143,       e_w = -1.66519143: -2.59769863 exp(-0.2772862 - 8.7318614)
+NL_BY_HAND = [(1, 1.5, 1.1586632953939036), (-3, -4.0, -0.4224583379869661),
+              (7, 2.0, -0.00031766325678057216)]
+
+
+@pytest.mark.parametrize("kind", ["py", "c"])
+def test_nonlinear_term_by_hand(lib: Path, kind: str) -> None:
+    """u with the term on minus u with it off (same D(z) path) is the hand-computed u_NL."""
+    nl_ch = _channel("memo_nl")
+    assert (nl_ch.nl_enable, nl_ch.nl_c, nl_ch.nl_alpha, nl_ch.nl_beta) == (True, 1.56, 0.1, 0.65)
+    lin_ch = _channel("memo_nl", nl_enable=False)
+
+    def make(ch: ChannelConfig) -> ChannelLaw | CChannelLaw:
+        return ChannelLaw(ch, 0.02, 0) if kind == "py" else CChannelLaw(ch, 0.02, 0, lib_path=lib)
+
+    for counts, w_ref, u_nl in NL_BY_HAND:
+        w = counts * 2 * math.pi / 600 / 0.02
+        e_w = w_ref - w
+        assert u_nl == pytest.approx(1.56 * e_w * math.exp(-0.1 * e_w ** 2 - 0.65 * w ** 2), rel=1e-12)
+        nl, lin = make(nl_ch), make(lin_ch)
+        u_on, u_off = nl.step(counts, w_ref), lin.step(counts, w_ref)
+        assert not nl.saturated and not lin.saturated
+        assert nl.w_rad_s == pytest.approx(w, rel=1e-15) and nl.e_w == pytest.approx(e_w, rel=1e-15)
+        assert u_on - u_off == pytest.approx(u_nl, rel=1e-9, abs=1e-15), (counts, w_ref)
+
+
 def test_anti_windup_stops_integration_in_saturation(lib: Path) -> None:
     for law in (ChannelLaw(_channel("pi"), 0.02), CChannelLaw(_channel("pi"), 0.02, lib_path=lib)):
         assert law.step(0, 100.0) == 47.0 and law.saturated

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,6 +84,27 @@ def test_ks0_velocity_first_order(integrator: str) -> None:
         assert plant.states[0].accel_rad_s2 == pytest.approx(w_inf * c * math.exp(-c * t), rel=1e-9)
 
 
+# -- documented defaults ----------------------------------------------------------------------------
+
+# The SPEC nominal channel as docs/plant.md prints it ("`ChannelParams` (defaults = SPEC nominal)").
+NOMINAL = {"J_kgm2": 4e-3, "ks_Nm_rad": 2.5e-2, "kt_ra_Nm_V": 0.15, "f_Nms_rad": 1.82e-2, "Ts_Nm": 0.25,
+           "Tr_Nm": 0.20, "load_Nm": 0.0, "counts_per_rev": 600, "travel_mm": 590.0, "lead_mm": 25.0}
+
+
+def test_defaults_are_the_documented_nominal() -> None:
+    assert dataclasses.asdict(ChannelParams()) == NOMINAL
+    assert type(ChannelParams().counts_per_rev) is int
+    text = (Path(__file__).resolve().parents[2] / "docs" / "plant.md").read_text()
+    para = text.split("`ChannelParams` (defaults = SPEC nominal):", 1)[1].split("Checks:", 1)[0]
+    documented = {k: float(v) for k, v in re.findall(r"`(\w+) ([-+0-9.e]+)`", para)}
+    assert documented == NOMINAL
+    # the analysis model's nominal plant is the same channel
+    from rig.analysis import PlantParams
+
+    a = PlantParams()
+    assert (a.J, a.ks, a.kt_ra, a.f, a.Ts, a.Tr) == (4e-3, 2.5e-2, 0.15, 1.82e-2, 0.25, 0.20)
+
+
 # -- friction -------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
@@ -96,7 +120,7 @@ def test_stiction_threshold(integrator: str) -> None:
     v = v_break * 1.01
     above.step(DT, [v])
     st = above.states[0]
-    assert not st.stuck and st.w_rad_s > 0
+    assert not st.stuck
     # just after breakaway: sliding against running friction
     c, a0 = p.f_Nms_rad / p.J_kgm2, (p.kt_ra_Nm_V * v - p.Tr_Nm) / p.J_kgm2
     assert st.w_rad_s == pytest.approx(a0 / c * (1 - math.exp(-c * DT)), rel=1e-9)
@@ -209,14 +233,13 @@ def test_set_params_moves_stop_inside() -> None:
 
 def test_encoder_quantisation() -> None:
     plant = Plant([ChannelParams(**FREE), ChannelParams(counts_per_rev=1000, **FREE)])
-    q600, q1000 = 2 * math.pi / 600, 2 * math.pi / 1000
+    q600 = 2 * math.pi / 600
     for th, c600, c1000 in [(0.0, 0, 0), (q600 * 0.999, 0, 1), (q600 * 1.001, 1, 1), (-1e-12, -1, -1),
                             (-q600 * 1.5, -2, -3), (2 * math.pi, 600, 1000), (-100.0, -9550, -15916)]:
         plant.set_state(0, th)
         plant.set_state(1, th)
         assert plant.counts() == [c600, c1000], th
     assert all(isinstance(c, int) for c in plant.counts())
-    assert q1000 > 0
 
 
 def test_counts_unwrapped_beyond_int32() -> None:
@@ -300,8 +323,7 @@ def test_exact_agrees_with_rk4_open_loop() -> None:
                 reversals[i] += 1
             if s:
                 last_sign[i] = s
-    assert err <= 1e-3, err
-    assert err <= 1e-8  # in practice both are essentially exact
+    assert err <= 1e-8, err  # the target is 1e-3; in practice both are essentially exact
     assert seen_stuck >= {0, 1, 2} and 3 in seen_stop and min(reversals[:3]) >= 3
 
 
