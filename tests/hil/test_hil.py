@@ -166,14 +166,13 @@ def test_lockstep_throughput_is_reported(vcan: str, tmp_path: Path) -> None:
 
 def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path) -> None:
     """ch2 loses feedback for 0.1 s, ch3 gets an encoder glitch: counted by both sides, and the
-    healthy channels still meet the bounds; the run is identical to the one-process simulation."""
+    healthy channels still meet the bounds; the run is identical to the one-process simulation, and
+    all four channels (the faulted ones too) match tests/fault_expectation.py."""
     from rig import closedloop, scenario
 
     res = run_scenario(SCN / "fault_injection.toml", vcan, tmp_path, mode="lockstep")
     assert res.error is None, res.error
     st, pst = res.controller_stats or {}, res.plant_stats or {}
-    assert 5 <= st["missing_feedback"][1] <= 6  # 0.1 s of 20 ms cycles
-    assert st["missing_feedback"][0] == st["missing_feedback"][2] == st["missing_feedback"][3] == 0
     assert pst["fault_cycles"].get("drop_feedback", 0) >= 5
     assert pst["fault_cycles"].get("encoder_glitch", 0) >= 1
     assert res.passed  # ch1 and ch4 gated
@@ -181,7 +180,30 @@ def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path)
     assert res.data is not None
     sim = closedloop.simulate(scenario.load(SCN / "fault_injection.toml"), law="c", wire=True)
     n = res.data.cycles
+    assert n == len(sim.counts)
     assert np.array_equal(res.data.counts[:n, [0, 3]], np.asarray(sim.counts)[:n, [0, 3]])
+    # All four channels, faulted ones included, against the expectation computed independently of
+    # rig.closedloop and plant_py.node (tests/fault_expectation.py applies the faults by hand).
+    from tests import fault_expectation as fx
+
+    exp = fx.fault_injection_expected()
+    # Feedback as sent: glitched counts on ch3; on ch2 no frame in the drop window, and the
+    # extraction holds the previous value there.
+    held = [list(row) for row in exp.fb_counts]
+    for k in range(1, n):
+        for c in range(4):
+            if held[k][c] is None:
+                held[k][c] = held[k - 1][c]
+    assert np.array_equal(res.data.counts[:n], np.asarray(held[:n], dtype=np.int64))
+    missing = np.zeros((n, 4), dtype=bool)
+    missing[list(fx.DROP_K), fx.DROP_CH - 1] = True
+    assert np.array_equal(res.data.fb_missing[:n], missing)
+    assert st["missing_feedback"] == [0, len(fx.DROP_K), 0, 0]
+    # Commands: the controller's u_k on the 1 mV wire grid, every channel and cycle.
+    assert np.array_equal(np.round(res.data.u_V[:n] / 1e-3), np.round(exp.u_V[:n] / 1e-3)), \
+        "commands differ from the independent expectation"
+    # Truth (float32 on the bus) is sent through the dropped feedback too.
+    assert np.array_equal(res.data.w_true_rad_s[:n], exp.w[:n].astype(np.float32).astype(np.float64))
 
 
 def test_scheduled_load_changes_apply_mid_run(vcan: str, tmp_path: Path) -> None:

@@ -212,3 +212,49 @@ def test_load_change_applied_at_event_time(c_lib: Path) -> None:
     # channel 1: identical until the event's effect can show (one step after it), different after
     assert np.array_equal(r.counts[: k_ev + 1, 0], ref.counts[: k_ev + 1, 0])
     assert not np.array_equal(r.counts[k_ev + 1:, 0], ref.counts[k_ev + 1:, 0])
+
+
+def test_fault_scenario_all_channels_match_independent_expectation(c_lib: Path) -> None:
+    """Every channel of fault_injection, cycle for cycle, against tests/fault_expectation.py (the
+    faults applied by hand there, not by rig.closedloop): same counts, same commands."""
+    from tests import fault_expectation as fx
+
+    _, r = _sim("fault_injection")
+    exp = fx.fault_injection_expected()
+    assert r.counts.shape == exp.counts.shape
+    for c in range(4):
+        assert np.array_equal(r.counts[:, c], exp.counts[:, c]), f"channel {c + 1}: counts"
+        assert np.array_equal(r.u_V[:, c], exp.u_V[:, c]), f"channel {c + 1}: commands"
+        assert np.array_equal(r.w[:, c], exp.w[:, c]), f"channel {c + 1}: truth"
+
+
+def test_fault_properties_independent_of_any_loop(c_lib: Path) -> None:
+    """What the faults must look like, from their definition alone (docs/scenarios.md)."""
+    from rig.control_ref import FLAG_FB_MISSING
+    from tests import fault_expectation as fx
+
+    _, r = _sim("fault_injection")
+    d = fx.DROP_CH - 1
+    k0, k1 = fx.DROP_K[0], fx.DROP_K[-1]
+    # dropped feedback: the law holds its output for the whole window, and only there
+    assert np.all(r.u_V[k0:k1 + 1, d] == r.u_V[k0 - 1, d])
+    assert r.u_V[k1 + 1, d] != r.u_V[k1, d]
+    g = fx.GLITCH_CH - 1
+    exp = fx.fault_injection_expected()
+    q = 2 * np.pi / fx.COUNTS_PER_REV / fx.DT
+    for k in range(1, len(exp.counts)):
+        seen_now, seen_before = exp.fb_counts[k][d], exp.fb_counts[k - 1][d]
+        if k in fx.DROP_K:
+            assert seen_now is None and exp.flags[k, d] & FLAG_FB_MISSING
+        elif k == k1 + 1:
+            # the first feedback after the drop: the difference to the last counts before the drop,
+            # over the 6 periods since then (the law saw the counts of cycle k0 - 1 last)
+            assert exp.w_est[k, d] == pytest.approx(
+                (exp.counts[k, d] - exp.counts[k0 - 1, d]) * q / (len(fx.DROP_K) + 1), rel=1e-12)
+        else:
+            assert seen_before is not None and seen_now == exp.counts[k, d]
+        # the glitch: +50 counts seen as a +50 2 pi/600/0.02 rad/s spike entering, -50 leaving
+        true_w = (exp.counts[k, g] - exp.counts[k - 1, g]) * q
+        spike = {fx.GLITCH_K[0]: fx.GLITCH_W_RAD_S, fx.GLITCH_K[-1] + 1: -fx.GLITCH_W_RAD_S}.get(k, 0.0)
+        assert exp.w_est[k, g] == pytest.approx(true_w + spike, abs=1e-9), k
+    assert abs(fx.GLITCH_W_RAD_S - 26.17993878) < 1e-8
