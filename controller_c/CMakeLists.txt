@@ -50,7 +50,8 @@ add_test(NAME config COMMAND test_config $<TARGET_FILE:actuator_controller>
 add_executable(test_codec tests/test_codec.c)
 target_link_libraries(test_codec PRIVATE actuator_codec)
 target_compile_definitions(test_codec PRIVATE
-  TEST_VECTORS_PATH="${REPO_ROOT}/protocol/test_vectors.txt")
+  TEST_VECTORS_PATH="${REPO_ROOT}/protocol/test_vectors.txt"
+  HAND_VECTORS_PATH="${REPO_ROOT}/protocol/hand_vectors.txt")
 add_test(NAME codec COMMAND test_codec)
 
 add_executable(test_layout tests/test_layout.c)

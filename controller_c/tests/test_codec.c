@@ -1,5 +1,8 @@
 /* The generated codec, used the way main.c uses it (node-1 functions, ID = base + node), against
- * the golden vectors in protocol/test_vectors.txt (path from CMake: TEST_VECTORS_PATH). */
+ * the golden vectors in protocol/test_vectors.txt (made by cantools from the DBC) and the frames
+ * derived by hand from the wire format in protocol/hand_vectors.txt (paths from CMake:
+ * TEST_VECTORS_PATH, HAND_VECTORS_PATH). The hand file is what catches a wrong scale or layout
+ * in the DBC, which the generated codec and the cantools vectors would share. */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -41,11 +44,13 @@ static int hexbytes(const char *hex, uint8_t *out, size_t cap) {
         CHECK(pl == len && memcmp(packed, data, (size_t)len) == 0);                                \
     } while (0)
 
-int main(void) {
-    FILE *f = fopen(TEST_VECTORS_PATH, "r");
+/* Check every vector of one file; returns how many it had, -1 if it cannot be opened. */
+static int run_file(const char *path) {
+    FILE *f = fopen(path, "r");
     if (f == NULL) {
-        perror(TEST_VECTORS_PATH);
-        return 1;
+        perror(path);
+        g_failures++;
+        return -1;
     }
     char line[1024];
     int n_vectors = 0;
@@ -53,6 +58,7 @@ int main(void) {
         if (line[0] == '#' || line[0] == '\n') {
             continue;
         }
+        const int failures_before = g_failures;
         char name[64], hex[64];
         unsigned id;
         if (sscanf(line, "%63s %x %63s", name, &id, hex) != 3) {
@@ -136,9 +142,19 @@ int main(void) {
             fprintf(stderr, "unknown message in vectors: %s\n", name);
             g_failures++;
         }
+        if (g_failures != failures_before) {
+            fprintf(stderr, "  in %s: %s", path, line);
+        }
     }
     fclose(f);
-    CHECK(n_vectors >= 20);
-    printf("test_codec: %d vectors\n", n_vectors);
+    return n_vectors;
+}
+
+int main(void) {
+    const int n_golden = run_file(TEST_VECTORS_PATH);
+    const int n_hand = run_file(HAND_VECTORS_PATH);
+    CHECK(n_golden >= 20);
+    CHECK(n_hand >= 10);
+    printf("test_codec: %d golden vectors, %d hand vectors\n", n_golden, n_hand);
     return check_report("test_codec");
 }

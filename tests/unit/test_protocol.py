@@ -1,8 +1,16 @@
-"""The DBC is the single source: cantools, the fast codec and the generated C agree on golden bytes."""
+"""The DBC is the single source: cantools, the fast codec and the generated C agree on golden bytes.
+
+Golden bytes come from two places: protocol/test_vectors.txt (made by cantools from the DBC, so it
+guards the codecs against each other) and protocol/hand_vectors.txt (derived by hand from the wire
+format, which WIRE below writes out again; it guards the DBC itself: a wrong scale, width or ID
+there is shared by cantools, the fast codec and the generated C, and only a hand vector sees it).
+"""
 
 from __future__ import annotations
 
 import math
+import struct
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -20,14 +28,82 @@ from protocol import (
 
 REPO = Path(__file__).resolve().parents[2]
 VECTORS = read_vectors()
+HAND = read_vectors(REPO / "protocol" / "hand_vectors.txt")
+
+# The wire format, written out here and not read from the DBC (docs/architecture.md, SPEC §6):
+# message name prefix -> (frame ID base: ID = base + node, or the fixed ID; little-endian struct
+# layout; scale of each signal, None = float32 carried as is).
+WIRE: dict[str, tuple[int, str, tuple[float | None, ...]]] = {
+    "NMT": (0x000, "<BB", (1, 1)),  # command, node (0 = all)
+    "SYNC": (0x080, "<B", (1,)),  # counter 1..240
+    "Feedback_Node": (0x180, "<iHB", (1, 1, 1)),  # counts i32, status u16, sync counter u8
+    "Command_Node": (0x200, "<iBB", (1e-3, 1, 1)),  # voltage i32 x 1 mV, sync counter, flags
+    "Truth_Node": (0x280, "<ff", (None, None)),  # velocity, acceleration: float32
+    "Reference_Ch": (0x300, "<iB", (1e-4, 1)),  # velocity i32 x 1e-4 rad/s, sync counter
+    "Heartbeat_Node": (0x700, "<B", (1,)),  # NMT state
+}
+
+
+def _wire(name: str) -> tuple[int, str, tuple[float | None, ...]]:
+    """(frame ID, layout, scales) of a message from WIRE alone."""
+    for prefix, (base, fmt, scales) in WIRE.items():
+        if name == prefix:
+            return base, fmt, scales
+        if name.startswith(prefix) and name[len(prefix):].isdigit():
+            return base + int(name[len(prefix):]), fmt, scales
+    raise KeyError(name)
+
+
+def test_hand_frames_written_out() -> None:
+    """A few frames spelled out byte by byte, checked against the three codecs."""
+    p = protocol()
+    cmd = p.db.get_message_by_name("Command_Node1")
+    # 1.234 V -> raw int32 1234 = 0x000004d2, little-endian d2 04 00 00; counter 5; flags 1
+    assert cmd.frame_id == 0x201 and p.frame_id("command", 1) == 0x201
+    assert cmd.encode({"CMD_Voltage": 1.234, "CMD_SyncCounter": 5, "CMD_Flags": 1}) == \
+        bytes.fromhex("d20400000501")
+    assert p.kinds["command"].pack(1.234, 5, 1) == bytes.fromhex("d20400000501")
+    # 1000 counts -> e8 03 00 00, status 4 -> 04 00, counter 2 -> 02 (7 bytes)
+    assert p.kinds["feedback"].pack(1000, 4, 2) == bytes.fromhex("e8030000040002")
+    assert p.frame_id("feedback", 3) == 0x183
+    # 10.5 rad/s -> raw 105000 = 0x00019a28 -> 28 9a 01 00, counter 9
+    assert p.kinds["reference"].unpack(bytes.fromhex("289a010009")) == pytest.approx((10.5, 9))
+    assert p.frame_id("reference", 2) == 0x302
+    # SYNC is one byte, NMT two; truth is two float32
+    assert (p.sync.frame_id, p.sync.length, p.nmt.frame_id, p.nmt.length) == (0x080, 1, 0x000, 2)
+    assert p.kinds["truth"].pack(2.0, -0.5) == bytes.fromhex("00000040000000bf")
+    assert (p.frame_id("truth", 4), p.frame_id("heartbeat", 4)) == (0x284, 0x704)
+
+
+@pytest.mark.parametrize("name,fid,data,values", HAND, ids=[f"{v[0]}-{i}" for i, v in enumerate(HAND)])
+def test_hand_vectors_follow_the_wire_format(name: str, fid: int, data: bytes,
+                                             values: dict[str, float]) -> None:
+    """The hand file agrees with WIRE (so a slip in either shows), independently of the DBC."""
+    wid, fmt, scales = _wire(name)
+    assert fid == wid
+    raw = [v if sc is None else round(v / sc) for v, sc in zip(values.values(), scales, strict=True)]
+    assert struct.pack(fmt, *raw) == data
+
+
+@pytest.mark.parametrize("name,fid,data,values", HAND, ids=[f"{v[0]}-{i}" for i, v in enumerate(HAND)])
+def test_cantools_and_fast_codec_match_hand_vectors(name: str, fid: int, data: bytes,
+                                                    values: dict[str, float]) -> None:
+    _check_cantools(name, fid, data, values)
+    _check_fast_codec(name, fid, data, values)
+
+
+def test_generated_c_codec_matches_golden_and_hand_vectors(c_build: Path) -> None:
+    """controller_c/tests/test_codec.c over protocol/test_vectors.txt and protocol/hand_vectors.txt."""
+    r = subprocess.run([str(c_build / "test_codec")], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"{len(VECTORS)} golden vectors, {len(HAND)} hand vectors" in r.stdout
 
 
 def test_vectors_file_is_current() -> None:
     assert (REPO / "protocol" / "test_vectors.txt").read_text() == make_vectors.render()
 
 
-@pytest.mark.parametrize("name,fid,data,values", VECTORS, ids=[f"{v[0]}-{i}" for i, v in enumerate(VECTORS)])
-def test_cantools_matches_golden_bytes(name: str, fid: int, data: bytes, values: dict[str, float]) -> None:
+def _check_cantools(name: str, fid: int, data: bytes, values: dict[str, float]) -> None:
     msg = protocol().db.get_message_by_name(name)
     assert msg.frame_id == fid
     assert msg.encode(values, scaling=True, strict=True) == data
@@ -36,8 +112,7 @@ def test_cantools_matches_golden_bytes(name: str, fid: int, data: bytes, values:
         assert math.isclose(float(decoded[k]), v, rel_tol=0, abs_tol=1e-9), k
 
 
-@pytest.mark.parametrize("name,fid,data,values", VECTORS, ids=[f"{v[0]}-{i}" for i, v in enumerate(VECTORS)])
-def test_fast_codec_matches_golden_bytes(name: str, fid: int, data: bytes, values: dict[str, float]) -> None:
+def _check_fast_codec(name: str, fid: int, data: bytes, values: dict[str, float]) -> None:
     p = protocol()
     cls = p.classify(fid)
     assert cls is not None
@@ -48,6 +123,16 @@ def test_fast_codec_matches_golden_bytes(name: str, fid: int, data: bytes, value
     assert codec.pack(*(values[s] for s in codec.signals)) == data
     for s, got in zip(codec.signals, codec.unpack(data), strict=True):
         assert math.isclose(got, values[s], rel_tol=0, abs_tol=1e-9), s
+
+
+@pytest.mark.parametrize("name,fid,data,values", VECTORS, ids=[f"{v[0]}-{i}" for i, v in enumerate(VECTORS)])
+def test_cantools_matches_golden_bytes(name: str, fid: int, data: bytes, values: dict[str, float]) -> None:
+    _check_cantools(name, fid, data, values)
+
+
+@pytest.mark.parametrize("name,fid,data,values", VECTORS, ids=[f"{v[0]}-{i}" for i, v in enumerate(VECTORS)])
+def test_fast_codec_matches_golden_bytes(name: str, fid: int, data: bytes, values: dict[str, float]) -> None:
+    _check_fast_codec(name, fid, data, values)
 
 
 def test_per_node_messages_share_one_layout() -> None:
