@@ -8,18 +8,23 @@ the file and in :class:`PlantEvent` / :class:`PlantFault` are 1..4 (as on the bu
 [plant]                 # defaults for every channel: any ChannelParams field
 J_kgm2 = 4e-3
 integrator = "exact"    # or "rk4"
-[plant.ch2]             # per-channel overrides
+[plant.ch2]             # per-channel overrides (ch1..ch4)
 ks_Nm_rad = 0.0
 [[plant.events]]        # scheduled changes (plant time, s)
 t_s = 3.0
 channel = 1             # 1..4 or "all"
-set = { load_Nm = 0.5, Tr_Nm = 0.3 }
+set = { load_Nm = 0.5, Tr_Nm = 0.22 }   # checked at load: Tr_Nm <= Ts_Nm (0.25) after the change
 [[plant.faults]]
 kind = "drop_feedback"  # drop_feedback | freeze_encoder | encoder_glitch | malformed_frames | silence
-channel = 2             # 1..4 or "all"
+channel = 2             # 1..4 or "all" (default "all")
 t_s = 2.0
 duration_s = 0.1
-counts = 50             # encoder_glitch only: counts added
+[[plant.faults]]
+kind = "encoder_glitch"
+channel = 3
+t_s = 3.0
+duration_s = 0.04
+counts = 50             # encoder_glitch only (required there): counts added
 ```
 """
 
