@@ -191,9 +191,12 @@ def test_timing_one_sample_delay_and_first_sync(c_lib: Path) -> None:
 
 
 def test_wire_quantisation() -> None:
-    assert closedloop.c_round(2.5) == 3 and closedloop.c_round(-2.5) == -3 and round(2.5) == 2
+    assert closedloop.c_round(2.5) == 3 and closedloop.c_round(-2.5) == -3  # Python's round(2.5) is 2
+    assert closedloop.c_round(0.49999999999999994) == 0 and closedloop.c_round(-1.5) == -2
     assert closedloop.wire_voltage(1.23449) == pytest.approx(1.234, abs=1e-12)
-    assert closedloop.wire_reference(0.00015) in (pytest.approx(0.0001), pytest.approx(0.0002))
+    assert closedloop.wire_voltage(-0.0005) == pytest.approx(-0.001, abs=1e-15)  # half away from zero
+    assert closedloop.wire_reference(0.00015) == 0.0001  # 0.00015 / 1e-4 = 1.4999999999999998
+    assert closedloop.wire_reference(-12.34567) == pytest.approx(-12.3457, abs=1e-12)
 
 
 def test_fault_scenario_isolated_to_faulted_channels(c_lib: Path) -> None:

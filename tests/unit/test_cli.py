@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -81,4 +82,5 @@ def test_analyze_bad_input_is_exit_2_without_traceback() -> None:
 def test_analyze_nominal_reports_margins(tmp_path: Path) -> None:
     r = rig("analyze", "--json", "--no-df", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
-    assert "gain_margin" in r.stdout or "gm" in r.stdout
+    rep = json.loads(r.stdout)["configs"][0]["report"]
+    assert (round(rep["gain_margin_db"], 2), round(rep["phase_margin_deg"], 1)) == (8.06, 46.6)

@@ -254,8 +254,6 @@ def test_faults(buses: tuple[can.BusABC, can.BusABC]) -> None:
     t_of = {k: (k - 1) * DT for k in seen}
     for k, (msgs, fb) in seen.items():
         t = t_of[k]
-        ref_counts = node.plant.counts()  # only used for shape
-        assert len(ref_counts) == 4
         if 0.2 - 1e-9 <= t < 0.22 - 1e-9:
             assert msgs == []  # silence: nothing at all
             continue

@@ -167,7 +167,8 @@ def test_bad_values_and_lengths_raise_protocol_error() -> None:
         p.kinds["feedback"].unpack(b"\x00" * 3)
     with pytest.raises(ProtocolError):
         p.frame_id("feedback", 0)
-    assert p.classify(0x7FF) is None or p.classify(0x7FF)[0] in PER_NODE  # 0x7FF is heartbeat of node 127
+    assert p.classify(0x77F) == ("heartbeat", 127)  # 0x700 + 127: the last heartbeat ID
+    assert p.classify(0x7FF) is None  # 0x700 + 255: no such node
     assert p.classify(0x600) is None  # SDO is not in our DBC
 
 
