@@ -9,7 +9,6 @@ check lives with the HIL tests and calls compare_step_response on a recorded run
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,7 @@ import pytest
 
 from rig.analysis import LoopController, PlantParams, build_loop, closed_loop_signals, compare_step_response
 from rig.analysis import predict_step_response as predict
-from rig.errors import AnalysisError, RigError
+from rig.errors import AnalysisError
 
 REPO = Path(__file__).resolve().parents[2]
 CFG = REPO / "controller_c" / "config"
@@ -67,15 +66,11 @@ def test_encoder_velocity_is_differenced_angle() -> None:
 @pytest.mark.parametrize("law", ["py", "c"])
 @pytest.mark.parametrize("kind", ["encoder", "truth"])
 @pytest.mark.parametrize("J,ks", [(4e-3, 2.5e-2), (2e-3, 0.0), (6e-3, 3e-2)])
-def test_lockstep_matches_prediction_fine_encoder(law: str, kind: str, J: float, ks: float) -> None:
-    if law == "c" and importlib.util.find_spec("rig.claw") is None:
-        pytest.skip("rig.claw (ctypes to law.c) not available")
-    try:
-        cfg, p, res, w_enc = _run("memo", FINE, law, wire=False, J=J, ks=ks)
-    except (OSError, RigError) as exc:  # C library not built
-        if law != "c" or isinstance(exc, AnalysisError):
-            raise
-        pytest.skip(f"C law library not available: {exc}")
+def test_lockstep_matches_prediction_fine_encoder(request: pytest.FixtureRequest, law: str, kind: str,
+                                                  J: float, ks: float) -> None:
+    if law == "c":
+        request.getfixturevalue("c_build")  # builds libactuator_law.so; never skips the C law
+    cfg, p, res, w_enc = _run("memo", FINE, law, wire=False, J=J, ks=ks)
     rec = w_enc if kind == "encoder" else res.w[:, 0]
     cmp = compare_step_response(rec, cfg, p, AMP, kind=kind)
     assert cmp.ok, cmp.summary()
