@@ -96,7 +96,7 @@ def test_memo_steps_by_hand() -> None:
 
 
 # (counts after one period from counts0 = 0, w_ref) -> u_NL = C e_w exp(-alpha e_w^2 - beta w^2), worked
-# out by hand with C = 1.56, alpha = 0.1 s^2/rad^2, beta = 0.65 s^2/rad^2 (SPEC §2, memo_nl.ini),
+# out by hand with C = 1.56, alpha = 0.1 s^2/rad^2, beta = 0.65 s^2/rad^2 (docs/reference.md §2, memo_nl.ini),
 # w = counts 2 pi / 600 / 0.02 s, e_w = w_ref - w:
 #   1 count:  w = 0.52359878 rad/s, e_w = 0.97640122:  1.56 0.97640122 exp(-0.0953359 - 0.1781981)
 #   -3:       w = -1.57079633,      e_w = -2.42920367: -3.78955773 exp(-0.5900830 - 1.6038203)

@@ -86,7 +86,7 @@ def test_ks0_velocity_first_order(integrator: str) -> None:
 
 # -- documented defaults ----------------------------------------------------------------------------
 
-# The SPEC nominal channel as docs/plant.md prints it ("`ChannelParams` (defaults = SPEC nominal)").
+# The nominal channel as docs/plant.md prints it (the "`ChannelParams` (defaults = ...)" paragraph).
 NOMINAL = {"J_kgm2": 4e-3, "ks_Nm_rad": 2.5e-2, "kt_ra_Nm_V": 0.15, "f_Nms_rad": 1.82e-2, "Ts_Nm": 0.25,
            "Tr_Nm": 0.20, "load_Nm": 0.0, "counts_per_rev": 600, "travel_mm": 590.0, "lead_mm": 25.0}
 
@@ -95,7 +95,7 @@ def test_defaults_are_the_documented_nominal() -> None:
     assert dataclasses.asdict(ChannelParams()) == NOMINAL
     assert type(ChannelParams().counts_per_rev) is int
     text = (Path(__file__).resolve().parents[2] / "docs" / "plant.md").read_text()
-    para = text.split("`ChannelParams` (defaults = SPEC nominal):", 1)[1].split("Checks:", 1)[0]
+    para = re.split(r"`ChannelParams` \(defaults = [^)]*\):", text, maxsplit=1)[1].split("Checks:", 1)[0]
     documented = {k: float(v) for k, v in re.findall(r"`(\w+) ([-+0-9.e]+)`", para)}
     assert documented == NOMINAL
     # the analysis model's nominal plant is the same channel

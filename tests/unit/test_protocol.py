@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[2]
 VECTORS = read_vectors()
 HAND = read_vectors(REPO / "protocol" / "hand_vectors.txt")
 
-# The wire format, written out here and not read from the DBC (docs/architecture.md, SPEC §6):
+# The wire format, written out here and not read from the DBC (docs/architecture.md, docs/reference.md §6):
 # message name prefix -> (frame ID base: ID = base + node, or the fixed ID; little-endian struct
 # layout; scale of each signal, None = float32 carried as is).
 WIRE: dict[str, tuple[int, str, tuple[float | None, ...]]] = {
