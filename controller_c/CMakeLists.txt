@@ -9,7 +9,7 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 
-# -ffp-contract=off: no fused multiply-add, so law.c rounds exactly like rig/control_ref.py.
+# -ffp-contract=off: no fused multiply-add, so law.c rounds exactly like rig/law/pylaw.py.
 add_compile_options(-Wall -Wextra -Werror -ffp-contract=off)
 add_compile_definitions(_GNU_SOURCE)
 
@@ -26,7 +26,7 @@ add_library(law_core STATIC src/law.c src/config.c)
 target_include_directories(law_core PUBLIC src)
 target_link_libraries(law_core PUBLIC m)
 
-# The same law.c for ctypes (rig/claw.py).
+# The same law.c for ctypes (rig/law/claw.py).
 add_library(actuator_law SHARED src/law.c src/config.c)
 target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
@@ -55,7 +55,8 @@ add_test(NAME config COMMAND test_config $<TARGET_FILE:actuator_controller>
 add_executable(test_codec tests/test_codec.c)
 target_link_libraries(test_codec PRIVATE actuator_codec)
 target_compile_definitions(test_codec PRIVATE
-  TEST_VECTORS_PATH="${REPO_ROOT}/protocol/test_vectors.txt")
+  TEST_VECTORS_PATH="${REPO_ROOT}/protocol/test_vectors.txt"
+  HAND_VECTORS_PATH="${REPO_ROOT}/protocol/hand_vectors.txt")
 add_test(NAME codec COMMAND test_codec)
 
 add_executable(test_layout tests/test_layout.c)
@@ -68,6 +69,6 @@ add_library(fakecan SHARED tests/fakecan.c)
 target_compile_options(fakecan PRIVATE -Wno-pedantic)
 target_link_libraries(fakecan PRIVATE dl)
 
-# The harness's real-time half: plays references on SYNC and records the bus (rig/harness.py).
+# The harness's real-time half: plays references on SYNC and records the bus (rig/bus/execute.py).
 add_executable(rig_host tools/rig_host.c)
 target_link_libraries(rig_host PRIVATE canio actuator_codec)

@@ -1,8 +1,8 @@
-/* INI parser of the controller config; mirrors rig/ctrlconfig.py step by step (same checks in
- * the same order, same messages). The key tables below and rig/ctrlconfig.py's _CONTROLLER_KEYS /
- * _CHANNEL_KEYS are one table written twice: tests/unit/test_ctrlconfig.py fails when they differ.
- * The limits that belong to the wire format (CMD_Voltage range, node IDs, channels) come from
- * proto_bits.h, which tests/unit/test_protocol.py checks against the DBC. */
+/* INI parser of the controller config; mirrors rig/inputs/ctrlconfig.py step by step (same checks
+ * in the same order, same messages). The key tables below and rig/inputs/ctrlconfig.py's
+ * _CONTROLLER_KEYS / _CHANNEL_KEYS are one table written twice: tests/unit/test_ctrlconfig.py fails
+ * when they differ. The limits that belong to the wire format (CMD_Voltage range, node IDs,
+ * channels) come from proto_bits.h, which tests/unit/test_protocol.py checks against the DBC. */
 #include "config.h"
 
 #include <errno.h>

@@ -1,4 +1,4 @@
-/* Controller config (INI) parser, exactly per docs/architecture.md; rig/ctrlconfig.py is the
+/* Controller config (INI) parser, exactly per docs/architecture.md; rig/inputs/ctrlconfig.py is the
  * Python twin and produces byte-identical error messages. */
 #ifndef CONFIG_H
 #define CONFIG_H

@@ -1,5 +1,5 @@
 /* Control law of docs/reference.md §2; see law.h. Every expression below is written in the
- * evaluation order that rig/control_ref.py repeats; compile with -ffp-contract=off (CMakeLists.txt)
+ * evaluation order that rig/law/pylaw.py repeats; compile with -ffp-contract=off (CMakeLists.txt)
  * so the compiler cannot fuse a*b+c into an FMA, which would change the last bit. */
 #include "law.h"
 

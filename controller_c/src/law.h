@@ -3,7 +3,7 @@
  *
  * The caller passes dt_s and the inputs of cycle k; law_step() returns u(k). The one-sample
  * computation delay of the memo is NOT in here: the bus applies u(k) from SYNC(k+1).
- * rig/control_ref.py mirrors this file operation by operation (see docs/controller.md). */
+ * rig/law/pylaw.py mirrors this file operation by operation (see docs/controller.md). */
 #ifndef LAW_H
 #define LAW_H
 
@@ -81,7 +81,7 @@ void law_step(const law_cfg_t *cfg, law_state_t *st, const law_input_t *in, doub
 void law_step4(const law_cfg_t cfg[LAW_N_CHANNELS], law_state_t st[LAW_N_CHANNELS],
                const law_input_t in[LAW_N_CHANNELS], double dt_s, law_output_t out[LAW_N_CHANNELS]);
 
-/* ---- Flat API for ctypes (rig/claw.py): no struct layout is mirrored in Python. ----
+/* ---- Flat API for ctypes (rig/law/claw.py): no struct layout is mirrored in Python. ----
  * params, in this order (LAW_N_PARAMS doubles): kp, ki, a1, a2, a3, b1, b2, b3, nl_enable,
  * nl_c, nl_alpha, nl_beta, counts_per_rev, v_limit_volt, dt_s. */
 #define LAW_N_PARAMS 15

@@ -6,8 +6,8 @@
  *            [--progress-every N]
  *
  * Why C: in the emulated VM of docs/reference.md §7 Python runs ~40x slower than natively and every
- * frame it touches costs ~100 us; the Python harness (rig/harness.py) orchestrates, this process
- * does the per-frame work, as the controller does. REFS.bin is written by rig/harness.py:
+ * frame it touches costs ~100 us; the Python harness (rig/bus/execute.py) orchestrates, this
+ * process does the per-frame work, as the controller does. REFS.bin is written by rig/bus/plan.py:
  * "RIGREFS1", u32 rows, u32 channels, then rows x channels int32 raw reference values
  * (REF_Velocity LSBs, scaled by the DBC on the Python side). Reference(k) carries row k-1;
  * after the last row it carries 0.

@@ -1,6 +1,6 @@
 """Standard CAN log formats through python-can's own readers and writers (never by hand).
 
-Frames are the rig's recording tuples ``(t_ns, can_id, payload, tx)`` (rig.recording). Writers:
+Frames are the rig's recording tuples ``(t_ns, can_id, payload, tx)`` (rig.record.mcapfile). Writers:
 candump ``-L`` (``.log``, can.CanutilsLogWriter), Vector ASC (``.asc``), BLF (``.blf``) and
 python-can CSV (``.csv``). Readers: candump ``.log`` and ``.asc`` (and ``.blf``/``.csv``, which
 python-can also reads). A file that is missing, empty of frames or in a format python-can does not

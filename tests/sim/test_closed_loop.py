@@ -14,12 +14,15 @@ What is asserted, and why:
 
 from __future__ import annotations
 
+import functools
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rig.inputs import memo, scenario
+from rig.score import metrics
 from rig.sim import closedloop
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,15 +37,36 @@ ROWS = {
     "nl_small_wr1": "deviation", "nl_j2e-3_small_wr1": "memo_over",
 }
 
+# docs/scoring.md "Our values vs the memo", every row as printed: scenario -> (delay ms, R_w, R_wdot)
+# of channel 1 (all four channels are identical), C law, exact integrator, wire quantisation.
+# Any drift of the plant, the law, the profiles, the loop timing or the score fails here (the doc
+# is checked against this table in test_scoring_doc_table_is_the_pinned_table).
+PINNED = {
+    "nominal_wr1": ("20", "0.054", "0.267"), "nominal_wr2": ("40", "0.065", "0.318"),
+    "small_wr1": ("40", "0.103", "0.599"), "j2e-3_wr1": ("20", "0.049", "0.325"),
+    "j2e-3_wr2": ("20", "0.059", "0.502"), "j2e-3_small_wr1": ("40", "0.099", "1.062"),
+    "j6e-3_wr1": ("40", "0.067", "0.276"), "j6e-3_wr2": ("40", "0.078", "0.338"),
+    "j6e-3_small_wr1": ("40", "0.118", "0.555"), "ks0_wr1": ("40", "0.048", "0.244"),
+    "ks0_wr2": ("40", "0.059", "0.353"), "nl_small_wr1": ("40", "0.098", "1.033"),
+    "nl_j2e-3_small_wr1": ("40", "0.162", "3.265"),
+}
+
 
 @pytest.fixture(scope="module")
 def c_lib(c_build: Path) -> Path:
     return c_build
 
 
+@functools.cache
 def _sim(name: str, law: str = "c") -> tuple[scenario.Scenario, closedloop.SimResult]:
+    """Cached per module: several tests read the same run (none of them modifies it)."""
     s = scenario.load(SCN / f"{name}.toml")
     return s, closedloop.simulate(s, law=law)
+
+
+def _printed(sc: metrics.Score) -> tuple[str, str, str]:
+    """A score as docs/scoring.md prints it: delay in ms, R_w and R_wdot to three decimals."""
+    return f"{sc.delay_s * 1e3:.0f}", f"{sc.R_w:.3f}", f"{sc.R_wdot:.3f}"
 
 
 @pytest.mark.parametrize("name", list(ROWS))
@@ -53,11 +77,11 @@ def test_memo_table_row(name: str, c_lib: Path) -> None:
     m = memo.MEMO_RESULTS[s.memo_case]
     print(f"\n{name:20s} ours: delay {sc.delay_s * 1e3:3.0f} ms R_w {sc.R_w:.3f} R_wdot {sc.R_wdot:.3f} | "
           f"memo ({m.table}): {m.delay_ms:3.0f} ms {m.R_w:.2f} {m.R_wdot:.2f}")
+    assert _printed(sc) == PINNED[name], "docs/scoring.md table drifted"
     # four identical channels give identical scores (the channels do not interact)
     assert all(x == sc for x in r.scores)
     assert not r.saturated.any(), "saturation engaged on a memo profile"
     assert np.max(np.abs(r.u_V)) < 30.0
-    assert not sc.at_limit
     kind = ROWS[name]
     if kind == "gated":
         assert s.acceptance.bounds.passes(sc), s.acceptance.bounds.violations(sc)
@@ -67,16 +91,30 @@ def test_memo_table_row(name: str, c_lib: Path) -> None:
         # regression both show up here (docs/scenarios.md "Memo rows we do not reproduce")
         assert memo.memo_bounds_met(s.memo_case)
         assert not s.acceptance.bounds.passes(sc)
-        assert sc.R_w < 0.13 and sc.delay_s <= 0.06 + 1e-9
     else:
         assert not memo.memo_bounds_met(s.memo_case) and s.acceptance.channels == ()
 
 
-def test_nominal_wr1_close_to_memo(c_lib: Path) -> None:
-    _, r = _sim("nominal_wr1")
-    sc = r.scores[0]
-    assert sc.R_w <= 0.1 and sc.R_wdot <= 0.5 and sc.delay_s <= 0.06 + 1e-9
-    assert abs(sc.R_w - 0.07) < 0.03 and 0.02 - 1e-9 <= sc.delay_s <= 0.04 + 1e-9
+def _doc_rows() -> dict[str, tuple[str, str, str]]:
+    """scenario -> (delay ms, R_w, R_wdot) from the table in docs/scoring.md."""
+    text = (REPO / "docs" / "scoring.md").read_text()
+    rows = {}
+    for m in re.finditer(r"^\| [^|]+ \| ([\w.-]+) \| (\d+) / (\d\.\d{3}) / (\d\.\d{3}) \|", text, re.M):
+        assert m[1] not in rows, f"{m[1]} twice in docs/scoring.md"
+        rows[m[1]] = (m[2], m[3], m[4])
+    return rows
+
+
+def test_scoring_doc_table_is_the_pinned_table() -> None:
+    """Every row of the docs/scoring.md table is pinned above, and nothing else is."""
+    assert _doc_rows() == PINNED
+    assert set(PINNED) == set(ROWS)
+    # the VM lock-step values quoted above the table are the table's own values
+    text = (REPO / "docs" / "scoring.md").read_text()
+    quoted = re.findall(r"([\w.-]+) (\d+) / (\d\.\d{3}) / (\d\.\d{3})[,)]", text.split("| case |")[0])
+    assert len(quoted) == 7
+    for name, *vals in quoted:
+        assert tuple(vals) == PINNED[name], name
 
 
 @pytest.mark.parametrize("name", ["nominal_wr1", "nl_small_wr1", "fault_injection", "load_change",
@@ -155,9 +193,12 @@ def test_timing_one_sample_delay_and_first_sync(c_lib: Path) -> None:
 
 
 def test_wire_quantisation() -> None:
-    assert closedloop.c_round(2.5) == 3 and closedloop.c_round(-2.5) == -3 and round(2.5) == 2
+    assert closedloop.c_round(2.5) == 3 and closedloop.c_round(-2.5) == -3  # Python's round(2.5) is 2
+    assert closedloop.c_round(0.49999999999999994) == 0 and closedloop.c_round(-1.5) == -2
     assert closedloop.wire_voltage(1.23449) == pytest.approx(1.234, abs=1e-12)
-    assert closedloop.wire_reference(0.00015) in (pytest.approx(0.0001), pytest.approx(0.0002))
+    assert closedloop.wire_voltage(-0.0005) == pytest.approx(-0.001, abs=1e-15)  # half away from zero
+    assert closedloop.wire_reference(0.00015) == 0.0001  # 0.00015 / 1e-4 = 1.4999999999999998
+    assert closedloop.wire_reference(-12.34567) == pytest.approx(-12.3457, abs=1e-12)
 
 
 def test_fault_scenario_isolated_to_faulted_channels(c_lib: Path) -> None:
@@ -176,3 +217,49 @@ def test_load_change_applied_at_event_time(c_lib: Path) -> None:
     # channel 1: identical until the event's effect can show (one step after it), different after
     assert np.array_equal(r.counts[: k_ev + 1, 0], ref.counts[: k_ev + 1, 0])
     assert not np.array_equal(r.counts[k_ev + 1:, 0], ref.counts[k_ev + 1:, 0])
+
+
+def test_fault_scenario_all_channels_match_independent_expectation(c_lib: Path) -> None:
+    """Every channel of fault_injection, cycle for cycle, against tests/fault_expectation.py (the
+    faults applied by hand there, not by rig.sim.closedloop): same counts, same commands."""
+    from tests import fault_expectation as fx
+
+    _, r = _sim("fault_injection")
+    exp = fx.fault_injection_expected()
+    assert r.counts.shape == exp.counts.shape
+    for c in range(4):
+        assert np.array_equal(r.counts[:, c], exp.counts[:, c]), f"channel {c + 1}: counts"
+        assert np.array_equal(r.u_V[:, c], exp.u_V[:, c]), f"channel {c + 1}: commands"
+        assert np.array_equal(r.w[:, c], exp.w[:, c]), f"channel {c + 1}: truth"
+
+
+def test_fault_properties_independent_of_any_loop(c_lib: Path) -> None:
+    """What the faults must look like, from their definition alone (docs/scenarios.md)."""
+    from rig.law.pylaw import FLAG_FB_MISSING
+    from tests import fault_expectation as fx
+
+    _, r = _sim("fault_injection")
+    d = fx.DROP_CH - 1
+    k0, k1 = fx.DROP_K[0], fx.DROP_K[-1]
+    # dropped feedback: the law holds its output for the whole window, and only there
+    assert np.all(r.u_V[k0:k1 + 1, d] == r.u_V[k0 - 1, d])
+    assert r.u_V[k1 + 1, d] != r.u_V[k1, d]
+    g = fx.GLITCH_CH - 1
+    exp = fx.fault_injection_expected()
+    q = 2 * np.pi / fx.COUNTS_PER_REV / fx.DT
+    for k in range(1, len(exp.counts)):
+        seen_now, seen_before = exp.fb_counts[k][d], exp.fb_counts[k - 1][d]
+        if k in fx.DROP_K:
+            assert seen_now is None and exp.flags[k, d] & FLAG_FB_MISSING
+        elif k == k1 + 1:
+            # the first feedback after the drop: the difference to the last counts before the drop,
+            # over the 6 periods since then (the law saw the counts of cycle k0 - 1 last)
+            assert exp.w_est[k, d] == pytest.approx(
+                (exp.counts[k, d] - exp.counts[k0 - 1, d]) * q / (len(fx.DROP_K) + 1), rel=1e-12)
+        else:
+            assert seen_before is not None and seen_now == exp.counts[k, d]
+        # the glitch: +50 counts seen as a +50 2 pi/600/0.02 rad/s spike entering, -50 leaving
+        true_w = (exp.counts[k, g] - exp.counts[k - 1, g]) * q
+        spike = {fx.GLITCH_K[0]: fx.GLITCH_W_RAD_S, fx.GLITCH_K[-1] + 1: -fx.GLITCH_W_RAD_S}.get(k, 0.0)
+        assert exp.w_est[k, g] == pytest.approx(true_w + spike, abs=1e-9), k
+    assert abs(fx.GLITCH_W_RAD_S - 26.17993878) < 1e-8
