@@ -1,6 +1,6 @@
 """JUnit XML for CI systems (`rig run --junit FILE`).
 
-Layout, valid against Jenkins' junit-10.xsd (tests/data/junit-10.xsd) and read by GitLab, GitHub
+Layout, valid against the JUnit schema (tests/data/junit.xsd, after Jenkins' junit-10) and read by GitLab, GitHub
 actions and Jenkins: ``<testsuites>`` holds one ``<testsuite>`` per scenario, whose
 ``<properties>`` carry the per-channel scores (``ch1.R_w``, ``ch1.R_wdot``, ``ch1.delay_ms``,
 ``ch1.source``, ``ch1.gated``, memo values) and the bounds, and whose one ``<testcase>`` is the

@@ -87,7 +87,7 @@ def test_bad_run_folders_are_clear_errors(tmp_path: Path, content: bytes | None,
     assert "rig: error:" in err and "Traceback" not in err
 
 
-def test_junit_validates_against_the_jenkins_xsd(synthetic_runs: dict[str, Path], tmp_path: Path) -> None:
+def test_junit_validates_against_the_junit_schema(synthetic_runs: dict[str, Path], tmp_path: Path) -> None:
     import xml.etree.ElementTree as ET
 
     import xmlschema
@@ -103,7 +103,11 @@ def test_junit_validates_against_the_jenkins_xsd(synthetic_runs: dict[str, Path]
     bad["channels"][1]["violations"] = ["R_w = 0.05364 > 0.01"]
     bad["channels"][1]["passed"] = False
     path = write_junit([*cases, bad], tmp_path / "junit.xml")
-    xmlschema.XMLSchema(str(DATA / "junit-10.xsd")).validate(str(path))
+    schema = xmlschema.XMLSchema(str(DATA / "junit.xsd"))
+    schema.validate(str(path))
+    # the schema does reject what CI readers reject: a testcase without a name, a suite without tests
+    assert not schema.is_valid('<testsuites><testsuite name="s" tests="1"><testcase/></testsuite></testsuites>')
+    assert not schema.is_valid('<testsuites><testsuite name="s"/></testsuites>')
     root = ET.parse(path).getroot()
     assert root.get("tests") == "3" and root.get("failures") == "1" and root.get("errors") == "1"
     suites = {s.get("name"): s for s in root.iter("testsuite")}
