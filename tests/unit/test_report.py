@@ -106,7 +106,8 @@ def test_junit_validates_against_the_junit_schema(synthetic_runs: dict[str, Path
     schema = xmlschema.XMLSchema(str(DATA / "junit.xsd"))
     schema.validate(str(path))
     # the schema does reject what CI readers reject: a testcase without a name, a suite without tests
-    assert not schema.is_valid('<testsuites><testsuite name="s" tests="1"><testcase/></testsuite></testsuites>')
+    assert not schema.is_valid(
+        '<testsuites><testsuite name="s" tests="1"><testcase/></testsuite></testsuites>')
     assert not schema.is_valid('<testsuites><testsuite name="s"/></testsuites>')
     root = ET.parse(path).getroot()
     assert root.get("tests") == "3" and root.get("failures") == "1" and root.get("errors") == "1"
