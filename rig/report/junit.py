@@ -1,7 +1,7 @@
 """JUnit XML for CI systems (`rig run --junit FILE`).
 
-Layout, valid against the JUnit schema (tests/data/junit.xsd, after Jenkins' junit-10) and read by GitLab, GitHub
-actions and Jenkins: ``<testsuites>`` holds one ``<testsuite>`` per scenario, whose
+Layout, valid against the JUnit schema (tests/data/junit.xsd, after Jenkins' junit-10) and read
+by GitLab, GitHub actions and Jenkins: ``<testsuites>`` holds one ``<testsuite>`` per scenario, whose
 ``<properties>`` carry the per-channel scores (``ch1.R_w``, ``ch1.R_wdot``, ``ch1.delay_ms``,
 ``ch1.source``, ``ch1.gated``, memo values) and the bounds, and whose one ``<testcase>`` is the
 scenario: a ``<failure>`` names each violated bound with value and limit, an ``<error>`` a run that
