@@ -22,6 +22,7 @@ step "$CLANG_FORMAT" --version
 step "$CLANG_FORMAT" --dry-run --Werror controller_c/src/*.[ch] controller_c/tests/*.[ch] \
   controller_c/tools/*.c controller_c/bench/*.c
 step ctest --test-dir build/controller_c --output-on-failure
+export RIG_REQUIRE_BROWSER=1  # the report test must really open the page in Chromium (setup installs it)
 step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
 export RIG_REQUIRE_HIL=1  # the HIL tier must not skip here: no vcan is a failure
 if "$PY" -c 'import socket; socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)' 2>/dev/null; then
