@@ -27,7 +27,7 @@ from rig.inputs.memo import MEMO_RESULTS
 from rig.record.canlog import read_canlog
 from rig.record.extract import CycleData, extract_cycles
 from rig.score import metrics
-from rig.score.result import ChannelResult, score_cycles
+from rig.score.result import ChannelResult, score_channel, score_cycles
 
 REPO = Path(__file__).resolve().parents[2]
 FloatArray = npt.NDArray[np.float64]
@@ -255,18 +255,9 @@ def score_references(
     gated: tuple[int, ...] = (1, 2, 3, 4),
 ) -> list[ChannelResult]:
     """Scores against given reference arrays (an imported log without a scenario)."""
-    n = data.cycles
     out = []
     for c in range(N_CHANNELS):
-        w_true = data.w_true_rad_s[:n, c]
-        if n and np.all(np.isfinite(w_true)):
-            s = metrics.score(w_true, w_ref[:, c], data.a_true_rad_s2[:n, c], a_ref[:, c], dt_s)
-            src = "truth"
-        else:
-            s = metrics.score_from_encoder(
-                data.counts[:n, c], cfg.channels[c].counts_per_rev, w_ref[:, c], a_ref[:, c], dt_s
-            )
-            src = "encoder"
+        s, src = score_channel(data, c, w_ref[:, c], a_ref[:, c], dt_s, cfg.channels[c].counts_per_rev)
         g = (c + 1) in gated and bool(np.any(w_ref[:, c] != 0.0))
         out.append(ChannelResult(c + 1, s, src, g, bounds.violations(s) if g else [], None))
     return out

@@ -98,22 +98,26 @@ class CycleArrays(Protocol):
     def cycles(self) -> int: ...
 
 
+def score_channel(data: CycleArrays, c: int, w_ref: npt.NDArray[np.float64], a_ref: npt.NDArray[np.float64],
+                  dt_s: float, counts_per_rev: int) -> tuple[metrics.Score, str]:
+    """Channel index c's score against these references: from the emulator's truth when every cycle
+    has it, else from the encoder counts (a real drive). Returns (score, "truth" | "encoder")."""
+    n = data.cycles
+    w_true = data.w_true_rad_s[:n, c]
+    if n and np.all(np.isfinite(w_true)):
+        return metrics.score(w_true, w_ref, data.a_true_rad_s2[:n, c], a_ref, dt_s), "truth"
+    return metrics.score_from_encoder(data.counts[:n, c], counts_per_rev, w_ref, a_ref, dt_s), "encoder"
+
+
 def score_cycles(case: Case, data: CycleArrays) -> list[ChannelResult]:
     """Score each channel of a run (docs/reference.md §4); truth from the emulator, else the encoder."""
-    n = data.cycles
-    ref, ref_acc, dt_s = case.w_ref_rad_s, case.wdot_ref_rad_s2, case.dt_s
+    ref, ref_acc = case.w_ref_rad_s, case.wdot_ref_rad_s2
     acc = case.scenario.acceptance
     memo = MEMO_RESULTS.get(case.scenario.memo_case) if case.scenario.memo_case else None
     out = []
     for c in range(N_CHANNELS):
-        w_true = data.w_true_rad_s[:n, c]
-        if n and np.all(np.isfinite(w_true)):
-            s = metrics.score(w_true, ref[:, c], data.a_true_rad_s2[:n, c], ref_acc[:, c], dt_s)
-            source = "truth"
-        else:
-            s = metrics.score_from_encoder(data.counts[:n, c], case.controller.channels[c].counts_per_rev,
-                                           ref[:, c], ref_acc[:, c], dt_s)
-            source = "encoder"
+        s, source = score_channel(data, c, ref[:, c], ref_acc[:, c], case.dt_s,
+                                  case.controller.channels[c].counts_per_rev)
         gated = (c + 1) in acc.channels
         out.append(ChannelResult(c + 1, s, source, gated, acc.bounds.violations(s) if gated else [], memo))
     return out
