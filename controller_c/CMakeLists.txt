@@ -27,7 +27,7 @@ target_include_directories(law_core PUBLIC src)
 target_link_libraries(law_core PUBLIC m)
 
 # The same law.c for ctypes (rig/claw.py).
-add_library(actuator_law SHARED src/law.c src/config.c)
+add_library(actuator_law SHARED src/law.c src/config.c src/law_batch.c src/sim_batch.c)
 target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
 

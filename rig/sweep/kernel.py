@@ -1,0 +1,110 @@
+"""ctypes binding of sim_batch_run (controller_c/src/law_batch.h): many sim-tier cases per call.
+
+The C side runs the controller's own law.c (through law.h) and a port of plant_py/model.py's exact
+integrator, so a case costs ~0.1 ms instead of ~7 ms through rig.closedloop.simulate_core, with the
+same numbers bit for bit (tests/unit/test_sweep_kernel.py). Only cases without plant events or
+faults and with the exact integrator take this path (rig.sweep.evaluate sends the rest through
+simulate_core).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+import numpy.typing as npt
+
+from plant_py.model import ChannelParams
+from rig.claw import find_library
+from rig.ctrlconfig import ChannelConfig
+from rig.errors import RigError
+
+FloatArray = npt.NDArray[np.float64]
+N_CH = 4
+LAW_N = 14
+PLANT_N = 10
+LAW_ERRORS = {-1: "a1 = a2 = a3 = 0 (D(z) has no denominator)",
+              -2: "numerator degree exceeds denominator degree (D(z) not causal)",
+              -3: "value out of range (counts_per_rev, v_limit_volt or non-finite)"}
+
+_D = ctypes.POINTER(ctypes.c_double)
+
+
+@cache
+def _lib(path: str) -> ctypes.CDLL:
+    lib = ctypes.CDLL(path)
+    try:
+        fn = lib.sim_batch_run
+    except AttributeError:
+        raise RigError(f"{path} has no sim_batch_run: rebuild it (cmake --build build/controller_c)") from None
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, _D, _D, ctypes.POINTER(ctypes.c_int32), _D,
+                   ctypes.c_int, _D, _D, _D, ctypes.POINTER(ctypes.c_int64), _D,
+                   ctypes.POINTER(ctypes.c_uint8), ctypes.POINTER(ctypes.c_uint8),
+                   ctypes.POINTER(ctypes.c_int32)]
+    return lib
+
+
+def law_params(ch: ChannelConfig) -> list[float]:
+    return [ch.kp, ch.ki, ch.a[0], ch.a[1], ch.a[2], ch.b[0], ch.b[1], ch.b[2],
+            1.0 if ch.nl_enable else 0.0, ch.nl_c, ch.nl_alpha, ch.nl_beta,
+            float(ch.counts_per_rev), ch.v_limit_volt]
+
+
+def plant_params(p: ChannelParams) -> list[float]:
+    return [float(p.J_kgm2), float(p.ks_Nm_rad), float(p.kt_ra_Nm_V), float(p.f_Nms_rad), float(p.Ts_Nm),
+            float(p.Tr_Nm), float(p.load_Nm), float(p.counts_per_rev), float(p.travel_mm), float(p.lead_mm)]
+
+
+@dataclass
+class BatchResult:
+    """Arrays [B, n_max, 4]; rows at and past n_cycles[i] are zero. status[i] != 0: not run."""
+
+    n_cycles: npt.NDArray[np.int32]
+    w: FloatArray
+    wdot: FloatArray
+    theta: FloatArray
+    counts: npt.NDArray[np.int64]
+    u: FloatArray
+    sat: npt.NDArray[np.bool_]
+    stuck: npt.NDArray[np.bool_]
+    status: npt.NDArray[np.int32]
+
+
+def _ptr(a: np.ndarray, t: type) -> object:
+    return a.ctypes.data_as(ctypes.POINTER(t))
+
+
+def run_batch(laws: Sequence[Sequence[ChannelConfig]], plants: Sequence[Sequence[ChannelParams]],
+              refs_in: Sequence[FloatArray], dt_s: float, wire: bool = True) -> BatchResult:
+    """Run len(laws) cases: laws[i] / plants[i] are the 4 channels of case i, refs_in[i] its
+    [N_i, 4] reference as the law receives it (closedloop.wire_reference applied when wire)."""
+    b = len(laws)
+    if not (len(plants) == b == len(refs_in)):
+        raise ValueError("laws, plants and refs_in must have the same length")
+    n_cyc = np.array([r.shape[0] for r in refs_in], dtype=np.int32)
+    n_max = int(n_cyc.max()) if b else 0
+    lp = np.array([[law_params(c) for c in case] for case in laws], dtype=np.float64).reshape(b, N_CH, LAW_N)
+    pp = np.array([[plant_params(p) for p in case] for case in plants],
+                  dtype=np.float64).reshape(b, N_CH, PLANT_N)
+    ref = np.zeros((b, n_max, N_CH))
+    for i, r in enumerate(refs_in):
+        ref[i, : r.shape[0]] = r
+    shape = (b, n_max, N_CH)
+    w, wdot, theta, u = (np.zeros(shape) for _ in range(4))
+    counts = np.zeros(shape, dtype=np.int64)
+    sat = np.zeros(shape, dtype=np.uint8)
+    stuck = np.zeros(shape, dtype=np.uint8)
+    status = np.zeros(b, dtype=np.int32)
+    if b:
+        lib = _lib(str(find_library()))
+        lib.sim_batch_run(b, n_max, float(dt_s), _ptr(lp, ctypes.c_double), _ptr(pp, ctypes.c_double),
+                          _ptr(n_cyc, ctypes.c_int32), _ptr(ref, ctypes.c_double), 1 if wire else 0,
+                          _ptr(w, ctypes.c_double), _ptr(wdot, ctypes.c_double), _ptr(theta, ctypes.c_double),
+                          _ptr(counts, ctypes.c_int64), _ptr(u, ctypes.c_double),
+                          _ptr(sat, ctypes.c_uint8), _ptr(stuck, ctypes.c_uint8),
+                          _ptr(status, ctypes.c_int32))
+    return BatchResult(n_cyc, w, wdot, theta, counts, u, sat.astype(bool), stuck.astype(bool), status)
