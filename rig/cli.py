@@ -5,6 +5,7 @@
     rig analyze ...             frequency-domain / describing-function analysis of a config
     rig vm -- COMMAND ...       run a command inside the vcan VM (kernels without SocketCAN)
     rig recover RUN_DIR         rebuild recording.mcap from the raw .canlog of a killed run
+    rig sweep SWEEP.toml        grid / Monte Carlo sweep of sim-tier cases (docs/sweeps.md)
 
 Exit status: 0 all pass, 1 a bound failed or a run failed, 2 bad input (scenario, config).
 """
@@ -137,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
         analysis_cli = None  # type: ignore[assignment]
     if analysis_cli is not None:
         analysis_cli.add_parser(sub)
+    from rig.sweep import cli as sweep_cli
+
+    sweep_cli.add_parser(sub)
     return ap
 
 
@@ -160,6 +164,10 @@ def main(argv: list[str] | None = None) -> int:
             from rig.analysis import cli as analysis_cli
 
             return int(analysis_cli.run(ns))
+        if ns.cmd == "sweep":
+            from rig.sweep import cli as sweep_cli
+
+            return sweep_cli.run(ns)
     except KeyboardInterrupt as exc:
         print(f"rig: interrupted{': ' + str(exc) if str(exc) else ''}; processes stopped, recording kept",
               file=sys.stderr)
