@@ -217,7 +217,7 @@ def _axis(d: Any, src: str, where: str) -> Axis:
         vals = d["values"]
         if not isinstance(vals, list) or not vals:
             raise _err(src, f"{where}.values", "empty range: must be a non-empty list")
-        values = tuple(_check_value(p, v, src, f"{where}.values[{j}]") for j, v in enumerate(vals))
+        values = tuple(_check_value(p, v, src, f"{where}.values[{j}]") for j, v in enumerate(vals, 1))
         if len(set(values)) != len(values):
             raise _err(src, f"{where}.values", "repeated value")
         return Axis(p, values, log)
@@ -252,7 +252,7 @@ def _random(d: Any, src: str, where: str) -> Random:
         vals = d.get("values")
         if not isinstance(vals, list) or not vals:
             raise _err(src, f"{where}.values", "bad distribution: choice needs a non-empty list")
-        return Random(p, dist, tuple(_check_value(p, v, src, f"{where}.values[{j}]") for j, v in enumerate(vals)))
+        return Random(p, dist, tuple(_check_value(p, v, src, f"{where}.values[{j}]") for j, v in enumerate(vals, 1)))
     if p.kind != "float":
         raise _err(src, f"{where}.dist", f"bad distribution: {p.key} takes only dist = \"choice\"")
     a, b = (_num(d, k, src, where) for k in DISTS[dist])
