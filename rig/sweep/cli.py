@@ -77,7 +77,8 @@ def run(ns: argparse.Namespace) -> int:
     for p in pngs:
         print(f"  plot : {p}")
     if res.worst:
-        print("  worst cases (severity = max value/bound over gated channels; inf = nan, shift limit or failed):")
+        print("  worst cases (severity = max value/bound over gated channels; "
+              "inf = nan, shift limit or failed):")
         for r in res.worst[:5]:
             vals = ", ".join(f"{k}={_fmt(r.get(k))}" for k in sw.keys)
             what = (f"R_w={_fmt(r['R_w'])} R_wdot={_fmt(r['R_wdot'])} delay={_fmt(r['delay_s'])}"

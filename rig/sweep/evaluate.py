@@ -120,13 +120,13 @@ def _profile(b: _Base, base_path: str, over: dict[str, Any]) -> tuple[FloatArray
     key = tuple(sorted(over.items()))
     hit = _PROFILES.get(key)
     if hit is not None:
-        return hit  # type: ignore[no-any-return]
+        return hit
     scn = scenario.loads(apply_profile(b.doc, over), Path(base_path)) if over else b.scn
     dt = b.ctrl.dt_s
     ref = scenario.reference_matrix(scn, dt)
     refd = scenario.reference_accel_matrix(scn, dt)
     ref_in = np.vectorize(closedloop.wire_reference, otypes=[np.float64])(ref)
-    return _PROFILES.put(key, (ref, refd, ref_in))  # type: ignore[no-any-return]
+    return _PROFILES.put(key, (ref, refd, ref_in))
 
 
 def controller_for(base_ctrl: ControllerConfig, sweep_dir: str, over: dict[str, Any]) -> ControllerConfig:
@@ -134,7 +134,7 @@ def controller_for(base_ctrl: ControllerConfig, sweep_dir: str, over: dict[str, 
     key = tuple(sorted(over.items()))
     hit = _CTRLS.get(key)
     if hit is not None:
-        return hit  # type: ignore[no-any-return]
+        return hit
     cfg = base_ctrl
     if "controller" in over:
         cfg = ctrlconfig.load(Path(sweep_dir) / str(over["controller"]))
@@ -148,7 +148,8 @@ def controller_for(base_ctrl: ControllerConfig, sweep_dir: str, over: dict[str, 
             if name[0] in "ab" and name[1:].isdigit():
                 t = list(getattr(cc, name[0]))
                 t[int(name[1]) - 1] = float(v)
-                chans[c] = replace(cc, **{name[0]: tuple(t)})
+                abc = (t[0], t[1], t[2])
+                chans[c] = replace(cc, a=abc) if name[0] == "a" else replace(cc, b=abc)
             elif name == "nl_enable":
                 chans[c] = replace(cc, nl_enable=bool(v))
             else:
@@ -156,7 +157,7 @@ def controller_for(base_ctrl: ControllerConfig, sweep_dir: str, over: dict[str, 
     cfg = replace(cfg, channels=tuple(chans))
     if over:
         cfg = ctrlconfig.loads(ctrlconfig.dumps(cfg), "controller")  # the parser's own range checks
-    return _CTRLS.put(key, cfg)  # type: ignore[no-any-return]
+    return _CTRLS.put(key, cfg)
 
 
 def plant_for(base: Sequence[ChannelParams], over: dict[str, Any]) -> tuple[ChannelParams, ...]:
@@ -203,7 +204,8 @@ def severity(scores: Sequence[Score], bounds: Bounds, channels: Sequence[int]) -
         s = scores[c - 1]
         if s.at_limit:
             return math.inf
-        for v, lim in ((s.R_w, bounds.R_w_max), (s.R_wdot, bounds.R_wdot_max), (s.delay_s, bounds.delay_max_s)):
+        for v, lim in ((s.R_w, bounds.R_w_max), (s.R_wdot, bounds.R_wdot_max), (s.delay_s,
+                                                                                bounds.delay_max_s)):
             if lim is None:
                 continue
             if not math.isfinite(v):
@@ -227,7 +229,8 @@ def _row(idx: int, over: dict[str, Any], keys: Sequence[str], b: _Base, scores: 
         return row
     ok = all(acc.bounds.passes(scores[c - 1]) for c in acc.channels)
     row.update({"status": "ok", "pass": ok, "severity": severity(scores, acc.bounds, gated),
-                "R_w": max(scores[c - 1].R_w for c in gated), "R_wdot": max(scores[c - 1].R_wdot for c in gated),
+                "R_w": max(scores[c - 1].R_w for c in gated),
+                "R_wdot": max(scores[c - 1].R_wdot for c in gated),
                 "delay_s": max(scores[c - 1].delay_s for c in gated),
                 "sat_frac": float(sat.mean()) if sat.size else 0.0,
                 "stuck_s": float(stuck.sum(axis=0).max()) * dt if stuck.size else 0.0, "reason": reason})
@@ -266,7 +269,7 @@ def evaluate_chunk(plan: Plan, items: Sequence[tuple[int, dict[str, Any]]]) -> l
     """Rows for the cases ``items`` ((index, overrides) pairs), in the same order."""
     b = _base(plan.base, plan.fingerprint)
     rows: dict[int, dict[str, Any]] = {}
-    fast: list[tuple[int, dict[str, Any], ControllerConfig, tuple[ChannelParams, ...], tuple[FloatArray, ...]]] = []
+    fast: list[tuple[int, dict[str, Any], ControllerConfig, tuple[ChannelParams, ...], Any]] = []
     for idx, over in items:
         try:
             p_over, c_over, r_over = _groups(over)
@@ -293,14 +296,17 @@ def evaluate_chunk(plan: Plan, items: Sequence[tuple[int, dict[str, Any]]]) -> l
         for j in ran:
             n = int(br.n_cycles[j])
             refs = sel[j][4]
-            chans += [(br.w[j, :n, c], br.wdot[j, :n, c], refs[0][:, c], refs[1][:, c]) for c in range(N_CHANNELS)]
+            chans += [(br.w[j, :n, c], br.wdot[j, :n, c], refs[0][:, c], refs[1][:, c])
+                      for c in range(N_CHANNELS)]
         scores = score_channels(chans, dt)
         for j, (idx, over, _c, _p, _r) in enumerate(sel):
             if br.status[j] != 0:
-                reason = f"C law rejected the channel config: {kernel.LAW_ERRORS.get(int(br.status[j]), br.status[j])}"
+                why = kernel.LAW_ERRORS.get(int(br.status[j]), str(br.status[j]))
+                reason = f"C law rejected the channel config: {why}"
                 rows[idx] = _row(idx, over, plan.keys, b, None, None, None, 0.0, f"ConfigError: {reason}")
                 continue
             q = pos[j] * N_CHANNELS
             n = int(br.n_cycles[j])
-            rows[idx] = _row(idx, over, plan.keys, b, scores[q:q + N_CHANNELS], br.sat[j, :n], br.stuck[j, :n], dt)
+            rows[idx] = _row(idx, over, plan.keys, b, scores[q:q + N_CHANNELS], br.sat[j, :n],
+                             br.stuck[j, :n], dt)
     return [rows[idx] for idx, _ in items]

@@ -39,7 +39,8 @@ def _lib(path: str) -> ctypes.CDLL:
     try:
         fn = lib.sim_batch_run
     except AttributeError:
-        raise RigError(f"{path} has no sim_batch_run: rebuild it (cmake --build build/controller_c)") from None
+        raise RigError(f"{path} has no sim_batch_run: rebuild it "
+                       "(cmake --build build/controller_c)") from None
     fn.restype = ctypes.c_int
     fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, _D, _D, ctypes.POINTER(ctypes.c_int32), _D,
                    ctypes.c_int, _D, _D, _D, ctypes.POINTER(ctypes.c_int64), _D,

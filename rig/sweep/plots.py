@@ -56,7 +56,8 @@ def _stability(sw: Sweep, xs: np.ndarray, ys: np.ndarray, facet_val: Any) -> tup
     scn = scenario.load(sw.base)
     ctrl = ctrlconfig.load(scn.controller)
     lc = LoopController.from_config(ctrl, 1)
-    res = lin_sweep(lc, PlantParams.from_channel_params(scn.plant.channels[0]), list(xs), list(ys), progress=False)
+    res = lin_sweep(lc, PlantParams.from_channel_params(scn.plant.channels[0]), list(xs), list(ys),
+                    progress=False)
     return res.stable_grid().T, res.grid("gain_margin_db").T
 
 
@@ -83,7 +84,7 @@ def plot(sw: Sweep, out: Path) -> list[Path]:
         fig, axs = plt.subplots(1, len(facets), figsize=(5.2 * len(facets) + 0.8, 4.4), squeeze=False,
                                 constrained_layout=True)
         for ax, fv in zip(axs[0], facets, strict=True):
-            sel = np.ones(d[pl.x].size, dtype=bool) if fv is None else (d[pl.facet] == fv)
+            sel = np.ones(d[pl.x].size, dtype=bool) if pl.facet is None else (d[pl.facet] == fv)
             ok = sel & (d["status"] == "ok")
             bad = sel & (d["status"] != "ok")
             vals = d["pass"] if metric == "pass" else d[metric]
@@ -105,7 +106,8 @@ def plot(sw: Sweep, out: Path) -> list[Path]:
                 if metric == "pass":
                     z = np.where(seen, passed.astype(float), np.nan)
                     z[failed] = np.nan
-                    im = ax.pcolormesh(_edges(xs, pl.log_x), _edges(ys, pl.log_y), z, cmap="RdYlGn", vmin=0, vmax=1)
+                    im = ax.pcolormesh(_edges(xs, pl.log_x), _edges(ys, pl.log_y), z, cmap="RdYlGn", vmin=0,
+                                       vmax=1)
                 else:
                     z[~seen] = np.nan
                     fin = z[np.isfinite(z)]
@@ -119,7 +121,8 @@ def plot(sw: Sweep, out: Path) -> list[Path]:
                                    colors="w", linewidths=1.5)
                 if failed.any():
                     fz = np.where(failed, 1.0, np.nan)
-                    ax.pcolormesh(_edges(xs, pl.log_x), _edges(ys, pl.log_y), fz, cmap="Greys", vmin=0, vmax=2)
+                    ax.pcolormesh(_edges(xs, pl.log_x), _edges(ys, pl.log_y), fz, cmap="Greys", vmin=0,
+                                  vmax=2)
                 if pl.stability and xs.size > 1 and ys.size > 1:
                     stable, gm = _stability(sw, xs, ys, fv)
                     ax.contour(xs, ys, stable.astype(float), levels=[0.5], colors="r", linewidths=2,
@@ -129,7 +132,8 @@ def plot(sw: Sweep, out: Path) -> list[Path]:
                     ax.clabel(cs, fmt="GM %g dB", fontsize=7)
             else:
                 v = np.where(np.isfinite(vals), vals, np.nan)
-                sc = ax.scatter(d[pl.x][ok], d[pl.y][ok], c=v[ok], s=8, cmap="viridis" if metric != "pass" else "RdYlGn")
+                sc = ax.scatter(d[pl.x][ok], d[pl.y][ok], c=v[ok], s=8,
+                                cmap="viridis" if metric != "pass" else "RdYlGn")
                 fig.colorbar(sc, ax=ax, label=LABELS.get(metric, metric))
                 ax.scatter(d[pl.x][bad], d[pl.y][bad], c="0.6", s=8, marker="x", label="failed to run")
             for rg in pl.regions:

@@ -219,9 +219,9 @@ class _Worst:
         sev = math.inf if math.isnan(sev) else sev
         key = (sev, -int(row["case"]), row)
         if len(self._h) < N_WORST:
-            heapq.heappush(self._h, key)  # type: ignore[misc]
+            heapq.heappush(self._h, key)
         elif key[:2] > self._h[0][:2]:
-            heapq.heapreplace(self._h, key)  # type: ignore[misc]
+            heapq.heapreplace(self._h, key)
 
     def rows(self) -> list[dict[str, Any]]:
         return [r for _, _, r in sorted(self._h, key=lambda k: (-k[0], -k[1]))]
@@ -261,7 +261,8 @@ def _load_done(out: Path, sw: Sweep, cols: list[str], worst: _Worst) -> tuple[np
     return done, int(done.sum()), n_pass, n_failed
 
 
-def run(sw: Sweep, out: Path, executor: str = "pool", workers: int | None = None, scheduler: str | None = None,
+def run(sw: Sweep, out: Path, executor: str = "pool", workers: int | None = None,
+        scheduler: str | None = None,
         resume: bool = False, progress: bool = True, chunk: int | None = None,
         indices: Sequence[int] | None = None, stream: Any = None) -> Outcome:
     """Run every case of ``sw`` not yet in ``out`` (resume) and write the tables."""

@@ -83,9 +83,11 @@ def resolve_key(raw: Any, src: str, where: str) -> Param:
             return Param(prefix + name, group, channel, name, "int" if name in CTRL_INT else "float")
         if group == "profile" and name in PROFILE_KEYS:
             return Param(prefix + name, group, channel, name, "str" if name == "kind" else "float")
-    raise _err(src, where, f"unknown parameter {raw!r} (plant.FIELD with FIELD one of {', '.join(PARAM_FIELDS)}; "
+    raise _err(src, where,
+               f"unknown parameter {raw!r} (plant.FIELD with FIELD one of {', '.join(PARAM_FIELDS)}; "
                f"controller.KEY with KEY one of {', '.join(CTRL_KEYS)}; controller (INI file); "
-               f"profile.KEY with KEY one of {', '.join(PROFILE_KEYS)}; plant.chN.FIELD etc. for one channel; "
+               f"profile.KEY with KEY one of {', '.join(PROFILE_KEYS)}; "
+               "plant.chN.FIELD etc. for one channel; "
                f"aliases {', '.join(ALIASES)})")
 
 
@@ -252,7 +254,8 @@ def _random(d: Any, src: str, where: str) -> Random:
         vals = d.get("values")
         if not isinstance(vals, list) or not vals:
             raise _err(src, f"{where}.values", "bad distribution: choice needs a non-empty list")
-        return Random(p, dist, tuple(_check_value(p, v, src, f"{where}.values[{j}]") for j, v in enumerate(vals, 1)))
+        return Random(p, dist, tuple(_check_value(p, v, src, f"{where}.values[{j}]") for j,
+                                     v in enumerate(vals, 1)))
     if p.kind != "float":
         raise _err(src, f"{where}.dist", f"bad distribution: {p.key} takes only dist = \"choice\"")
     a, b = (_num(d, k, src, where) for k in DISTS[dist])
@@ -311,8 +314,9 @@ def _plot(d: Any, src: str, keys: dict[str, Param]) -> PlotSpec:
         xy = []
         for k in ("x", "y"):
             v = r.get(k)
-            if (not isinstance(v, list) or len(v) != 2 or any(isinstance(e, bool) or not isinstance(e, int | float)
-                                                              for e in v) or not v[0] <= v[1]):
+            if (not isinstance(v, list) or len(v) != 2
+                    or any(isinstance(e, bool) or not isinstance(e, int | float) for e in v)
+                    or not v[0] <= v[1]):
                 raise _err(src, f"{w}.{k}", f"must be [lo, hi] with lo <= hi (got {v!r})")
             xy.append((float(v[0]), float(v[1])))
         label = r.get("label", "")

@@ -81,7 +81,8 @@ def test_bad_sweep_is_a_located_error(tmp_path: Path, edit: tuple[str, str], key
 def test_cli_bad_sweep_is_exit_2_before_any_case(tmp_path: Path) -> None:
     p = _write(tmp_path, GOOD.replace("key = \"J\"", "key = \"Jx\""))
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "rig.cli", "sweep", str(p), "--out", str(out)], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "sweep", str(p), "--out", str(out)],
+                       capture_output=True,
                        text=True, cwd=REPO, timeout=120)
     assert r.returncode == 2
     assert f"{p}: axis[2].key: unknown parameter 'Jx'" in r.stderr
@@ -122,7 +123,8 @@ def test_failed_cases_are_rows_with_reasons(serial_run: tuple[spec.Sweep, Path])
 
 
 @pytest.mark.parametrize("kind", ["pool", "dask"])
-def test_same_rows_from_every_executor(serial_run: tuple[spec.Sweep, Path], tmp_path: Path, kind: str) -> None:
+def test_same_rows_from_every_executor(serial_run: tuple[spec.Sweep, Path], tmp_path: Path,
+                                       kind: str) -> None:
     if kind == "dask":
         pytest.importorskip("distributed")
     sw, out = serial_run
@@ -131,7 +133,8 @@ def test_same_rows_from_every_executor(serial_run: tuple[spec.Sweep, Path], tmp_
     assert _rows(tmp_path / kind) == _rows(out)
 
 
-def test_interrupt_keeps_finished_cases_and_resume_completes(serial_run: tuple[spec.Sweep, Path], tmp_path: Path,
+def test_interrupt_keeps_finished_cases_and_resume_completes(serial_run: tuple[spec.Sweep, Path],
+                                                             tmp_path: Path,
                                                            monkeypatch: pytest.MonkeyPatch) -> None:
     sw, out = serial_run
     real = runner.evaluate_chunk

@@ -21,7 +21,8 @@ CFG = REPO / "controller_c" / "config"
 N_CASES = 320
 
 
-def _random_case(rng: np.random.Generator) -> tuple[ctrlconfig.ControllerConfig, list[ChannelParams], np.ndarray]:
+def _random_case(rng: np.random.Generator) -> tuple[ctrlconfig.ControllerConfig, list[ChannelParams],
+                                                    np.ndarray]:
     base = ctrlconfig.load(CFG / str(rng.choice(["memo.ini", "memo_nl.ini", "lead.ini", "pi.ini"])))
     chans = []
     for ch in base.channels:
@@ -34,8 +35,10 @@ def _random_case(rng: np.random.Generator) -> tuple[ctrlconfig.ControllerConfig,
         ts = float(rng.uniform(0.0, 0.5))
         params.append(ChannelParams(
             J_kgm2=float(rng.uniform(1e-3, 1e-2)), ks_Nm_rad=float(rng.choice([0.0, rng.uniform(0.0, 5e-2)])),
-            kt_ra_Nm_V=float(rng.choice([0.15, rng.uniform(-0.2, 0.3)])), f_Nms_rad=float(rng.uniform(0.0, 4e-2)),
-            Ts_Nm=ts, Tr_Nm=float(rng.uniform(0.0, ts)), load_Nm=float(rng.choice([0.0, rng.uniform(-0.5, 0.5)])),
+            kt_ra_Nm_V=float(rng.choice([0.15, rng.uniform(-0.2, 0.3)])), f_Nms_rad=float(rng.uniform(0.0,
+                                                                                                      4e-2)),
+            Ts_Nm=ts, Tr_Nm=float(rng.uniform(0.0, ts)), load_Nm=float(rng.choice([0.0, rng.uniform(-0.5,
+                                                                                                    0.5)])),
             travel_mm=float(rng.choice([590.0, rng.uniform(20.0, 120.0)])),  # short travel: end stops
             counts_per_rev=int(rng.choice([600, 4096]))))
     n = int(rng.integers(50, 340))
@@ -94,5 +97,6 @@ def test_rejected_law_config_is_a_status_not_a_crash(c_build: Path) -> None:
     ctrl = ctrlconfig.load(CFG / "memo.ini")
     bad = replace(ctrl.channels[0], a=(0.0, 0.0, 0.0))
     ref = np.zeros((10, 4))
-    br = kernel.run_batch([(bad, *ctrl.channels[1:]), ctrl.channels], [[ChannelParams()] * 4] * 2, [ref, ref], 0.02)
+    br = kernel.run_batch([(bad, *ctrl.channels[1:]), ctrl.channels], [[ChannelParams()] * 4] * 2,
+                          [ref, ref], 0.02)
     assert list(br.status) == [-1, 0]

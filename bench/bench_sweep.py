@@ -1,0 +1,94 @@
+"""Sweep throughput, side by side: the one-case path, the batch path serial, the process pool and a
+Dask LocalCluster of two workers, on 333-cycle four-channel cases (the memo design on w_r1, J x ks
+grid); then peak RSS over a long sweep (memory stays flat: results stream to disk).
+
+    python bench/bench_sweep.py [--cases 4000] [--long 100000] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from rig import closedloop, scenario  # noqa: E402
+from rig.sweep import runner, spec  # noqa: E402
+
+SWEEP = """
+name = "bench"
+base = "{base}"
+chunk = {chunk}
+[[axis]]
+key = "J"
+lo = 1.5e-3
+hi = 1e-2
+n = {nj}
+[[axis]]
+key = "ks"
+lo = 0.0
+hi = 5e-2
+n = {nk}
+"""
+
+
+def _sweep(tmp: Path, n: int, chunk: int) -> spec.Sweep:
+    nk = 50
+    p = tmp / f"bench_{n}.toml"
+    p.write_text(SWEEP.format(base=REPO / "scenarios" / "nominal_wr1.toml", nj=max(1, n // nk), nk=nk,
+                              chunk=chunk))
+    return spec.load(p)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--cases", type=int, default=4000)
+    ap.add_argument("--long", type=int, default=100_000, help="cases of the memory run (0: skip)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--chunk", type=int, default=64)
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
+    scn = scenario.load(REPO / "scenarios" / "nominal_wr1.toml")
+    closedloop.simulate(scn)
+    t = time.perf_counter()
+    n1 = 20
+    for _ in range(n1):
+        closedloop.simulate(scn)
+    one = n1 / (time.perf_counter() - t)
+    sw = _sweep(tmp, a.cases, a.chunk)
+    print(f"cases: {sw.n_cases} x 333 cycles x 4 channels (nominal_wr1, J x ks grid), chunk {a.chunk}")
+    print(f"{'path':34s} {'cases/s':>9s} {'wall s':>8s}")
+    print(f"{'one case (closedloop.simulate)':34s} {one:9.0f} {n1 / one:8.2f}")
+    ref = None
+    for kind, label in (("serial", "batch, serial"), ("pool", f"batch, process pool x{a.workers}"),
+                        ("dask", f"batch, Dask LocalCluster x{a.workers}")):
+        t = time.perf_counter()
+        res = runner.run(sw, tmp / kind, executor=kind, workers=a.workers, progress=False, chunk=a.chunk)
+        wall = time.perf_counter() - t
+        rows = (tmp / kind / "cases.csv").read_text()
+        same = "" if ref is None else ("  (rows == serial)" if rows == ref else "  (ROWS DIFFER)")
+        ref = ref or rows
+        print(f"{label:34s} {res.rate:9.0f} {wall:8.2f}  (incl. start-up: {sw.n_cases / wall:.0f}/s){same}")
+    if a.long:
+        lsw = _sweep(tmp, a.long, 256)
+        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        t = time.perf_counter()
+        res = runner.run(lsw, tmp / "long", executor="pool", workers=a.workers, progress=False)
+        wall = time.perf_counter() - t
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        size = (tmp / "long" / "cases.csv").stat().st_size
+        print(f"long sweep: {lsw.n_cases} cases in {wall:.1f} s ({res.rate:.0f}/s, pool x{a.workers}); "
+              f"peak RSS parent {rss / 1024:.0f} MB (before: {rss0 / 1024:.0f} MB), "
+              f"largest worker {kids / 1024:.0f} MB; "
+              f"cases.csv {size / 1e6:.1f} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
