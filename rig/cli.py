@@ -6,6 +6,7 @@
     rig vm -- COMMAND ...       run a command inside the vcan VM (kernels without SocketCAN)
     rig recover RUN_DIR         rebuild recording.mcap from the raw .canlog of a killed run
     rig report | export | import | replay | compare    figures, HTML, log formats (docs/reports.md)
+    rig sweep SWEEP.toml        grid / Monte Carlo sweep of sim-tier cases (docs/sweeps.md)
 
 Exit status: 0 all pass, 1 a bound failed or a run failed, 2 bad input (scenario, config).
 """
@@ -137,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rig.report import cli as report_cli
 
     report_cli.add_parsers(sub)
+    from rig.sweep import cli as sweep_cli
+
+    sweep_cli.add_parser(sub)
     return ap
 
 
@@ -164,6 +168,10 @@ def main(argv: list[str] | None = None) -> int:
 
         if ns.cmd in report_cli.COMMANDS:
             return report_cli.run(ns)
+        if ns.cmd == "sweep":
+            from rig.sweep import cli as sweep_cli
+
+            return sweep_cli.run(ns)
     except KeyboardInterrupt as exc:
         print(f"rig: interrupted{': ' + str(exc) if str(exc) else ''}; processes stopped, recording kept",
               file=sys.stderr)

@@ -14,7 +14,8 @@ from rig.paths import REPO
 def versions() -> dict[str, str]:
     def git(*args: str) -> str:
         try:
-            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
+            # --no-optional-locks: a status that is killed by the timeout must not leave .git/index.lock
+            return subprocess.run(["git", "--no-optional-locks", *args], cwd=REPO, capture_output=True, text=True,
                                   timeout=5).stdout.strip()
         except (OSError, subprocess.TimeoutExpired):
             return "unknown"

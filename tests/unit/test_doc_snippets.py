@@ -10,6 +10,8 @@ exactly ```toml or ```ini (leading spaces allowed) and closed by the next ``` li
   resolve the way they do for a shipped scenario).
 * ```toml whose only top-level table is ``[plant]``: the plant part of a scenario, parsed by
   ``plant_py.config.load_plant_section``.
+* ```toml with a top-level ``base`` key: a sweep file, parsed by ``rig.sweep.spec.load`` as if it
+  were in scenarios/sweeps/.
 * Any other ```toml block is an error here: say what it is by adding it to ``_load`` below.
 
 Marker for a deliberately partial block (an excerpt that would not load on its own): the line
@@ -100,6 +102,15 @@ def _load(sn: Snippet) -> object:
             raise ConfigError(f"{where}: {exc}") from None
     if set(doc) == {"plant"}:
         return load_plant_section(doc["plant"], where)
+    if "base" in doc:  # a sweep file (rig sweep), as if it were in scenarios/sweeps/
+        from rig.sweep import spec
+
+        f = REPO / "scenarios" / "sweeps" / "doc_snippet_sweep.toml"
+        try:
+            f.write_text(sn.text)
+            return spec.load(f)
+        finally:
+            f.unlink(missing_ok=True)
     raise AssertionError(f"{where}: a ```toml block that is neither a scenario (no 'controller' key) nor "
                          f"a [plant] table (top-level keys: {sorted(doc)}); mark it partial or teach _load")
 

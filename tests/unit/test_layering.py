@@ -21,6 +21,7 @@ ALLOWED: dict[str, set[str]] = {
     "rig.score": {"protocol", "rig.inputs"},
     "rig.bus": {"protocol", "rig.inputs", "rig.record"},
     "rig.analysis": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.sim"},
+    "rig.sweep": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.sim", "rig.score", "rig.analysis"},
     "rig.report": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.sim", "rig.record", "rig.score",
                    "rig.bus"},
 }
