@@ -40,7 +40,8 @@ def main() -> None:
             rate = res.bus_rate_cycles_s
             rates.append(rate)
             print(f"run {i + 1}: {res.cycles_done} cycles at {rate:.0f} cycles/s (first to last SYNC) = "
-                  f"{res.speed_x_realtime:.1f}x real time; whole run incl. start-up {res.wall_s:.2f} s; "
+                  f"{res.speed_x_realtime:.1f}x real time; loop (controller run) {res.wall_s:.2f} s, "
+                  f"whole case {res.case_s:.2f} s; "
                   f"SYNC period us median {sp.get('median')} p99 {sp.get('p99')}", flush=True)
     med = statistics.median(rates)
     print(f"lock-step median ({where}): {med:.0f} cycles/s = {med * 0.02:.1f}x real time")

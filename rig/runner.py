@@ -8,6 +8,7 @@ scored result runs one direction (docs/architecture.md).
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from rig.bus.execute import OnCycle, run_bus
@@ -15,13 +16,15 @@ from rig.bus.plan import plan_case, run_dir
 from rig.inputs.case import Case, load_case
 from rig.progress import Progress
 from rig.record.extract import extract_cycles
+from rig.record.provenance import versions
 from rig.score.result import ScenarioResult, score_cycles
 
 
 def run_case(case: Case, interface: str, out_root: Path, progress: Progress | None = None,
              mode: str | None = None, on_cycle: OnCycle | None = None) -> ScenarioResult:
     """Run a loaded case over the bus, score it and write summary.json in its run folder."""
-    plan = plan_case(case, interface, run_dir(out_root, case.name), mode)
+    t0 = time.monotonic()
+    plan = plan_case(case, interface, run_dir(out_root, case.name), mode, versions=versions())
     bus = run_bus(plan, progress, on_cycle)
     data = extract_cycles(bus.frames, plan.node_ids)
     channels = score_cycles(case, data) if data.cycles else []
@@ -32,7 +35,7 @@ def run_case(case: Case, interface: str, out_root: Path, progress: Progress | No
                          cycles_expected=case.cycles, cycles_done=data.cycles, wall_s=bus.wall_s,
                          channels=channels, error=error, controller_stats=bus.controller_stats,
                          plant_stats=bus.plant_stats, data=data, dt_s=case.dt_s,
-                         bounds=case.scenario.acceptance.bounds)
+                         bounds=case.scenario.acceptance.bounds, case_s=time.monotonic() - t0)
     (plan.out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
     from rig.report.hooks import after_run  # recording.log (candump) and figures
 

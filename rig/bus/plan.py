@@ -23,7 +23,6 @@ from protocol import N_CHANNELS, RUN_MODES
 from rig.errors import ConfigError
 from rig.inputs.case import Case, reference_lsbs
 from rig.paths import BUILD_DIR
-from rig.record.provenance import versions
 
 DEFAULT_CONTROLLER = BUILD_DIR / "actuator_controller"
 REFS_MAGIC = b"RIGREFS1"  # references.bin: magic, rows u32, columns u32, then i32 LSBs row by row
@@ -103,8 +102,8 @@ def run_dir(out_root: Path, name: str, stamp: str | None = None) -> Path:
 
 
 def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None,
-              controller_bin: Path = DEFAULT_CONTROLLER) -> RunPlan:
-    """The plan of a loaded case; ``mode`` overrides the scenario's."""
+              controller_bin: Path = DEFAULT_CONTROLLER, versions: dict[str, str] | None = None) -> RunPlan:
+    """The plan of a loaded case; ``mode`` overrides the scenario's; ``versions`` go into the metadata."""
     run_mode = mode or case.scenario.mode
     if run_mode not in RUN_MODES:
         raise ConfigError(f"mode: must be one of {', '.join(RUN_MODES)} (got {run_mode!r})")
@@ -113,7 +112,7 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
                 "cycles": str(case.cycles)},
         "scenario": {"path": str(case.path), "text": case.scenario_text},
         "controller_config": {"path": str(case.scenario.controller), "text": case.controller_text},
-        "versions": versions(),
+        "versions": dict(versions or {}),
     }
     return RunPlan(name=case.name, interface=interface, mode=run_mode, dt_s=case.dt_s, cycles=case.cycles,
                    controller_config=case.scenario.controller, node_ids=case.node_ids, ref_lsb=case.ref_lsb,

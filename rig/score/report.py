@@ -8,7 +8,8 @@ from rig.score.result import ScenarioResult
 def format_table(res: ScenarioResult) -> str:
     """Per-channel table with pass/fail and, for memo cases, the memo's values beside ours."""
     lines = [f"{res.name} ({res.mode}, {res.cycles_done}/{res.cycles_expected} cycles, "
-             f"{res.wall_s:.1f} s wall, bus at {res.speed_x_realtime:.1f}x real time): "
+             f"loop {res.wall_s:.1f} s, whole case {res.case_s:.1f} s, bus at {res.speed_x_realtime:.1f}x "
+             "real time): "
              f"{'PASS' if res.passed else 'FAIL'}"]
     if res.error:
         lines.append(f"  error: {res.error.splitlines()[0]}")

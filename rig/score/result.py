@@ -39,11 +39,12 @@ class ScenarioResult:
     mode: str
     cycles_expected: int
     cycles_done: int
-    wall_s: float
+    wall_s: float  # the control loop: from the controller's start to its exit
     channels: list[ChannelResult]
     error: str | None
     controller_stats: dict[str, Any] | None
     plant_stats: dict[str, Any] | None
+    case_s: float = math.nan  # the whole case: load, processes' start-up, loop, MCAP, scoring
     data: Any = field(default=None, repr=False)  # the run's rig.record.extract.CycleData
     dt_s: float = 0.02
     bounds: Bounds = field(default_factory=Bounds)
@@ -69,7 +70,8 @@ class ScenarioResult:
         return {
             "scenario": self.name, "file": str(self.path), "mode": self.mode, "passed": self.passed,
             "error": self.error, "cycles_expected": self.cycles_expected, "cycles_done": self.cycles_done,
-            "wall_s": round(self.wall_s, 3), "bus_rate_cycles_s": _num(self.bus_rate_cycles_s),
+            "wall_s": round(self.wall_s, 3), "case_s": _num(self.case_s),
+            "bus_rate_cycles_s": _num(self.bus_rate_cycles_s),
             "speed_x_realtime": _num(self.speed_x_realtime),
             "recording": str(self.out_dir / "recording.mcap"),
             "channels": [{
