@@ -84,3 +84,21 @@ def test_analyze_nominal_reports_margins(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)["configs"][0]["report"]
     assert (round(rep["gain_margin_db"], 2), round(rep["phase_margin_deg"], 1)) == (8.06, 46.6)
+
+
+def test_reference_out_of_bus_range_is_exit_2_before_any_vm(tmp_path: Path) -> None:
+    scn = tmp_path / "loud.toml"
+    scn.write_text(f'name = "loud"\ncontroller = "{REPO}/controller_c/config/memo.ini"\n'
+                   '[profile]\nkind = "wr1"\nscale = 100\n')
+    r = rig("run", str(scn), timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "reference velocity out of the bus range" in r.stderr and "channel 1" in r.stderr
+    assert "booting" not in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.skipif(kernel_has_can(), reason="checks the message of a kernel without SocketCAN")
+def test_real_interface_on_a_kernel_without_socketcan_is_exit_2() -> None:
+    r = rig("run", "--interface", "can0", "scenarios/nominal_wr1.toml", timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "can0" in r.stderr and "host with SocketCAN" in r.stderr
+    assert "booting" not in r.stderr and "Traceback" not in r.stderr
