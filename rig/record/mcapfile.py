@@ -105,9 +105,59 @@ def decode(can_id: int, data: bytes) -> tuple[str, int, dict[str, Any]] | None:
     return (kind, node, fields)
 
 
+# Foxglove's well-known log message (foxglove.Log, JSON encoding): levels 1 debug .. 5 fatal.
+FOXGLOVE_LOG_SCHEMA = json.dumps({
+    "title": "foxglove.Log", "type": "object",
+    "properties": {
+        "timestamp": {"type": "object",
+                      "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "level": {"type": "integer"}, "message": {"type": "string"}, "name": {"type": "string"},
+        "file": {"type": "string"}, "line": {"type": "integer"},
+    },
+}).encode()
+LOG_INFO, LOG_WARNING, LOG_ERROR = 2, 3, 4
+
+
+def log_entries(frames: Iterable[Frame],
+                metadata: dict[str, dict[str, str]]) -> list[tuple[int, int, str, str]]:
+    """(log time ns, level, source name, text) of what happened in a run: the scenario's scheduled
+    events and faults (plant time from the first SYNC, as the emulator applies them) and every EMCY
+    frame. For /log (foxglove.Log), so a Foxglove log panel shows them beside the plots."""
+    from plant_py.config import load_plant_section, parse_scenario_text
+    from plant_py.errors import PlantError
+
+    frames = list(frames)
+    out: list[tuple[int, int, str, str]] = []
+    sync_id = protocol().sync.frame_id
+    t0 = next((t for t, cid, data, _tx in frames if cid == sync_id and len(data) == 1), None)
+    text = metadata.get("scenario", {}).get("text")
+    if t0 is not None and text:
+        try:
+            plant = load_plant_section(parse_scenario_text(text, "recording").get("plant", {}), "recording")
+        except PlantError:
+            plant = None
+        if plant is not None:
+            for e in plant.events:
+                out.append((t0 + round(e.t_s * 1e9), LOG_INFO, "event",
+                            f"t = {e.t_s:g} s: set {e.changes} on channel(s) {list(e.channels)}"))
+            for f in plant.faults:
+                out.append((t0 + round(f.t_s * 1e9), LOG_WARNING, "fault", f"t = {f.t_s:g} s: {f.kind} on "
+                            f"channel(s) {list(f.channels)} for {f.duration_s:g} s"))
+                out.append((t0 + round((f.t_s + f.duration_s) * 1e9), LOG_INFO, "fault",
+                            f"t = {f.t_s + f.duration_s:g} s: {f.kind} ends"))
+    for t_ns, cid, data, _tx in frames:
+        dec = decode(cid, data)
+        if dec is not None and dec[0] == "emcy":
+            code, reg = dec[2]["error_code"], dec[2]["error_register"]
+            out.append((max(t_ns, 0), LOG_ERROR, f"node {dec[1]}",
+                        f"EMCY error code 0x{code:04X}, error register 0x{reg:02X}"))
+    return sorted(out)
+
+
 def write_mcap(path: Path, frames: Iterable[Frame],
                metadata: dict[str, dict[str, str]]) -> None:
     tmp = path.with_suffix(".mcap.part")
+    frames = list(frames)
     with open(tmp, "wb") as fh:
         w = Writer(fh)
         w.start(profile="", library="actuator-hil rig")
@@ -142,6 +192,14 @@ def write_mcap(path: Path, frames: Iterable[Frame],
             props["k"] = "integer"
             cid = channel(topic, kind.capitalize(), props)
             w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(fields).encode())
+        log_sid = w.register_schema(name="foxglove.Log", encoding="jsonschema", data=FOXGLOVE_LOG_SCHEMA)
+        log_cid: int | None = None
+        for t_log, level, name, text in log_entries(frames, metadata):
+            if log_cid is None:
+                log_cid = w.register_channel(topic="/log", message_encoding="json", schema_id=log_sid)
+            w.add_message(log_cid, log_time=t_log, publish_time=t_log, data=json.dumps(
+                {"timestamp": {"sec": t_log // 1_000_000_000, "nsec": t_log % 1_000_000_000}, "level": level,
+                 "message": text, "name": name, "file": "", "line": 0}).encode())
         for name, md in metadata.items():
             w.add_metadata(name, {k2: str(v2) for k2, v2 in md.items()})
         w.finish()

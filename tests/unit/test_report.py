@@ -7,7 +7,6 @@ import json
 import threading
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from protocol import protocol
@@ -297,4 +296,7 @@ def test_foxglove_layout_names_only_topics_and_fields_of_a_recording(synthetic_r
         assert topic in topics, p
         if fld:
             assert fld in topics[topic][0], p
-    assert np.isfinite(len(paths))
+    # events and faults of the scenario are foxglove.Log messages on /log
+    logs = topics["/log"]
+    assert {m["name"] for m in logs} >= {"fault"} and all(m["level"] in (2, 3, 4) for m in logs)
+    assert any("drop_feedback" in m["message"] and "channel(s) [2]" in m["message"] for m in logs), logs
