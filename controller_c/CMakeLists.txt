@@ -22,7 +22,7 @@ target_include_directories(actuator_codec PUBLIC ${GEN})
 target_compile_options(actuator_codec PRIVATE -Wno-error -w)
 target_link_libraries(actuator_codec PUBLIC m)
 
-add_library(law_core STATIC src/law.c src/config.c)
+add_library(law_core STATIC src/law.c src/config.c src/supervise.c)
 target_include_directories(law_core PUBLIC src)
 target_link_libraries(law_core PUBLIC m)
 
@@ -46,6 +46,10 @@ enable_testing()
 add_executable(test_law tests/test_law.c)
 target_link_libraries(test_law PRIVATE law_core)
 add_test(NAME law COMMAND test_law)
+
+add_executable(test_supervise tests/test_supervise.c)
+target_link_libraries(test_supervise PRIVATE law_core)
+add_test(NAME supervise COMMAND test_supervise)
 
 add_executable(test_config tests/test_config.c)
 target_link_libraries(test_config PRIVATE law_core)

@@ -38,6 +38,11 @@ CMD_SATURATED = 1 << 0
 CMD_FB_MISSING = 1 << 1
 CMD_REF_MISSING = 1 << 2
 CMD_SHUTDOWN = 1 << 3
+CMD_FAULTED = 1 << 4  # channel faulted by the controller's supervision: 0 V (docs/faults.md)
+# CiA 301 emergency error codes the controller sends from its own node (docs/faults.md).
+EMCY_CODE_RESET = 0x0000
+EMCY_CODE_FB_MISSING = 0x8100
+EMCY_CODE_HEARTBEAT = 0x8130
 
 # CiA 301 NMT states and commands.
 NMT_START = 0x01

@@ -16,7 +16,7 @@
 #include "proto_bits.h"
 
 enum { KIND_F, KIND_I };
-enum { RULE_ANY, RULE_POS, RULE_NONNEG, RULE_VLIM, RULE_BOOL, RULE_CPR, RULE_NODE };
+enum { RULE_ANY, RULE_POS, RULE_NONNEG, RULE_VLIM, RULE_BOOL, RULE_CPR, RULE_NODE, RULE_COUNT };
 
 typedef struct {
     const char *name;
@@ -30,8 +30,24 @@ static const key_def_t CONTROLLER_KEYS[] = {
     {"sync_timeout_s", KIND_F, RULE_POS, 0.5},
     {"peer_timeout_s", KIND_F, RULE_POS, 3.0},
     {"node_wait_s", KIND_F, RULE_POS, 10.0},
+    {"fb_missing_max_cycles", KIND_I, RULE_COUNT, 3}, /* docs/faults.md; 0 = off */
+    {"fb_speed_limit_rad_s", KIND_F, RULE_NONNEG, 400.0},
+    {"fb_accel_limit_rad_s2", KIND_F, RULE_NONNEG, 4000.0},
+    {"hb_consumer_s", KIND_F, RULE_NONNEG, 0.0},
+    {"emcy_node_id", KIND_I, RULE_NODE, 127},
 };
-enum { K_DT, K_SYNC_TO, K_PEER_TO, K_NODE_WAIT, N_CONTROLLER_KEYS };
+enum {
+    K_DT,
+    K_SYNC_TO,
+    K_PEER_TO,
+    K_NODE_WAIT,
+    K_FB_MISSING,
+    K_SPEED_LIM,
+    K_ACCEL_LIM,
+    K_HB_CONSUMER,
+    K_EMCY_NODE,
+    N_CONTROLLER_KEYS
+};
 
 static const key_def_t CHANNEL_KEYS[] = {
     {"kp", KIND_F, RULE_ANY, 2.5},
@@ -74,10 +90,13 @@ static const char *const SECTIONS[] = {"controller", "channel",   "channel.1",
 enum { N_SECTIONS = 6, SEC_CONTROLLER = 0, SEC_CHANNEL = 1 };
 _Static_assert(N_SECTIONS == 2 + LAW_N_CHANNELS, "one [channel.N] section per channel");
 
-/* Range of the integer rules (RULE_BOOL, RULE_CPR, RULE_NODE). */
+/* Range of the integer rules (RULE_BOOL, RULE_CPR, RULE_NODE, RULE_COUNT). */
 static const struct {
     long long lo, hi;
-} INT_RANGE[] = {[RULE_BOOL] = {0, 1}, [RULE_CPR] = {1, INT32_MAX}, [RULE_NODE] = {1, NODE_ID_MAX}};
+} INT_RANGE[] = {[RULE_BOOL] = {0, 1},
+                 [RULE_CPR] = {1, INT32_MAX},
+                 [RULE_NODE] = {1, NODE_ID_MAX},
+                 [RULE_COUNT] = {0, 1000000}};
 
 typedef struct {
     int set;
@@ -163,7 +182,7 @@ static int fail_rule(char *err, size_t err_len, const char *name, int line, cons
                     CMD_VOLTAGE_MAX_V, text);
     case RULE_BOOL:
         return fail(err, err_len, name, line, "key '%s': must be 0 or 1, got '%s'", k->name, text);
-    default: /* RULE_CPR, RULE_NODE */
+    default: /* RULE_CPR, RULE_NODE, RULE_COUNT */
         return fail(err, err_len, name, line, "key '%s': must be %lld..%lld, got '%s'", k->name,
                     INT_RANGE[k->rule].lo, INT_RANGE[k->rule].hi, text);
     }
@@ -374,7 +393,16 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
                    size_t err_len) {
     static const char *const A_KEYS[] = {"a1", "a2", "a3"};
     static const char *const B_KEYS[] = {"b1", "b2", "b3"};
-    double *ctl[] = {&cfg->dt_s, &cfg->sync_timeout_s, &cfg->peer_timeout_s, &cfg->node_wait_s};
+    double *ctl[] = {&cfg->dt_s,
+                     &cfg->sync_timeout_s,
+                     &cfg->peer_timeout_s,
+                     &cfg->node_wait_s,
+                     &cfg->fb_missing_max_cycles,
+                     &cfg->fb_speed_limit_rad_s,
+                     &cfg->fb_accel_limit_rad_s2,
+                     &cfg->hb_consumer_s,
+                     &cfg->emcy_node_id};
+    _Static_assert(sizeof ctl / sizeof ctl[0] == N_CONTROLLER_KEYS, "one field per key");
     for (int k = 0; k < N_CONTROLLER_KEYS; k++) {
         const slot_t *s = &p->v[SEC_CONTROLLER][k];
         *ctl[k] = s->set ? s->value : CONTROLLER_KEYS[k].def;
@@ -436,6 +464,15 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
                             "key 'node_id': node_id %d used by channels %d and %d",
                             cfg->chan[j].node_id, i + 1, j + 1);
             }
+        }
+    }
+    const slot_t *emcy = &p->v[SEC_CONTROLLER][K_EMCY_NODE];
+    for (int i = 0; i < LAW_N_CHANNELS; i++) {
+        if (cfg->chan[i].node_id == (int)cfg->emcy_node_id) {
+            int line = emcy->line > node_line[i] ? emcy->line : node_line[i];
+            return fail(err, err_len, name, line,
+                        "key 'emcy_node_id': node_id %d used by channel %d and the controller",
+                        cfg->chan[i].node_id, i + 1);
         }
     }
     for (int n = 0; n < LAW_N_CHANNELS; n++) {
@@ -530,6 +567,14 @@ void config_get_controller(const ctrl_config_t *cfg, double *out) {
     out[1] = cfg->sync_timeout_s;
     out[2] = cfg->peer_timeout_s;
     out[3] = cfg->node_wait_s;
+}
+
+void config_get_supervise(const ctrl_config_t *cfg, double *out) {
+    out[0] = cfg->fb_missing_max_cycles;
+    out[1] = cfg->fb_speed_limit_rad_s;
+    out[2] = cfg->fb_accel_limit_rad_s2;
+    out[3] = cfg->hb_consumer_s;
+    out[4] = cfg->emcy_node_id;
 }
 
 void config_get_channel(const ctrl_config_t *cfg, int ch, double *out) {

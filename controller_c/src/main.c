@@ -27,6 +27,7 @@
 #include "law.h"
 #include "numparse.h"
 #include "proto_bits.h"
+#include "supervise.h"
 
 #define N_CH LAW_N_CHANNELS
 #define RING_CAP (1u << 20) /* per-cycle samples kept for median/p99: the last ~1e6 cycles */
@@ -214,6 +215,7 @@ typedef struct {
     uint64_t late[N_INPUTS][N_CH], missing_feedback[N_CH], missing_reference[N_CH];
     uint64_t saturated_cycles[N_CH];
     uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
+    const sup_chan_t *sup; /* the channels' supervision counters (docs/faults.md) */
 } stats_t;
 
 static void print_u64_array(FILE *f, const char *name, const uint64_t *a) {
@@ -221,8 +223,31 @@ static void print_u64_array(FILE *f, const char *name, const uint64_t *a) {
             a[3]);
 }
 
+/* The supervision counters, as one JSON object member: "supervision":{...}, */
+static void sup_stats_json(FILE *f, const sup_chan_t *sup) {
+    uint64_t a[5][N_CH];
+    for (int i = 0; i < N_CH; i++) {
+        a[0][i] = sup[i].faults;
+        a[1][i] = sup[i].faulted_cycles;
+        a[2][i] = sup[i].restarts;
+        a[3][i] = sup[i].rejected;
+        a[4][i] = sup[i].hb_timeouts;
+    }
+    static const char *const names[5] = {"channel_faults", "faulted_cycles", "restarts",
+                                         "fb_rejected", "hb_timeouts"};
+    fputs("\"supervision\":{", f);
+    for (int k = 0; k < 5; k++) {
+        print_u64_array(f, names[k], a[k]);
+        fputc(k < 4 ? ',' : '}', f);
+    }
+    fputc(',', f);
+}
+
 static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_reason) {
     fprintf(f, "{\"cycles\":%" PRIu64 ",\"mode\":\"%s\",", st->cycles, mode);
+    if (st->sup) {
+        sup_stats_json(f, st->sup);
+    }
     series_json(f, "sync_period_us", &st->sync_period, st->cap);
     fputc(',', f);
     series_json(f, "compute_us", &st->compute, st->cap);
@@ -270,6 +295,8 @@ typedef struct {
     int64_t last_rx_ns; /* last frame from any node */
     int fatal;          /* an I/O error happened; message already printed */
     stats_t st;
+    sup_cfg_t sup_cfg; /* supervision (supervise.h, docs/faults.md) */
+    sup_chan_t sup[N_CH];
 } ctl_t;
 
 static void vlog(const ctl_t *c, const char *fmt, ...) {
@@ -436,6 +463,7 @@ static void on_heartbeat(ctl_t *c, int ch, const struct can_frame *fr) {
         vlog(c, "node %d (channel %d): heartbeat, state 0x%02x", node, ch + 1, m.hb_state);
     }
     c->heard[ch] = 1;
+    sup_heartbeat(&c->sup[ch], now_ns());
     if (m.hb_state == HB_BOOTUP && c->counter != 0) {
         /* The node rebooted while we run: start it again (CANopen master behaviour). */
         fprintf(stderr, "actuator_controller: node %d rebooted; sending NMT start\n", node);
@@ -549,7 +577,8 @@ static int wait_frames(ctl_t *c, int64_t deadline_ns, int extra_fd) {
 
 static int all_inputs_in(const ctl_t *c) {
     for (int i = 0; i < N_CH; i++) {
-        if (!c->in[i].fb_valid || !c->in[i].ref_valid) {
+        /* A faulted channel's feedback is not waited for (lock-step would stall every cycle). */
+        if ((!c->in[i].fb_valid && !c->sup[i].faulted) || !c->in[i].ref_valid) {
             return 0;
         }
     }
@@ -581,10 +610,54 @@ static int start_cycle(ctl_t *c, int64_t *last_sync_ns) {
     return 0;
 }
 
+/* EMCY from the controller's own node (0x080 + emcy_node_id, CiA 301): code, register 0x11
+ * (generic + communication), vendor field = the channel (1..4). */
+static void send_own_emcy(ctl_t *c, int ch, uint16_t code) {
+    struct actuator_emcy_node1_t m = {
+        .emcy_error_code = code, .emcy_error_register = code ? 0x11u : 0u, .emcy_vendor = ch + 1u};
+    uint8_t d[8];
+    int len = actuator_emcy_node1_pack(d, &m, sizeof d);
+    if (len > 0) {
+        (void)send_frame(c, node_id_of(ACTUATOR_EMCY_NODE1_FRAME_ID, (int)c->cfg.emcy_node_id), d,
+                         len);
+    }
+}
+
+/* Supervision of every channel before the law (supervise.h): implausible samples dropped, the
+ * law of a channel whose fault just ended re-initialised (law_init, unprimed: its next feedback
+ * is the new count baseline), a fault entered or left reported by EMCY. Returns the verdicts. */
+static void supervise_cycle(ctl_t *c, unsigned res[N_CH]) {
+    int64_t now = now_ns();
+    for (int i = 0; i < N_CH; i++) {
+        res[i] = sup_step(&c->sup_cfg, &c->sup[i], &c->in[i], c->cfg.dt_s,
+                          c->cfg.ch[i].rad_per_count, now);
+        if (res[i] & SUP_RESULT_RESTART) {
+            law_init(&c->law[i], 0, 0);
+            fprintf(stderr, "actuator_controller: channel %d: feedback back; law restarted\n",
+                    i + 1);
+            send_own_emcy(c, i, EMCY_CODE_RESET);
+        }
+        if (res[i] & SUP_RESULT_ENTERED) {
+            int hb = (c->sup[i].faulted & SUP_FAULT_HEARTBEAT) != 0;
+            fprintf(stderr, "actuator_controller: channel %d: %s; commanding 0 V\n", i + 1,
+                    hb ? "heartbeat lost" : "feedback missing");
+            send_own_emcy(c, i, hb ? EMCY_CODE_HEARTBEAT : EMCY_CODE_FB_MISSING);
+        }
+    }
+}
+
 /* Compute u(k) from what arrived and send Command(k) for every channel. */
 static int finish_cycle(ctl_t *c) {
     int64_t t0 = now_ns();
+    unsigned sup_res[N_CH];
+    supervise_cycle(c, sup_res);
     law_step4(c->cfg.ch, c->law, c->in, c->cfg.dt_s, c->out);
+    for (int i = 0; i < N_CH; i++) {
+        if (sup_res[i] & SUP_RESULT_FAULTED) {
+            c->out[i].u_V = 0.0;
+            c->out[i].flags |= CMD_FAULTED;
+        }
+    }
     int64_t t1 = now_ns();
     series_add(&c->st.compute, c->st.cap, t1 - t0);
     c->computed = 1;
@@ -828,7 +901,12 @@ int main(int argc, char **argv) {
     }
     for (int i = 0; i < N_CH; i++) {
         law_init(&c.law[i], 0, 0); /* primed by the first feedback */
+        sup_init(&c.sup[i]);
     }
+    c.sup_cfg =
+        (sup_cfg_t){(uint32_t)c.cfg.fb_missing_max_cycles, c.cfg.fb_speed_limit_rad_s,
+                    c.cfg.fb_accel_limit_rad_s2, (int64_t)llround(c.cfg.hb_consumer_s * 1e9)};
+    c.st.sup = c.sup;
 
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);

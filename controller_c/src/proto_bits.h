@@ -14,6 +14,13 @@
 #define CMD_FB_MISSING 0x02u
 #define CMD_REF_MISSING 0x04u
 #define CMD_SHUTDOWN 0x08u
+#define CMD_FAULTED                                                                                \
+    0x10u /* channel faulted by the controller's supervision: 0 V (docs/faults.md) */
+
+/* CiA 301 emergency error codes the controller sends from its own node (docs/faults.md). */
+#define EMCY_CODE_RESET 0x0000u      /* error reset / no error */
+#define EMCY_CODE_FB_MISSING 0x8100u /* communication, generic: feedback PDO missing */
+#define EMCY_CODE_HEARTBEAT 0x8130u  /* life guard or heartbeat error */
 
 #define NMT_START 0x01u
 #define NMT_STOP 0x02u

@@ -28,6 +28,7 @@ from rig.errors import ConfigError
 # tests/unit/test_ctrlconfig.py fails when they differ. Wire-format limits come from protocol.
 V_LIMIT_MAX_V = float(CMD_VOLTAGE_MAX_V)  # CMD_Voltage range in actuator.dbc
 COUNTS_PER_REV_MAX = 2147483647
+COUNT_MAX = 1000000
 
 _FLOAT_RE = re.compile(r"[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?")
 _INT_RE = re.compile(r"[+-]?[0-9]+")
@@ -56,15 +57,27 @@ class ControllerConfig:
     peer_timeout_s: float
     node_wait_s: float
     channels: tuple[ChannelConfig, ...]  # 4
+    # Supervision (docs/faults.md); defaults as in _CONTROLLER_KEYS.
+    fb_missing_max_cycles: int = 3
+    fb_speed_limit_rad_s: float = 400.0
+    fb_accel_limit_rad_s2: float = 4000.0
+    hb_consumer_s: float = 0.0
+    emcy_node_id: int = 127
 
 
 # key -> (kind, rule, default). kind: "f" float, "i" integer. rule: "any" (finite), "pos" (> 0),
-# "nonneg" (>= 0), "vlim" (0 < v <= 200), "bool" (0/1), "cpr" (1..2^31-1), "node" (1..127).
+# "nonneg" (>= 0), "vlim" (0 < v <= 200), "bool" (0/1), "cpr" (1..2^31-1), "node" (1..127),
+# "count" (0..1000000).
 _CONTROLLER_KEYS: dict[str, tuple[str, str, float]] = {
     "dt_s": ("f", "pos", 0.02),
     "sync_timeout_s": ("f", "pos", 0.5),
     "peer_timeout_s": ("f", "pos", 3.0),
     "node_wait_s": ("f", "pos", 10.0),
+    "fb_missing_max_cycles": ("i", "count", 3),  # docs/faults.md; 0 = off
+    "fb_speed_limit_rad_s": ("f", "nonneg", 400.0),
+    "fb_accel_limit_rad_s2": ("f", "nonneg", 4000.0),
+    "hb_consumer_s": ("f", "nonneg", 0.0),
+    "emcy_node_id": ("i", "node", 127),
 }
 _CHANNEL_KEYS: dict[str, tuple[str, str, float]] = {
     "kp": ("f", "any", 2.5),
@@ -91,6 +104,7 @@ _RULE_TEXT = {
     "bool": "must be 0 or 1",
     "cpr": "must be 1..2147483647",
     "node": f"must be 1..{NODE_ID_MAX}",
+    "count": f"must be 0..{COUNT_MAX}",
 }
 
 
@@ -115,7 +129,8 @@ def _parse_value(name: str, lineno: int, key: str, kind: str, rule: str, text: s
                 raise _err(name, lineno, what, f"not an integer: '{text}'")
             raise _err(name, lineno, what, f"not a number: '{text}'")
         value = int(text)
-        lo, hi = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, NODE_ID_MAX)}[rule]
+        lo, hi = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, NODE_ID_MAX),
+                  "count": (0, COUNT_MAX)}[rule]
         if not lo <= value <= hi:
             raise _err(name, lineno, what, f"{_RULE_TEXT[rule]}, got '{text}'")
         return value
@@ -229,6 +244,9 @@ def loads(text: str, name: str = "<string>") -> ControllerConfig:
     def ctl(key: str) -> float:
         return float(values["controller"].get(key, (_CONTROLLER_KEYS[key][2], 0))[0])
 
+    def ctl_line(key: str) -> int:
+        return values["controller"].get(key, (0, 0))[1]
+
     channels: list[ChannelConfig] = []
     node_src: list[tuple[int, int]] = []
     for n in range(1, N_CHANNELS + 1):
@@ -240,9 +258,18 @@ def loads(text: str, name: str = "<string>") -> ControllerConfig:
             if node_src[i][0] == node_src[j][0]:
                 raise _err(name, max(node_src[i][1], node_src[j][1]), "key 'node_id'",
                            f"node_id {node_src[j][0]} used by channels {i + 1} and {j + 1}")
+    emcy = int(ctl("emcy_node_id"))
+    for i, (node, line) in enumerate(node_src):
+        if node == emcy:
+            raise _err(name, max(ctl_line("emcy_node_id"), line), "key 'emcy_node_id'",
+                       f"node_id {node} used by channel {i + 1} and the controller")
     return ControllerConfig(dt_s=ctl("dt_s"), sync_timeout_s=ctl("sync_timeout_s"),
                             peer_timeout_s=ctl("peer_timeout_s"), node_wait_s=ctl("node_wait_s"),
-                            channels=tuple(channels))
+                            channels=tuple(channels),
+                            fb_missing_max_cycles=int(ctl("fb_missing_max_cycles")),
+                            fb_speed_limit_rad_s=ctl("fb_speed_limit_rad_s"),
+                            fb_accel_limit_rad_s2=ctl("fb_accel_limit_rad_s2"),
+                            hb_consumer_s=ctl("hb_consumer_s"), emcy_node_id=emcy)
 
 
 def _latest(cands: list[tuple[str, int]]) -> tuple[str, int]:

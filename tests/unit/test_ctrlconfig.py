@@ -69,6 +69,13 @@ BAD = [
     ("[channel\n", "1: syntax: expected 'key = value' or '[section]'"),
     ("[channel]\nkp = 1;2\n", "2: key 'kp': not a number: '1;2'"),
     ("[channel]\nkp = \n", "2: key 'kp': not a number: ''"),
+    ("[controller]\nfb_missing_max_cycles = -1\n", "2: key 'fb_missing_max_cycles': must be 0..1000000, got '-1'"),
+    ("[controller]\nfb_missing_max_cycles = 2.5\n", "2: key 'fb_missing_max_cycles': not an integer: '2.5'"),
+    ("[controller]\nhb_consumer_s = -0.1\n", "2: key 'hb_consumer_s': must be >= 0, got '-0.1'"),
+    ("[controller]\nemcy_node_id = 3\n",
+     "2: key 'emcy_node_id': node_id 3 used by channel 3 and the controller"),
+    ("[controller]\nemcy_node_id = 9\n[channel.2]\nnode_id = 9\n",
+     "4: key 'emcy_node_id': node_id 9 used by channel 2 and the controller"),
 ]
 
 
@@ -88,6 +95,9 @@ def cparse(c_build: Path) -> CParse:
         vals = (ctypes.c_double * 4)()
         lib.config_get_controller(cfg, vals)
         out = list(vals)
+        sup = (ctypes.c_double * 5)()
+        lib.config_get_supervise(cfg, sup)
+        out += list(sup)
         for ch in range(4):
             cv = (ctypes.c_double * 15)()
             lib.config_get_channel(cfg, ch, cv)
@@ -98,7 +108,9 @@ def cparse(c_build: Path) -> CParse:
 
 
 def _flat(cfg: ctrlconfig.ControllerConfig) -> list[float]:
-    out = [cfg.dt_s, cfg.sync_timeout_s, cfg.peer_timeout_s, cfg.node_wait_s]
+    out = [cfg.dt_s, cfg.sync_timeout_s, cfg.peer_timeout_s, cfg.node_wait_s,
+           float(cfg.fb_missing_max_cycles), cfg.fb_speed_limit_rad_s, cfg.fb_accel_limit_rad_s2,
+           cfg.hb_consumer_s, float(cfg.emcy_node_id)]
     for ch in cfg.channels:
         out += [ch.kp, ch.ki, *ch.a, *ch.b, float(ch.nl_enable), ch.nl_c, ch.nl_alpha, ch.nl_beta,
                 float(ch.counts_per_rev), ch.v_limit_volt, float(ch.node_id)]
@@ -199,7 +211,9 @@ def test_dumps_round_trips_in_both_parsers(cparse: CParse, tmp_path: Path) -> No
                               v_limit_volt=rng.uniform(1e-3, 200), counts_per_rev=rng.randint(1, 2**31 - 1),
                               node_id=[7, 127, 1, 64][j])
                       for j, c in enumerate(base.channels))
-        cfg = replace(base, dt_s=rng.uniform(1e-4, 1), channels=chans)
+        cfg = replace(base, dt_s=rng.uniform(1e-4, 1), channels=chans, emcy_node_id=100,
+                      fb_missing_max_cycles=rng.randint(0, 10), hb_consumer_s=rng.random(),
+                      fb_accel_limit_rad_s2=rng.uniform(0, 1e4))
         text = ctrlconfig.dumps(cfg)
         assert ctrlconfig.loads(text) == cfg
         path = tmp_path / f"d{i}.ini"

@@ -1,0 +1,120 @@
+/* supervise.c: feedback-missing fault and restart, plausibility, heartbeat consumer. */
+#include <string.h>
+
+#include "check.h"
+#include "supervise.h"
+
+#define DT 0.02
+#define RPC (6.283185307179586 / 600.0) /* rad per count at 600 counts/rev */
+#define MS 1000000LL
+
+static unsigned step(const sup_cfg_t *c, sup_chan_t *s, int fb, int32_t counts, int64_t t) {
+    law_input_t in = {counts, fb, 0.0, 1};
+    return sup_step(c, s, &in, DT, RPC, t);
+}
+
+/* Missing for 3 cycles holds; the 4th faults (0 V); the first sample back restarts. */
+static void test_missing(void) {
+    sup_cfg_t c = {3, 0.0, 0.0, 0};
+    sup_chan_t s;
+    sup_init(&s);
+    CHECK(step(&c, &s, 1, 0, 0) == 0);
+    CHECK(step(&c, &s, 0, 0, 0) == 0);
+    CHECK(step(&c, &s, 0, 0, 0) == 0);
+    CHECK(step(&c, &s, 0, 0, 0) == 0);
+    CHECK(step(&c, &s, 0, 0, 0) == (SUP_RESULT_FAULTED | SUP_RESULT_ENTERED));
+    CHECK(s.faulted == SUP_FAULT_FB_MISSING && s.faults == 1);
+    CHECK(step(&c, &s, 0, 0, 0) == SUP_RESULT_FAULTED);
+    CHECK(step(&c, &s, 1, 1234, 0) == SUP_RESULT_RESTART);
+    CHECK(s.faulted == 0 && s.restarts == 1 && s.faulted_cycles == 2);
+    CHECK(step(&c, &s, 1, 1235, 0) == 0);
+    /* Off: never faults. */
+    sup_cfg_t off = {0, 0.0, 0.0, 0};
+    sup_init(&s);
+    for (int i = 0; i < 100; i++) {
+        CHECK(step(&off, &s, 0, 0, 0) == 0);
+    }
+}
+
+/* 10 rad/s limit: 1 count/cycle is 0.52 rad/s; 50 counts in one cycle 26 rad/s, in two 13. */
+static void test_plausibility(void) {
+    sup_cfg_t c = {3, 10.0, 0.0, 0};
+    sup_chan_t s;
+    sup_init(&s);
+    CHECK(step(&c, &s, 1, 1000, 0) == 0); /* first sample: nothing to compare with */
+    CHECK(step(&c, &s, 1, 1001, 0) == 0);
+    CHECK(step(&c, &s, 1, 1051, 0) == SUP_RESULT_REJECTED);
+    CHECK(s.rejected == 1 && s.last_counts == 1001);
+    CHECK(step(&c, &s, 1, 1051, 0) == SUP_RESULT_REJECTED); /* 13 rad/s over 2 cycles */
+    CHECK(step(&c, &s, 1, 1003, 0) == 0);                   /* back: 2 counts over 3 cycles */
+    CHECK(s.rejected == 2 && s.missing == 0);
+    /* Across the 32-bit wrap: INT32_MAX -> INT32_MIN is one count. */
+    sup_init(&s);
+    CHECK(step(&c, &s, 1, INT32_MAX, 0) == 0);
+    CHECK(step(&c, &s, 1, INT32_MIN, 0) == 0);
+    /* A persistent jump: rejected until the feedback-missing fault; the restart accepts it. */
+    sup_init(&s);
+    CHECK(step(&c, &s, 1, 0, 0) == 0);
+    unsigned r = 0;
+    for (int i = 0; i < 4; i++) {
+        r = step(&c, &s, 1, 100000, 0);
+    }
+    CHECK(r == (SUP_RESULT_REJECTED | SUP_RESULT_FAULTED | SUP_RESULT_ENTERED));
+    CHECK(step(&c, &s, 1, 100000, 0) == SUP_RESULT_RESTART); /* taken while faulted */
+    CHECK(step(&c, &s, 1, 100001, 0) == 0 && s.rejected == 4);
+    /* Limit 0 = off. */
+    sup_cfg_t off = {3, 0.0, 0.0, 0};
+    sup_init(&s);
+    CHECK(step(&off, &s, 1, 0, 0) == 0);
+    CHECK(step(&off, &s, 1, 1000000, 0) == 0);
+}
+
+/* 500 rad/s^2: 10 rad/s of change per cycle. Steady 20 counts/cycle (10.5 rad/s) is fine; a
+ * 50-count glitch on top (+26 rad/s, then -26) is rejected both ways. */
+static void test_accel(void) {
+    sup_cfg_t c = {3, 400.0, 500.0, 0};
+    sup_chan_t s;
+    sup_init(&s);
+    int32_t n = 0;
+    for (int i = 0; i < 5; i++, n += 20) {
+        CHECK(step(&c, &s, 1, n, 0) == 0);
+    }
+    CHECK(step(&c, &s, 1, n + 50, 0) == SUP_RESULT_REJECTED); /* glitch */
+    n += 20;
+    CHECK(step(&c, &s, 1, n, 0) == 0); /* 40 counts over 2 cycles: 10.5 rad/s, fine */
+    n += 20;
+    CHECK(step(&c, &s, 1, n, 0) == 0 && s.rejected == 1);
+    CHECK(step(&c, &s, 1, n + 30, 0) == 0); /* +5.2 rad/s in one cycle: within 10 */
+}
+
+/* Consumer time 100 ms: armed by the first heartbeat; expires at >= 100 ms; clears on the next. */
+static void test_heartbeat(void) {
+    sup_cfg_t c = {3, 0.0, 0.0, 100 * MS};
+    sup_chan_t s;
+    sup_init(&s);
+    CHECK(step(&c, &s, 1, 0, 500 * MS) == 0); /* never heard: not armed */
+    sup_heartbeat(&s, 1000 * MS);
+    CHECK(step(&c, &s, 1, 0, 1099 * MS) == 0);
+    CHECK(step(&c, &s, 1, 0, 1100 * MS) == (SUP_RESULT_FAULTED | SUP_RESULT_ENTERED));
+    CHECK(s.faulted == SUP_FAULT_HEARTBEAT && s.hb_timeouts == 1);
+    CHECK(step(&c, &s, 1, 0, 1200 * MS) == SUP_RESULT_FAULTED);
+    CHECK(s.hb_timeouts == 1);
+    sup_heartbeat(&s, 1210 * MS);
+    CHECK(step(&c, &s, 1, 0, 1220 * MS) == SUP_RESULT_RESTART);
+    /* Both reasons: clears only when both are gone. */
+    for (int i = 0; i < 4; i++) {
+        (void)step(&c, &s, 0, 0, 1400 * MS);
+    }
+    CHECK(s.faulted == (SUP_FAULT_FB_MISSING | SUP_FAULT_HEARTBEAT));
+    sup_heartbeat(&s, 1410 * MS);
+    CHECK(step(&c, &s, 0, 0, 1420 * MS) == SUP_RESULT_FAULTED);
+    CHECK(step(&c, &s, 1, 0, 1440 * MS) == SUP_RESULT_RESTART);
+}
+
+int main(void) {
+    test_missing();
+    test_plausibility();
+    test_heartbeat();
+    test_accel();
+    return check_report("test_supervise");
+}
