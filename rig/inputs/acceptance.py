@@ -58,3 +58,4 @@ class Bounds:
 class Acceptance:
     bounds: Bounds = field(default_factory=Bounds)
     channels: tuple[int, ...] = tuple(range(1, N_CHANNELS + 1))  # gated; the others are reported only
+    corrupted: str = "fail"  # corrupted cycles (docs/faults.md): "fail" a gated channel, or "exclude"

@@ -32,7 +32,7 @@ TAIL_S = 1.0  # default duration = longest profile + this (lets the response set
 _TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_case", "profile", "plant",
              "acceptance")
 _PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
-_ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels")
+_ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels", "corrupted")
 
 
 @dataclass(frozen=True)
@@ -173,9 +173,12 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
                                           not 1 <= c <= N_CHANNELS for c in gated):
         raise _err(src, "acceptance.channels",
                    f"must be a list of channel numbers 1..{N_CHANNELS} (got {gated!r})")
+    corrupted = acc.get("corrupted", "fail")
+    if corrupted not in ("fail", "exclude"):
+        raise _err(src, "acceptance.corrupted", f"must be \"fail\" or \"exclude\" (got {corrupted!r})")
     return Scenario(name=name, description=description, path=path, mode=mode, duration_s=duration,
                     controller=controller, memo_case=memo_case, profiles=tuple(chans), plant=plant,
-                    acceptance=Acceptance(bounds, tuple(sorted(set(gated)))))
+                    acceptance=Acceptance(bounds, tuple(sorted(set(gated))), corrupted))
 
 
 def load(path: str | Path) -> Scenario:

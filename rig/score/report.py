@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from rig.score import corrupt
 from rig.score.result import ScenarioResult
 
 
@@ -27,6 +28,8 @@ def format_table(res: ScenarioResult) -> str:
             row += f" | {c.memo.delay_ms:>11.0f} {c.memo.R_w:>5.2f} {c.memo.R_wdot:>6.2f}"
         if c.violations:
             row += "  (" + "; ".join(c.violations) + ")"
+        elif c.corrupted_cycles:
+            row += f"  ({corrupt.describe(c.corrupted_cycles)}: bridged, not gated)"
         lines.append(row)
     st = res.controller_stats or {}
     if "sync_period_us" in st:

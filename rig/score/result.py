@@ -14,7 +14,7 @@ from protocol import N_CHANNELS
 from rig.inputs.acceptance import Bounds
 from rig.inputs.case import Case
 from rig.inputs.memo import MEMO_RESULTS, MemoResult
-from rig.score import metrics
+from rig.score import corrupt, metrics
 
 
 @dataclass
@@ -25,6 +25,7 @@ class ChannelResult:
     gated: bool
     violations: list[str]
     memo: MemoResult | None
+    corrupted_cycles: list[int] = field(default_factory=list)  # SYNC cycles k (1-based), docs/faults.md
 
     @property
     def passed(self) -> bool:
@@ -78,6 +79,7 @@ class ScenarioResult:
                 "channel": c.channel, "R_w": _num(c.score.R_w), "R_wdot": _num(c.score.R_wdot),
                 "delay_s": _num(c.score.delay_s), "l": c.score.l, "N": c.score.N, "source": c.source,
                 "gated": c.gated, "passed": c.passed, "violations": c.violations,
+                "corrupted_cycles": len(c.corrupted_cycles),
                 "memo": None if c.memo is None else {"delay_ms": c.memo.delay_ms, "R_w": c.memo.R_w,
                                                      "R_wdot": c.memo.R_wdot, "table": c.memo.table},
             } for c in self.channels],
@@ -104,11 +106,26 @@ def score_channel(data: CycleArrays, c: int, w_ref: npt.NDArray[np.float64], a_r
                   dt_s: float, counts_per_rev: int) -> tuple[metrics.Score, str]:
     """Channel index c's score against these references: from the emulator's truth when every cycle
     has it, else from the encoder counts (a real drive). Returns (score, "truth" | "encoder")."""
+    s, source, _ = score_channel_checked(data, c, w_ref, a_ref, dt_s, counts_per_rev)
+    return s, source
+
+
+def score_channel_checked(data: CycleArrays, c: int, w_ref: npt.NDArray[np.float64],
+                          a_ref: npt.NDArray[np.float64], dt_s: float,
+                          counts_per_rev: int) -> tuple[metrics.Score, str, list[int]]:
+    """score_channel, with the corrupted cycles (rig.score.corrupt) bridged and returned (1-based)."""
     n = data.cycles
     w_true = data.w_true_rad_s[:n, c]
-    if n and np.all(np.isfinite(w_true)):
-        return metrics.score(w_true, w_ref, data.a_true_rad_s2[:n, c], a_ref, dt_s), "truth"
-    return metrics.score_from_encoder(data.counts[:n, c], counts_per_rev, w_ref, a_ref, dt_s), "encoder"
+    a_true = data.a_true_rad_s2[:n, c]
+    bad = corrupt.truth_mask(w_true, a_true)
+    if n and np.all(~np.isnan(w_true) | bad):
+        w_b, a_b = corrupt.bridge(w_true, bad), corrupt.bridge(a_true, bad)
+        return metrics.score(w_b, w_ref, a_b, a_ref, dt_s), "truth", [int(k) + 1 for k in np.flatnonzero(bad)]
+    w = metrics.encoder_velocity(data.counts[:n, c], counts_per_rev, dt_s)
+    bad = corrupt.bad_values(w, corrupt.W_PHYS_MAX_RAD_S)
+    w = corrupt.bridge(w, bad)
+    s = metrics.score(w, w_ref, metrics.differentiate(w, dt_s), a_ref, dt_s)
+    return s, "encoder", [int(k) + 1 for k in np.flatnonzero(bad)]
 
 
 def score_cycles(case: Case, data: CycleArrays) -> list[ChannelResult]:
@@ -118,8 +135,11 @@ def score_cycles(case: Case, data: CycleArrays) -> list[ChannelResult]:
     memo = MEMO_RESULTS.get(case.scenario.memo_case) if case.scenario.memo_case else None
     out = []
     for c in range(N_CHANNELS):
-        s, source = score_channel(data, c, ref[:, c], ref_acc[:, c], case.dt_s,
-                                  case.controller.channels[c].counts_per_rev)
+        s, source, bad = score_channel_checked(data, c, ref[:, c], ref_acc[:, c], case.dt_s,
+                                               case.controller.channels[c].counts_per_rev)
         gated = (c + 1) in acc.channels
-        out.append(ChannelResult(c + 1, s, source, gated, acc.bounds.violations(s) if gated else [], memo))
+        violations = acc.bounds.violations(s) if gated else []
+        if gated and bad and acc.corrupted == "fail":
+            violations.append(corrupt.describe(bad))
+        out.append(ChannelResult(c + 1, s, source, gated, violations, memo, bad))
     return out
