@@ -22,6 +22,14 @@ step "$CLANG_FORMAT" --version
 step "$CLANG_FORMAT" --dry-run --Werror controller_c/src/*.[ch] controller_c/tests/*.[ch] \
   controller_c/tools/*.c controller_c/bench/*.c
 step ctest --test-dir build/controller_c --output-on-failure
+# The C unit tests again under ASan + UBSan, and a short libFuzzer run of every harness (docs/faults.md).
+asan() {
+  [ -f build/controller_c-asan/build.ninja ] || cmake -S controller_c -B build/controller_c-asan -G Ninja \
+    -DCMAKE_BUILD_TYPE=Debug -DACTUATOR_SANITIZE=ON >/dev/null
+  cmake --build build/controller_c-asan | tail -n 1 && ctest --test-dir build/controller_c-asan --output-on-failure
+}
+step asan
+RUNS=${FUZZ_RUNS:-200000} step scripts/fuzz.sh
 export RIG_REQUIRE_BROWSER=1  # the report test must really open the page in Chromium (setup installs it)
 step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
 export RIG_REQUIRE_HIL=1  # the HIL tier must not skip here: no vcan is a failure

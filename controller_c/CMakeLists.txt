@@ -9,6 +9,13 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 
+# Sanitizer build of everything (./test.sh: build/controller_c-asan runs the C unit tests under it).
+option(ACTUATOR_SANITIZE "build with -fsanitize=address,undefined" OFF)
+if(ACTUATOR_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 # -ffp-contract=off: no fused multiply-add, so law.c rounds exactly like rig/law/pylaw.py.
 add_compile_options(-Wall -Wextra -Werror -ffp-contract=off)
 add_compile_definitions(_GNU_SOURCE)
@@ -76,3 +83,15 @@ target_link_libraries(fakecan PRIVATE dl)
 # The harness's real-time half: plays references on SYNC and records the bus (rig/bus/execute.py).
 add_executable(rig_host tools/rig_host.c)
 target_link_libraries(rig_host PRIVATE canio actuator_codec)
+
+# libFuzzer harnesses (controller_c/fuzz/, scripts/fuzz.sh): clang only, -DACTUATOR_FUZZ=ON.
+option(ACTUATOR_FUZZ "build the libFuzzer harnesses (needs clang)" OFF)
+if(ACTUATOR_FUZZ)
+  foreach(h fuzz_frames fuzz_config)
+    add_executable(${h} fuzz/${h}.c src/law.c src/config.c src/supervise.c)
+    target_include_directories(${h} PRIVATE src)
+    target_compile_options(${h} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_options(${h} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_libraries(${h} PRIVATE actuator_codec m)
+  endforeach()
+endif()

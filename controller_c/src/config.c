@@ -503,6 +503,10 @@ int config_parse(const char *text, size_t len, const char *name, ctrl_config_t *
         }
         memcpy(buf, text + pos, end - pos);
         buf[end - pos] = '\0';
+        if (memchr(buf, '\0', end - pos) != NULL) { /* would silently cut the line */
+            rc = fail(err, err_len, name, lineno, "syntax: NUL byte in the line");
+            break;
+        }
         if (parse_line(&p, &section, name, lineno, buf, err, err_len) != 0) {
             rc = -1;
             break;

@@ -159,6 +159,8 @@ def _read_values(text: str, name: str) -> _Values:
     section_line: dict[str, int] = {}
     section: str | None = None
     for lineno, raw in enumerate(text.split("\n"), start=1):
+        if "\0" in raw:  # the C parser would otherwise cut the line there
+            raise _err(name, lineno, "syntax", "NUL byte in the line")
         line = _strip_inline_comment(raw).strip(_WS)
         if not line or line[0] in "#;":
             continue

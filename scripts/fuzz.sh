@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# libFuzzer runs of every harness in controller_c/fuzz/ (docs/faults.md, "Fuzzing").
+#   scripts/fuzz.sh              each harness for RUNS executions (default 1e7: several minutes each)
+#   RUNS=20000 scripts/fuzz.sh   a short run (./test.sh does this)
+# Seed corpus: the golden frames of protocol/test_vectors.txt and hand_vectors.txt (as fuzz_frames
+# records) and the shipped controller configs. Exit status non-zero on any crash.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+RUNS=${RUNS:-10000000}
+B=build/controller_c-fuzz
+if [ ! -f "$B/build.ninja" ]; then
+  CC=clang cmake -S controller_c -B "$B" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DACTUATOR_FUZZ=ON >/dev/null
+fi
+cmake --build "$B" --target fuzz_frames fuzz_config | tail -n 1
+corpus=build/fuzz-corpus
+mkdir -p "$corpus/frames" "$corpus/config"
+cp controller_c/config/*.ini "$corpus/config/"
+"$PY" - "$corpus/frames" <<'PYEOF'
+import sys
+from pathlib import Path
+kinds = {"NMT": 0, "SYNC": 1, "EMCY": 2, "Feedback": 3, "Command": 4, "Truth": 5, "Reference": 6, "Heartbeat": 7}
+out = Path(sys.argv[1])
+recs = []
+for f in ("protocol/test_vectors.txt", "protocol/hand_vectors.txt"):
+    for line in Path(f).read_text().splitlines():
+        parts = line.split()
+        if not parts or line.startswith("#") or len(parts) < 3:
+            continue
+        kind = next((v for k, v in kinds.items() if parts[0].startswith(k)), None)
+        if kind is None:
+            continue
+        data = bytes.fromhex(parts[2]) if all(c in "0123456789abcdefABCDEF" for c in parts[2]) else b""
+        recs.append(bytes([kind, len(data)]) + data.ljust(8, b"\0")[:8])
+for i, r in enumerate(recs):
+    (out / f"v{i:03d}").write_bytes(r + bytes([8, 0]) + b"\0" * 8)  # the frame, then a cycle end
+(out / "all").write_bytes(b"".join(r + bytes([8, 0]) + b"\0" * 8 for r in recs))
+PYEOF
+rc=0
+for h in fuzz_frames fuzz_config; do
+  dir="$corpus/${h#fuzz_}"
+  echo "== $h: $RUNS runs, seeds in $dir"
+  log="build/$h.log"
+  if ! "$B/$h" -runs="$RUNS" -max_len=4096 -print_final_stats=1 "$dir" >"$log" 2>&1; then
+    echo "$h: CRASH (see $log)"; tail -n 30 "$log"; rc=1; continue
+  fi
+  grep -E "DONE|stat::number_of_executed_units|stat::peak_rss_mb" "$log" | sed "s/^/  /"
+done
+exit $rc
