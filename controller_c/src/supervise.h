@@ -39,12 +39,12 @@ typedef struct {
     uint64_t rejected, faults, restarts, faulted_cycles, hb_timeouts;
 } sup_chan_t;
 
-/* Verdict of sup_step() (bits). */
-#define SUP_RESULT_FAULTED 0x1u  /* command 0 V on this channel this cycle */
-#define SUP_RESULT_ENTERED 0x2u  /* the fault began this cycle (report it: EMCY) */
-#define SUP_RESULT_RESTART 0x4u  /* the fault ended this cycle: re-initialise the law first */
-#define SUP_RESULT_REJECTED 0x8u /* the sample was implausible and was dropped (in->fb_valid = 0)  \
-                                  */
+/* Verdict of sup_step() (bits). REJECTED: the sample was implausible and dropped
+ * (in->fb_valid = 0). RESTART: the fault ended: re-initialise the law first. */
+#define SUP_RESULT_FAULTED 0x1u /* command 0 V on this channel this cycle */
+#define SUP_RESULT_ENTERED 0x2u /* the fault began this cycle (report it: EMCY) */
+#define SUP_RESULT_RESTART 0x4u
+#define SUP_RESULT_REJECTED 0x8u
 
 void sup_init(sup_chan_t *st);
 /* A heartbeat (or boot-up) of the channel's node arrived at now_ns. */
