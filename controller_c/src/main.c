@@ -623,16 +623,14 @@ static void send_own_emcy(ctl_t *c, int ch, uint16_t code) {
     }
 }
 
-/* Supervision of every channel before the law (supervise.h): implausible samples dropped, the
- * law of a channel whose fault just ended re-initialised (law_init, unprimed: its next feedback
- * is the new count baseline), a fault entered or left reported by EMCY. Returns the verdicts. */
+/* Supervision of every channel before the law (supervise.h): implausible samples dropped, a
+ * fault entered or left reported by EMCY. Returns the verdicts; finish_cycle() applies them. */
 static void supervise_cycle(ctl_t *c, unsigned res[N_CH]) {
     int64_t now = now_ns();
     for (int i = 0; i < N_CH; i++) {
         res[i] = sup_step(&c->sup_cfg, &c->sup[i], &c->in[i], c->cfg.dt_s,
                           c->cfg.ch[i].rad_per_count, now);
         if (res[i] & SUP_RESULT_RESTART) {
-            law_init(&c->law[i], 0, 0);
             fprintf(stderr, "actuator_controller: channel %d: feedback back; law restarted\n",
                     i + 1);
             send_own_emcy(c, i, EMCY_CODE_RESET);
@@ -653,7 +651,13 @@ static int finish_cycle(ctl_t *c) {
     supervise_cycle(c, sup_res);
     law_step4(c->cfg.ch, c->law, c->in, c->cfg.dt_s, c->out);
     for (int i = 0; i < N_CH; i++) {
-        if (sup_res[i] & SUP_RESULT_FAULTED) {
+        if (sup_res[i] & SUP_RESULT_RESTART) {
+            /* Restart without a jump: this cycle's sample only becomes the count baseline of a
+             * fresh law (integrator, D(z) history, held output zero); 0 V once more, and the next
+             * cycle differences against it. */
+            law_init(&c->law[i], c->in[i].counts, c->in[i].fb_valid);
+        }
+        if (sup_res[i] & (SUP_RESULT_FAULTED | SUP_RESULT_RESTART)) {
             c->out[i].u_V = 0.0;
             c->out[i].flags |= CMD_FAULTED;
         }

@@ -72,6 +72,7 @@ unsigned sup_step(const sup_cfg_t *cfg, sup_chan_t *st, law_input_t *in, double 
     if (!why && st->faulted) {
         /* Healthy again with a valid sample this cycle: the law restarts from it. */
         st->restarts++;
+        st->have_w = 0; /* the velocity before the fault says nothing about the one after it */
         res |= SUP_RESULT_RESTART;
     }
     st->faulted = why;

@@ -85,6 +85,17 @@ static void test_accel(void) {
     n += 20;
     CHECK(step(&c, &s, 1, n, 0) == 0 && s.rejected == 1);
     CHECK(step(&c, &s, 1, n + 30, 0) == 0); /* +5.2 rad/s in one cycle: within 10 */
+    /* After a fault the acceleration check re-arms on fresh samples only: the motor coasted down
+     * at 0 V, so its velocity after the fault differs from the one before by any amount. */
+    n += 30;
+    for (int i = 0; i < 4; i++) {
+        (void)step(&c, &s, 0, 0, 0);
+    }
+    CHECK(s.faulted == SUP_FAULT_FB_MISSING);
+    CHECK(step(&c, &s, 1, n + 10, 0) == SUP_RESULT_RESTART);
+    CHECK(step(&c, &s, 1, n + 12, 0) == 0); /* 1 rad/s, against 29 rad/s before the fault */
+    CHECK(step(&c, &s, 1, n + 14, 0) == 0);
+    CHECK(step(&c, &s, 1, n + 64, 0) == SUP_RESULT_REJECTED); /* and then it checks again */
 }
 
 /* Consumer time 100 ms: armed by the first heartbeat; expires at >= 100 ms; clears on the next. */

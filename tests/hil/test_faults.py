@@ -36,9 +36,11 @@ def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_pat
     assert 1 <= reaction <= 3
     sup = (res.controller_stats or {})["supervision"]
     assert sup["channel_faults"] == [0, 1, 0, 0] and sup["restarts"] == [0, 1, 0, 0]
-    # The restart has no jump: the first command after the fault is small (w = 0 baseline).
-    last_zero = k0 + reaction + int(np.flatnonzero(u[k0 + reaction:] != 0.0)[0]) - 1
-    assert abs(u[last_zero + 1]) < 15.0, u[last_zero - 2:last_zero + 4]
+    # The restart: one more 0 V cycle that sets the count baseline, then commands from a fresh law
+    # (no wound-up integral: the first one is kp (n0 (1 + ki dt)) e_w, below 1.5 V per rad/s of e_w).
+    first = k0 + reaction + int(np.flatnonzero(u[k0 + reaction:] != 0.0)[0])
+    e_w = abs(res.data.w_ref_rad_s[first, 1] - res.data.w_true_rad_s[first, 1])
+    assert abs(u[first]) <= 1.5 * e_w + 1.0, u[first - 2:first + 4]
     for c in res.channels:
         if c.gated:
             assert c.passed, c
@@ -68,4 +70,5 @@ def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
 
     res = run_scenario(FAULTS / "drive_cmd_timeout.toml", vcan, tmp_path, mode="realtime")
     topics = read_topics(res.out_dir / "recording.mcap")
-    assert any("emcy" in t for t in topics), "no EMCY from the drive after its command timeout"
+    emcy = sum(len(topics.get(f"/ch{n}/emcy", [])) for n in range(1, 5))  # the drives', not the controller's
+    assert emcy > 0, "no EMCY from the drive after its command timeout"
