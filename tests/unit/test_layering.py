@@ -17,7 +17,7 @@ ALLOWED: dict[str, set[str]] = {
     "rig.inputs": {"protocol", "plant_py"},
     "rig.law": {"protocol", "rig.inputs"},
     "rig.sim": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.score"},
-    "rig.record": {"protocol", "rig.inputs"},
+    "rig.record": {"protocol", "plant_py", "rig.inputs"},
     "rig.score": {"protocol", "rig.inputs"},
     "rig.bus": {"protocol", "rig.inputs", "rig.record"},
     "rig.analysis": {"protocol", "plant_py", "rig.inputs", "rig.law", "rig.sim"},
