@@ -185,7 +185,8 @@ def _boot(bus: FakeBus, nodes: tuple[int, ...] = (1, 2, 3, 4)) -> None:
 
 
 def test_end_to_end_lockstep(c_build: Path, tmp_path: Path) -> None:
-    cfg = _cfg()
+    # 0.3 s: this test answers each SYNC from Python; a loaded machine must not make it miss one
+    cfg = _cfg(sync_timeout_s=0.3)
     n_cycles = 260  # through the 240 -> 1 counter wrap
     bus = FakeBus(c_build, tmp_path, cfg, "--cycles", str(n_cycles))
     _boot(bus)
