@@ -31,9 +31,9 @@ add_library(actuator_law SHARED src/law.c src/config.c src/law_batch.c src/sim_b
 target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
 
-# The raw CAN socket and checked number parsing, shared by actuator_controller and rig_host
+# The raw CAN socket, checked number parsing and the real-time options, shared by actuator_controller and rig_host
 # (like can-utils' lib.o).
-add_library(canio STATIC src/canio.c src/numparse.c)
+add_library(canio STATIC src/canio.c src/numparse.c src/rt.c)
 target_include_directories(canio PUBLIC src)
 
 add_executable(actuator_controller src/main.c)

@@ -15,6 +15,7 @@ from pathlib import Path
 from types import FrameType
 
 from plant_py.config import PlantConfig, load_plant_file
+from plant_py import rt
 from plant_py.errors import PlantError
 from plant_py.model import INTEGRATORS
 from plant_py.node import MODES, PlantNode
@@ -44,6 +45,13 @@ def _positive(text: str) -> float:
     return v
 
 
+def _rt_spec(text: str) -> rt.RtOptions:
+    try:
+        return rt.parse(text)
+    except PlantError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     desc = __doc__.splitlines()[0] if __doc__ else ""
     ap = argparse.ArgumentParser(prog="python -m plant_py", description=desc)
@@ -61,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--idle-exit-s", type=_positive, default=None,
                     help="exit when nothing was received for this long, s")
     ap.add_argument("--stats-json", type=Path, help="also write the exit statistics to this file")
+    ap.add_argument("--rt", type=_rt_spec, default=rt.RtOptions(),
+                    help="real time (docs/realtime.md): fifo=N,mlock,cpu=N,gc=on|freeze|off; '!' after an "
+                         "item (or the item demand) makes it demanded: exit 2 without it")
     ap.add_argument("--quiet", action="store_true", help="no start-up line on stderr")
     return ap
 
@@ -99,6 +110,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"plant_py: nodes {','.join(map(str, args.nodes))} on {args.interface} ({args.bustype}, "
                   f"{node.mode}, {node.plant.integrator}, {'raw socket' if node.raw else 'python-can'} I/O)",
                   file=sys.stderr, flush=True)
+        rt_state, rt_error = rt.apply(args.rt)  # after start-up: everything is loaded and built
+        if rt_error is not None:
+            print(rt_error, file=sys.stderr)
+            return 2
         try:
             stats = node.run(stop_event=stop, idle_exit_s=args.idle_exit_s)
         except OSError as exc:  # the interface went away under us
@@ -107,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
             stats["error"] = str(exc)
             print(json.dumps(stats), flush=True)
             return 1
+        stats["rt"] = rt_state.as_dict()
         line = json.dumps(stats)
         print(line, flush=True)
         if args.stats_json is not None:

@@ -27,6 +27,7 @@
 #include "law.h"
 #include "numparse.h"
 #include "proto_bits.h"
+#include "rt.h"
 
 #define N_CH LAW_N_CHANNELS
 #define RING_CAP (1u << 20) /* per-cycle samples kept for median/p99: the last ~1e6 cycles */
@@ -54,12 +55,13 @@ typedef struct {
     uint64_t cycles; /* 0 = until a signal */
     const char *stats_json;
     int verbose;
+    rt_options_t rt; /* --rt (rt.h) */
 } options_t;
 
 static void usage(FILE *f) {
     fprintf(
         f, "usage: actuator_controller --config FILE --interface IFACE [--mode lockstep|realtime]\n"
-           "                           [--cycles N] [--stats-json FILE] [--verbose]\n"
+           "                           [--cycles N] [--stats-json FILE] [--rt SPEC] [--verbose]\n"
            "\n"
            "Four-channel velocity controller (docs/reference.md §2) on SocketCAN; the time master "
            "of the rig.\n"
@@ -69,6 +71,8 @@ static void usage(FILE *f) {
            "                      realtime: SYNC every dt_s on CLOCK_MONOTONIC\n"
            "  --cycles N          stop after N cycles (default: run until SIGINT/SIGTERM)\n"
            "  --stats-json FILE   also write the exit statistics (one JSON line) to FILE\n"
+           "  --rt SPEC           real time (docs/realtime.md): fifo=N,mlock,cpu=N; '!' after an\n"
+           "                      item (or the item demand) makes it demanded: exit 2 without it\n"
            "  --verbose           log start-up and per-cycle events to stderr\n"
            "  --help              this text\n"
            "\n"
@@ -83,10 +87,13 @@ static int parse_options(int argc, char **argv, options_t *o) {
                                              {"cycles", required_argument, NULL, 'n'},
                                              {"stats-json", required_argument, NULL, 's'},
                                              {"verbose", no_argument, NULL, 'v'},
+                                             {"rt", required_argument, NULL, 'r'},
                                              {"help", no_argument, NULL, 'h'},
                                              {NULL, 0, NULL, 0}};
     memset(o, 0, sizeof *o);
     o->mode = MODE_LOCKSTEP;
+    o->rt = RT_OPTIONS_NONE;
+    char rt_err[160];
     int c;
     opterr = 1;
     while ((c = getopt_long(argc, argv, "", longopts, NULL)) != -1) {
@@ -122,6 +129,12 @@ static int parse_options(int argc, char **argv, options_t *o) {
             break;
         case 'v':
             o->verbose = 1;
+            break;
+        case 'r':
+            if (rt_parse(optarg, &o->rt, rt_err, sizeof rt_err) != 0) {
+                fprintf(stderr, "actuator_controller: %s\n", rt_err);
+                return EXIT_USAGE;
+            }
             break;
         case 'h':
             usage(stdout);
@@ -221,8 +234,11 @@ static void print_u64_array(FILE *f, const char *name, const uint64_t *a) {
             a[3]);
 }
 
-static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_reason) {
+static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_reason,
+                       const rt_state_t *rt) {
     fprintf(f, "{\"cycles\":%" PRIu64 ",\"mode\":\"%s\",", st->cycles, mode);
+    rt_json(f, rt);
+    fputc(',', f);
     series_json(f, "sync_period_us", &st->sync_period, st->cap);
     fputc(',', f);
     series_json(f, "compute_us", &st->compute, st->cap);
@@ -270,6 +286,7 @@ typedef struct {
     int64_t last_rx_ns; /* last frame from any node */
     int fatal;          /* an I/O error happened; message already printed */
     stats_t st;
+    rt_state_t rt; /* what --rt obtained */
 } ctl_t;
 
 static void vlog(const ctl_t *c, const char *fmt, ...) {
@@ -779,11 +796,12 @@ static void shutdown_bus(ctl_t *c) {
 
 static int write_stats(ctl_t *c, FILE *json, const char *exit_reason) {
     const char *mode = c->opt.mode == MODE_REALTIME ? "realtime" : "lockstep";
-    stats_json(stdout, &c->st, mode, exit_reason); /* sorts the rings: call once per stream */
+    /* stats_json sorts the rings: call it once per stream */
+    stats_json(stdout, &c->st, mode, exit_reason, &c->rt);
     fflush(stdout);
     if (json) {
         /* The rings are sorted now; sorting again is a no-op, so the figures are the same. */
-        stats_json(json, &c->st, mode, exit_reason);
+        stats_json(json, &c->st, mode, exit_reason, &c->rt);
         if (fclose(json) != 0) {
             fprintf(stderr, "%s: cannot write stats: %s\n", c->opt.stats_json, strerror(errno));
             return -1;
@@ -828,6 +846,10 @@ int main(int argc, char **argv) {
     }
     for (int i = 0; i < N_CH; i++) {
         law_init(&c.law[i], 0, 0); /* primed by the first feedback */
+    }
+    rc = rt_apply("actuator_controller", &c.opt.rt, &c.rt); /* after the allocations */
+    if (rc != 0) {
+        return rc;
     }
 
     struct sigaction sa;

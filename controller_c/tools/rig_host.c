@@ -3,7 +3,7 @@
  * every frame on the bus to a raw .canlog, until SIGINT/SIGTERM.
  *
  *   rig_host --interface IF --canlog OUT.canlog --refs REFS.bin [--nodes 1,2,3,4]
- *            [--progress-every N]
+ *            [--progress-every N] [--rt SPEC]
  *
  * Why C: in the emulated VM of docs/reference.md §7 Python runs ~40x slower than natively and every
  * frame it touches costs ~100 us; the Python harness (rig/bus/execute.py) orchestrates, this
@@ -35,6 +35,7 @@
 #include "canio.h"
 #include "numparse.h"
 #include "proto_bits.h"
+#include "rt.h"
 
 #define MAX_NODES N_CHANNELS
 #define BATCH 64
@@ -101,18 +102,21 @@ static int parse_nodes(const char *s, int nodes[MAX_NODES]) {
 
 static void usage(FILE *to) {
     fprintf(to, "usage: rig_host --interface IF --canlog OUT.canlog --refs REFS.bin "
-                "[--nodes 1,2,3,4] [--progress-every N]\n");
+                "[--nodes 1,2,3,4] [--progress-every N] [--rt SPEC]\n"
+                "  --rt SPEC  real time (docs/realtime.md): fifo=N,mlock,cpu=N ('!' = demanded)\n");
 }
 
 typedef struct {
     const char *iface, *canlog, *refs_path;
     int nodes[MAX_NODES], n_nodes;
     uint64_t progress_every;
+    rt_options_t rt;
 } options_t;
 
 /* Returns 0 to run, -1 after --help, or the exit code 2 (message printed). */
 static int parse_options(int argc, char **argv, options_t *o) {
-    *o = (options_t){.nodes = {1, 2, 3, 4}, .n_nodes = MAX_NODES, .progress_every = 25};
+    *o = (options_t){
+        .nodes = {1, 2, 3, 4}, .n_nodes = MAX_NODES, .progress_every = 25, .rt = RT_OPTIONS_NONE};
     for (int i = 1; i < argc; i += 2) {
         const char *a = argv[i];
         const char *v = (i + 1 < argc) ? argv[i + 1] : NULL;
@@ -140,6 +144,12 @@ static int parse_options(int argc, char **argv, options_t *o) {
                 fprintf(stderr,
                         "rig_host: --progress-every: must be an integer 1..%" PRIu32 ", got '%s'\n",
                         UINT32_MAX, v);
+                return 2;
+            }
+        } else if (!strcmp(a, "--rt")) {
+            char err[160];
+            if (rt_parse(v, &o->rt, err, sizeof err) != 0) {
+                fprintf(stderr, "rig_host: %s\n", err);
                 return 2;
             }
         } else {
@@ -343,6 +353,11 @@ int main(int argc, char **argv) {
     static char outbuf[1 << 20];
     setvbuf(h.out, outbuf, _IOFBF, sizeof outbuf);
     install_signals();
+    static rt_state_t rt;
+    if (rt_apply("rig_host", &opt.rt, &rt) != 0) {
+        fclose(h.out);
+        return 2;
+    }
     for (int c = 0; c < opt.n_nodes; c++) {
         h.ref_ids[c] = ACTUATOR_REFERENCE_CH1_FRAME_ID - 1u + (uint32_t)opt.nodes[c];
     }
@@ -356,8 +371,10 @@ int main(int argc, char **argv) {
     close(h.rec);
     close(h.sy);
     printf("{\"frames\":%" PRIu64 ",\"syncs\":%" PRIu64 ",\"refs_sent\":%" PRIu64
-           ",\"tx_errors\":%" PRIu64 ",\"bad_reads\":%" PRIu64 ",\"dropped\":%u}\n",
+           ",\"tx_errors\":%" PRIu64 ",\"bad_reads\":%" PRIu64 ",\"dropped\":%u,",
            h.n_frames, h.n_syncs, h.n_refs, h.tx_errors, h.bad_reads, h.dropped);
+    rt_json(stdout, &rt);
+    printf("}\n");
     fflush(stdout);
     free(h.refs.raw);
     return rc;

@@ -22,6 +22,8 @@ import numpy.typing as npt
 from protocol import N_CHANNELS, RUN_MODES
 from rig.errors import ConfigError
 from rig.inputs.case import Case, reference_lsbs
+from rig.inputs.realtime import DEFAULT as DEFAULT_REALTIME
+from rig.inputs.realtime import RealtimeOptions
 from rig.paths import BUILD_DIR
 
 DEFAULT_CONTROLLER = BUILD_DIR / "actuator_controller"
@@ -48,6 +50,10 @@ class RunPlan:
     controller_bin: Path = DEFAULT_CONTROLLER
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     boot_timeout_s: float = 90.0  # Python start-up in the emulated VM is slow
+    realtime: RealtimeOptions | None = None  # --rt of each process (real-time runs only)
+
+    def rt_args(self, process: str) -> list[str]:
+        return self.realtime.args(process) if self.realtime is not None and self.mode == "realtime" else []
 
     @property
     def host_bin(self) -> Path:
@@ -68,7 +74,7 @@ class RunPlan:
     def host_cmd(self) -> list[str]:
         return [str(self.host_bin), "--interface", self.interface, "--canlog", str(self.canlog),
                 "--refs", str(self.refs_file), "--nodes", _ids(self.node_ids),
-                "--progress-every", str(HOST_PROGRESS_EVERY)]
+                "--progress-every", str(HOST_PROGRESS_EVERY), *self.rt_args("host")]
 
     def plant_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "plant_py", "--interface", self.interface, "--mode", self.mode,
@@ -78,12 +84,12 @@ class RunPlan:
             cmd += ["--scenario", str(self.plant_scenario)]
         if self.plant_integrator is not None:
             cmd += ["--integrator", self.plant_integrator]
-        return cmd
+        return cmd + self.rt_args("plant")
 
     def controller_cmd(self) -> list[str]:
         return [str(self.controller_bin), "--config", str(self.controller_config), "--interface",
                 self.interface, "--mode", self.mode, "--cycles", str(self.cycles),
-                "--stats-json", str(self.out_dir / "controller_stats.json")]
+                "--stats-json", str(self.out_dir / "controller_stats.json"), *self.rt_args("controller")]
 
 
 def _ids(nodes: Sequence[int]) -> str:
@@ -116,7 +122,8 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
     }
     return RunPlan(name=case.name, interface=interface, mode=run_mode, dt_s=case.dt_s, cycles=case.cycles,
                    controller_config=case.scenario.controller, node_ids=case.node_ids, ref_lsb=case.ref_lsb,
-                   out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta)
+                   out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta,
+                   realtime=case.scenario.realtime or DEFAULT_REALTIME)
 
 
 def plan_references(name: str, interface: str, mode: str, dt_s: float, controller_config: Path,

@@ -23,6 +23,7 @@ from rig.inputs import profiles
 from rig.inputs.acceptance import Acceptance, Bounds
 from rig.inputs.memo import MEMO_RESULTS
 from rig.inputs.profiles import Profile
+from rig.inputs.realtime import RealtimeOptions, load_realtime
 
 FloatArray = npt.NDArray[np.float64]
 MODES = RUN_MODES
@@ -30,7 +31,7 @@ PROFILE_KINDS = ("wr1", "wr2", "csv", "zero")
 TAIL_S = 1.0  # default duration = longest profile + this (lets the response settle)
 
 _TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_case", "profile", "plant",
-             "acceptance")
+             "acceptance", "realtime")
 _PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
 _ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels")
 
@@ -47,6 +48,7 @@ class Scenario:
     profiles: tuple[Profile, ...]  # one per channel
     plant: PlantConfig
     acceptance: Acceptance
+    realtime: RealtimeOptions | None = None  # the [realtime] table (rig.inputs.realtime); None: absent
 
 
 def _err(src: str, key: str, msg: str) -> ConfigError:
@@ -175,7 +177,8 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
                    f"must be a list of channel numbers 1..{N_CHANNELS} (got {gated!r})")
     return Scenario(name=name, description=description, path=path, mode=mode, duration_s=duration,
                     controller=controller, memo_case=memo_case, profiles=tuple(chans), plant=plant,
-                    acceptance=Acceptance(bounds, tuple(sorted(set(gated)))))
+                    acceptance=Acceptance(bounds, tuple(sorted(set(gated)))),
+                    realtime=load_realtime(doc.get("realtime"), src))
 
 
 def load(path: str | Path) -> Scenario:
