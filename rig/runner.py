@@ -17,6 +17,7 @@ from rig.inputs.case import Case, load_case
 from rig.progress import Progress
 from rig.record.extract import extract_cycles
 from rig.record.provenance import versions
+from rig.score.latency import chain_latency
 from rig.score.result import ScenarioResult, score_cycles
 
 
@@ -35,7 +36,9 @@ def run_case(case: Case, interface: str, out_root: Path, progress: Progress | No
                          cycles_expected=case.cycles, cycles_done=data.cycles, wall_s=bus.wall_s,
                          channels=channels, error=error, controller_stats=bus.controller_stats,
                          plant_stats=bus.plant_stats, data=data, dt_s=case.dt_s,
-                         bounds=case.scenario.acceptance.bounds, case_s=time.monotonic() - t0)
+                         bounds=case.scenario.acceptance.bounds, case_s=time.monotonic() - t0,
+                         latency=chain_latency(bus.frames, plan.node_ids, case.dt_s, plan.mode,
+                                               bus.controller_stats, bus.plant_stats))
     (plan.out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
     from rig.report.hooks import after_run  # recording.log (candump) and figures
 

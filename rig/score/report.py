@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from rig.score.latency import latency_lines
 from rig.score.result import ScenarioResult
 
 
@@ -33,6 +34,7 @@ def format_table(res: ScenarioResult) -> str:
         sp = st["sync_period_us"]
         lines.append(f"  SYNC period us: min {sp.get('min')} median {sp.get('median')} p99 {sp.get('p99')} "
                      f"max {sp.get('max')}")
+    lines += latency_lines(res.latency)
     b = res.bounds
     limits = (("R_w", b.R_w_max), ("R_wdot", b.R_wdot_max), ("delay", b.delay_max_s))
     off = [name for name, v in limits if v is None]

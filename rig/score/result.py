@@ -48,6 +48,7 @@ class ScenarioResult:
     data: Any = field(default=None, repr=False)  # the run's rig.record.extract.CycleData
     dt_s: float = 0.02
     bounds: Bounds = field(default_factory=Bounds)
+    latency: dict[str, Any] | None = None  # rig.score.latency.chain_latency of the run
 
     @property
     def passed(self) -> bool:
@@ -82,6 +83,7 @@ class ScenarioResult:
                                                      "R_wdot": c.memo.R_wdot, "table": c.memo.table},
             } for c in self.channels],
             "controller_stats": self.controller_stats, "plant_stats": self.plant_stats,
+            "latency": self.latency,
         }
 
 

@@ -130,7 +130,7 @@ def _c_round(x: float) -> int:
 
 class FakeBus:
     def __init__(self, c_build: Path, tmp_path: Path, cfg: ctrlconfig.ControllerConfig, *extra: str,
-                 iface: str = "fakecan0") -> None:
+                 iface: str = "fakecan0", wrap: tuple[str, ...] = ()) -> None:
         self.path = str(tmp_path / "bus.sock")
         self.filters = tmp_path / "filters.txt"
         self.stats = tmp_path / "stats.json"
@@ -142,7 +142,7 @@ class FakeBus:
         env = {**os.environ, "LD_PRELOAD": str(c_build / "libfakecan.so"), "FAKECAN_SOCKET": self.path,
                "FAKECAN_IFACE": "fakecan0", "FAKECAN_FILTERS": str(self.filters)}
         self.proc = subprocess.Popen(
-            [str(c_build / "actuator_controller"), "--config", str(ini), "--interface", iface,
+            [*wrap, str(c_build / "actuator_controller"), "--config", str(ini), "--interface", iface,
              "--stats-json", str(self.stats), *extra],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.conn: socket.socket | None = None

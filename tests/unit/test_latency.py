@@ -1,0 +1,92 @@
+"""The latency chain (rig.score.latency) on synthetic recordings with known timing."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocol import next_sync_counter, protocol
+from rig.score.latency import chain_latency, figures_us, latency_lines, sync_lateness_ns
+
+P = protocol()
+NODES = (1, 2, 3, 4)
+DT_NS = 20_000_000
+
+
+def _bus(cycles: int, fb_us: float = 1500.0, cmd_us: float = 3000.0, late_fb: tuple[int, int] | None = None,
+         drop_fb: tuple[int, int] | None = None, late_cmd: tuple[int, int] | None = None,
+         late_sync: int | None = None) -> list[tuple[int, int, bytes, bool]]:
+    """A real-time-like bus: SYNC every 20 ms (SYNC late_sync 12 ms late), feedback of channel c at
+    fb_us + 100 c, commands at cmd_us; late_fb = (k, ch): that feedback after the command;
+    late_cmd: that command after the next SYNC."""
+    frames: list[tuple[int, int, bytes, bool]] = []
+    counter = 1
+    deferred: list[tuple[int, int, bytes, bool]] = []
+    for k in range(1, cycles + 1):
+        t0 = (k - 1) * DT_NS + (12_000_000 if k == late_sync else 0)
+        frames += deferred
+        deferred = []
+        frames.append((t0, P.sync.frame_id, P.sync.pack(counter), False))
+        late = []
+        for c, n in enumerate(NODES):
+            fb = (t0 + int(1e3 * (fb_us + 100 * c)), P.frame_id("feedback", n),
+                  P.kinds["feedback"].pack(k, 0, counter), False)
+            if (k, c) == drop_fb:
+                continue
+            (late if (k, c) == late_fb else frames).append(fb)
+        for c, n in enumerate(NODES):
+            cmd = (t0 + int(1e3 * cmd_us), P.frame_id("command", n), P.kinds["command"].pack(0.0, counter, 0),
+                   False)
+            if (k, c) == late_cmd:
+                deferred.append((t0 + DT_NS + 1000, *cmd[1:]))
+            else:
+                frames.append(cmd)
+        frames += [(t0 + int(1e3 * cmd_us) + 500, *f[1:]) for f in late]
+        counter = next_sync_counter(counter)
+    return sorted(frames, key=lambda f: f[0])
+
+
+def test_clean_run_has_the_known_latencies() -> None:
+    lat = chain_latency(_bus(300), NODES, 0.02, "realtime")
+    assert lat["cycles"] == 300
+    assert lat["sync_period_us"]["p50"] == 20000.0 and lat["sync_period_us"]["max"] == 20000.0
+    assert lat["sync_to_last_feedback_us"]["max"] == 1800.0
+    for c, ch in enumerate(lat["channels"]):
+        assert ch["sync_to_feedback_us"] == {"n": 300, "p50": 1500.0 + 100 * c, "p99": 1500.0 + 100 * c,
+                                             "max": 1500.0 + 100 * c}
+        assert ch["sync_to_command_us"]["p99"] == 3000.0
+        assert ch["sync_to_applied_us"] == {"n": 299, "p50": 20000.0, "p99": 20000.0, "max": 20000.0}
+        assert (ch["feedback_late"], ch["feedback_missing"], ch["command_late"], ch["command_missing"]) == \
+            (0, 0, 0, 0)
+    assert lat["late_syncs"] == 0 and lat["sync_lateness_us"]["max"] == 0.0
+
+
+def test_late_and_missing_frames_are_counted_on_their_channel() -> None:
+    lat = chain_latency(_bus(50, late_fb=(10, 1), drop_fb=(20, 2), late_cmd=(30, 3), late_sync=40), NODES,
+                        0.02, "realtime")
+    ch = lat["channels"]
+    assert [c["feedback_late"] for c in ch] == [0, 1, 0, 0]
+    assert [c["feedback_missing"] for c in ch] == [0, 0, 1, 0]
+    assert [c["command_late"] for c in ch] == [0, 0, 0, 1]
+    assert ch[3]["sync_to_applied_us"]["n"] == 48  # the late one and the last cycle have none
+    assert lat["late_syncs"] == 1 and lat["sync_lateness_us"]["max"] == 12000.0
+    assert lat["sync_period_us"]["max"] == 32000.0
+    assert ch[1]["sync_to_feedback_us"]["max"] == 3000.5  # the late feedback: after the command
+    text = "\n".join(latency_lines(lat))
+    assert "late SYNCs 1" in text and "SYNC->feedback" in text
+
+
+def test_lockstep_reports_no_sync_lateness() -> None:
+    lat = chain_latency(_bus(20), NODES, 0.02, "lockstep")
+    assert "sync_lateness_us" not in lat and "late_syncs" not in lat
+
+
+def test_figures_nearest_rank_and_empty() -> None:
+    assert figures_us([]) == {"n": 0, "p50": None, "p99": None, "max": None}
+    v = np.arange(1, 101) * 1000.0
+    assert figures_us(v) == {"n": 100, "p50": 50.0, "p99": 99.0, "max": 100.0}
+    assert figures_us([np.nan, 2000.0]) == {"n": 1, "p50": 2.0, "p99": 2.0, "max": 2.0}
+
+
+def test_sync_lateness_is_offset_free() -> None:
+    t = np.array([5, 20_000_105, 40_000_005, 60_003_005], dtype=np.int64)
+    assert list(sync_lateness_ns(t, 0.02)) == [0.0, 100.0, 0.0, 3000.0]
