@@ -14,8 +14,8 @@ import threading
 from pathlib import Path
 from types import FrameType
 
-from plant_py.config import PlantConfig, load_plant_file
 from plant_py import rt
+from plant_py.config import PlantConfig, load_plant_file
 from plant_py.errors import PlantError
 from plant_py.model import INTEGRATORS
 from plant_py.node import MODES, PlantNode
@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         if rt_error is not None:
             print(rt_error, file=sys.stderr)
             return 2
+        node.last_rx = node.clock()  # mlockall may take seconds (an emulated VM): idle time starts now
         try:
             stats = node.run(stop_event=stop, idle_exit_s=args.idle_exit_s)
         except OSError as exc:  # the interface went away under us

@@ -49,7 +49,8 @@ class RtState:
 
     def as_dict(self) -> dict[str, Any]:
         a = self.asked
-        return {"asked": {"fifo": a.fifo, "mlock": a.mlock, "cpu": -1 if a.cpu is None else a.cpu, "gc": a.gc},
+        asked = {"fifo": a.fifo, "mlock": a.mlock, "cpu": -1 if a.cpu is None else a.cpu, "gc": a.gc}
+        return {"asked": asked,
                 "fifo": self.fifo, "mlock": self.mlock, "cpu": -1 if self.cpu is None else self.cpu,
                 "gc": self.gc, "missing": "; ".join(self.missing)}
 

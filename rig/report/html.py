@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from rig.report.latency_html import latency_table
 from rig.report.suite import failure_lines
 
 _CSS = """
@@ -150,6 +151,7 @@ def write_html(
         parts.append(
             f'<p class="info">{_e(case.get("file", ""))} &mdash; run folder {_e(case.get("run_dir", ""))}</p>'
         )
+        parts.append(latency_table(case.get("latency")))
         pngs = (figures or {}).get(i)
         if pngs is None and case.get("run_dir"):
             pngs = sorted(Path(case["run_dir"]).glob("fig_ch*.png"))

@@ -165,7 +165,8 @@ def latency_lines(lat: dict[str, Any] | None) -> list[str]:
     lines.append(f"  {'ch':>2} {'SYNC->feedback':>17} {'SYNC->command':>17} {'SYNC->applied':>17}  "
                  "fb late/missing  cmd late/missing")
     for c in lat["channels"]:
-        lines.append(f"  {c['channel']:>2} {_f(c['sync_to_feedback_us']):>17} {_f(c['sync_to_command_us']):>17} "
+        lines.append(f"  {c['channel']:>2} {_f(c['sync_to_feedback_us']):>17} "
+                     f"{_f(c['sync_to_command_us']):>17} "
                      f"{_f(c['sync_to_applied_us']):>17}  {c['feedback_late']:>7}/{c['feedback_missing']:<7} "
                      f"{c['command_late']:>8}/{c['command_missing']}")
     ctl = lat.get("controller") or {}

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from protocol import next_sync_counter, protocol
+from rig.report.html import write_html
+from rig.report.latency_html import latency_table
 from rig.score.latency import chain_latency, figures_us, latency_lines, sync_lateness_ns
 
 P = protocol()
@@ -90,3 +94,20 @@ def test_figures_nearest_rank_and_empty() -> None:
 def test_sync_lateness_is_offset_free() -> None:
     t = np.array([5, 20_000_105, 40_000_005, 60_003_005], dtype=np.int64)
     assert list(sync_lateness_ns(t, 0.02)) == [0.0, 100.0, 0.0, 3000.0]
+
+
+def test_html_report_shows_the_latency_table(tmp_path: Path) -> None:
+    lat = chain_latency(_bus(50, drop_fb=(20, 2)), NODES, 0.02, "realtime",
+                        controller_stats={"overruns": 3, "late_feedback": [0, 0, 0, 0],
+                                          "rt": {"fifo": 80, "mlock": True, "cpu": -1, "missing": ""}},
+                        plant_stats={"missing_commands": [0, 0, 1, 0],
+                                     "rt": {"fifo": 0, "mlock": False, "cpu": -1,
+                                            "missing": "SCHED_FIFO 80 (x)"}})
+    case = {"scenario": "rt", "passed": True, "channels": [], "latency": lat}
+    page = write_html([case], tmp_path / "report.html").read_text()
+    assert "<table class='latency'>" in page and "SYNC &rarr; feedback ms" in page
+    assert "<td>1.70</td>" in page  # channel 3's feedback at 1.7 ms
+    assert "late SYNCs 0" in page and "controller timer overruns 3" in page
+    assert "controller: SCHED_FIFO 80, mlockall" in page
+    assert "plant: normal scheduling (could not get: SCHED_FIFO" in page
+    assert latency_table(None) == ""

@@ -74,8 +74,8 @@ def test_plant_spec(spec: str, want: rt.RtOptions) -> None:
     assert rt.parse(spec) == want
 
 
-@pytest.mark.parametrize("spec", ["fifo=0", "fifo=100", "fifo=x", "cpu=-1", "cpu=1024", "gc=maybe", "mlockall",
-                                  "fifo", ""])
+@pytest.mark.parametrize("spec", ["fifo=0", "fifo=100", "fifo=x", "cpu=-1", "cpu=1024", "gc=maybe",
+                                  "mlockall", "fifo", ""])
 def test_plant_bad_spec_exits_2(spec: str) -> None:
     if spec:
         with pytest.raises(PlantError, match="--rt: "):
@@ -107,9 +107,9 @@ def test_plant_missing_cpu_is_said_once_or_demanded(capsys: pytest.CaptureFixtur
     ("gc=off", "--rt: unknown item 'gc=off'"),
 ])
 def test_c_bad_spec_exits_2(c_build: Path, tmp_path: Path, spec: str, msg: str) -> None:
-    ctl = subprocess.run([str(c_build / "actuator_controller"), "--config", str(REPO / "controller_c" / "config"
-                                                                                 / "memo.ini"),
-                          "--interface", "vcan0", "--rt", spec], capture_output=True, text=True, timeout=20)
+    memo = str(REPO / "controller_c" / "config" / "memo.ini")
+    ctl = subprocess.run([str(c_build / "actuator_controller"), "--config", memo, "--interface", "vcan0",
+                          "--rt", spec], capture_output=True, text=True, timeout=20)
     assert ctl.returncode == 2 and ctl.stderr.startswith("actuator_controller: " + msg), ctl.stderr
     refs = tmp_path / "refs.bin"
     refs.write_bytes(b"RIGREFS1" + struct.pack("<II", 0, 4))
@@ -139,7 +139,8 @@ def _realtime_run(bus: FakeBus) -> None:
 
 
 def test_c_controller_gets_what_it_asks(c_build: Path, tmp_path: Path) -> None:
-    bus = FakeBus(c_build, tmp_path, _cfg(), "--mode", "realtime", "--cycles", "5", "--rt", "fifo=10,mlock,cpu=0")
+    bus = FakeBus(c_build, tmp_path, _cfg(), "--mode", "realtime", "--cycles", "5", "--rt",
+                  "fifo=10,mlock,cpu=0")
     _realtime_run(bus)
     rc, out, err = bus.finish()
     got = json.loads(out)["rt"]
@@ -157,13 +158,14 @@ def test_c_controller_missing_cpu_requested_goes_on(c_build: Path, tmp_path: Pat
     rc, out, err = bus.finish()
     assert rc == 0, err
     assert err.count("\n") == 1
-    assert "actuator_controller: real time: could not get CPU affinity 1000 (CPU 1000 does not exist or is not " \
-           "available; available: " in err and "going on without" in err
+    assert ("actuator_controller: real time: could not get CPU affinity 1000 (CPU 1000 does not exist or "
+            "is not available; available: ") in err and "going on without" in err
     assert json.loads(out)["rt"]["cpu"] == -1
 
 
 def test_c_controller_missing_cpu_demanded_exits_2(c_build: Path, tmp_path: Path) -> None:
-    bus = FakeBus(c_build, tmp_path, _cfg(), "--mode", "realtime", "--cycles", "5", "--rt", "fifo=10,cpu=1000!")
+    bus = FakeBus(c_build, tmp_path, _cfg(), "--mode", "realtime", "--cycles", "5", "--rt",
+                  "fifo=10,cpu=1000!")
     bus.accept()
     rc, out, err = bus.finish()
     assert rc == 2 and out == ""
@@ -195,8 +197,8 @@ def test_c_controller_without_rights_says_so_once_and_runs(c_build: Path, tmp_pa
     assert rc == 0, err
     assert err.count("\n") == 1, err
     assert "real time: could not get mlockall (" in err and "needs root, CAP_IPC_LOCK" in err
-    assert "SCHED_FIFO 80 (Operation not permitted: needs root, CAP_SYS_NICE or RLIMIT_RTPRIO >= 80 (it is 0))" \
-        in err
+    assert ("SCHED_FIFO 80 (Operation not permitted: needs root, CAP_SYS_NICE or RLIMIT_RTPRIO >= 80 "
+            "(it is 0))") in err
     got = json.loads(out)["rt"]
     assert (got["fifo"], got["mlock"]) == (0, False) and got["asked"]["fifo"] == 80
 

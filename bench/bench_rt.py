@@ -1,0 +1,122 @@
+"""Real-time latency of the rig against the machine's own floor (rt-tests' cyclictest).
+
+    python bench/bench_rt.py [--runs 1] [--scenario scenarios/realtime_wr1.toml] [--idle-s 30]
+
+Needs a CAN-capable kernel and cyclictest (Debian: apt-get install rt-tests); on this project's
+machines run it inside the VM, where it measures the guest's floor:
+
+    python -m rig.bus.vm --timeout-s 1500 -- python bench/bench_rt.py
+
+1. cyclictest alone (idle floor): one SCHED_FIFO thread at the scenario's priority, mlockall, the
+   controller's interval (dt_s), for --idle-s seconds;
+2. the same cyclictest side by side with each real-time run of the scenario (floor under load);
+3. the rig's latency chain (rig.score.latency) and each figure as a ratio to the cyclictest max
+   of the same machine, against the targets: SYNC -> feedback p99 <= 2x that max, and < 2 ms in
+   the VM (< 200 us on a host with vcan).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import signal
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from rig.bus.canif import bring_up_vcan
+from rig.inputs.case import load_case
+from rig.inputs.realtime import DEFAULT
+from rig.runner import run_case
+
+REPO = Path(__file__).resolve().parent.parent
+_LINE = re.compile(r"T:\s*\d+.*?C:\s*(\d+)\s+Min:\s*(\d+)\s+Act:\s*(\d+)\s+Avg:\s*(\d+)\s+Max:\s*(\d+)")
+
+
+def cyclictest_cmd(prio: int, interval_us: int, seconds: float) -> list[str]:
+    return ["cyclictest", "-m", "-q", "-t1", f"-p{prio}", f"-i{interval_us}", f"-D{max(1, round(seconds))}"]
+
+
+def parse_cyclictest(text: str) -> dict[str, int]:
+    """The summary line of ``cyclictest -q``: cycles, min, avg, max latency in us."""
+    found = list(_LINE.finditer(text))
+    if not found:
+        raise SystemExit(f"cyclictest printed no summary line:\n{text}")
+    c, mn, _act, avg, mx = (int(x) for x in found[-1].groups())
+    return {"cycles": c, "min_us": mn, "avg_us": avg, "max_us": mx}
+
+
+def _ratio(x: float | None, floor: float) -> str:
+    return "n/a" if x is None or floor <= 0 else f"{x / floor:.2f}x"
+
+
+def report(lat: dict[str, Any], idle: dict[str, int], loaded: dict[str, int], in_vm: bool) -> list[str]:
+    """The rig's figures and their ratios to the cyclictest max (idle and side by side)."""
+    target_us = 2000 if in_vm else 200
+    out = [f"cyclictest idle: avg {idle['avg_us']} us, max {idle['max_us']} us ({idle['cycles']} cycles); "
+           f"side by side: avg {loaded['avg_us']} us, max {loaded['max_us']} us ({loaded['cycles']} cycles)"]
+    rows = [("SYNC lateness", lat.get("sync_lateness_us"))]
+    rows += [("SYNC -> last feedback", lat.get("sync_to_last_feedback_us"))]
+    for c in lat["channels"]:
+        rows.append((f"ch{c['channel']} SYNC -> feedback", c["sync_to_feedback_us"]))
+        rows.append((f"ch{c['channel']} SYNC -> command", c["sync_to_command_us"]))
+    out.append(f"{'figure':<24} {'p50 us':>9} {'p99 us':>9} {'max us':>9}   "
+               "p99 / cyclictest max (idle, side by side)")
+    for name, d in rows:
+        if not d or d.get("p50") is None:
+            out.append(f"{name:<24} n/a")
+            continue
+        out.append(f"{name:<24} {d['p50']:>9.0f} {d['p99']:>9.0f} {d['max']:>9.0f}   "
+                   f"{_ratio(d['p99'], idle['max_us'])}, {_ratio(d['p99'], loaded['max_us'])}")
+    worst = max((c["sync_to_feedback_us"]["p99"] or 0.0) for c in lat["channels"])
+    floor = max(idle["max_us"], loaded["max_us"])
+    out.append(f"target SYNC -> feedback p99 <= 2x cyclictest max ({2 * floor} us): "
+               f"{'met' if worst <= 2 * floor else 'NOT met'} ({worst:.0f} us); "
+               f"< {target_us} us ({'VM' if in_vm else 'host'}): {'met' if worst < target_us else 'NOT met'}")
+    miss = [c["command_missing"] + c["command_late"] for c in lat["channels"]]
+    out.append(f"late or missing commands per channel: {miss}; late SYNCs {lat.get('late_syncs')}")
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "realtime_wr1.toml")
+    ap.add_argument("--idle-s", type=float, default=30.0)
+    ap.add_argument("--interface", default="vcan0")
+    ns = ap.parse_args()
+    if shutil.which("cyclictest") is None:
+        raise SystemExit("cyclictest not found: apt-get install rt-tests")
+    case = load_case(ns.scenario)
+    rt = case.scenario.realtime or DEFAULT
+    prio, interval = rt.priority["controller"] or 80, round(case.dt_s * 1e6)
+    in_vm = os.environ.get("RIG_IN_VM") == "1"
+    print(f"machine: {'VM (QEMU TCG)' if in_vm else 'native'}, {os.cpu_count()} CPUs, "
+          f"kernel {os.uname().release}; cyclictest priority {prio}, interval {interval} us; "
+          f"rig --rt: controller {rt.spec('controller')}, "
+          f"plant {rt.spec('plant')}, host {rt.spec('host')}", flush=True)
+    bring_up_vcan(ns.interface)
+    r = subprocess.run(cyclictest_cmd(prio, interval, ns.idle_s), capture_output=True, text=True, check=False)
+    idle = parse_cyclictest(r.stdout + r.stderr)
+    rc = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(ns.runs):
+            ct = subprocess.Popen(cyclictest_cmd(prio, interval, case.cycles * case.dt_s + 120),
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            try:
+                res = run_case(case, ns.interface, Path(tmp))
+            finally:
+                ct.send_signal(signal.SIGINT)  # cyclictest prints its summary on SIGINT
+                out, _ = ct.communicate(timeout=60)
+            loaded = parse_cyclictest(out)
+            print(f"run {i + 1}: {'PASS' if res.passed else 'FAIL'} {res.error or ''}")
+            print("\n".join(report(res.latency or {"channels": []}, idle, loaded, in_vm)), flush=True)
+            rc |= 0 if res.passed else 1
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
