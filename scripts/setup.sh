@@ -9,7 +9,7 @@ PY=${PYTHON:-python3}
 SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO="sudo"
 
-need=(cmake ninja-build gcc iproute2 kmod chromium)  # clang-format: the pinned PyPI wheel; chromium: the report test
+need=(cmake ninja-build gcc iproute2 kmod chromium can-utils)  # clang-format: the pinned PyPI wheel; chromium: the report test; can-utils: candump in tests/hil/test_realtime.py
 if ! "$PY" -c 'import socket; socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)' 2>/dev/null; then
   echo "[setup] this kernel has no SocketCAN: the bus runs in a virtme-ng VM (QEMU + Debian kernel with vcan)"
   need+=(qemu-system-x86 linux-image-amd64 busybox-static)

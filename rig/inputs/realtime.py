@@ -2,6 +2,7 @@
 (docs/realtime.md). Lock-step runs ignore it (they do not depend on timing, and must stay equal to
 the one-process simulation count for count).
 
+<!-- snippet: partial -->
 ```toml
 [realtime]
 priority = 80      # SCHED_FIFO priority 1..99 of controller, plant and rig_host; 0: normal scheduling
