@@ -10,10 +10,10 @@ writes it, so the differences below are the bus's own view of the cycle k (docs/
   plant holds the last voltage and counts it missing);
 * per channel: feedback *late* (it came after the controller had sent Command(k) without it, at the
   half-period deadline) and *missing* (never came), command late and missing;
-* real-time runs: the SYNC period and each SYNC's lateness against the best-placed SYNC of the run
-  (an offset-free estimate of the timer's wake-up latency, the figure cyclictest measures), and the
-  late SYNCs (later than half a period: the plant then integrates the longer interval, see
-  docs/realtime.md).
+* real-time runs: the SYNC period and each SYNC's lateness against its grid point, relative to the
+  best-placed SYNC of the run (an offset-free estimate of the timer's wake-up latency, the figure
+  cyclictest measures), the late SYNCs (later than half a period: the plant then integrates the
+  longer interval, see docs/realtime.md) and the skipped grid points (the controller's overruns).
 
 Figures are nearest-rank p50 / p99 and max, in µs (the controller's statistics use the same rule).
 Frames are (t_ns, can_id, payload, sent-by-host) tuples as rig.record.canlog gives them.
@@ -94,13 +94,29 @@ def figures_us(x_ns: npt.ArrayLike) -> dict[str, float | int | None]:
     return {"n": int(len(v)), "p50": rank(0.50), "p99": rank(0.99), "max": round(float(v[-1]) / 1e3, 1)}
 
 
-def sync_lateness_ns(sync_t_ns: npt.ArrayLike, dt_s: float) -> FloatArray:
+def _grid_offsets(sync_t_ns: npt.ArrayLike, dt_s: float) -> FloatArray:
     """Each SYNC's offset from the grid t_1 + (k-1) dt, minus the smallest offset of the run."""
     t = np.asarray(sync_t_ns, dtype=np.int64)
     if not len(t):
         return np.zeros(0)
     off = (t - t[0]).astype(float) - np.arange(len(t)) * dt_s * 1e9
     return off - off.min()
+
+
+def sync_lateness_ns(sync_t_ns: npt.ArrayLike, dt_s: float) -> FloatArray:
+    """Each SYNC's lateness against its grid point, relative to the best-placed SYNC of the run.
+
+    The controller's timer keeps an absolute grid; a wake-up later than a whole period skips the
+    grid points it missed (counted as overruns) and sends SYNC on the last one, so the lateness of
+    a SYNC is its offset modulo the period.
+    """
+    return np.mod(_grid_offsets(sync_t_ns, dt_s), dt_s * 1e9)
+
+
+def sync_grid_skips(sync_t_ns: npt.ArrayLike, dt_s: float) -> int:
+    """Grid points that got no SYNC (the controller's overruns, as the recording shows them)."""
+    off = _grid_offsets(sync_t_ns, dt_s)
+    return int(np.round((off - np.mod(off, dt_s * 1e9)) / (dt_s * 1e9)).max()) if len(off) else 0
 
 
 def _channel(a: ChainArrays, c: int, period: FloatArray) -> dict[str, Any]:
@@ -131,6 +147,7 @@ def summarize(a: ChainArrays, dt_s: float, mode: str) -> dict[str, Any]:
         late = sync_lateness_ns(a.sync_t_ns, dt_s)
         out["sync_lateness_us"] = figures_us(late)
         out["late_syncs"] = int((late > 0.5 * dt_s * 1e9).sum())
+        out["skipped_syncs"] = sync_grid_skips(a.sync_t_ns, dt_s)
     return out
 
 
@@ -160,7 +177,8 @@ def latency_lines(lat: dict[str, Any] | None) -> list[str]:
         return []
     lines = [f"  latency ms p50/p99/max | SYNC period {_f(lat['sync_period_us'])}, SYNC -> last feedback "
              f"{_f(lat['sync_to_last_feedback_us'])}"
-             + (f", SYNC lateness {_f(lat['sync_lateness_us'])}, late SYNCs {lat['late_syncs']}"
+             + (f", SYNC lateness {_f(lat['sync_lateness_us'])}, late SYNCs {lat['late_syncs']}, "
+               f"skipped {lat.get('skipped_syncs')}"
                 if "sync_lateness_us" in lat else "")]
     lines.append(f"  {'ch':>2} {'SYNC->feedback':>17} {'SYNC->command':>17} {'SYNC->applied':>17}  "
                  "fb late/missing  cmd late/missing")

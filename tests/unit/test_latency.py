@@ -9,7 +9,7 @@ import numpy as np
 from protocol import next_sync_counter, protocol
 from rig.report.html import write_html
 from rig.report.latency_html import latency_table
-from rig.score.latency import chain_latency, figures_us, latency_lines, sync_lateness_ns
+from rig.score.latency import chain_latency, figures_us, latency_lines, sync_grid_skips, sync_lateness_ns
 
 P = protocol()
 NODES = (1, 2, 3, 4)
@@ -91,9 +91,14 @@ def test_figures_nearest_rank_and_empty() -> None:
     assert figures_us([np.nan, 2000.0]) == {"n": 1, "p50": 2.0, "p99": 2.0, "max": 2.0}
 
 
-def test_sync_lateness_is_offset_free() -> None:
+def test_sync_lateness_is_offset_free_and_skips_are_counted() -> None:
     t = np.array([5, 20_000_105, 40_000_005, 60_003_005], dtype=np.int64)
     assert list(sync_lateness_ns(t, 0.02)) == [0.0, 100.0, 0.0, 3000.0]
+    assert sync_grid_skips(t, 0.02) == 0
+    # a wake-up 47 ms late: grid points 3 and 4 skipped, SYNC on point 5, 7 ms late; then on time
+    t = np.array([1000, 20_001_000, 100_001_000 + 7_000_000 - 20_000_000, 100_001_000], dtype=np.int64)
+    assert list(sync_lateness_ns(t, 0.02)) == [0.0, 0.0, 7_000_000.0, 0.0]
+    assert sync_grid_skips(t, 0.02) == 2
 
 
 def test_html_report_shows_the_latency_table(tmp_path: Path) -> None:
