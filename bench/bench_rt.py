@@ -23,16 +23,20 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from rig.bus.canif import bring_up_vcan
-from rig.inputs.case import load_case
-from rig.inputs.realtime import DEFAULT
-from rig.runner import run_case
-
 REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:  # this checkout's rig, whatever is installed
+    sys.path.insert(0, str(REPO))
+
+from rig.bus.canif import bring_up_vcan  # noqa: E402
+from rig.inputs.case import load_case  # noqa: E402
+from rig.inputs.realtime import DEFAULT  # noqa: E402
+from rig.runner import run_case  # noqa: E402
+
 _LINE = re.compile(r"T:\s*\d+.*?C:\s*(\d+)\s+Min:\s*(\d+)\s+Act:\s*(\d+)\s+Avg:\s*(\d+)\s+Max:\s*(\d+)")
 
 
