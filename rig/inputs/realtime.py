@@ -6,11 +6,12 @@ the one-process simulation count for count).
 ```toml
 [realtime]
 priority = 80      # SCHED_FIFO priority 1..99 of controller, plant and rig_host; 0: normal scheduling
-mlock = true       # mlockall(MCL_CURRENT | MCL_FUTURE) in each
+mlock = true       # mlockall(MCL_CURRENT | MCL_FUTURE) in controller and rig_host (the plant: see below)
 gc = "off"         # the plant's garbage collector during the run: on | freeze | off
 demand = false     # true: what cannot be had stops the run (exit 2); false: said once, run goes on
-[realtime.plant]   # per process (controller, plant, host): priority and cpu override
+[realtime.plant]   # per process (controller, plant, host): priority, cpu and mlock override
 cpu = 0
+mlock = false      # the plant is never locked unless this says true (~20 s in the emulated VM)
 ```
 
 A real-time run of a scenario without the table uses :data:`DEFAULT` (everything requested, nothing
@@ -29,14 +30,17 @@ GC_MODES = ("on", "freeze", "off")
 PRIO_MAX = 99
 CPU_MAX = 1023
 _KEYS = ("priority", "mlock", "gc", "demand", *PROCESSES)
-_PROC_KEYS = ("priority", "cpu")
+_PROC_KEYS = ("priority", "cpu", "mlock")
+# The Python plant maps hundreds of MB (numpy, python-can): mlockall faulted it all in for ~20 s in
+# the emulated VM before its first frame. It is not locked unless its table asks for it.
+_MLOCK_DEFAULT = {"controller": True, "plant": False, "host": True}
 
 
 @dataclass(frozen=True)
 class RealtimeOptions:
     priority: dict[str, int] = field(default_factory=lambda: dict.fromkeys(PROCESSES, 80))
     cpu: dict[str, int] = field(default_factory=dict)  # process -> CPU; absent: not pinned
-    mlock: bool = True
+    mlock: dict[str, bool] = field(default_factory=lambda: dict(_MLOCK_DEFAULT))
     gc: str = "off"
     demand: bool = False
 
@@ -45,7 +49,7 @@ class RealtimeOptions:
         items = []
         if self.priority.get(process, 0):
             items.append(f"fifo={self.priority[process]}")
-        if self.mlock:
+        if self.mlock.get(process, False):
             items.append("mlock")
         if process in self.cpu:
             items.append(f"cpu={self.cpu[process]}")
@@ -91,6 +95,9 @@ def load_realtime(doc: Any, src: str) -> RealtimeOptions | None:
     base = _int(doc.get("priority", 80), 0, PRIO_MAX, src, "priority")
     prio = dict.fromkeys(PROCESSES, base)
     cpu: dict[str, int] = {}
+    all_mlock = _bool(doc["mlock"], src, "mlock") if "mlock" in doc else None
+    mlock = {p: (all_mlock and p != "plant") if all_mlock is not None else d
+             for p, d in _MLOCK_DEFAULT.items()}
     for proc in PROCESSES:
         sub = doc.get(proc, {})
         if not isinstance(sub, dict):
@@ -100,8 +107,10 @@ def load_realtime(doc: Any, src: str) -> RealtimeOptions | None:
             prio[proc] = _int(sub["priority"], 0, PRIO_MAX, src, f"{proc}.priority")
         if "cpu" in sub:
             cpu[proc] = _int(sub["cpu"], 0, CPU_MAX, src, f"{proc}.cpu")
+        if "mlock" in sub:
+            mlock[proc] = _bool(sub["mlock"], src, f"{proc}.mlock")
     gc = doc.get("gc", "off")
     if gc not in GC_MODES:
         raise ConfigError(f"{src}: realtime.gc: must be one of {', '.join(GC_MODES)} (got {gc!r})")
-    return RealtimeOptions(priority=prio, cpu=cpu, mlock=_bool(doc.get("mlock", True), src, "mlock"), gc=gc,
+    return RealtimeOptions(priority=prio, cpu=cpu, mlock=mlock, gc=gc,
                            demand=_bool(doc.get("demand", False), src, "demand"))

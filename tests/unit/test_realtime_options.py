@@ -28,14 +28,16 @@ def test_table_defaults_and_per_process_overrides() -> None:
                        "host": {"priority": 0}}, "s.toml")
     assert o is not None
     assert o.spec("controller") == "fifo=70,mlock"
-    assert o.spec("plant") == "fifo=75,mlock,cpu=1,gc=freeze"
+    assert o.spec("plant") == "fifo=75,cpu=1,gc=freeze"  # the plant is not locked by default
     assert o.spec("host") == "mlock"
     assert load_realtime(None, "s.toml") is None
     off = load_realtime({"priority": 0, "mlock": False, "gc": "on"}, "s.toml")
     assert off is not None and off.args("plant") == [] and off.args("controller") == []
     demanded = load_realtime({"demand": True}, "s.toml")
     assert demanded is not None and demanded.spec("host") == "fifo=80,mlock,demand"
-    assert DEFAULT.spec("plant") == "fifo=80,mlock,gc=off"
+    assert DEFAULT.spec("plant") == "fifo=80,gc=off"
+    locked = load_realtime({"plant": {"mlock": True}}, "s.toml")
+    assert locked is not None and locked.spec("plant") == "fifo=80,mlock,gc=off"
 
 
 @pytest.mark.parametrize("doc, msg", [
