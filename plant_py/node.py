@@ -23,6 +23,7 @@ from typing import Any
 
 import can
 
+from plant_py.canopen.slave import CanopenSlave
 from plant_py.config import PlantConfig, PlantEvent, PlantFault
 from plant_py.errors import PlantError
 from plant_py.faults import EventSchedule, FaultInjector
@@ -128,6 +129,9 @@ class PlantNode:
             "tx_errors": 0,
         }
 
+        # CiA 301 slave: object dictionary and SDO server per node (plant_py/canopen, docs/real-drives.md)
+        self.co = CanopenSlave(self.nodes, plant, self.nmt_state.__getitem__, self._send, self._set_heartbeat,
+                               round(heartbeat_s * 1000))
         self.transport: Transport = transport_for(bus, raw)
         self.raw = self.transport.kernel_filters
         # One sender per layout: the raw transport packs header and payload in one struct call.
@@ -170,6 +174,11 @@ class PlantNode:
 
     def _send(self, arb_id: int, data: bytes) -> None:
         self._count_sent(self.transport.send(arb_id, data))
+
+    def _set_heartbeat(self, period_s: float) -> None:
+        """A master wrote 0x1017: the shortest producer time of the nodes sets the period."""
+        self.heartbeat_s = period_s
+        self._next_hb = min(self._next_hb, self.clock() + period_s)
 
     def poll(self, timeout_s: float = 0.0) -> int:
         """Wait up to timeout_s for a frame, then handle every frame already queued.
@@ -233,7 +242,7 @@ class PlantNode:
         # catch up without a burst if the process was stalled
         self._next_hb = max(self._next_hb + self.heartbeat_s, now + 0.5 * self.heartbeat_s)
         for i, st in enumerate(self.nmt_state):
-            if not self._silenced(i):
+            if not self._silenced(i) and self.co.heartbeat_ms(i):  # 0x1017 = 0: heartbeat off
                 self._send(self._hb_ids[i], bytes([st]))
 
     def _handle(self, arb_id: int, data: bytes) -> None:
@@ -242,12 +251,16 @@ class PlantNode:
         if cmd_i is not None:
             self._on_command(cmd_i, data)
         elif arb_id == self._sync_id:
-            if len(data) != 1 or not 1 <= data[0] <= SYNC_COUNTER_MAX:
+            if not data:  # SYNC without counter (0x1019 = 0, python-canopen's producer): the next cycle
+                self._on_sync(1 if self._counter is None else self._counter % SYNC_COUNTER_MAX + 1)
+            elif len(data) != 1 or not 1 <= data[0] <= SYNC_COUNTER_MAX:
                 self.stats["malformed_frames"] += 1
             else:
                 self._on_sync(data[0])
         elif arb_id == self._nmt_id:
             self._on_nmt(data)
+        elif arb_id in self.co.rx_index:
+            self.co.on_sdo(self.co.rx_index[arb_id], data)
         elif arb_id & CAN_EFF_FLAG:
             self.stats["unknown_ids"] += 1
         else:
@@ -293,6 +306,7 @@ class PlantNode:
             self.nmt_state[i] = new
             if cmd in (NMT_RESET_NODE, NMT_RESET_COMM):
                 self._cmd_missing[i] = False
+                self.co.reset(i, node=cmd == NMT_RESET_NODE)
                 if not self._silenced(i):
                     self._send(self._hb_ids[i], bytes([HB_BOOTUP]))
 

@@ -222,7 +222,7 @@ def test_garbage_is_counted_not_fatal(buses: tuple[can.BusABC, can.BusABC]) -> N
     ctl.nmt(NMT_START)
     ctl.sync(1)
     ctl.send(P.frame_id("command", 1), b"\x01\x02\x03")  # wrong DLC
-    ctl.send(P.sync.frame_id, b"")  # SYNC without counter
+    ctl.send(P.sync.frame_id, b"\x02\x00")  # SYNC of the wrong length (DLC 0 is a SYNC without counter)
     ctl.send(P.sync.frame_id, b"\x00")  # counter out of range
     ctl.send(P.nmt.frame_id, b"\x01")  # NMT wrong DLC
     ctl.send(P.nmt.frame_id, b"\x55\x00")  # unknown NMT command

@@ -1,0 +1,5 @@
+"""CANopen slave pieces of the emulated drive: object dictionary, SDO server, CiA 402 state machine.
+
+Pure code: no bus, no clock. plant_py.canopen.slave ties them to the node's frames
+(docs/real-drives.md, docs/reference.md §8).
+"""

@@ -1,0 +1,204 @@
+"""The emulator as a CiA 301 slave, checked with python-canopen's own SDO client, PDO and NMT code
+(third-party master) on a python-can virtual bus, and the pure pieces (dictionary, SDO server,
+CiA 402 state machine) on their own (docs/reference.md §8, docs/real-drives.md)."""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from plant_py import ChannelParams, Plant
+from plant_py.canopen import cia402
+from plant_py.canopen.objdict import (
+    ABORT_HIGH,
+    ABORT_LENGTH_HIGH,
+    ABORT_LENGTH_LOW,
+    ABORT_LOW,
+    ABORT_NO_OBJECT,
+    ABORT_NO_SUB,
+    ABORT_NOT_MAPPABLE,
+    ABORT_READ_ONLY,
+    ABORT_STATE,
+    ABORT_TOGGLE,
+    ABORT_UNSUPPORTED,
+    ABORT_WRITE_ONLY,
+    NodeDict,
+    SdoAbort,
+)
+from plant_py.canopen.sdo import SdoServer
+from plant_py.node import PlantNode
+from protocol import HB_OPERATIONAL, HB_PREOP, gen_eds, od
+
+canopen = pytest.importorskip("canopen")
+EDS = str(gen_eds.EDS_PATH)
+
+
+@pytest.fixture()
+def net() -> Iterator[tuple[object, PlantNode]]:
+    """A python-canopen Network and a served PlantNode (nodes 1..4) on one virtual bus."""
+    ch = f"co-{uuid.uuid4().hex}"
+    bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    node = PlantNode(bus, Plant([ChannelParams()] * 4))
+    stop = threading.Event()
+    th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    network = canopen.Network()
+    network.connect(interface="virtual", channel=ch)
+    th.start()
+    try:
+        yield network, node
+    finally:
+        stop.set()
+        th.join(5)
+        network.disconnect()
+        bus.shutdown()
+    assert not th.is_alive()
+
+
+def _abort(fn: object) -> int:
+    with pytest.raises(canopen.SdoAbortedError) as ei:
+        fn()  # type: ignore[operator]
+    return int(ei.value.code)
+
+
+def test_sdo_reads_of_the_mandatory_objects(net: tuple) -> None:
+    network, _ = net
+    n = network.add_node(2, EDS)
+    assert n.sdo[0x1000].raw == 0x192 and n.sdo[0x1001].raw == 0
+    assert [n.sdo[0x1018][s].raw for s in (1, 2, 3, 4)] == [od.VENDOR_ID, od.PRODUCT_CODE, od.REVISION, 2]
+    assert n.sdo[0x1008].raw == "actuator-hil emulated DC motor drive"  # segmented upload (36 bytes)
+    assert n.sdo[0x1017].raw == 1000 and n.sdo[0x1019].raw == 240 and n.sdo[0x6502].raw == od.SUPPORTED_MODES
+
+
+def test_sdo_aborts_change_nothing(net: tuple) -> None:
+    network, node = net
+    n = network.add_node(1, EDS)
+    sdo = n.sdo
+    assert _abort(lambda: sdo.upload(0x1234, 0)) == ABORT_NO_OBJECT
+    assert _abort(lambda: sdo.upload(0x1018, 9)) == ABORT_NO_SUB
+    assert _abort(lambda: sdo.download(0x1000, 0, b"\x00\x00\x00\x00")) == ABORT_READ_ONLY
+    assert _abort(lambda: sdo.download(0x1017, 0, b"\x01")) == ABORT_LENGTH_LOW
+    assert _abort(lambda: sdo.download(0x1017, 0, b"\x01\x02\x03\x04\x05", force_segment=True)) \
+        == ABORT_LENGTH_HIGH
+    assert _abort(lambda: sdo.download(0x6071, 0, struct.pack("<h", 1001))) == ABORT_HIGH
+    assert _abort(lambda: sdo.download(0x6071, 0, struct.pack("<h", -1001))) == ABORT_LOW
+    assert sdo[0x1017].raw == 1000 and sdo[0x6071].raw == 0
+    network.nmt.send_command(0x01)
+    time.sleep(0.05)
+    assert node.nmt_state[0] == HB_OPERATIONAL
+    assert _abort(lambda: sdo[0x1800][1].__setattr__("raw", 0x80000181)) == ABORT_STATE
+    assert sdo[0x1800][1].raw == 0x181
+
+
+def test_sdo_download_expedited_and_segmented_and_heartbeat_period(net: tuple) -> None:
+    network, node = net
+    n = network.add_node(3, EDS)
+    n.sdo[0x6071].raw = -250
+    n.sdo.download(0x60FF, 0, struct.pack("<i", 123456), force_segment=True)
+    assert n.sdo[0x6071].raw == -250 and n.sdo[0x60FF].raw == 123456
+    n.sdo[0x1017].raw = 100
+    assert node.heartbeat_s == pytest.approx(0.1)
+    beats: list[float] = []
+    n.nmt.add_heartbeat_callback(lambda st: beats.append(time.monotonic()))
+    time.sleep(0.55)
+    assert 3 <= len(beats) <= 7  # every 100 ms (the other nodes too: the shortest period rules)
+
+
+def test_pdo_read_and_remap_through_save_in_preoperational(net: tuple) -> None:
+    network, node = net
+    n = network.add_node(4, EDS)
+    n.tpdo.read()
+    n.rpdo.read()
+    assert [v.index for v in n.tpdo[1]] == [0x2100] * 3 and n.tpdo[1].cob_id == 0x184
+    assert [v.length for v in n.rpdo[1]] == [32, 8, 8] and not n.rpdo[2].enabled
+    n.tpdo[3].clear()
+    n.tpdo[3].add_variable(0x6041)
+    n.tpdo[3].add_variable(0x6064)
+    n.tpdo[3].enabled = True
+    n.tpdo[3].save()
+    d = node.co.dicts[3]
+    assert d[(0x1A02, 0)] == 2 and d[(0x1A02, 1)] == 0x60410010 and d[(0x1802, 1)] == 0x384
+    n.tpdo[3].read()
+    assert [v.index for v in n.tpdo[3]] == [0x6041, 0x6064] and n.tpdo[3].enabled
+    # a mapping that does not fit: the target is not mappable / not an object
+    n.sdo[0x1802][1].raw = 0x80000384
+    n.sdo[0x1A02][0].raw = 0
+    assert _abort(lambda: n.sdo[0x1A02][1].__setattr__("raw", 0x10000020)) == ABORT_NOT_MAPPABLE
+    assert _abort(lambda: n.sdo[0x1A02][1].__setattr__("raw", 0x60410020)) == ABORT_NOT_MAPPABLE
+    n.sdo[0x1802][1].raw = 0x384
+    assert _abort(lambda: n.sdo[0x1A02][0].__setattr__("raw", 1)) == ABORT_UNSUPPORTED  # valid PDO
+
+
+def test_nmt_resets_restore_defaults(net: tuple) -> None:
+    network, node = net
+    n = network.add_node(1, EDS)
+    n.sdo[0x1017].raw = 300
+    n.sdo[0x6060].raw = 10
+    n.nmt.send_command(0x82)  # reset communication: 0x1000-0x1FFF only
+    time.sleep(0.05)
+    assert n.sdo[0x1017].raw == 1000 and n.sdo[0x6060].raw == 10 and n.sdo[0x6061].raw == 10
+    n.nmt.send_command(0x81)  # reset node: everything
+    time.sleep(0.05)
+    assert n.sdo[0x6060].raw == od.MODE_VOLTAGE and node.nmt_state[0] == HB_PREOP
+
+
+def test_cia402_state_machine_through_sdo(net: tuple) -> None:
+    network, _ = net
+    n = network.add_node(2, EDS)
+    assert cia402.state_of(n.sdo[0x6041].raw) == cia402.SWITCH_ON_DISABLED
+    for cw, want in ((0x06, cia402.READY), (0x07, cia402.SWITCHED_ON), (0x0F, cia402.ENABLED),
+                     (0x07, cia402.SWITCHED_ON), (0x0F, cia402.ENABLED), (0x02, cia402.QUICK_STOP),
+                     (0x00, cia402.SWITCH_ON_DISABLED)):
+        n.sdo[0x6040].raw = cw
+        assert cia402.state_of(n.sdo[0x6041].raw) == want, hex(cw)
+
+
+def test_sync_without_counter_gives_feedback(net: tuple) -> None:
+    network, node = net
+    got: list[can.Message] = []
+    network.subscribe(0x181, lambda cid, data, ts: got.append(bytes(data)))
+    network.nmt.send_command(0x01)
+    time.sleep(0.05)
+    for _ in range(3):
+        network.send_message(0x80, b"")
+        time.sleep(0.05)
+    assert [d[6] for d in got] == [1, 2, 3]  # each counter-less SYNC is the next cycle
+    assert node.stats["syncs"] == 3 and node.stats["malformed_frames"] == 0
+
+
+# -- the pure pieces ---------------------------------------------------------------------------
+
+def test_write_only_and_toggle_and_short_frames() -> None:
+    d = NodeDict(1)
+    d.objs[0x2300] = od.Obj(0x2300, "test", od.VAR, {0: od.Entry("wo", od.UNSIGNED8, "wo")})
+    d.values[(0x2300, 0)] = 0
+    with pytest.raises(SdoAbort) as ei:
+        d.read(0x2300, 0)
+    assert ei.value.code == ABORT_WRITE_ONLY
+    srv = SdoServer(d)
+    assert srv.handle(b"\x40\x08\x10\x00\x00\x00\x00\x00")[0] == 0x41  # segmented upload starts
+    r = srv.handle(b"\x70" + bytes(7))  # toggle 1 first: wrong
+    assert r[0] == 0x80 and struct.unpack_from("<I", r, 4)[0] == ABORT_TOGGLE
+    assert srv.handle(b"\x40\x00") is not None and srv.handle(b"\x40\x00")[0] == 0x80
+    assert srv.handle(b"\xa0" + bytes(7))[0] == 0x80  # block upload: not supported, aborted
+    assert srv.handle(b"\x80" + bytes(7)) is None  # client abort: no answer
+
+
+def test_fault_reaction_and_reset() -> None:
+    dr = cia402.Drive402()
+    dr.power_up()
+    for cw in (6, 7, 15):
+        dr.controlword(cw)
+    assert dr.enabled and dr.statusword & 0x6F == 0x27
+    assert dr.fault(0x8130) and not dr.enabled and cia402.state_of(dr.statusword) == cia402.FAULT_REACTION
+    dr.tick()
+    assert cia402.state_of(dr.statusword) == cia402.FAULT and dr.error_code == 0x8130
+    dr.controlword(15)
+    assert dr.state == cia402.FAULT  # no rising edge of bit 7
+    dr.controlword(0x80)
+    assert dr.state == cia402.SWITCH_ON_DISABLED and dr.error_code == 0
