@@ -17,7 +17,7 @@ from types import FrameType
 from plant_py.config import PlantConfig, load_plant_file
 from plant_py.errors import PlantError
 from plant_py.model import INTEGRATORS
-from plant_py.node import MODES, PlantNode
+from plant_py.node import MODES, PROFILES, PlantNode
 from protocol import N_CHANNELS, NODE_ID_MAX
 
 
@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lock-step physics step per SYNC, s (default 0.02)")
     ap.add_argument("--idle-exit-s", type=_positive, default=None,
                     help="exit when nothing was received for this long, s")
+    ap.add_argument("--profile", choices=PROFILES, default="rig",
+                    help="rig: the DBC's frames (default); cia402: PDOs by mapping, CiA 402 drives "
+                         "(docs/real-drives.md)")
     ap.add_argument("--stats-json", type=Path, help="also write the exit statistics to this file")
     ap.add_argument("--quiet", action="store_true", help="no start-up line on stderr")
     return ap
@@ -91,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = PlantNode.from_config(bus, cfg, args.nodes, integrator=args.integrator, mode=args.mode,
-                                         dt_s=args.dt)
+                                         dt_s=args.dt, profile=args.profile)
         except PlantError as exc:
             print(f"plant_py: {exc}", file=sys.stderr)
             return 2

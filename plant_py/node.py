@@ -54,6 +54,7 @@ from protocol import (
 from protocol.frames import CAN_EFF_FLAG, CAN_SFF_MASK
 
 MODES = RUN_MODES
+PROFILES = ("rig", "cia402")  # rig: the DBC's private layout (today's frames); cia402: PDOs by mapping
 _POLL_S = 0.1  # longest wait before the stop event / idle timer are looked at again
 _NMT_NEW_STATE = {NMT_START: HB_OPERATIONAL, NMT_STOP: HB_STOPPED, NMT_PREOP: HB_PREOP,
                   NMT_RESET_NODE: HB_PREOP, NMT_RESET_COMM: HB_PREOP}
@@ -74,11 +75,14 @@ class PlantNode:
                  mode: str = "lockstep", dt_s: float = 0.02, events: Sequence[PlantEvent] = (),
                  faults: Sequence[PlantFault] = (), heartbeat_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, raw: bool | None = None,
-                 proto: Protocol | None = None) -> None:
+                 proto: Protocol | None = None, profile: str = "rig") -> None:
         if mode not in MODES:
             raise PlantError(f"mode: must be one of {', '.join(MODES)} (got {mode!r})", field="mode")
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise PlantError(f"dt_s: must be > 0 (got {dt_s!r})", field="dt_s")
+        if profile not in PROFILES:
+            raise PlantError(f"profile: must be one of {', '.join(PROFILES)} (got {profile!r})",
+                             field="profile")
         if len(nodes) != plant.n_channels:
             raise PlantError(f"nodes: {plant.n_channels} node IDs expected (got {len(nodes)})", field="nodes")
         if len(set(nodes)) != len(nodes) or not all(1 <= n <= NODE_ID_MAX for n in nodes):
@@ -132,12 +136,16 @@ class PlantNode:
         # CiA 301 slave: object dictionary and SDO server per node (plant_py/canopen, docs/real-drives.md)
         self.co = CanopenSlave(self.nodes, plant, self.nmt_state.__getitem__, self._send, self._set_heartbeat,
                                round(heartbeat_s * 1000))
+        self.profile = profile
+        self._co402 = self.co.enable_cia402() if profile == "cia402" else None
+        if self._co402 is not None:
+            self._cmd_index = {}  # RPDOs are decoded by their mapping (plant_py/canopen/drive.py)
         self.transport: Transport = transport_for(bus, raw)
         self.raw = self.transport.kernel_filters
         # One sender per layout: the raw transport packs header and payload in one struct call.
         self._send_fb = self.transport.sender(self._fb_codec.fmt, self._fb_codec.length)
         self._send_truth = self.transport.sender(self._truth_codec.fmt, self._truth_codec.length)
-        if self.transport.kernel_filters:
+        if self.transport.kernel_filters and self._co402 is None:  # cia402: COB-IDs are configurable
             self._set_kernel_filters()
 
     @classmethod
@@ -227,6 +235,8 @@ class PlantNode:
         s = dict(self.stats)
         s["missing_commands"] = list(self.stats["missing_commands"])
         s["fault_cycles"] = dict(self.stats["fault_cycles"])
+        if self._co402 is not None:
+            s["cia402"] = dict(self._co402.stats, faults=dict(self._co402.faults))
         s.update(wall_s=round(self.clock() - self._t0, 6), t_plant_s=round(self.plant.t_s, 9),
                  mode=self.mode, integrator=self.plant.integrator,
                  io=self.transport.name,
@@ -237,6 +247,8 @@ class PlantNode:
 
     def _heartbeat_if_due(self) -> None:
         now = self.clock()
+        if self._co402 is not None:
+            self._co402.poll(now)
         if now < self._next_hb:
             return
         # catch up without a burst if the process was stalled
@@ -261,6 +273,8 @@ class PlantNode:
             self._on_nmt(data)
         elif arb_id in self.co.rx_index:
             self.co.on_sdo(self.co.rx_index[arb_id], data)
+        elif self._co402 is not None and arb_id in self._co402.rx:
+            self._co402.on_frame(arb_id, data, self.plant.t_s, self.clock())
         elif arb_id & CAN_EFF_FLAG:
             self.stats["unknown_ids"] += 1
         else:
@@ -342,6 +356,9 @@ class PlantNode:
         self._counter = k
         self._t_last_sync = now
         self.stats["syncs"] += 1
+        if self._co402 is not None:
+            self._co402.on_sync(k, self.applied_V)
+            return
         self._emit(k)
         self._zoh_switch(k, prev)
 

@@ -34,7 +34,10 @@ REVISION = 0x00010000
 MODE_VOLTAGE = -1  # manufacturer-specific: armature voltage target 0x2010
 MODE_CSV = 9
 MODE_CST = 10
-SUPPORTED_MODES = (1 << (MODE_CSV - 1)) | (1 << (MODE_CST - 1)) | (1 << 16)  # 0x6502: bit 16 = mode -1
+# 0x6502: bit n-1 = mode n (CST = bit 9), bit 16 = the first manufacturer-specific mode (-1). CSV is not
+# emulated (docs/real-drives.md), so it is not claimed.
+SUPPORTED_MODES = (1 << (MODE_CST - 1)) | (1 << 16)
+MODES = (MODE_VOLTAGE, MODE_CST)
 COB_INVALID = 1 << 31
 
 
@@ -83,10 +86,14 @@ def _rec(index: int, name: str, otype: int, subs: list[Entry], sub0_access: str 
 
 
 def _pdo_comm(index: int, name: str, cob: str) -> Obj:
-    return _rec(index, name, RECORD, [
+    obj = _rec(index, name, RECORD, [
         Entry("COB-ID used by PDO", UNSIGNED32, "rw", cob, comm=True, preop_only=True),
         Entry("Transmission type", UNSIGNED8, "rw", 1, comm=True, preop_only=True),
     ])
+    if index < 0x1800:  # RPDO: sub 5 event timer = deadline monitoring of the command (0 = off)
+        obj.subs[5] = Entry("Event timer (ms)", UNSIGNED16, "rw", 0, comm=True)
+        obj.subs[0] = Entry("Highest sub-index supported", UNSIGNED8, "ro", 5, comm=True)
+    return obj
 
 
 def _pdo_map(index: int, name: str, maps: list[int], n_max: int = 8) -> Obj:
@@ -95,6 +102,14 @@ def _pdo_map(index: int, name: str, maps: list[int], n_max: int = 8) -> Obj:
     obj = _rec(index, name, RECORD, subs)
     obj.subs[0] = Entry("Number of mapped application objects", UNSIGNED8, "rw", len(maps), low=0,
                         high=n_max, comm=True, preop_only=True)
+    return obj
+
+
+def _error_history() -> Obj:
+    """0x1003: sub 0 = number of errors recorded (0 at start; writing 0 clears), newest in sub 1."""
+    obj = _rec(0x1003, "Pre-defined error field", ARRAY,
+               [Entry(f"Standard error field {i}", UNSIGNED32, "ro", 0, comm=True) for i in range(1, 9)])
+    obj.subs[0] = Entry("Number of errors", UNSIGNED8, "rw", 0, comm=True)
     return obj
 
 
@@ -118,9 +133,7 @@ def _comm_objects() -> list[Obj]:
     return [
         _var(0x1000, Entry("Device type", UNSIGNED32, "ro", DEVICE_TYPE_402, comm=True)),
         _var(0x1001, Entry("Error register", UNSIGNED8, "ro", 0, pdo=True, comm=True)),
-        _rec(0x1003, "Pre-defined error field", ARRAY,
-             [Entry(f"Standard error field {i}", UNSIGNED32, "ro", 0, comm=True) for i in range(1, 9)],
-             sub0_access="rw"),
+        _error_history(),
         _var(0x1005, Entry("COB-ID SYNC", UNSIGNED32, "rw", 0x80, comm=True, preop_only=True)),
         _var(0x1006, Entry("Communication cycle period (us)", UNSIGNED32, "rw", 20000,
                            comm=True)),
@@ -172,7 +185,7 @@ def _manufacturer_objects() -> list[Obj]:
 
 def _profile_objects() -> list[Obj]:
     return [
-        _var(0x6007, Entry("Abort connection option code", INTEGER16, "rw", 2, low=0, high=3)),
+        _var(0x6007, Entry("Abort connection option code", INTEGER16, "rw", 1, low=0, high=3)),
         _var(0x603F, Entry("Error code", UNSIGNED16, "ro", 0, pdo=True)),
         _var(0x6040, Entry("Controlword", UNSIGNED16, "rw", 0, pdo=True)),
         _var(0x6041, Entry("Statusword", UNSIGNED16, "ro", 0, pdo=True)),
@@ -187,6 +200,7 @@ def _profile_objects() -> list[Obj]:
         _var(0x6076, Entry("Motor rated torque (mNm)", UNSIGNED32, "rw", 7000, low=1)),
         _var(0x6077, Entry("Torque actual value (per mille of rated torque)", INTEGER16, "ro", 0, pdo=True)),
         _var(0x60FF, Entry("Target velocity (counts/s)", INTEGER32, "rw", 0, pdo=True)),
+        _var(0x6080, Entry("Max motor speed (rpm)", UNSIGNED32, "rw", 4000, low=1)),
         _var(0x6502, Entry("Supported drive modes", UNSIGNED32, "ro", SUPPORTED_MODES)),
     ]
 

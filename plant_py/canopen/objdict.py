@@ -128,12 +128,13 @@ class NodeDict:
     # -- object rules ---------------------------------------------------------------------------
 
     def _check_rules(self, index: int, sub: int, value: int | float | str) -> None:
-        assert not isinstance(value, str) or index not in _MAP_OBJS
         if index in _MAP_OBJS:
             self._check_mapping(index, sub, int(value))
         elif (0x1400 <= index < 0x1404 or 0x1800 <= index < 0x1804) and sub == 1:
             if int(value) & (1 << 29) or int(value) & 0x1FFFF800:
                 raise SdoAbort(ABORT_VALUE, index, sub)  # extended / out-of-range COB-IDs unsupported
+        elif index == 0x6060 and value not in od.MODES:
+            raise SdoAbort(ABORT_VALUE, index, sub)  # a mode 0x6502 does not list
         elif index == 0x1019 and value == 1:
             raise SdoAbort(ABORT_VALUE, index, sub)  # 1 is reserved (docs/reference.md §8)
         elif index == 0x1003 and sub == 0:

@@ -15,6 +15,7 @@ import math
 from collections.abc import Callable, Sequence
 
 from plant_py.canopen.cia402 import Drive402
+from plant_py.canopen.drive import Cia402Process
 from plant_py.canopen.objdict import NodeDict
 from plant_py.canopen.sdo import SdoServer
 from plant_py.model import Plant
@@ -40,6 +41,12 @@ class CanopenSlave:
             self.drives[i].power_up()
             d.set_local(0x1017, 0, heartbeat_ms)  # the node's configured period is the default
         self.rx_index = {SDO_RX_BASE + nd: i for i, nd in enumerate(nodes)}
+        self._nmt_state = nmt_state
+        self.process: Cia402Process | None = None  # the cia402 profile's cycle (None: rig profile)
+
+    def enable_cia402(self) -> Cia402Process:
+        self.process = Cia402Process(self.dicts, self.drives, self.plant, self._nmt_state, self._send)
+        return self.process
 
     def on_sdo(self, i: int, data: bytes) -> None:
         self._refresh(i)
@@ -61,6 +68,8 @@ class CanopenSlave:
         d.set_local(0x2200, 2, float(st.accel_rad_s2))
 
     def _on_write(self, i: int, index: int, sub: int) -> None:
+        if self.process is not None and (0x1400 <= index < 0x1C00 or index in (0x1016, 0x6080)):
+            self.process.reconfigure(i)
         if index == 0x6040:
             self.drives[i].controlword(int(self.dicts[i][(0x6040, 0)]))
         elif index == 0x6060:
@@ -80,6 +89,9 @@ class CanopenSlave:
             self.dicts[i].reset_comm()
         self.dicts[i].set_local(0x1017, 0, self._hb_default_ms)
         self._on_write(i, 0x1017, 0)
+        if self.process is not None:
+            self.process.drives[i] = self.drives[i]
+            self.process.reconfigure(i)
 
     def heartbeat_ms(self, i: int) -> int:
         return int(self.dicts[i][(0x1017, 0)])

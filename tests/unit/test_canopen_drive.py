@@ -1,0 +1,218 @@
+"""The emulator's cia402 profile: PDOs by mapping, the CiA 402 drive on the motor, torque mode,
+the drive's own protection (plant_py/canopen/drive.py, plant_py/protection.py)."""
+
+from __future__ import annotations
+
+import struct
+import uuid
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from plant_py import ChannelParams, Plant
+from plant_py.canopen.cia402 import ENABLED, FAULT, SWITCH_ON_DISABLED, state_of
+from plant_py.canopen.drive import torque_mode_f
+from plant_py.node import PlantNode
+from plant_py.protection import EC_END_STOP, EC_HEARTBEAT, EC_OVERSPEED, EC_RPDO_TIMEOUT
+from protocol import NMT_START, od, protocol
+
+P = protocol()
+
+
+class Clock:
+    t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class Master:
+    """A minimal test master: raw SDO expedited writes, NMT, SYNC, frames out, replies in."""
+
+    def __init__(self, bus: can.BusABC, node: PlantNode) -> None:
+        self.bus, self.node = bus, node
+
+    def send(self, cid: int, data: bytes) -> list[can.Message]:
+        self.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+        self.node.poll(0.0)
+        out = []
+        while (m := self.bus.recv(0.0)) is not None:
+            out.append(m)
+        return out
+
+    def sdo_write(self, nd: int, index: int, sub: int, fmt: str, value: int) -> None:
+        raw = struct.pack("<" + fmt, value)
+        cmd = 0x23 | ((4 - len(raw)) << 2)
+        r = [m for m in self.send(0x600 + nd, struct.pack("<BHB", cmd, index, sub) + raw.ljust(4, b"\0"))
+             if m.arbitration_id == 0x580 + nd]
+        assert r and r[0].data[0] == 0x60, f"0x{index:04X}:{sub} refused: {bytes(r[0].data).hex()}"
+
+    def enable(self, nd: int, mode: int = od.MODE_VOLTAGE) -> None:
+        self.sdo_write(nd, 0x6060, 0, "b", mode)
+        for cw in (0x06, 0x07, 0x0F):
+            self.sdo_write(nd, 0x6040, 0, "H", cw)
+
+    def voltage_rpdo(self, nd: int) -> None:
+        """RPDO1 -> armature voltage target 0x2010 + the rig's counter and flags: today's 6 bytes."""
+        self.sdo_write(nd, 0x1400, 1, "I", 0x80000200 + nd)
+        self.sdo_write(nd, 0x1600, 0, "B", 0)
+        self.sdo_write(nd, 0x1600, 1, "I", od.mapping(od.VOLTAGE_TARGET, 0, 32))
+        self.sdo_write(nd, 0x1600, 0, "B", 3)
+        self.sdo_write(nd, 0x1400, 1, "I", 0x200 + nd)
+
+
+@pytest.fixture()
+def pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    ch = f"d402-{uuid.uuid4().hex}"
+    a, b = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    yield a, b
+    a.shutdown()
+    b.shutdown()
+
+
+def make(pair: tuple[can.BusABC, can.BusABC], profile: str, **kw: object) -> tuple[PlantNode, Master, Clock]:
+    clock = Clock()
+    params = kw.pop("params", [ChannelParams()] * 4)
+    node = PlantNode(pair[0], Plant(params), clock=clock, profile=profile, **kw)  # type: ignore[arg-type]
+    m = Master(pair[1], node)
+    node.start()
+    m.bus.recv(0.0)
+    while m.bus.recv(0.0) is not None:
+        pass
+    return node, m, clock
+
+
+def _volts(k: int) -> list[float]:
+    return [3.0 + 0.01 * k, -2.0, 12.5 * (-1) ** k, 0.7]
+
+
+def _run(node: PlantNode, m: Master, n: int) -> list[dict[int, bytes]]:
+    cycles = []
+    for k in range(1, n + 1):
+        frames = m.send(P.sync.frame_id, bytes([k]))
+        cycles.append({f.arbitration_id: bytes(f.data) for f in frames})
+        for ch, v in enumerate(_volts(k), start=1):
+            m.send(P.frame_id("command", ch), P.kinds["command"].pack(v, k, 0))
+    return cycles
+
+
+def test_voltage_mode_equals_the_rig_profile_frame_for_frame(pair: tuple) -> None:
+    rig, m, _ = make(pair, "rig")
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    want = _run(rig, m, 120)
+    ch = f"d402-{uuid.uuid4().hex}"
+    pair2 = (can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch))
+    try:
+        node, m2, _ = make(pair2, "cia402")
+        for nd in (1, 2, 3, 4):
+            m2.voltage_rpdo(nd)
+            m2.enable(nd)
+        m2.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+        got = _run(node, m2, 120)
+    finally:
+        for bus in pair2:
+            bus.shutdown()
+    assert got == want  # every TPDO byte, every cycle, with the same physics
+    assert all(len(c) == 8 for c in want)  # Truth and Feedback of 4 nodes per cycle
+    assert max(abs(P.kinds["truth"].fmt.unpack(c[0x281])[0]) for c in want) > 1  # the motors moved
+    assert list(got[5]) == list(want[5])  # same order too: every TPDO2 (Truth) before any TPDO1
+    assert node.get_stats()["cia402"]["rpdos"] == 4 * 120
+
+
+def test_motor_is_driven_only_in_operation_enabled(pair: tuple) -> None:
+    node, m, _ = make(pair, "cia402")
+    m.voltage_rpdo(1)
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    for k in range(1, 6):
+        m.send(P.sync.frame_id, bytes([k]))
+        m.send(0x201, P.kinds["command"].pack(20.0, k, 0))
+    assert node.plant.states[0].w_rad_s == 0.0 and node.applied_V[0] == 0.0
+    assert state_of(node.co.drives[0].statusword) == SWITCH_ON_DISABLED
+
+
+def test_torque_mode_is_the_plant_without_back_emf(pair: tuple) -> None:
+    node, m, _ = make(pair, "cia402")
+    m.enable(1, od.MODE_CST)
+    m.sdo_write(1, 0x6071, 0, "h", 300)  # 30 % of 7 Nm = 2.1 Nm, through SDO
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    m.send(P.sync.frame_id, b"")  # SYNC without counter
+    m.send(P.sync.frame_id, b"")
+    p0 = ChannelParams()
+    assert node.plant.params[0].f_Nms_rad == pytest.approx(p0.f_Nms_rad * 0.02 / 1.02)
+    ref = Plant([ChannelParams(f_Nms_rad=torque_mode_f(p0.f_Nms_rad))])
+    ref.step(0.02, [2.1 / p0.kt_ra_Nm_V])
+    assert node.plant.states[0].w_rad_s == ref.states[0].w_rad_s > 0
+    assert node.co.dicts[0][(0x6077, 0)] == 300
+
+
+def _emcy(frames: list[can.Message], nd: int) -> list[tuple[int, int]]:
+    return [struct.unpack_from("<HB", bytes(f.data)) for f in frames if f.arbitration_id == 0x80 + nd]
+
+
+def test_command_timeout_faults_with_emcy_and_resets(pair: tuple) -> None:
+    node, m, _ = make(pair, "cia402")
+    m.voltage_rpdo(2)
+    m.sdo_write(2, 0x1400, 5, "H", 100)  # RPDO deadline 100 ms
+    m.enable(2)
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    emcy: list[tuple[int, int]] = []
+    for k in range(1, 20):
+        emcy += _emcy(m.send(P.sync.frame_id, bytes([k])), 2)
+        if k <= 3:
+            m.send(0x202, P.kinds["command"].pack(5.0, k, 0))
+        if emcy:
+            break
+    # last RPDO in cycle 3 (t = 0.04 s): the deadline passes at SYNC 9 (t = 0.16 s > 0.14 s)
+    assert emcy == [(EC_RPDO_TIMEOUT, 0x11)] and k == 9
+    d = node.co.dicts[1]
+    assert d[(0x1001, 0)] == 0x11 and d[(0x1003, 0)] == 1 and d[(0x1003, 1)] == EC_RPDO_TIMEOUT
+    assert node.applied_V[1] == 0.0
+    m.send(P.sync.frame_id, bytes([10]))
+    assert state_of(node.co.drives[1].statusword) == FAULT
+    m.sdo_write(2, 0x6040, 0, "H", 0x80)  # fault reset
+    assert _emcy(m.send(P.sync.frame_id, bytes([11])), 2) == [(0, 0)] and d[(0x1001, 0)] == 0
+
+
+def test_master_heartbeat_loss_faults_even_without_sync(pair: tuple) -> None:
+    node, m, clock = make(pair, "cia402")
+    m.sdo_write(1, 0x1016, 1, "I", (0x7F << 16) | 150)
+    m.enable(1)
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    m.send(0x77F, b"\x05")
+    clock.t += 0.1
+    assert _emcy(m.send(0x77F, b"\x05"), 1) == []
+    clock.t += 0.2
+    assert _emcy(m.send(0x7F0, b""), 1) == [(EC_HEARTBEAT, 0x11)]  # any poll sees the deadline
+    assert node.co.drives[0].state != ENABLED
+
+
+def test_end_stop_and_overspeed_are_faults(pair: tuple) -> None:
+    p = ChannelParams()
+    node, m, _ = make(pair, "cia402", params=[p] * 4)
+    node.plant.set_state(0, p.stop_rad, 0.0)
+    m.enable(1)
+    m.voltage_rpdo(2)
+    m.sdo_write(2, 0x6080, 0, "I", 10)  # over-speed at 10 rpm = 1.05 rad/s
+    m.enable(2)
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    codes: dict[int, list[int]] = {1: [], 2: []}
+    for k in range(1, 30):
+        frames = m.send(P.sync.frame_id, bytes([k]))
+        for nd in (1, 2):
+            codes[nd] += [c for c, _ in _emcy(frames, nd)]
+        m.send(0x202, P.kinds["command"].pack(24.0, k, 0))
+    assert codes == {1: [EC_END_STOP], 2: [EC_OVERSPEED]}
+    assert node.co.dicts[0][(0x1001, 0)] == 0x21
+
+
+def test_bad_rpdos_are_counted_not_applied(pair: tuple) -> None:
+    node, m, _ = make(pair, "cia402")
+    m.voltage_rpdo(1)
+    m.enable(1)
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    m.send(0x201, b"\x01\x02")  # shorter than its mapping
+    m.send(0x201, struct.pack("<iBB", 300000, 1, 0))  # 300 V: outside 0x2010's limits
+    m.send(0x201, struct.pack("<iBB", 1500, 1, 0) + b"\xff")  # longer: accepted
+    s = node.get_stats()["cia402"]
+    assert s["rpdos_rejected"] == 2 and s["rpdos"] == 1 and node.co.dicts[0][(0x2010, 0)] == 1500
