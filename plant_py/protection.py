@@ -3,10 +3,10 @@
 What a real CiA 402 drive watches by itself, independent of the master: the command deadline
 (RPDO event timer, 0x1400 sub 5, in ms of plant time since the last RPDO: checked at every SYNC),
 the master's heartbeat (0x1016 sub 1: node << 16 | ms, wall clock, checked every poll, so a
-master that stops sending SYNC is still caught), the end stops, and over-speed (|w| above 0x6080
-max motor speed). Each check returns a CiA error code (the emergency error codes of CiA 301 /
-CiA 402; *to check* against a drive manual before relying on them) and the caller applies the
-reaction of 0x6007 (communication) or 0x605E (device faults).
+master that stops sending SYNC is still caught), over-speed (|w| above 0x6080 max motor speed)
+and reaching an end stop. Each check returns a CiA error code (the emergency error codes of
+CiA 301 / CiA 402; *to check* against a drive manual before relying on them) and the caller
+applies the reaction of 0x6007 (communication) or 0x605E (device faults).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ class Protection:
         self._last_rpdo = [0.0] * n
         self._last_hb: dict[int, float] = {}
         self._armed = [False] * n  # a deadline runs only once its first message has arrived
+        self._at_stop = [0] * n
 
     def rpdo_seen(self, i: int, t_s: float) -> None:
         self._last_rpdo[i] = t_s
@@ -47,7 +48,8 @@ class Protection:
             return EC_RPDO_TIMEOUT
         if abs(w_rad_s) > self.overspeed_rad_s[i]:
             return EC_OVERSPEED
-        if at_stop:
+        was, self._at_stop[i] = self._at_stop[i], at_stop
+        if at_stop and at_stop != was:  # on reaching a stop: after a fault reset it may drive away
             return EC_END_STOP
         return None
 

@@ -161,8 +161,9 @@ class Cia402Process:
     def fault(self, i: int, code: int) -> None:
         """Drive fault with a CiA error code: reaction per 0x6007 (communication) or 0x605E."""
         d, dr = self.dicts[i], self.drives[i]
-        self.faults[hex(code)] = self.faults.get(hex(code), 0) + 1
         if code in COMM_FAULTS:
+            if not dr.enabled:
+                return  # a lost master matters to a drive that is driving (0x6007 applies in operation)
             option = int(d[(0x6007, 0)])
             if option == 0:
                 return  # no action
@@ -174,6 +175,7 @@ class Cia402Process:
                 return
         elif not dr.fault(code):
             return
+        self.faults[hex(code)] = self.faults.get(hex(code), 0) + 1
         reg = _ERR_GENERIC | (_ERR_COMM if code in COMM_FAULTS else _ERR_PROFILE)
         d.set_local(0x1001, 0, reg)
         hist = [int(d[(0x1003, s)]) for s in range(1, 8)]
