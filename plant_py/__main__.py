@@ -62,11 +62,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="exit when nothing was received for this long, s")
     ap.add_argument("--stats-json", type=Path, help="also write the exit statistics to this file")
     ap.add_argument("--quiet", action="store_true", help="no start-up line on stderr")
+    ap.add_argument("--serve", action="store_true", help="serve one run after another, requests as JSON "
+                    "lines on stdin (plant_py/serve.py); --interface and --bustype only")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.serve:
+        from plant_py import serve
+
+        return serve.main(args.interface, args.bustype)
     try:
         cfg = load_plant_file(args.scenario) if args.scenario is not None else PlantConfig()
     except PlantError as exc:

@@ -10,15 +10,24 @@ taken from the node-1 message of the DBC.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import struct
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import cantools
+if TYPE_CHECKING:
+    import cantools
 
 DBC_PATH = Path(__file__).with_name("actuator.dbc")
 VECTORS_PATH = Path(__file__).with_name("test_vectors.txt")
+# The fast codecs derived from the DBC, checked in (python -m protocol.gen_codecs writes it): a
+# process that only packs and unpacks frames (the emulator, the harness in the VM) need not import
+# cantools, whose import costs seconds in the emulated VM (docs/hil.md). Used only while the DBC's
+# SHA-256 matches the one recorded in it; otherwise the DBC is parsed (and a unit test fails).
+CODECS_PATH = Path(__file__).with_name("codecs.json")
 
 N_CHANNELS = 4  # the DBC's per-node messages: Command_Node1..4, Reference_Ch1..4
 NODE_ID_MAX = 127  # CiA 301: node IDs 1..127
@@ -133,22 +142,64 @@ PER_NODE = {"emcy": "EMCY_Node", "feedback": "Feedback_Node", "command": "Comman
             "truth": "Truth_Node", "reference": "Reference_Ch", "heartbeat": "Heartbeat_Node"}
 
 
+def dbc_sha256(dbc_path: Path = DBC_PATH) -> str:
+    return hashlib.sha256(dbc_path.read_bytes()).hexdigest()
+
+
+def codec_table(c: FrameCodec) -> dict[str, Any]:
+    """One codec as JSON-able data (codecs.json)."""
+    return {"name": c.name, "frame_id": c.frame_id, "length": c.length, "signals": list(c.signals),
+            "scales": list(c.scales), "mins": list(c.mins), "maxs": list(c.maxs),
+            "is_float": list(c.is_float), "fmt": c.fmt.format}
+
+
+def _codec_from_table(t: dict[str, Any]) -> FrameCodec:
+    return FrameCodec(name=t["name"], frame_id=t["frame_id"], length=t["length"],
+                      signals=tuple(t["signals"]), scales=tuple(t["scales"]), mins=tuple(t["mins"]),
+                      maxs=tuple(t["maxs"]), is_float=tuple(t["is_float"]), fmt=struct.Struct(t["fmt"]))
+
+
+def _load_codecs(dbc_path: Path) -> dict[str, Any] | None:
+    """codecs.json when it was made from this very DBC, else None."""
+    if dbc_path != DBC_PATH or not CODECS_PATH.exists():
+        return None
+    try:
+        table = json.loads(CODECS_PATH.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return table if isinstance(table, dict) and table.get("dbc_sha256") == dbc_sha256(dbc_path) else None
+
+
 class Protocol:
     """The rig's messages: cantools database plus fast codecs and ID arithmetic."""
 
-    def __init__(self, dbc_path: Path = DBC_PATH) -> None:
-        db = cantools.database.load_file(str(dbc_path))
-        if not isinstance(db, cantools.database.can.Database):
-            raise ProtocolError(f"{dbc_path}: not a CAN database")
-        self.db = db
-        self.nmt = _codec(self.db.get_message_by_name("NMT"))
-        self.sync = _codec(self.db.get_message_by_name("SYNC"))
+    def __init__(self, dbc_path: Path = DBC_PATH, use_table: bool = True) -> None:
+        self.dbc_path = dbc_path
+        self._db: cantools.database.can.Database | None = None
+        table = _load_codecs(dbc_path) if use_table else None
+        self.from_table = table is not None
+        get = ((lambda name: _codec_from_table(table["messages"][name])) if table is not None
+               else (lambda name: _codec(self.db.get_message_by_name(name))))
+        self.nmt = get("NMT")
+        self.sync = get("SYNC")
         self.kinds: dict[str, FrameCodec] = {}
         self.bases: dict[str, int] = {}
         for kind, prefix in PER_NODE.items():
-            c = _codec(self.db.get_message_by_name(prefix + "1"))
+            c = get(prefix + "1")
             self.kinds[kind] = c
             self.bases[kind] = c.frame_id - 1
+
+    @property
+    def db(self) -> cantools.database.can.Database:
+        """The cantools database of the DBC (loaded on first use: the reference codec)."""
+        if self._db is None:
+            import cantools
+
+            db = cantools.database.load_file(str(self.dbc_path))
+            if not isinstance(db, cantools.database.can.Database):
+                raise ProtocolError(f"{self.dbc_path}: not a CAN database")
+            self._db = db
+        return self._db
 
     def frame_id(self, kind: str, node: int) -> int:
         """COB-ID of a per-node message: function-code base + node ID (1..127)."""

@@ -16,8 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
+from typing import Any
 
 from rig.errors import ConfigError, RigError
 from rig.inputs.suite import acceptance_set
@@ -39,16 +39,15 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
                               "--interface vcan0")
         if ns.no_vm:
             raise RigError(f"{ns.interface}: this kernel has no SocketCAN and --no-vm was given")
-        # The job runs inside the VM of docs/reference.md §7, over the same files: say so, then re-run there.
-        out_root.mkdir(parents=True, exist_ok=True)
-        rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
-        started = time.time()
-        rc = vm.run_in_vm([sys.executable, "-m", "rig.cli", *argv], rwdirs=rw, interfaces=[ns.interface])
-        from rig.report.hooks import after_vm_suite  # figures, report.html, JUnit: natively, on the host
+        # The bus part runs inside the VM of docs/reference.md §7 (one boot for the suite); planning,
+        # recording, scoring and reports run here, natively (rig.vmrun).
+        from rig.vmrun import run_suite_vm
 
-        after_vm_suite(out_root, started, Path(ns.junit) if ns.junit else None)
-        return rc
+        results, interrupted, _vm_s = run_suite_vm(cases, ns.interface, out_root, ns.mode, ns.quiet,
+                                                   not ns.json)
+        return _finish_suite(ns, results, len(cases), out_root, interrupted)
 
+    from rig.bus.plantserver import PlantServer
     from rig.progress import Progress
     from rig.runner import run_case
     from rig.score.report import format_table
@@ -59,15 +58,26 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
         canif.check_interface(ns.interface)
     prog = Progress(quiet=ns.quiet)
     results = []
-    for i, case in enumerate(cases, 1):
-        prog.case(i, len(cases), case.path.stem)
-        res = run_case(case, ns.interface, out_root, prog, mode=ns.mode)
-        results.append(res)
-        if not ns.json:
-            print(format_table(res), flush=True)
+    out_root.mkdir(parents=True, exist_ok=True)
+    # One emulator process serves every case of the suite (plant_py/serve.py, docs/hil.md).
+    with PlantServer(ns.interface, log=out_root / "plant_server.log") as server:
+        for i, case in enumerate(cases, 1):
+            prog.case(i, len(cases), case.path.stem)
+            res = run_case(case, ns.interface, out_root, prog, mode=ns.mode, plant_server=server)
+            results.append(res)
+            if not ns.json:
+                print(format_table(res), flush=True)
+    return _finish_suite(ns, results, len(cases), out_root)
+
+
+def _finish_suite(ns: argparse.Namespace, results: list[Any], n_cases: int, out_root: Path,
+                  interrupted: bool = False) -> int:
+    """last_suite.json, report.html / JUnit, the closing line; the exit status."""
     n_pass = sum(r.passed for r in results)
-    suite = {"passed": n_pass == len(results), "n_pass": n_pass, "n_fail": len(results) - n_pass,
+    suite = {"passed": n_pass == len(results) == n_cases, "n_pass": n_pass, "n_fail": len(results) - n_pass,
              "cases": [r.summary() for r in results]}
+    if len(results) < n_cases:
+        suite["n_not_run"] = n_cases - len(results)
     out_root.mkdir(parents=True, exist_ok=True)
     (out_root / "last_suite.json").write_text(json.dumps(suite, indent=2) + "\n")
     from rig.report.hooks import after_suite
@@ -77,6 +87,8 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
         print(json.dumps(suite))
     else:
         print(f"\n{n_pass} passed, {len(results) - n_pass} failed  (summary: {out_root / 'last_suite.json'})")
+    if interrupted:
+        raise KeyboardInterrupt
     return 0 if suite["passed"] else 1
 
 

@@ -11,8 +11,8 @@ import json
 import time
 from pathlib import Path
 
-from rig.bus.execute import OnCycle, run_bus
-from rig.bus.plan import plan_case, run_dir
+from rig.bus.execute import BusRun, OnCycle, PlantServer, run_bus
+from rig.bus.plan import RunPlan, plan_case, run_dir
 from rig.inputs.case import Case, load_case
 from rig.progress import Progress
 from rig.record.extract import extract_cycles
@@ -21,11 +21,23 @@ from rig.score.result import ScenarioResult, score_cycles
 
 
 def run_case(case: Case, interface: str, out_root: Path, progress: Progress | None = None,
-             mode: str | None = None, on_cycle: OnCycle | None = None) -> ScenarioResult:
+             mode: str | None = None, on_cycle: OnCycle | None = None,
+             plant_server: PlantServer | None = None) -> ScenarioResult:
     """Run a loaded case over the bus, score it and write summary.json in its run folder."""
     t0 = time.monotonic()
     plan = plan_case(case, interface, run_dir(out_root, case.name), mode, versions=versions())
-    bus = run_bus(plan, progress, on_cycle)
+    bus = run_bus(plan, progress, on_cycle, plant_server=plant_server)
+    return score_run(case, plan, bus, t0)
+
+
+def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
+              case_s_before: float = 0.0) -> ScenarioResult:
+    """Extract, score, summary.json and the run's report of a finished bus run (natively, on the host).
+
+    ``t0``: when this process began the case; ``case_s_before``: time the case spent elsewhere
+    before (inside the VM, rig.vmrun). Stage times go to timing.json in the run folder.
+    """
+    t1 = time.monotonic()
     data = extract_cycles(bus.frames, plan.node_ids)
     channels = score_cycles(case, data) if data.cycles else []
     error = bus.error
@@ -35,11 +47,15 @@ def run_case(case: Case, interface: str, out_root: Path, progress: Progress | No
                          cycles_expected=case.cycles, cycles_done=data.cycles, wall_s=bus.wall_s,
                          channels=channels, error=error, controller_stats=bus.controller_stats,
                          plant_stats=bus.plant_stats, data=data, dt_s=case.dt_s,
-                         bounds=case.scenario.acceptance.bounds, case_s=time.monotonic() - t0)
+                         bounds=case.scenario.acceptance.bounds,
+                         case_s=case_s_before + time.monotonic() - t0)
     (plan.out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
+    t2 = time.monotonic()
     from rig.report.hooks import after_run  # recording.log (candump) and figures
 
     after_run(res)
+    stages = {**bus.stages, "extract_score": t2 - t1, "report": time.monotonic() - t2}
+    (plan.out_dir / "timing.json").write_text(json.dumps(stages, indent=1) + "\n")
     return res
 
 

@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
 from protocol import protocol
 from protocol.frames import (
@@ -41,12 +41,14 @@ from protocol.frames import (
     unpack_frame,
 )
 from rig.bus.canif import check_interface
-from rig.bus.plan import RunPlan
 from rig.errors import ProcessError, RigError
 from rig.paths import BUILD_HINT, REPO
 from rig.progress import Progress
-from rig.record.canlog import Frame
-from rig.record.mcapfile import Recorder
+
+if TYPE_CHECKING:  # what executing a plan does not need (inside the VM, rig.bus.guest)
+    from rig.bus.plan import RunPlan
+    from rig.record.canlog import Frame
+    from rig.record.mcapfile import Recorder
 
 _PR_SET_PDEATHSIG = 1
 _SUPERVISE_S = 0.02  # how often the harness looks at its processes during the loop
@@ -71,6 +73,14 @@ class Processes:
 OnCycle = Callable[[int, Processes], None]  # called with the current cycle while the loop runs
 
 
+class PlantServer(Protocol):
+    """A long-lived plant emulator serving one run after another (rig.bus.plantserver)."""
+
+    def begin(self, plan: RunPlan) -> subprocess.Popen[bytes]: ...
+
+    def end(self, proc: subprocess.Popen[bytes] | None) -> int | None: ...
+
+
 @dataclass
 class BusRun:
     plan: RunPlan
@@ -84,6 +94,7 @@ class BusRun:
     plant_stats: dict[str, Any] | None
     error: str | None
     interrupted: bool = False
+    stages: dict[str, float] = field(default_factory=dict)  # seconds per stage (docs/hil.md)
 
 
 def _open_socket(iface: str, only_ids: Sequence[int]) -> socket.socket:
@@ -187,14 +198,15 @@ def _start_host(plan: RunPlan, procs: Processes) -> _HostOutput:
     return _HostOutput(procs.host)
 
 
-def _start_plant(plan: RunPlan, procs: Processes, prog: Progress) -> None:
+def _start_plant(plan: RunPlan, procs: Processes, prog: Progress, server: PlantServer | None = None) -> None:
     """Start the emulator and wait until every node has sent its boot-up frame."""
     p = protocol()
     hb_ids = {p.frame_id("heartbeat", n): n for n in plan.node_ids}
     # Only heartbeats reach this socket: it watches the plant boot, then closes.
     with _open_socket(plan.interface, list(hb_ids)) as sock:
         prog.say("starting plant emulator")
-        plant = procs.plant = _start(plan.plant_cmd(), plan.out_dir / "plant.log", procs)
+        plant = procs.plant = (server.begin(plan) if server is not None
+                               else _start(plan.plant_cmd(), plan.out_dir / "plant.log", procs))
         booted: set[int] = set()
         deadline = time.monotonic() + plan.boot_timeout_s
         while len(booted) < len(plan.node_ids):
@@ -246,25 +258,51 @@ def _sync_count(rec: Recorder) -> int:
     return n
 
 
-def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle | None = None) -> BusRun:
+def recorder_for(plan: RunPlan) -> Recorder:
+    """The Recorder of a plan's run: its MCAP path, metadata and the IDs the harness sends."""
+    from rig.record.mcapfile import Recorder
+
+    p = protocol()
+    return Recorder(plan.out_dir / "recording.mcap", metadata=dict(plan.metadata),
+                    tx_ids=frozenset(p.frame_id("reference", n) for n in plan.node_ids))
+
+
+def record_run(plan: RunPlan, k: int, wall_s: float,
+               host_stats: dict[str, Any] | None) -> tuple[Recorder, int]:
+    """The run's .canlog into recording.mcap with the run's metadata: (recorder, SYNCs recorded or k).
+
+    run_bus calls it at the end of a run; after a run inside the VM the host calls it (rig.vmrun).
+    """
+    rec = recorder_for(plan)
+    if plan.canlog.exists():
+        rec.load_canlog(plan.canlog)
+    k = _sync_count(rec) or k
+    rec.metadata.setdefault("run", {}).update({"cycles_done": str(k), "wall_s": f"{wall_s:.3f}",
+                                               "rig_host": json.dumps(host_stats)})
+    rec.finish()
+    return rec, k
+
+
+def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle | None = None,
+            plant_server: PlantServer | None = None, record: bool = True) -> BusRun:
     """Run one plan over the bus. Never leaves a process behind; always writes the MCAP.
 
     ``on_cycle(k, processes)`` is called while the loop runs (tests use it to kill a process).
+    ``plant_server``: a long-lived emulator to serve this run instead of a new process.
+    ``record=False`` leaves the raw .canlog for :func:`record_run` (the host does it after the VM).
     """
     prog = progress or Progress(quiet=True)
     out = plan.out_dir
     out.mkdir(parents=True, exist_ok=True)
     if not plan.controller_bin.exists():
         raise RigError(f"controller binary {plan.controller_bin} not found: {BUILD_HINT}")
-    p = protocol()
-    rec = Recorder(out / "recording.mcap", metadata=dict(plan.metadata),
-                   tx_ids=frozenset(p.frame_id("reference", n) for n in plan.node_ids))
     procs = Processes()
     host: _HostOutput | None = None
     error: str | None = None
     interrupted = False
     k = 0
-    t_start = time.monotonic()
+    t_start = t0 = time.monotonic()
+    st: dict[str, float] = {}
     old_handlers: dict[int, Any] = {}
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -275,7 +313,9 @@ def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle |
             old_handlers[sig] = signal.signal(sig, on_signal)
     try:
         host = _start_host(plan, procs)
-        _start_plant(plan, procs, prog)
+        st["rig_host_start"] = time.monotonic() - t0
+        _start_plant(plan, procs, prog, plant_server)
+        st["plant_boot"] = time.monotonic() - t0 - st["rig_host_start"]
         prog.say(f"plant up; starting controller ({plan.mode}, {plan.cycles} cycles)")
         procs.controller = _start(plan.controller_cmd(), out / "controller.log", procs)
         t_start = time.monotonic()
@@ -286,34 +326,36 @@ def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle |
     except (RigError, OSError) as exc:
         error = str(exc)
     finally:
-        wall_s = time.monotonic() - t_start
-        ctrl_rc, plant_rc, host_rc, host_stats = _stop_all(procs, host)
+        t_end = time.monotonic()
+        wall_s = t_end - t_start
+        ctrl_rc, plant_rc, host_rc, host_stats = _stop_all(procs, host, plant_server)
+        st["stop"] = time.monotonic() - t_end
         for signum, h in old_handlers.items():
             signal.signal(signum, h)
-        if plan.canlog.exists():
-            rec.load_canlog(plan.canlog)
-        k = _sync_count(rec) or k
         error = error or _host_error(host_rc, host_stats, out)
-        rec.metadata.setdefault("run", {}).update({"cycles_done": str(k), "wall_s": f"{wall_s:.3f}",
-                                                   "rig_host": json.dumps(host_stats)})
-        rec.finish()
+        rec = None
+        if record:
+            rec, k = record_run(plan, k, wall_s, host_stats)
+            st["mcap"] = time.monotonic() - t_end - st["stop"]
         if host_stats is not None:
             (out / "rig_host_stats.json").write_text(json.dumps(host_stats) + "\n")
     if error is None and ctrl_rc not in (0, None):
         error = f"controller exited with status {ctrl_rc}:\n{_tail(out / 'controller.log')}"
     if interrupted:
         raise KeyboardInterrupt(error)
-    return BusRun(plan=plan, frames=rec.frames, mcap_path=rec.mcap_path, cycles_done=k, wall_s=wall_s,
-                  controller_rc=ctrl_rc, plant_rc=plant_rc,
+    st["loop"] = wall_s
+    return BusRun(plan=plan, frames=rec.frames if rec is not None else [], mcap_path=out / "recording.mcap",
+                  cycles_done=k, wall_s=wall_s, controller_rc=ctrl_rc, plant_rc=plant_rc,
                   controller_stats=_last_json_line(out / "controller.log"),
-                  plant_stats=_last_json_line(out / "plant.log"), error=error, interrupted=interrupted)
+                  plant_stats=_last_json_line(out / "plant.log"), error=error, interrupted=interrupted,
+                  stages=st)
 
 
-def _stop_all(procs: Processes, host: _HostOutput | None
+def _stop_all(procs: Processes, host: _HostOutput | None, server: PlantServer | None = None
               ) -> tuple[int | None, int | None, int | None, dict[str, Any] | None]:
     """Stop controller, plant, then rig_host (which drains its socket first): their statuses."""
     ctrl_rc = _stop(procs.controller, 5.0)
-    plant_rc = _stop(procs.plant, 10.0)
+    plant_rc = server.end(procs.plant) if server is not None else _stop(procs.plant, 10.0)
     # Everything sent is queued at rig_host now (the controller's 0 V shutdown frames too): on
     # SIGTERM it drains its socket, writes its statistics and exits.
     time.sleep(0.05)

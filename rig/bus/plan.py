@@ -15,14 +15,17 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
-import numpy.typing as npt
+from typing import TYPE_CHECKING
 
 from protocol import N_CHANNELS, RUN_MODES
 from rig.errors import ConfigError
-from rig.inputs.case import Case, reference_lsbs
 from rig.paths import BUILD_DIR
+
+if TYPE_CHECKING:  # numpy and the inputs are not imported to execute a plan (the VM, rig.bus.guest)
+    import numpy as np
+    import numpy.typing as npt
+
+    from rig.inputs.case import Case
 
 DEFAULT_CONTROLLER = BUILD_DIR / "actuator_controller"
 REFS_MAGIC = b"RIGREFS1"  # references.bin: magic, rows u32, columns u32, then i32 LSBs row by row
@@ -41,7 +44,8 @@ class RunPlan:
     cycles: int
     controller_config: Path
     node_ids: tuple[int, ...]
-    ref_lsb: npt.NDArray[np.int32]  # [cycles, len(node_ids)]: Reference(k) carries row k-1
+    # [cycles, len(node_ids)]: Reference(k) carries row k-1; or references.bin's bytes, already packed
+    ref_lsb: npt.NDArray[np.int32] | bytes
     out_dir: Path
     plant_scenario: Path | None = None  # TOML with a [plant] table
     plant_integrator: str | None = None
@@ -62,6 +66,10 @@ class RunPlan:
         return self.out_dir / "references.bin"
 
     def refs_bytes(self) -> bytes:
+        if isinstance(self.ref_lsb, bytes):
+            return self.ref_lsb
+        import numpy as np
+
         rows, cols = self.ref_lsb.shape
         return REFS_MAGIC + struct.pack("<II", rows, cols) + np.asarray(self.ref_lsb, dtype="<i4").tobytes()
 
@@ -123,6 +131,10 @@ def plan_references(name: str, interface: str, mode: str, dt_s: float, controlle
                     references_rad_s: npt.ArrayLike, out_dir: Path, node_ids: Sequence[int] | None = None,
                     **kw: object) -> RunPlan:
     """A plan from a bare reference table [cycles, n]: for tools and tests without a scenario."""
+    import numpy as np
+
+    from rig.inputs.case import reference_lsbs
+
     refs = np.asarray(references_rad_s, dtype=float)
     nodes = tuple(node_ids) if node_ids is not None else tuple(range(1, N_CHANNELS + 1))
     if refs.ndim != 2 or refs.shape[1] < len(nodes):

@@ -26,7 +26,7 @@ ALLOWED: dict[str, set[str]] = {
                    "rig.bus"},
 }
 SHARED = {"rig.errors", "rig.paths", "rig.progress"}  # utilities every rig stage may use
-TOP = {"rig.cli", "rig.runner"}  # only these sit on top of the stages
+TOP = {"rig.cli", "rig.runner", "rig.vmrun"}  # only these sit on top of the stages
 ROOTS = ("protocol", "plant_py", "rig")
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from protocol import (
+    CODECS_PATH,
     PER_NODE,
     ProtocolError,
     gen_c,
@@ -215,3 +216,45 @@ def test_c_and_python_bit_constants_agree_and_match_the_dbc() -> None:
         assert sum(m.name.startswith(kind) for m in db.messages) == P.N_CHANNELS, kind
     assert P.NODE_ID_MAX == 127  # CiA 301; a node's COB-IDs base + node_id stay in their ranges
     assert all(m.frame_id - 1 + P.NODE_ID_MAX < 0x800 for m in db.messages if m.name.endswith("1"))
+
+
+def test_checked_in_codec_table_regenerates_identically() -> None:
+    from protocol import gen_codecs
+
+    assert CODECS_PATH.read_text() == gen_codecs.table(), "protocol/codecs.json is stale: " \
+        "run python -m protocol.gen_codecs"
+
+
+def test_codec_table_equals_the_codecs_cantools_derives() -> None:
+    from protocol import Protocol, codec_table
+
+    fast, ref = Protocol(), Protocol(use_table=False)
+    assert fast.from_table and not ref.from_table
+    for a, b in zip((fast.nmt, fast.sync, *fast.kinds.values()), (ref.nmt, ref.sync, *ref.kinds.values()),
+                    strict=True):
+        assert codec_table(a) == codec_table(b)
+        assert a.fmt.format == b.fmt.format and a.fmt.size == b.fmt.size
+    assert fast.bases == ref.bases and fast.kinds.keys() == ref.kinds.keys()
+
+
+def test_a_stale_codec_table_is_not_used(tmp_path: Path) -> None:
+    import protocol as proto
+
+    dbc = tmp_path / "actuator.dbc"
+    dbc.write_text(proto.DBC_PATH.read_text() + "\n")  # same messages, another SHA-256
+    old = proto.DBC_PATH
+    try:
+        proto.DBC_PATH = dbc  # the table was made from another file's bytes
+        assert proto._load_codecs(dbc) is None
+        assert not proto.Protocol(dbc).from_table
+    finally:
+        proto.DBC_PATH = old
+
+
+def test_a_frame_only_process_does_not_import_cantools() -> None:
+    import sys
+
+    code = ("import sys, plant_py.node, rig.bus.execute, rig.bus.plantserver; from protocol import protocol; "
+            "protocol().frame_id('feedback', 1); print('cantools' in sys.modules, 'numpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.split() == ["False", "False"], out

@@ -1,0 +1,121 @@
+"""The acceptance set's time, split by stage (docs/hil.md "Where a suite's time goes").
+
+    python bench/bench_suite.py [SCENARIO ...]            # `rig run` as a user runs it
+    python bench/bench_suite.py --guest-chain [SCENARIO ...]
+
+Default: runs ``python -m rig.cli run --quiet --out TMP`` (the acceptance set unless scenarios are
+given) and times it from outside, then splits the time with the stage times every run leaves
+(``timing.json`` per run folder; on a kernel without SocketCAN also ``guest_timing.json`` of the VM).
+
+``--guest-chain``: the chain as it ran before the split, for comparison: the whole of `rig run`
+inside the VM (MCAP, extraction and scoring in the guest) with one emulator process per scenario.
+Only meaningful on a kernel without SocketCAN (it boots the VM itself).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+STAGES = (("rig_host_start", "rig_host start (READY)"),
+          ("plant_boot", "plant start / reconfiguration and boot-up frames"),
+          ("node_wait", "controller start-up and node wait (loop time - first to last SYNC)"),
+          ("sync_span", "the control loop, first to last SYNC"),
+          ("stop", "stopping the processes (rig_host drains)"),
+          ("mcap", "MCAP writing (in the guest: old chain)"),
+          ("mcap_host", "MCAP writing on the host"),
+          ("extract_score", "extraction, scoring, summary.json"),
+          ("report", "reports (candump log, figures)"))
+
+
+def _guest_chain(scenarios: list[str], out: Path) -> None:
+    """Inside the guest: every case through rig.runner.run_case with its own emulator process."""
+    from rig.bus.canif import bring_up_vcan
+    from rig.inputs.suite import acceptance_set, load_suite
+    from rig.runner import run_case
+
+    bring_up_vcan("vcan0")
+    for case in load_suite([Path(s) for s in scenarios] or acceptance_set()):
+        run_case(case, "vcan0", out)
+
+
+def _run_stages(out: Path) -> tuple[dict[str, float], int]:
+    tot: dict[str, float] = {}
+    n = 0
+    for d in sorted(p for p in out.iterdir() if p.is_dir()):
+        try:
+            st = json.loads((d / "timing.json").read_text())
+            summ = json.loads((d / "summary.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        n += 1
+        rate, cycles = summ.get("bus_rate_cycles_s"), summ.get("cycles_done") or 0
+        span = (cycles - 1) / rate if rate and cycles > 1 else 0.0
+        st["sync_span"] = span
+        st["node_wait"] = max(0.0, st.pop("loop", 0.0) - span)
+        for k, v in st.items():
+            tot[k] = tot.get(k, 0.0) + float(v)
+    return tot, n
+
+
+def _print(total_s: float, out: Path, label: str) -> None:
+    tot, n = _run_stages(out)
+    g: dict[str, Any] = {}
+    if (out / "guest_timing.json").exists():
+        g = json.loads((out / "guest_timing.json").read_text())
+    rows = []
+    if g:
+        rows.append(("VM boot + guest Python start-up (guest uptime at the executor's start)",
+                     g["uptime_at_start_s"]))
+        rows.append(("guest imports (rig.bus.execute, plant server client)", g["imports_s"]))
+    for key, name in STAGES:
+        if key in tot:
+            rows.append((f"{name} [sum over {n} runs]", tot[key]))
+    rest = total_s - sum(v for _, v in rows)
+    rows.append(("the rest: load + plan on the host, VM shut-down, suite report", rest))
+    print(f"{label}: {n} scenarios in {total_s:.1f} s (from outside)")
+    for name, v in rows:
+        print(f"  {v:8.2f} s  {name}")
+    loop = tot.get("sync_span", 0.0)
+    over = total_s - loop
+    print(f"  overhead beyond the control loops: {over:.1f} s = {over / max(n, 1):.2f} s per scenario "
+          "(VM boot included)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenarios", nargs="*")
+    ap.add_argument("--guest-chain", action="store_true", help="the old chain, all inside the VM")
+    ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out", help=argparse.SUPPRESS)
+    ns = ap.parse_args()
+    if ns.inside:
+        _guest_chain(ns.scenarios, Path(ns.out))
+        return
+    with tempfile.TemporaryDirectory(dir=REPO / "build") as tmp:
+        out = Path(tmp)
+        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        if ns.guest_chain:
+            cmd = [sys.executable, "-m", "rig.bus.vm", "--", sys.executable, str(Path(__file__).resolve()),
+                   "--inside", "--out", str(out), *ns.scenarios]
+        else:
+            cmd = [sys.executable, "-m", "rig.cli", "run", "--quiet", "--out", str(out), *ns.scenarios]
+        t0 = time.monotonic()
+        rc = subprocess.run(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL).returncode
+        total = time.monotonic() - t0
+        label = "old chain (all in the guest)" if ns.guest_chain else "rig run"
+        _print(total, out, f"{label}, status {rc}")
+
+
+if __name__ == "__main__":
+    main()

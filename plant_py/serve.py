@@ -1,0 +1,188 @@
+"""``python -m plant_py --serve --interface IF``: one emulator process serving one run after another.
+
+Starting Python and importing python-can, cantools and numpy costs seconds in the emulated VM
+(docs/hil.md), once per scenario when every run starts its own emulator. In serve mode the process
+stays up and reads one JSON request a line on standard input:
+
+``{"run": {"scenario": PATH|null, "mode": M, "dt": S, "nodes": [..], "integrator": I|null,
+"idle_exit_s": S|null, "stats_json": PATH|null, "log": PATH|null}}``
+    builds a fresh :class:`~plant_py.node.PlantNode` from the scenario's ``[plant]`` table on a
+    fresh bus socket (nothing queued from an earlier run), sends its boot-up frames and serves the
+    bus; replies ``{"started": ...}`` (or ``{"error": ..., "exit_code": 2}`` for a bad ``[plant]``
+    table: the process stays up for the next request).
+``{"end": true}``
+    ends the run: the statistics go to ``stats_json`` and, as a JSON line, to ``log`` (the same
+    lines a one-run emulator prints); replies ``{"stats": {...}}``.
+
+End of input, SIGTERM or SIGINT end the current run the same way and then the process. Replies
+go to standard output, one JSON line each; anything else (warnings) to standard error.
+
+While every node is pre-operational the heartbeat (CiA 301 producer heartbeat time, object
+0x1017) is sent every ``PREOP_HEARTBEAT_S`` instead of every second, so a controller started
+after the boot-up frames hears its nodes at once instead of waiting up to a second for the next
+heartbeat (docs/reference.md §8); from NMT start on it is 1 s as in a one-run emulator.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from plant_py.config import PlantConfig, load_plant_file
+from plant_py.errors import PlantError
+from plant_py.node import PlantNode
+from protocol import HB_PREOP
+
+PREOP_HEARTBEAT_S = 0.02  # heartbeat period while every node waits for NMT start
+RUN_HEARTBEAT_S = 1.0  # from NMT start on: as a one-run emulator
+_POLL_S = 0.1  # longest wait before signals, heartbeats and the idle timer are looked at again
+
+
+class _Lines:
+    """Complete lines from a file descriptor, without blocking (standard input)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.buf = b""
+        self.eof = False
+
+    def read(self) -> list[bytes]:
+        try:
+            chunk = os.read(self.fd, 65536)
+        except BlockingIOError:
+            return []
+        if not chunk:
+            self.eof = True
+        self.buf += chunk
+        *lines, self.buf = self.buf.split(b"\n")
+        return [ln for ln in lines if ln.strip()]
+
+
+def _reply(obj: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()
+
+
+def _write_log(path: str | None, text: str) -> None:
+    if path:
+        with open(path, "a") as fh:
+            fh.write(text + "\n")
+
+
+def _open_node(req: dict[str, Any], interface: str, bustype: str) -> tuple[Any, PlantNode]:
+    """(bus, node) for one run request; PlantError for a bad [plant] table or request."""
+    import can
+
+    scenario = req.get("scenario")
+    cfg = load_plant_file(Path(scenario)) if scenario else PlantConfig()
+    nodes = tuple(int(n) for n in req.get("nodes", (1, 2, 3, 4)))
+    bus = can.Bus(interface=bustype, channel=interface)
+    try:
+        node = PlantNode.from_config(bus, cfg, nodes, integrator=req.get("integrator"),
+                                     mode=req.get("mode", "lockstep"), dt_s=float(req.get("dt", 0.02)),
+                                     heartbeat_s=PREOP_HEARTBEAT_S)
+    except (PlantError, ValueError, TypeError):
+        bus.shutdown()
+        raise
+    return bus, node
+
+
+class Server:
+    """The serve loop: requests on standard input, the bus through one PlantNode per run."""
+
+    def __init__(self, interface: str, bustype: str = "socketcan") -> None:
+        self.interface = interface
+        self.bustype = bustype
+        self.lines = _Lines(sys.stdin.fileno())
+        os.set_blocking(self.lines.fd, False)
+        self.stopping = False
+
+    def on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.stopping = True
+
+    def serve(self) -> int:
+        while not self.stopping and not self.lines.eof:
+            select.select([self.lines.fd], [], [], _POLL_S)
+            for ln in self.lines.read():
+                if self._request(ln) and self.stopping:
+                    break
+        return 0
+
+    def _request(self, line: bytes) -> bool:
+        """Handle one request line between runs; True when a run was served."""
+        try:
+            msg = json.loads(line)
+            req = msg["run"] if isinstance(msg, dict) and "run" in msg else None
+        except json.JSONDecodeError:
+            req = None
+        if not isinstance(req, dict):
+            if not (isinstance(msg, dict) and msg.get("end")):  # an end with no run: nothing to end
+                _reply({"error": f"not a run request: {line[:80]!r}", "exit_code": 2})
+            return False
+        try:
+            bus, node = _open_node(req, self.interface, self.bustype)
+        except (PlantError, ValueError, TypeError, KeyError) as exc:
+            _write_log(req.get("log"), f"plant_py: {exc}")
+            _reply({"error": f"plant_py: {exc}", "exit_code": 2})
+            return False
+        except OSError as exc:
+            _reply({"error": f"{self.interface}: cannot open SocketCAN interface: {exc}", "exit_code": 1})
+            return False
+        try:
+            self._serve_run(req, node)
+        finally:
+            bus.shutdown()
+        return True
+
+    def _serve_run(self, req: dict[str, Any], node: PlantNode) -> None:
+        nodes = ",".join(map(str, node.nodes))
+        io = "raw socket" if node.raw else "python-can"
+        _write_log(req.get("log"), f"plant_py: nodes {nodes} on {self.interface} ({self.bustype}, "
+                   f"{node.mode}, {node.plant.integrator}, {io} I/O, served)")
+        node.start()
+        _reply({"started": True})
+        idle = req.get("idle_exit_s")
+        sock = getattr(node.transport, "sock", None)
+        fds = [self.lines.fd] + ([sock] if sock is not None else [])
+        error = None
+        preop, wait = True, PREOP_HEARTBEAT_S
+        while not self.stopping and not self.lines.eof:
+            if preop and not all(st == HB_PREOP for st in node.nmt_state):  # NMT start: 1 s from now on
+                preop, wait, node.heartbeat_s = False, _POLL_S, RUN_HEARTBEAT_S
+            if idle is not None and node.clock() - node.last_rx > float(idle):
+                break
+            ready = select.select(fds, [], [], wait if sock is not None else 0)[0]
+            if self.lines.fd in ready and any(b'"end"' in ln for ln in self.lines.read()):
+                break
+            try:
+                node.poll(0.0 if sock is not None else wait)
+            except OSError as exc:  # the interface went away under us
+                error = str(exc)
+                break
+        stats = node.get_stats()
+        if error is not None:
+            stats["error"] = error
+        text = json.dumps(stats)
+        _write_log(req.get("log"), text)
+        if req.get("stats_json"):
+            try:
+                Path(req["stats_json"]).write_text(text + "\n")
+            except OSError as exc:
+                print(f"plant_py: cannot write {req['stats_json']}: {exc}", file=sys.stderr)
+        _reply({"stats": stats})
+
+
+def main(interface: str, bustype: str = "socketcan") -> int:
+    srv = Server(interface, bustype)
+    old = {s: signal.signal(s, srv.on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        return srv.serve()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -1,0 +1,123 @@
+"""`rig run` on a kernel without SocketCAN: the bus runs in the VM, everything else on the host.
+
+Python in the emulated guest runs about 40x slower than natively (docs/reference.md §7), and
+writing the MCAP, extracting and scoring a run took seconds there. So the chain of
+docs/architecture.md is split at the bus:
+
+1. host: every case is loaded (already) and planned (rig.bus.plan); the plans go to a manifest;
+2. guest (rig.bus.guest): one VM boot, one long-lived plant emulator, and run_bus for each plan
+   without recording: each run folder keeps its raw recording.canlog, logs and bus.json;
+3. host: for each run, the .canlog becomes recording.mcap with the same metadata
+   (rig.bus.execute.record_run), then extraction, scoring, summary.json, the table and the
+   reports (rig.runner.score_run), exactly as a native run makes them.
+
+A run the VM did not finish (interrupted, the VM died) is still recorded from its .canlog and
+scored as far as it went; a run it never started is a failed result saying so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pickle
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rig.bus import vm
+from rig.bus.execute import BusRun, _last_json_line, record_run
+from rig.bus.guest import BUS_JSON
+from rig.bus.plan import RunPlan, plan_case, run_dir
+from rig.inputs.case import Case
+from rig.paths import REPO
+from rig.record.provenance import versions
+from rig.runner import score_run
+from rig.score.report import format_table
+from rig.score.result import ScenarioResult
+
+MANIFEST = ".vm_plans.pkl"
+
+
+def plan_all(cases: list[Case], interface: str, out_root: Path, mode: str | None) -> list[RunPlan]:
+    """The plans of every case, their run folders created (so names stay distinct)."""
+    vers = versions()
+    plans = []
+    for case in cases:
+        d = run_dir(out_root, case.name)
+        d.mkdir(parents=True)
+        plans.append(plan_case(case, interface, d, mode, versions=vers))
+    return plans
+
+
+def _host_stats(out: Path) -> dict[str, Any] | None:
+    try:
+        obj = json.loads((out / "rig_host_stats.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return obj if isinstance(obj, dict) else None
+
+
+def bus_from_folder(plan: RunPlan) -> tuple[BusRun, float]:
+    """The BusRun of a run the guest executed (recording written now), and its time in the guest."""
+    out = plan.out_dir
+    try:
+        rec_json = json.loads((out / BUS_JSON).read_text())
+    except (OSError, json.JSONDecodeError):
+        rec_json = {"error": "the VM ended before this run finished", "wall_s": math.nan, "cycles_done": 0}
+    wall_s = float(rec_json.get("wall_s") if rec_json.get("wall_s") is not None else math.nan)
+    t = time.monotonic()
+    rec, k = record_run(plan, int(rec_json.get("cycles_done") or 0), wall_s, _host_stats(out))
+    stages = dict(rec_json.get("stages") or {})
+    stages["mcap_host"] = time.monotonic() - t
+    error = rec_json.get("error")
+    ctrl_rc = rec_json.get("controller_rc")
+    bus = BusRun(plan=plan, frames=rec.frames, mcap_path=rec.mcap_path, cycles_done=k, wall_s=wall_s,
+                 controller_rc=ctrl_rc, plant_rc=rec_json.get("plant_rc"),
+                 controller_stats=_last_json_line(out / "controller.log"),
+                 plant_stats=_last_json_line(out / "plant.log"), error=error,
+                 interrupted=bool(rec_json.get("interrupted")), stages=stages)
+    return bus, float(rec_json.get("case_s") or 0.0)
+
+
+def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool) -> tuple[int, bool]:
+    """Boot the VM once and execute every plan there: (guest status, interrupted on the host)."""
+    manifest = out_root / MANIFEST
+    with open(manifest, "wb") as fh:
+        # references already packed: the guest then imports neither numpy nor the inputs
+        light = [dataclasses.replace(p, ref_lsb=p.refs_bytes()) for p in plans]
+        pickle.dump({"interface": interface, "plans": light, "quiet": quiet}, fh)
+    rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
+    try:
+        return vm.run_in_vm([sys.executable, "-m", "rig.bus.guest", str(manifest)], rwdirs=rw,
+                            interfaces=[interface]), False
+    except KeyboardInterrupt:
+        return 130, True
+    finally:
+        manifest.unlink(missing_ok=True)
+
+
+def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | None = None,
+                 quiet: bool = False, print_tables: bool = True) -> tuple[list[ScenarioResult], bool, float]:
+    """Plan on the host, run in the VM, record and score on the host: (results, interrupted, VM s)."""
+    out_root.mkdir(parents=True, exist_ok=True)
+    plans = plan_all(cases, interface, out_root, mode)
+    t_vm = time.monotonic()
+    rc, interrupted = run_in_guest(plans, interface, out_root, quiet)
+    vm_s = time.monotonic() - t_vm
+    results = []
+    for case, plan in zip(cases, plans, strict=True):
+        if not any(plan.out_dir.iterdir()):  # the guest never started it
+            plan.out_dir.rmdir()
+            continue
+        t0 = time.monotonic()
+        bus, guest_s = bus_from_folder(plan)
+        res = score_run(case, plan, bus, t0, case_s_before=guest_s)
+        results.append(res)
+        if print_tables:
+            print(format_table(res), flush=True)
+    interrupted = interrupted or rc == 130 or any(r.error and "interrupted" in r.error for r in results)
+    if len(results) < len(cases) and not interrupted:
+        print(f"rig: the VM (status {rc}) ran {len(results)} of {len(cases)} scenarios", file=sys.stderr)
+    return results, interrupted, vm_s
