@@ -74,15 +74,23 @@ def _print(total_s: float, out: Path, label: str) -> None:
     if (out / "guest_timing.json").exists():
         g = json.loads((out / "guest_timing.json").read_text())
     rows = []
+    h: dict[str, Any] = {}
+    if (out / "host_timing.json").exists():
+        h = json.loads((out / "host_timing.json").read_text())
     if g:
         rows.append(("VM boot + guest Python start-up (guest uptime at the executor's start)",
                      g["uptime_at_start_s"]))
         rows.append(("guest imports (rig.bus.execute, plant server client)", g["imports_s"]))
     for key, name in STAGES:
-        if key in tot:
+        if key in tot and not (key in ("mcap_host", "extract_score", "report") and "record_score_s" in h):
             rows.append((f"{name} [sum over {n} runs]", tot[key]))
+    if h:
+        rows.append(("host after the VM: MCAP, extraction, scoring, tables", h["record_score_s"]))
+        rows.append(("host: candump logs and figures (process pool)", h["reports_s"]))
+        if g:
+            rows.append(("VM shut-down (VM time - guest uptime)", h["vm_s"] - g["uptime_at_end_s"]))
     rest = total_s - sum(v for _, v in rows)
-    rows.append(("the rest: load + plan on the host, VM shut-down, suite report", rest))
+    rows.append(("the rest: load + plan on the host, suite report", rest))
     print(f"{label}: {n} scenarios in {total_s:.1f} s (from outside)")
     for name, v in rows:
         print(f"  {v:8.2f} s  {name}")

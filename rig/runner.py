@@ -31,11 +31,12 @@ def run_case(case: Case, interface: str, out_root: Path, progress: Progress | No
 
 
 def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
-              case_s_before: float = 0.0) -> ScenarioResult:
+              case_s_before: float = 0.0, report: bool = True) -> ScenarioResult:
     """Extract, score, summary.json and the run's report of a finished bus run (natively, on the host).
 
     ``t0``: when this process began the case; ``case_s_before``: time the case spent elsewhere
     before (inside the VM, rig.vmrun). Stage times go to timing.json in the run folder.
+    ``report=False``: no candump log and figures here (rig.vmrun makes them for the suite at once).
     """
     t1 = time.monotonic()
     data = extract_cycles(bus.frames, plan.node_ids)
@@ -53,7 +54,8 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
     t2 = time.monotonic()
     from rig.report.hooks import after_run  # recording.log (candump) and figures
 
-    after_run(res)
+    if report:
+        after_run(res)
     stages = {**bus.stages, "extract_score": t2 - t1, "report": time.monotonic() - t2}
     (plan.out_dir / "timing.json").write_text(json.dumps(stages, indent=1) + "\n")
     return res

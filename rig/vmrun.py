@@ -20,9 +20,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import pickle
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +100,30 @@ def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bo
         manifest.unlink(missing_ok=True)
 
 
+def _artifacts(run_dir: Path) -> str | None:
+    from rig.errors import RigError
+    from rig.report.hooks import run_artifacts
+
+    try:
+        run_artifacts(run_dir)
+    except (RigError, OSError, ValueError) as exc:
+        return f"rig: warning: no figures for {run_dir}: {exc}"
+    return None
+
+
+def reports(run_dirs: list[Path]) -> None:
+    """candump log and figures of every run folder, on every core (matplotlib dominates, docs/hil.md)."""
+    workers = min(len(run_dirs), os.cpu_count() or 1)
+    if workers <= 1:
+        msgs = [_artifacts(d) for d in run_dirs]
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            msgs = list(pool.map(_artifacts, run_dirs))
+    for m in msgs:
+        if m:
+            print(m, file=sys.stderr)
+
+
 def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | None = None,
                  quiet: bool = False, print_tables: bool = True) -> tuple[list[ScenarioResult], bool, float]:
     """Plan on the host, run in the VM, record and score on the host: (results, interrupted, VM s)."""
@@ -113,10 +139,14 @@ def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | 
             continue
         t0 = time.monotonic()
         bus, guest_s = bus_from_folder(plan)
-        res = score_run(case, plan, bus, t0, case_s_before=guest_s)
+        res = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
         results.append(res)
         if print_tables:
             print(format_table(res), flush=True)
+    t_rep = time.monotonic()
+    reports([r.out_dir for r in results])
+    (out_root / "host_timing.json").write_text(json.dumps(
+        {"vm_s": vm_s, "record_score_s": t_rep - t_vm - vm_s, "reports_s": time.monotonic() - t_rep}) + "\n")
     interrupted = interrupted or rc == 130 or any(r.error and "interrupted" in r.error for r in results)
     if len(results) < len(cases) and not interrupted:
         print(f"rig: the VM (status {rc}) ran {len(results)} of {len(cases)} scenarios", file=sys.stderr)

@@ -1,0 +1,103 @@
+"""HIL tier: the fast-suite path over real vcan (docs/hil.md "Where a suite's time goes").
+
+* one long-lived emulator (python -m plant_py --serve) serving one scenario after another sends the
+  same frames as an emulator started for the run, and its nodes are heard at once;
+* a run executed without recording (the guest's part in the VM) and recorded, extracted and scored
+  afterwards (the host's part) scores exactly as a run recorded at once;
+* killing the served emulator mid-run fails that run, leaves no stray, and the next run gets a
+  fresh emulator.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.bus.execute import Processes, run_bus
+from rig.bus.guest import BUS_JSON, bus_record
+from rig.bus.plan import plan_case, run_dir
+from rig.bus.plantserver import PlantServer
+from rig.inputs.case import load_case
+from rig.record.mcapfile import read_topics
+from rig.runner import run_case, run_scenario, score_run
+from rig.vmrun import bus_from_folder
+
+REPO = Path(__file__).resolve().parents[2]
+SCN = REPO / "scenarios"
+pytestmark = pytest.mark.usefixtures("no_strays")
+
+
+def _same_run(a: object, b: object) -> None:
+    da, db = a.data, b.data  # type: ignore[attr-defined]
+    assert da is not None and db is not None and da.cycles == db.cycles
+    diff = [k for k, (x, y) in enumerate(zip(da.fb_bytes, db.fb_bytes, strict=True)) if x != y]
+    assert not diff, f"runs differ first at cycle {diff[0] + 1}"
+    assert np.array_equal(da.u_V, db.u_V, equal_nan=True)
+    assert [c.score for c in a.channels] == [c.score for c in b.channels]  # type: ignore[attr-defined]
+
+
+def test_a_served_plant_sends_what_its_own_process_sends(vcan: str, tmp_path: Path) -> None:
+    own = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "own", mode="lockstep")
+    assert own.error is None, own.error
+    with PlantServer(vcan, log=tmp_path / "plant_server.log") as server:
+        served = [run_case(load_case(SCN / name), vcan, tmp_path / "served", mode="lockstep",
+                           plant_server=server) for name in ("nominal_wr1.toml", "load_change.toml", "nominal_wr1.toml")]
+        assert server.starts == 1 and server.runs == 3
+    for r in served:
+        assert r.error is None, r.error
+        assert r.cycles_done == r.cycles_expected
+    _same_run(own, served[0])
+    _same_run(own, served[2])  # the load change of the run between left nothing behind
+    load_own = run_scenario(SCN / "load_change.toml", vcan, tmp_path / "own2", mode="lockstep")
+    _same_run(load_own, served[1])
+    # The served plant's per-run log carries the JSON line the harness reads as plant statistics.
+    assert served[0].plant_stats is not None and served[0].plant_stats["syncs"] == own.cycles_expected
+
+
+def test_nodes_are_heard_without_waiting_for_a_heartbeat(vcan: str, tmp_path: Path) -> None:
+    """Pre-operational heartbeats every 20 ms: the controller's NMT start follows its start at once."""
+    with PlantServer(vcan) as server:
+        res = run_case(load_case(SCN / "nominal_wr1.toml"), vcan, tmp_path, mode="lockstep",
+                       plant_server=server)
+    assert res.error is None, res.error
+    topics = read_topics(res.out_dir / "recording.mcap")
+    pre = [m for m in topics["/ch1/heartbeat"] if m["state"] == 0x7F]
+    assert len(pre) >= 2, "the served node repeats its pre-operational heartbeat"
+
+
+def test_recording_after_the_run_scores_as_recording_at_once(vcan: str, tmp_path: Path) -> None:
+    case = load_case(SCN / "fault_injection.toml")
+    at_once = run_case(case, vcan, tmp_path / "a", mode="lockstep")
+    plan = plan_case(case, vcan, run_dir(tmp_path / "b", case.name), "lockstep")
+    bus = run_bus(plan, record=False)  # what the guest does in the VM: no MCAP
+    assert not (plan.out_dir / "recording.mcap").exists() and plan.canlog.stat().st_size > 0
+    (plan.out_dir / BUS_JSON).write_text(json.dumps(bus_record(bus, 1.0)))
+    later_bus, guest_s = bus_from_folder(plan)  # what the host does after the VM
+    later = score_run(case, plan, later_bus, time.monotonic(), guest_s)
+    assert later.error is None and at_once.error is None
+    _same_run(at_once, later)
+    assert json.loads((plan.out_dir / "summary.json").read_text())["channels"] == \
+        json.loads((at_once.out_dir / "summary.json").read_text())["channels"]
+
+
+def test_killing_the_served_plant_fails_that_run_only(vcan: str, tmp_path: Path) -> None:
+    killed: list[int] = []
+
+    def kill_at_100(k: int, procs: Processes) -> None:
+        if k >= 100 and not killed and procs.plant is not None:
+            procs.plant.kill()
+            killed.append(k)
+
+    case = load_case(SCN / "nominal_wr1.toml")
+    with PlantServer(vcan) as server:
+        bad = run_case(case, vcan, tmp_path, mode="lockstep", on_cycle=kill_at_100, plant_server=server)
+        good = run_case(case, vcan, tmp_path, mode="lockstep", plant_server=server)
+        assert server.starts == 2
+    assert killed and bad.error is not None and not bad.passed
+    assert 100 <= bad.cycles_done < bad.cycles_expected
+    assert len(read_topics(bad.out_dir / "recording.mcap")["/sync"]) >= 100
+    assert good.error is None and good.passed
