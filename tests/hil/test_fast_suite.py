@@ -44,8 +44,9 @@ def test_a_served_plant_sends_what_its_own_process_sends(vcan: str, tmp_path: Pa
     own = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "own", mode="lockstep")
     assert own.error is None, own.error
     with PlantServer(vcan, log=tmp_path / "plant_server.log") as server:
+        names = ("nominal_wr1.toml", "load_change.toml", "nominal_wr1.toml")
         served = [run_case(load_case(SCN / name), vcan, tmp_path / "served", mode="lockstep",
-                           plant_server=server) for name in ("nominal_wr1.toml", "load_change.toml", "nominal_wr1.toml")]
+                           plant_server=server) for name in names]
         assert server.starts == 1 and server.runs == 3
     for r in served:
         assert r.error is None, r.error
