@@ -1,14 +1,12 @@
 """The calls `rig run` makes: per run (candump log + figures) and per suite (HTML report + JUnit).
 
 Inside the vcan VM (Python ~40x slower) the per-run and suite artefacts are not made there:
-``rig run`` makes them on the host after the VM returns, from the run folders
-(:func:`after_vm_suite`).
+``rig run`` makes them on the host after the VM returns, from the run folders (rig.vmrun).
 """
 
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -79,24 +77,3 @@ def after_suite(results: Sequence[Any], out_root: Path, junit: Path | None = Non
 
     for p in suite_artifacts(cases_from_results(results), out_root, junit):
         print(f"rig: wrote {p}", file=sys.stderr)
-
-
-def after_vm_suite(out_root: Path, started: float, junit: Path | None = None) -> None:
-    """On the host after `rig run` inside the VM: per-run artefacts, report.html and JUnit."""
-    from rig.report.suite import cases_from_suite_json
-
-    suite = out_root / "last_suite.json"
-    if not suite.is_file() or suite.stat().st_mtime < started - 1.0:
-        print("rig: warning: the VM wrote no suite summary: no report", file=sys.stderr)
-        return
-    cases = cases_from_suite_json(suite)
-    t = time.monotonic()
-    for c in cases:
-        d = Path(c["run_dir"])
-        if d.is_dir():
-            try:
-                run_artifacts(d)
-            except (RigError, OSError, ValueError) as exc:
-                print(f"rig: warning: no figures for {d}: {exc}", file=sys.stderr)
-    for p in suite_artifacts(cases, out_root, junit):
-        print(f"rig: wrote {p} ({time.monotonic() - t:.1f} s)", file=sys.stderr)
