@@ -88,12 +88,19 @@ def _print(total_s: float, out: Path, label: str) -> None:
         rows.append(("host after the VM: MCAP, extraction, scoring, tables", h["record_score_s"]))
         rows.append(("host: candump logs and figures (process pool)", h["reports_s"]))
         if g:
-            rows.append(("VM shut-down (VM time - guest uptime)", h["vm_s"] - g["uptime_at_end_s"]))
+            rows.append(("QEMU/vng outside the guest kernel", h["vm_s"] - g["uptime_at_end_s"]))
     rest = total_s - sum(v for _, v in rows)
     rows.append(("the rest: load + plan on the host, suite report", rest))
     print(f"{label}: {n} scenarios in {total_s:.1f} s (from outside)")
     for name, v in rows:
         print(f"  {v:8.2f} s  {name}")
+    if g and g.get("runs"):
+        first = g["runs"][0]
+        rest = g["runs"][1:]
+        print(f"  first run's plant start (served emulator's start-up): {first.get('plant_boot', 0):.2f} s; "
+              f"per later run: plant {sum(r.get('plant_boot', 0) for r in rest) / max(len(rest), 1):.2f} s, "
+              f"rig_host {sum(r.get('rig_host_start', 0) for r in rest) / max(len(rest), 1):.2f} s, "
+              f"stop {sum(r.get('stop', 0) for r in rest) / max(len(rest), 1):.2f} s")
     loop = tot.get("sync_span", 0.0)
     over = total_s - loop
     print(f"  overhead beyond the control loops: {over:.1f} s = {over / max(n, 1):.2f} s per scenario "
