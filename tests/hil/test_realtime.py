@@ -33,9 +33,11 @@ def test_realtime_acceptance_passes_three_times_with_candump(vcan: str, tmp_path
         for c in lat["channels"]:
             assert c["command_missing"] == 0 and c["command_late"] == 0, line(i, res)
             assert c["sync_to_feedback_us"]["n"] + c["feedback_missing"] == case.cycles
-        # root in the VM: every process got SCHED_FIFO and mlockall; elsewhere it said what it missed
+        # root in the VM: every process got SCHED_FIFO, the C ones mlockall too (the plant is not
+        # locked by default: docs/realtime.md); elsewhere it said what it missed
         for who in ("controller", "plant"):
             st = lat["rt"][who]
-            assert st is not None and (st["missing"] or (st["fifo"] == 80 and st["mlock"])), (who, st)
+            locked = who != "plant"
+            assert st is not None and (st["missing"] or (st["fifo"] == 80 and st["mlock"] == locked)), (who, st)
         host = json.loads((res.out_dir / "rig_host_stats.json").read_text())["rt"]
         assert host["missing"] or host["fifo"] == 80

@@ -18,8 +18,15 @@ pytestmark = pytest.mark.usefixtures("no_strays")
 
 
 def test_run_writes_candump_log_and_figures(vcan: str, tmp_path: Path) -> None:
+    """A real bus run's folder gets its candump log and figures. Inside the VM the runner leaves
+    them to the host (rig.vmrun makes them there, natively): run_artifacts is what both call."""
+    from rig.report.hooks import run_artifacts
+
     res = run_scenario(REPO / "scenarios" / "nominal_wr1.toml", vcan, tmp_path)
+    assert res.error is None
+    run_artifacts(res.out_dir)
     assert (res.out_dir / "recording.log").is_file()
+    assert can.LogReader(str(res.out_dir / "recording.log")) is not None
     assert sorted(p.name for p in res.out_dir.glob("fig_ch*.png")) == [f"fig_ch{n}.png" for n in range(1, 5)]
 
 
