@@ -38,6 +38,7 @@ def test_realtime_acceptance_passes_three_times_with_candump(vcan: str, tmp_path
         for who in ("controller", "plant"):
             st = lat["rt"][who]
             locked = who != "plant"
-            assert st is not None and (st["missing"] or (st["fifo"] == 80 and st["mlock"] == locked)), (who, st)
+            ok = st is not None and (st["missing"] or (st["fifo"] == 80 and st["mlock"] == locked))
+            assert ok, (who, st)
         host = json.loads((res.out_dir / "rig_host_stats.json").read_text())["rt"]
         assert host["missing"] or host["fifo"] == 80
