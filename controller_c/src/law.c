@@ -159,6 +159,25 @@ size_t law_channel_size(void) {
     return sizeof(law_channel_t);
 }
 
+int law_cfg_from_params(law_cfg_t *cfg, const double *p) {
+    cfg->kp = p[0];
+    cfg->ki = p[1];
+    for (int i = 0; i < 3; i++) {
+        cfg->a[i] = p[2 + i];
+        cfg->b[i] = p[5 + i];
+    }
+    cfg->nl_enable = p[8] != 0.0;
+    cfg->nl_c = p[9];
+    cfg->nl_alpha = p[10];
+    cfg->nl_beta = p[11];
+    if (!(p[12] >= 1.0 && p[12] <= 2147483647.0)) {
+        return LAW_ERR_RANGE;
+    }
+    cfg->counts_per_rev = (int32_t)p[12];
+    cfg->v_limit_volt = p[13];
+    return 0;
+}
+
 int law_channel_init(void *obj, const double *p, size_t n_params, int32_t counts0,
                      int has_counts0) {
     law_channel_t *ch = obj;
@@ -166,21 +185,9 @@ int law_channel_init(void *obj, const double *p, size_t n_params, int32_t counts
         return LAW_ERR_RANGE;
     }
     memset(ch, 0, sizeof *ch);
-    ch->cfg.kp = p[0];
-    ch->cfg.ki = p[1];
-    for (int i = 0; i < 3; i++) {
-        ch->cfg.a[i] = p[2 + i];
-        ch->cfg.b[i] = p[5 + i];
-    }
-    ch->cfg.nl_enable = p[8] != 0.0;
-    ch->cfg.nl_c = p[9];
-    ch->cfg.nl_alpha = p[10];
-    ch->cfg.nl_beta = p[11];
-    if (!(p[12] >= 1.0 && p[12] <= 2147483647.0)) {
+    if (law_cfg_from_params(&ch->cfg, p) != 0) {
         return LAW_ERR_RANGE;
     }
-    ch->cfg.counts_per_rev = (int32_t)p[12];
-    ch->cfg.v_limit_volt = p[13];
     ch->dt_s = p[14];
     if (!(ch->dt_s > 0.0) || !isfinite(ch->dt_s)) {
         return LAW_ERR_RANGE;

@@ -92,6 +92,11 @@ void law_step4(const law_cfg_t cfg[LAW_N_CHANNELS], law_state_t st[LAW_N_CHANNEL
 #define LAW_N_STATE 11
 
 size_t law_channel_size(void);
+/* The first 14 entries of the flat parameter array (the order above, without dt_s) into a law
+ * config; LAW_ERR_RANGE for a counts_per_rev outside 1..2^31-1. Shared by the ctypes API and the
+ * sweep's batch law (law_batch.c). */
+int law_cfg_from_params(law_cfg_t *cfg, const double *p);
+
 int law_channel_init(void *obj, const double *params, size_t n_params, int32_t counts0,
                      int has_counts0);
 unsigned law_channel_step(void *obj, int32_t counts, int fb_valid, double w_ref_rad_s,

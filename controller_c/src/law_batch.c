@@ -6,21 +6,9 @@
 
 int law_batch_init(law_batch_ch_t *ch, const double *p) {
     memset(ch, 0, sizeof *ch);
-    ch->cfg.kp = p[0];
-    ch->cfg.ki = p[1];
-    for (int i = 0; i < 3; i++) {
-        ch->cfg.a[i] = p[2 + i];
-        ch->cfg.b[i] = p[5 + i];
-    }
-    ch->cfg.nl_enable = p[8] != 0.0;
-    ch->cfg.nl_c = p[9];
-    ch->cfg.nl_alpha = p[10];
-    ch->cfg.nl_beta = p[11];
-    if (!(p[12] >= 1.0 && p[12] <= 2147483647.0)) {
+    if (law_cfg_from_params(&ch->cfg, p) != 0) {
         return LAW_ERR_RANGE;
     }
-    ch->cfg.counts_per_rev = (int32_t)p[12];
-    ch->cfg.v_limit_volt = p[13];
     law_init(&ch->st, 0, 0);
     return law_prepare(&ch->cfg);
 }
