@@ -389,10 +389,42 @@ static cand_t latest(const cand_t *c, int n) {
     return best;
 }
 
-static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char *err,
-                   size_t err_len) {
+/* D(z) of channel n must have a denominator and be causal: the error names the key set last. */
+static int check_dz(const law_cfg_t *c, const slot_t a[3], const slot_t b[3], int n,
+                    const char *name, char *err, size_t err_len) {
     static const char *const A_KEYS[] = {"a1", "a2", "a3"};
     static const char *const B_KEYS[] = {"b1", "b2", "b3"};
+    if (c->a[0] == 0.0 && c->a[1] == 0.0 && c->a[2] == 0.0) {
+        cand_t cands[3] = {{"a1", a[0].line}, {"a2", a[1].line}, {"a3", a[2].line}};
+        cand_t bad = latest(cands, 3);
+        return fail(err, err_len, name, bad.line,
+                    "key '%s': a1 = a2 = a3 = 0 in channel %d (D(z) has no denominator)", bad.key,
+                    n);
+    }
+    int lead = 0;
+    while (c->a[lead] == 0.0) {
+        lead++;
+    }
+    for (int j = 0; j < lead; j++) {
+        if (c->b[j] != 0.0) {
+            cand_t cands[4];
+            int nc = 0;
+            for (int i = 0; i < lead; i++) {
+                cands[nc++] = (cand_t){A_KEYS[i], a[i].line};
+            }
+            cands[nc++] = (cand_t){B_KEYS[j], b[j].line};
+            cand_t bad = latest(cands, nc);
+            return fail(err, err_len, name, bad.line,
+                        "key '%s': numerator degree exceeds denominator degree in channel %d "
+                        "(D(z) not causal)",
+                        bad.key, n);
+        }
+    }
+    return 0;
+}
+
+static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char *err,
+                   size_t err_len) {
     double *ctl[] = {&cfg->dt_s,
                      &cfg->sync_timeout_s,
                      &cfg->peer_timeout_s,
@@ -418,31 +450,8 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
             c->a[i] = a[i].value;
             c->b[i] = b[i].value;
         }
-        if (c->a[0] == 0.0 && c->a[1] == 0.0 && c->a[2] == 0.0) {
-            cand_t cands[3] = {{"a1", a[0].line}, {"a2", a[1].line}, {"a3", a[2].line}};
-            cand_t bad = latest(cands, 3);
-            return fail(err, err_len, name, bad.line,
-                        "key '%s': a1 = a2 = a3 = 0 in channel %d (D(z) has no denominator)",
-                        bad.key, n);
-        }
-        int lead = 0;
-        while (c->a[lead] == 0.0) {
-            lead++;
-        }
-        for (int j = 0; j < lead; j++) {
-            if (c->b[j] != 0.0) {
-                cand_t cands[4];
-                int nc = 0;
-                for (int i = 0; i < lead; i++) {
-                    cands[nc++] = (cand_t){A_KEYS[i], a[i].line};
-                }
-                cands[nc++] = (cand_t){B_KEYS[j], b[j].line};
-                cand_t bad = latest(cands, nc);
-                return fail(err, err_len, name, bad.line,
-                            "key '%s': numerator degree exceeds denominator degree in channel %d "
-                            "(D(z) not causal)",
-                            bad.key, n);
-            }
+        if (check_dz(c, a, b, n, name, err, err_len) != 0) {
+            return -1;
         }
         slot_t node = chan(p, n, K_NODE_ID);
         node_line[n - 1] = node.line;

@@ -887,6 +887,39 @@ static int write_stats(ctl_t *c, FILE *json, const char *exit_reason) {
     return 0;
 }
 
+/* Statistics rings, laws, supervision, real-time options and signal handlers, before the bus. */
+static int prepare_run(ctl_t *c) {
+    int rc;
+    c->st.cap = c->opt.cycles && c->opt.cycles < RING_CAP ? (size_t)c->opt.cycles : RING_CAP;
+    if (series_init(&c->st.sync_period, c->st.cap) != 0 ||
+        series_init(&c->st.compute, c->st.cap) != 0) {
+        fprintf(stderr, "actuator_controller: out of memory for statistics\n");
+        return EXIT_RUNTIME;
+    }
+    for (int i = 0; i < N_CH; i++) {
+        law_init(&c->law[i], 0, 0); /* primed by the first feedback */
+        sup_init(&c->sup[i]);
+    }
+    c->sup_cfg =
+        (sup_cfg_t){(uint32_t)c->cfg.fb_missing_max_cycles, c->cfg.fb_speed_limit_rad_s,
+                    c->cfg.fb_accel_limit_rad_s2, (int64_t)llround(c->cfg.hb_consumer_s * 1e9)};
+    c->st.sup = c->sup;
+    rc = rt_apply("actuator_controller", &c->opt.rt, &c->rt); /* after the allocations */
+    if (rc != 0) {
+        return rc;
+    }
+
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal; /* no SA_RESTART: poll returns EINTR and we look at the flag */
+    sigemptyset(&sa.sa_mask);
+    if (sigaction(SIGINT, &sa, NULL) < 0 || sigaction(SIGTERM, &sa, NULL) < 0) {
+        perror("actuator_controller: sigaction");
+        return EXIT_RUNTIME;
+    }
+    return 0;
+}
+
 int main(int argc, char **argv) {
     static ctl_t c; /* large (ID tables, rings' headers): static, zeroed */
     int rc = parse_options(argc, argv, &c.opt);
@@ -915,32 +948,9 @@ int main(int argc, char **argv) {
     if (rc != 0) {
         return rc;
     }
-    c.st.cap = c.opt.cycles && c.opt.cycles < RING_CAP ? (size_t)c.opt.cycles : RING_CAP;
-    if (series_init(&c.st.sync_period, c.st.cap) != 0 ||
-        series_init(&c.st.compute, c.st.cap) != 0) {
-        fprintf(stderr, "actuator_controller: out of memory for statistics\n");
-        return EXIT_RUNTIME;
-    }
-    for (int i = 0; i < N_CH; i++) {
-        law_init(&c.law[i], 0, 0); /* primed by the first feedback */
-        sup_init(&c.sup[i]);
-    }
-    c.sup_cfg =
-        (sup_cfg_t){(uint32_t)c.cfg.fb_missing_max_cycles, c.cfg.fb_speed_limit_rad_s,
-                    c.cfg.fb_accel_limit_rad_s2, (int64_t)llround(c.cfg.hb_consumer_s * 1e9)};
-    c.st.sup = c.sup;
-    rc = rt_apply("actuator_controller", &c.opt.rt, &c.rt); /* after the allocations */
+    rc = prepare_run(&c);
     if (rc != 0) {
         return rc;
-    }
-
-    struct sigaction sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = on_signal; /* no SA_RESTART: poll returns EINTR and we look at the flag */
-    sigemptyset(&sa.sa_mask);
-    if (sigaction(SIGINT, &sa, NULL) < 0 || sigaction(SIGTERM, &sa, NULL) < 0) {
-        perror("actuator_controller: sigaction");
-        return EXIT_RUNTIME;
     }
 
     vlog(&c, "waiting up to %g s for nodes on %s", c.cfg.node_wait_s, c.opt.iface);
