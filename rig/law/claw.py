@@ -15,11 +15,9 @@ from pathlib import Path
 
 from rig.errors import ConfigError, RigError
 from rig.inputs.ctrlconfig import ChannelConfig
-from rig.paths import REPO
+from rig.paths import BUILD_HINT, REPO
 
 DEFAULT_LIB = REPO / "build" / "controller_c" / "libactuator_law.so"
-BUILD_HINT = ("build it with: cmake -S controller_c -B build/controller_c -G Ninja && "
-              "cmake --build build/controller_c")
 
 N_PARAMS = 15
 N_OUT = 4

@@ -18,17 +18,16 @@ import numpy as np
 import numpy.typing as npt
 
 from plant_py.model import ChannelParams
+from protocol import N_CHANNELS
 from rig.errors import RigError
 from rig.inputs.ctrlconfig import ChannelConfig
-from rig.law.claw import find_library
+from rig.law.claw import _LAW_ERRORS, find_library
 
 FloatArray = npt.NDArray[np.float64]
-N_CH = 4
+N_CH = N_CHANNELS
 LAW_N = 14
 PLANT_N = 10
-LAW_ERRORS = {-1: "a1 = a2 = a3 = 0 (D(z) has no denominator)",
-              -2: "numerator degree exceeds denominator degree (D(z) not causal)",
-              -3: "value out of range (counts_per_rev, v_limit_volt or non-finite)"}
+LAW_ERRORS = _LAW_ERRORS  # the law's own error codes (law.h), one table
 
 _D = ctypes.POINTER(ctypes.c_double)
 
