@@ -51,6 +51,22 @@ void law_init(law_state_t *st, int32_t counts0, int has_counts0) {
     st->primed = has_counts0 != 0;
 }
 
+/* The output limiter: u_raw clipped to +-v_limit_V; *sat tells whether it clipped. */
+static double limit_V(double v_limit_V, double u_raw_V, int *sat) {
+    *sat = 1;
+    if (u_raw_V > v_limit_V) {
+        return v_limit_V;
+    }
+    if (u_raw_V < -v_limit_V) {
+        return -v_limit_V;
+    }
+    if (u_raw_V != u_raw_V) { /* NaN (diverged filter): 0 V, reported as saturated */
+        return 0.0;
+    }
+    *sat = 0;
+    return u_raw_V;
+}
+
 void law_step(const law_cfg_t *cfg, law_state_t *st, const law_input_t *in, double dt_s,
               law_output_t *out) {
     unsigned flags = 0;
@@ -103,22 +119,8 @@ void law_step(const law_cfg_t *cfg, law_state_t *st, const law_input_t *in, doub
         const double arg = -(cfg->nl_alpha * (e_w * e_w)) - cfg->nl_beta * (w * w);
         u_nl = (cfg->nl_c * e_w) * exp(arg);
     }
-    const double u_raw = y + u_nl;
-    double u;
     int sat;
-    if (u_raw > cfg->v_limit_volt) {
-        u = cfg->v_limit_volt;
-        sat = 1;
-    } else if (u_raw < -cfg->v_limit_volt) {
-        u = -cfg->v_limit_volt;
-        sat = 1;
-    } else if (u_raw != u_raw) { /* NaN (diverged filter): 0 V, reported as saturated */
-        u = 0.0;
-        sat = 1;
-    } else {
-        u = u_raw;
-        sat = 0;
-    }
+    const double u = limit_V(cfg->v_limit_volt, y + u_nl, &sat);
 
     st->e2 = st->e1;
     st->e1 = e;
