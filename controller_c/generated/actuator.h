@@ -51,25 +51,25 @@ extern "C" {
 #define ACTUATOR_FEEDBACK_NODE1_FRAME_ID (0x181u)
 #define ACTUATOR_COMMAND_NODE1_FRAME_ID (0x201u)
 #define ACTUATOR_TRUTH_NODE1_FRAME_ID (0x281u)
-#define ACTUATOR_REFERENCE_CH1_FRAME_ID (0x301u)
+#define ACTUATOR_REFERENCE_CH1_FRAME_ID (0x681u)
 #define ACTUATOR_HEARTBEAT_NODE1_FRAME_ID (0x701u)
 #define ACTUATOR_EMCY_NODE2_FRAME_ID (0x82u)
 #define ACTUATOR_FEEDBACK_NODE2_FRAME_ID (0x182u)
 #define ACTUATOR_COMMAND_NODE2_FRAME_ID (0x202u)
 #define ACTUATOR_TRUTH_NODE2_FRAME_ID (0x282u)
-#define ACTUATOR_REFERENCE_CH2_FRAME_ID (0x302u)
+#define ACTUATOR_REFERENCE_CH2_FRAME_ID (0x682u)
 #define ACTUATOR_HEARTBEAT_NODE2_FRAME_ID (0x702u)
 #define ACTUATOR_EMCY_NODE3_FRAME_ID (0x83u)
 #define ACTUATOR_FEEDBACK_NODE3_FRAME_ID (0x183u)
 #define ACTUATOR_COMMAND_NODE3_FRAME_ID (0x203u)
 #define ACTUATOR_TRUTH_NODE3_FRAME_ID (0x283u)
-#define ACTUATOR_REFERENCE_CH3_FRAME_ID (0x303u)
+#define ACTUATOR_REFERENCE_CH3_FRAME_ID (0x683u)
 #define ACTUATOR_HEARTBEAT_NODE3_FRAME_ID (0x703u)
 #define ACTUATOR_EMCY_NODE4_FRAME_ID (0x84u)
 #define ACTUATOR_FEEDBACK_NODE4_FRAME_ID (0x184u)
 #define ACTUATOR_COMMAND_NODE4_FRAME_ID (0x204u)
 #define ACTUATOR_TRUTH_NODE4_FRAME_ID (0x284u)
-#define ACTUATOR_REFERENCE_CH4_FRAME_ID (0x304u)
+#define ACTUATOR_REFERENCE_CH4_FRAME_ID (0x684u)
 #define ACTUATOR_HEARTBEAT_NODE4_FRAME_ID (0x704u)
 
 /* Frame lengths in bytes. */
@@ -400,7 +400,7 @@ struct actuator_truth_node1_t {
 /**
  * Signals in message Reference_Ch1.
  *
- * Velocity reference for channel 1 from the host for cycle SYNC_Counter (RPDO2 slot of node 1; a drive with RPDO2 unmapped ignores it).
+ * Velocity reference for channel 1 from the host for cycle SYNC_Counter: a host PDO on 0x680+node, a range the CiA 301 pre-defined connection set assigns to no node (docs/reference.md section 8).
  *
  * All signal values are as on the CAN bus.
  */
@@ -552,7 +552,7 @@ struct actuator_truth_node2_t {
 /**
  * Signals in message Reference_Ch2.
  *
- * Velocity reference for channel 2 from the host for cycle SYNC_Counter (RPDO2 slot of node 2; a drive with RPDO2 unmapped ignores it).
+ * Velocity reference for channel 2 from the host for cycle SYNC_Counter: a host PDO on 0x680+node, a range the CiA 301 pre-defined connection set assigns to no node (docs/reference.md section 8).
  *
  * All signal values are as on the CAN bus.
  */
@@ -704,7 +704,7 @@ struct actuator_truth_node3_t {
 /**
  * Signals in message Reference_Ch3.
  *
- * Velocity reference for channel 3 from the host for cycle SYNC_Counter (RPDO2 slot of node 3; a drive with RPDO2 unmapped ignores it).
+ * Velocity reference for channel 3 from the host for cycle SYNC_Counter: a host PDO on 0x680+node, a range the CiA 301 pre-defined connection set assigns to no node (docs/reference.md section 8).
  *
  * All signal values are as on the CAN bus.
  */
@@ -856,7 +856,7 @@ struct actuator_truth_node4_t {
 /**
  * Signals in message Reference_Ch4.
  *
- * Velocity reference for channel 4 from the host for cycle SYNC_Counter (RPDO2 slot of node 4; a drive with RPDO2 unmapped ignores it).
+ * Velocity reference for channel 4 from the host for cycle SYNC_Counter: a host PDO on 0x680+node, a range the CiA 301 pre-defined connection set assigns to no node (docs/reference.md section 8).
  *
  * All signal values are as on the CAN bus.
  */

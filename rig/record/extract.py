@@ -9,6 +9,7 @@ import numpy as np
 
 from protocol import N_CHANNELS, protocol
 from rig.record.canlog import Frame
+from rig.record.legacy import legacy_reference_map
 
 
 @dataclass
@@ -144,11 +145,13 @@ def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: i
     the most recent cycle (within `lookback` SYNCs, so a frame that arrives late in real-time mode
     is still placed right) with that counter. Truth has no counter: it is sent just before the
     same node's Feedback and takes that Feedback's cycle; when that Feedback never comes (a
-    dropped-feedback fault), the cycle in which it arrived.
+    dropped-feedback fault), the cycle in which it arrived. A recording made before the
+    references moved to 0x680 + node has them read from 0x300 + node (rig.record.legacy).
     """
     m = _Matcher(node_ids, lookback)
+    old_refs = legacy_reference_map(frames, node_ids)
     for t_ns, cid, data, _tx in frames:
-        m.add(t_ns, cid, data)
+        m.add(t_ns, old_refs.get(cid, cid), data)
     for ch in list(m.pending_truth):
         m.settle(ch)
     return _arrays(m.rows)

@@ -18,6 +18,14 @@ def export_run(run_dir: Path, fmt: str, out: Path | None = None) -> tuple[Path, 
     return dest, write_log(dest, frames, key)
 
 
+def _legacy_hint(unk: dict[int, int]) -> str:
+    """A note when the unknown IDs look like the references before they moved (rig.record.legacy)."""
+    if any(0x301 <= i <= 0x37F for i in unk):
+        return ("; 0x300+n were the host's references before they moved to 0x680+n "
+                "(docs/architecture.md): rewrite those IDs in the log to import it")
+    return ""
+
+
 def import_log(
     log: Path,
     out_dir: Path,
@@ -44,7 +52,7 @@ def import_log(
             ids = ", ".join(f"0x{i:03X} ({n}x)" for i, n in sorted(unk.items())[:8])
             raise LogFormatError(
                 f"{log}: {sum(unk.values())} frames with IDs outside the rig's DBC: {ids}"
-                f"{' …' if len(unk) > 8 else ''} (--ignore-unknown drops them)"
+                f"{' …' if len(unk) > 8 else ''} (--ignore-unknown drops them){_legacy_hint(unk)}"
             )
         frames = [f for f in frames if f[1] not in unk]
     if not any(f[1] == 0x080 and len(f[2]) == 1 for f in frames):

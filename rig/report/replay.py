@@ -4,7 +4,7 @@ other side (the controller) does against the recording.
 Sides (by COB-ID, docs/architecture.md):
 
 * ``drives``     Feedback 0x180+n, Truth 0x280+n, Heartbeat 0x700+n, EMCY 0x080+n
-* ``host``       Reference 0x300+n (what rig_host sends)
+* ``host``       Reference 0x680+n (what rig_host sends)
 * ``controller`` SYNC 0x080, NMT 0x000, Command 0x200+n
 
 Timing: ``recorded`` sends every selected frame at its recorded offset from the first one

@@ -134,7 +134,7 @@ s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW); s.bind((sys.a
 fr = struct.Struct("=IB3x8s")
 t_end = time.monotonic() + 20
 while time.monotonic() < t_end:
-    for cid, data in ((0x181, b"\x01\x02"), (0x123, b"\xde\xad"), (0x302, b"\x00\x00\x00\x00\x00"),
+    for cid, data in ((0x181, b"\x01\x02"), (0x123, b"\xde\xad"), (0x682, b"\x00\x00\x00\x00\x00"),
                       (0x201, b"\x01")):
         s.send(fr.pack(cid, len(data), data.ljust(8, b"\0")))
     time.sleep(0.01)

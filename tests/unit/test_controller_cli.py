@@ -211,7 +211,7 @@ def test_end_to_end_lockstep(c_build: Path, tmp_path: Path) -> None:
                 bus.send(0x181, struct.pack("<iHB", counts[ch] + 5, 0, counter))  # duplicate: stale
             raw_ref = int(rng.gauss(0, 40000))
             if not skip_ref:
-                bus.send(0x301 + ch, struct.pack("<iB", raw_ref, counter))
+                bus.send(0x681 + ch, struct.pack("<iB", raw_ref, counter))
             fb.append(None if skip_fb else counts[ch])
             ref.append(None if skip_ref else raw_ref * 0.0001)
         if k == 30:
@@ -242,7 +242,7 @@ def test_end_to_end_lockstep(c_build: Path, tmp_path: Path) -> None:
         s = stats[key]
         assert 0 <= s["min"] <= s["median"] <= s["p99"] <= s["max"]
     filters = {int(line.split()[0], 16) for line in bus.filters.read_text().splitlines()}
-    assert filters == {base + n for base in (0x80, 0x180, 0x300, 0x700) for n in (1, 2, 3, 4)}
+    assert filters == {base + n for base in (0x80, 0x180, 0x680, 0x700) for n in (1, 2, 3, 4)}
 
 
 def test_end_to_end_silent_nodes(c_build: Path, tmp_path: Path) -> None:
@@ -287,7 +287,7 @@ def test_end_to_end_realtime_pacing(c_build: Path, tmp_path: Path) -> None:
         assert (can_id, data) == (0x080, bytes([k]))
         for ch in range(4):
             bus.send(0x181 + ch, struct.pack("<iHB", 0, 0, k))
-            bus.send(0x301 + ch, struct.pack("<iB", 0, k))
+            bus.send(0x681 + ch, struct.pack("<iB", 0, k))
         for ch in range(4):
             assert bus.recv()[0] == 0x201 + ch
     rc, out, err = bus.finish()

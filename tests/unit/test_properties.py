@@ -92,7 +92,7 @@ def test_scenario_text_arbitrary(text: str) -> None:
 
 _REC = st.tuples(st.integers(-2**63, 2**63 - 1),
                  st.one_of(st.integers(0, 2**32 - 1),
-                           st.sampled_from([0x080, 0x181, 0x182, 0x201, 0x281, 0x284, 0x301, 0x701])),
+                           st.sampled_from([0x080, 0x181, 0x182, 0x201, 0x281, 0x284, 0x681, 0x701])),
                  st.integers(0, 255), st.binary(min_size=8, max_size=8))
 
 

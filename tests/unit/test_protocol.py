@@ -40,7 +40,7 @@ WIRE: dict[str, tuple[int, str, tuple[float | None, ...]]] = {
     "Feedback_Node": (0x180, "<iHB", (1, 1, 1)),  # counts i32, status u16, sync counter u8
     "Command_Node": (0x200, "<iBB", (1e-3, 1, 1)),  # voltage i32 x 1 mV, sync counter, flags
     "Truth_Node": (0x280, "<ff", (None, None)),  # velocity, acceleration: float32
-    "Reference_Ch": (0x300, "<iB", (1e-4, 1)),  # velocity i32 x 1e-4 rad/s, sync counter
+    "Reference_Ch": (0x680, "<iB", (1e-4, 1)),  # velocity i32 x 1e-4 rad/s, sync counter
     "Heartbeat_Node": (0x700, "<B", (1,)),  # NMT state
 }
 
@@ -69,7 +69,7 @@ def test_hand_frames_written_out() -> None:
     assert p.frame_id("feedback", 3) == 0x183
     # 10.5 rad/s -> raw 105000 = 0x00019a28 -> 28 9a 01 00, counter 9
     assert p.kinds["reference"].unpack(bytes.fromhex("289a010009")) == pytest.approx((10.5, 9))
-    assert p.frame_id("reference", 2) == 0x302
+    assert p.frame_id("reference", 2) == 0x682
     # SYNC is one byte, NMT two; truth is two float32
     assert (p.sync.frame_id, p.sync.length, p.nmt.frame_id, p.nmt.length) == (0x080, 1, 0x000, 2)
     assert p.kinds["truth"].pack(2.0, -0.5) == bytes.fromhex("00000040000000bf")

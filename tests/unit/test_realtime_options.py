@@ -137,7 +137,7 @@ def _realtime_run(bus: FakeBus) -> None:
             with contextlib.suppress(OSError):
                 for ch in range(4):
                     bus.send(0x181 + ch, struct.pack("<iHB", 0, 0, data[0]))
-                    bus.send(0x301 + ch, struct.pack("<iB", 0, data[0]))
+                    bus.send(0x681 + ch, struct.pack("<iB", 0, data[0]))
 
 
 def test_c_controller_gets_what_it_asks(c_build: Path, tmp_path: Path) -> None:

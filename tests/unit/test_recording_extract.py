@@ -123,3 +123,19 @@ def test_reference_outside_the_bus_range_is_a_config_error(tmp_path: Path, c_bui
     with pytest.raises(ConfigError, match=r"cycle 8, channel 3"):
         plan_references("x", "vcan0", "lockstep", 0.02, Path("controller_c/config/memo.ini"), refs, tmp_path,
                         node_ids=NODES, controller_bin=c_build / "actuator_controller")
+
+
+def test_recording_with_the_old_reference_ids_still_reads() -> None:
+    """A .canlog from before the references moved (0x300 + node, RPDO2 of the drives) is read."""
+    new = _bus(20)
+    old = [(t, cid - P.frame_id("reference", 1) + 0x301 if P.classify(cid) == ("reference", cid & 0x7F)
+            else cid, data, tx) for t, cid, data, tx in new]
+    assert any(0x301 <= f[1] <= 0x304 for f in old) and not any(0x681 <= f[1] <= 0x684 for f in old)
+    d_old, d_new = extract_cycles(old, NODES), extract_cycles(new, NODES)
+    assert np.array_equal(d_old.w_ref_rad_s, d_new.w_ref_rad_s)
+    assert np.allclose(d_new.w_ref_rad_s[:, 1], 1.0)
+    # both present: only the new IDs count (a drive's 5-byte RPDO2 is not a reference)
+    mixed = new + [(10**9, 0x302, P.kinds["reference"].pack(99.0, 1), False)]
+    assert np.array_equal(extract_cycles(mixed, NODES).w_ref_rad_s, d_new.w_ref_rad_s)
+    # without the rewrite the old frames are unknown IDs: no references at all
+    assert 0x301 not in {P.frame_id("reference", n) for n in NODES} and P.classify(0x301) is None

@@ -178,6 +178,10 @@ def test_import_rejects_unknown_ids_and_formats(synthetic_runs: dict[str, Path],
 
         import_log(log, tmp_path / "out")
     assert rig_main(["import", str(log), "--ignore-unknown", "--out", str(tmp_path / "ok")]) == 0
+    old_ids = tmp_path / "old_ids.log"  # references on 0x300+n, as recorded before they moved
+    write_log(old_ids, [(t, c - 0x380 if 0x681 <= c <= 0x684 else c, d, tx) for t, c, d, tx in frames])
+    with pytest.raises(LogFormatError, match=r"0x302.*moved to 0x680\+n"):
+        import_log(old_ids, tmp_path / "out_old")
     weird = tmp_path / "bus.trc2"
     weird.write_text("hello")
     assert rig_main(["import", str(weird)]) == 2
@@ -213,7 +217,7 @@ def test_replay_selects_sides_and_keeps_the_recorded_timing(synthetic_runs: dict
     from rig.report.replay import by_cycle, parse_sides, schedule, select_frames, side_of
 
     assert side_of(0x181) == "drives" and side_of(0x284) == "drives" and side_of(0x701) == "drives"
-    assert side_of(0x080) == "controller" and side_of(0x201) == "controller" and side_of(0x301) == "host"
+    assert side_of(0x080) == "controller" and side_of(0x201) == "controller" and side_of(0x681) == "host"
     assert side_of(0x7FF) is None or side_of(0x7FF) == "drives"  # 0x700 + 127 is a heartbeat ID
     frames = read_canlog(synthetic_runs["nominal_wr1"] / "recording.canlog")
     drives = select_frames(frames, frozenset({"drives"}))
