@@ -267,6 +267,9 @@ class Plant:
         self.states: list[ChannelState] = [ChannelState() for _ in params]
         self.t_s = 0.0
         self._step_ch = self._step_exact if integrator == "exact" else self._step_rk4
+        # A drive's inner loops (plant_py/driveloop.py) sub-step the channels they drive; None: the
+        # plain step below, the only one the rig profile and the sim tier ever take.
+        self.inner: Callable[[Plant, float, Sequence[float]], None] | None = None
 
     @property
     def params(self) -> list[ChannelParams]:
@@ -322,11 +325,22 @@ class Plant:
         if dt_s == 0.0:
             return
         step_ch = self._step_ch
+        if self.inner is not None:
+            for v in voltages_V:
+                if not -1e9 < v < 1e9:
+                    raise PlantError(f"voltage: must be finite (got {v!r})", field="voltages")
+            self.inner(self, dt_s, voltages_V)
+            self.t_s += dt_s
+            return
         for c, st, v in zip(self._ch, self.states, voltages_V, strict=True):
             if not -1e9 < v < 1e9:  # also NaN
                 raise PlantError(f"voltage: must be finite (got {v!r})", field="voltages")
             step_ch(c, st, dt_s, v)
         self.t_s += dt_s
+
+    def step_channel(self, ch: int, dt_s: float, volts: float) -> None:
+        """Advance channel index ch alone by dt_s under volts (for Plant.inner; t_s is not advanced)."""
+        self._step_ch(self._ch[ch], self.states[ch], dt_s, volts)
 
     # -- exact integrator ---------------------------------------------------------------------------
 

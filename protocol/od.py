@@ -34,10 +34,15 @@ REVISION = 0x00010000
 MODE_VOLTAGE = -1  # manufacturer-specific: armature voltage target 0x2010
 MODE_CSV = 9
 MODE_CST = 10
-# 0x6502: bit n-1 = mode n (CST = bit 9), bit 16 = the first manufacturer-specific mode (-1). CSV is not
-# emulated (docs/real-drives.md), so it is not claimed.
-SUPPORTED_MODES = (1 << (MODE_CST - 1)) | (1 << 16)
-MODES = (MODE_VOLTAGE, MODE_CST)
+# 0x6502: bit n-1 = mode n (CSV = bit 8, CST = bit 9), bit 16 = the first manufacturer-specific mode (-1).
+SUPPORTED_MODES = (1 << (MODE_CSV - 1)) | (1 << (MODE_CST - 1)) | (1 << 16)
+MODES = (MODE_VOLTAGE, MODE_CSV, MODE_CST)
+# The drive's inner loops (plant_py/driveloop.py, docs/plant.md): CSV velocity PI gains and the current
+# loop's bandwidth (0 = ideal, the default). The gains give about 20 Hz at the nominal J = 4e-3 kg m^2:
+# kp = J wv, ki = kp wv / 4 with wv = 2 pi 20 rad/s.
+VELOCITY_LOOP, CURRENT_LOOP = 0x2020, 0x2021
+VELOCITY_KP_DEFAULT = 503  # mNm per rad/s
+VELOCITY_KI_DEFAULT = 15791  # mNm per rad
 COB_INVALID = 1 << 31
 
 
@@ -173,6 +178,11 @@ def _manufacturer_objects() -> list[Obj]:
             Entry("Command flags", UNSIGNED8, "rw", 0, pdo=True)]),
         _var(VOLTAGE_TARGET, Entry("Armature voltage target (mV)", INTEGER32, "rw", 0, pdo=True,
                                    low=-200000, high=200000)),
+        _rec(VELOCITY_LOOP, "Velocity loop (CSV)", RECORD, [
+            Entry("Proportional gain (mNm per rad/s)", UNSIGNED32, "rw", VELOCITY_KP_DEFAULT, high=1000000),
+            Entry("Integral gain (mNm per rad)", UNSIGNED32, "rw", VELOCITY_KI_DEFAULT, high=10000000)]),
+        _var(CURRENT_LOOP, Entry("Current loop bandwidth (Hz; 0 for ideal)", UNSIGNED16, "rw", 0,
+                                 high=20000)),
         _rec(RIG_FEEDBACK, "Rig feedback", RECORD, [
             Entry("Encoder counts (counts)", INTEGER32, "ro", 0, pdo=True),
             Entry("Rig status bits", UNSIGNED16, "ro", 0, pdo=True),

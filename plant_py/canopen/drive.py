@@ -8,8 +8,11 @@ fault removes torque at once); then each motor gets its input for the next cycle
 dictionary's targets as the RPDOs of the cycle left them (synchronous RPDO: actuated at the next
 SYNC, the rig's zero-order hold, docs/reference.md §6). The motor is driven only in operation
 enabled: mode -1 applies 0x2010 (mV) as the armature voltage, exactly today's physics; mode 10
-(CST) applies the torque 0x6071 (per mille of 0x6076, limited by 0x6072) through an ideal drive
-current loop, which removes the back-EMF from the plant's damping (docs/plant.md).
+(CST) applies the torque 0x6071 (per mille of 0x6076, limited by 0x6072) through the drive's
+current loop, which removes the back-EMF from the plant's damping (docs/plant.md): ideal by
+default, first order of bandwidth 0x2021 (Hz) when that is not 0; mode 9 (CSV) closes the
+drive's velocity loop (PI gains 0x2020) on the target velocity 0x60FF (counts/s) through the
+same current loop (plant_py/driveloop.py).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from collections.abc import Callable, Sequence
 from plant_py.canopen.cia402 import FAULT, Drive402
 from plant_py.canopen.objdict import NodeDict
 from plant_py.canopen.pdo import Pdo, compile_pdo, decode, encode
+from plant_py.driveloop import ChannelLoop, DriveLoops
 from plant_py.model import Plant
 from plant_py.protection import COMM_FAULTS, RPM, Protection
 from protocol import FB_FAULT, FB_LOWER_STOP, FB_STUCK, FB_UPPER_STOP, HB_OPERATIONAL, od
@@ -43,6 +47,7 @@ class Cia402Process:
         n = len(dicts)
         self.prot = Protection(n)
         self._f_volt = [p.f_Nms_rad for p in plant.params]
+        self.loops = DriveLoops(n)  # the drive's inner loops: CSV, first-order current loop
         self._mode = [od.MODE_VOLTAGE] * n
         self._tpdos: list[list[Pdo]] = [[] for _ in range(n)]
         self.rx: dict[int, tuple[int, Pdo | None]] = {}  # COB-ID -> (channel, RPDO or None = heartbeat)
@@ -119,6 +124,7 @@ class Cia402Process:
         for i in range(len(self.dicts)):
             if i not in live:
                 applied_V[i] = 0.0
+                self._inner_loop(i, self.dicts[i], "hold")
                 continue
             st = plant.states[i]
             code = self.prot.check_sync(i, plant.t_s, st.w_rad_s, st.at_stop)
@@ -143,18 +149,39 @@ class Cia402Process:
     def _motor_input(self, i: int, d: NodeDict) -> float:
         mode = int(d[(0x6060, 0)])
         if mode != self._mode[i]:  # the drive's current loop in or out of the plant
-            f = torque_mode_f(self._f_volt[i]) if mode == od.MODE_CST else self._f_volt[i]
+            f = self._f_volt[i] if mode == od.MODE_VOLTAGE else torque_mode_f(self._f_volt[i])
             self.plant.set_params(i, f_Nms_rad=f)
             self._mode[i] = mode
         if not self.drives[i].enabled:
             d.set_local(0x6077, 0, 0)
+            self._inner_loop(i, d, "hold")
             return 0.0
         if mode == od.MODE_VOLTAGE:
+            self._inner_loop(i, d, "hold")
             return int(d[(od.VOLTAGE_TARGET, 0)]) * 1e-3
+        rated_Nm = int(d[(0x6076, 0)]) * 1e-3
+        if mode == od.MODE_CSV:
+            lp = self._inner_loop(i, d, "csv")
+            d.set_local(0x6077, 0, max(-32768, min(32767, round(1000 * lp.torque_Nm / rated_Nm))))
+            return int(d[(0x60FF, 0)]) * 2 * math.pi / self.plant.params[i].counts_per_rev
         permille = max(-int(d[(0x6072, 0)]), min(int(d[(0x6072, 0)]), int(d[(0x6071, 0)])))
         d.set_local(0x6077, 0, permille)
-        torque_Nm = permille * 1e-3 * int(d[(0x6076, 0)]) * 1e-3
+        torque_Nm = permille * 1e-3 * rated_Nm
+        self._inner_loop(i, d, "cst" if int(d[(od.CURRENT_LOOP, 0)]) else "hold")
         return torque_Nm / self.plant.params[i].kt_ra_Nm_V
+
+    def _inner_loop(self, i: int, d: NodeDict, kind: str) -> ChannelLoop:
+        """Channel i's inner loop for the next cycle (plant_py/driveloop.py), set from the dictionary."""
+        lp = self.loops.loops[i]
+        if kind != lp.kind:
+            lp.reset()
+        lp.kind = kind
+        lp.current_bw_hz = float(int(d[(od.CURRENT_LOOP, 0)]))
+        lp.kp_Nms_rad = int(d[(od.VELOCITY_LOOP, 1)]) * 1e-3
+        lp.ki_Nm_rad = int(d[(od.VELOCITY_LOOP, 2)]) * 1e-3
+        lp.t_max_Nm = int(d[(0x6072, 0)]) * 1e-3 * int(d[(0x6076, 0)]) * 1e-3
+        self.plant.inner = self.loops if self.loops.active else None
+        return lp
 
     # -- faults ---------------------------------------------------------------------------------
 

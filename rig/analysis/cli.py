@@ -4,6 +4,7 @@
                 [--kt-ra ..] [--f ..] [--Ts ..] [--Tr ..] [--compare FILE.ini ...]
                 [--sweep [--J-grid LO HI N] [--ks-grid LO HI N] [--log-J]]
                 [--step A [--step-samples N]] [--nl small-signal] [--out DIR] [--json]
+                [--drive cst [--conversion ideal|measured|none] [--current-bw-hz HZ] [--ke KE]]
 
 The plant comes from the scenario's [plant] table (the channel's values), else the memo's
 nominal plant, then the explicit overrides. Exit 0 on success (even for an unstable loop: the
@@ -19,6 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rig.analysis import cst_cli
 from rig.analysis.describing import DFReport, analyse_df
 from rig.analysis.margins import LoopReport, analyse
 from rig.analysis.model import Loop, LoopController, PlantParams, build_loop
@@ -61,6 +63,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="folder for analysis_*.png and analysis.json")
     p.add_argument("--json", action="store_true", help="print JSON instead of the readable report")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    cst_cli.add_options(p)
 
 
 def _plant_from_args(args: argparse.Namespace) -> PlantParams:
@@ -158,6 +161,8 @@ def _write_outputs(d: Path, items: list[tuple[str, Loop, LoopReport, DFReport | 
 
 def _run(args: argparse.Namespace) -> int:
     plant = _plant_from_args(args)
+    if args.drive == "cst":
+        return cst_cli.run_cst(args, plant, _controller)
     nl = args.nl == "small-signal"
     names = [args.config, *args.compare]
     items: list[tuple[str, Loop, LoopReport, DFReport | None]] = []

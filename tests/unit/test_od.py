@@ -26,7 +26,14 @@ def test_python_canopen_loads_the_eds_with_node_ids() -> None:
     d = canopen.import_od(str(gen_eds.EDS_PATH), 3)
     assert d[0x1000].default == 0x192 and d[0x1000].default & 0xFFFF == 402
     assert d[0x1800][1].default == 0x183 and d[0x1400][1].default == 0x203
-    assert d[0x1401][1].default == 0x80000303  # RPDO2 off by default: its COB-ID is the host's reference
+    assert d[0x1401][1].default == 0x80000303  # RPDO2 off by default (the host's references are on 0x680+n)
+    # CSV (mode 9) is claimed, as python-canopen's BaseNode402 reads 0x6502, and its objects are visible
+    supported = canopen.profiles.p402.OperationMode.SUPPORTED
+    assert d[0x6502].default & supported["CYCLIC SYNCHRONOUS VELOCITY"] == 0x100
+    assert d[0x6502].default & supported["CYCLIC SYNCHRONOUS TORQUE"] == 0x200
+    assert d[0x60FF].name == "Target velocity (counts/s)" and d[0x60FF].pdo_mappable
+    assert d[0x2020][1].default == od.VELOCITY_KP_DEFAULT and d[0x2020][2].default == od.VELOCITY_KI_DEFAULT
+    assert d[0x2021].default == 0  # the ideal current loop stays the default
     assert d[0x1018][4].default == 3 and d[0x6071].min == -1000 and d[0x6071].max == 1000
     assert d[0x2010].name == "Armature voltage target (mV)"
     names = {o.index for o in od.objects()}
