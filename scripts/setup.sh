@@ -10,6 +10,7 @@ SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO="sudo"
 
 need=(cmake ninja-build gcc iproute2 kmod chromium clang can-utils)  # clang-format: the pinned PyPI wheel; chromium: the report test; clang: libFuzzer (scripts/fuzz.sh); can-utils: candump in tests/hil/test_realtime.py
+need+=(tshark)  # Wireshark's CANopen dissector: tests/hil/test_canopen_decode.py, tests/unit/test_pcap.py
 if ! "$PY" -c 'import socket; socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)' 2>/dev/null; then
   echo "[setup] this kernel has no SocketCAN: the bus runs in a virtme-ng VM (QEMU + Debian kernel with vcan)"
   need+=(qemu-system-x86 linux-image-amd64 busybox-static)
@@ -21,6 +22,8 @@ done
 if [ ${#missing[@]} -gt 0 ]; then
   echo "[setup] apt: installing ${missing[*]}"
   $SUDO apt-get update -q >/dev/null
+  # tshark's package asks whether non-root users may capture: answer no, non-interactively
+  echo "wireshark-common wireshark-common/install-setuid boolean false" | $SUDO debconf-set-selections
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q "${missing[@]}" >/dev/null
 fi
 

@@ -156,7 +156,7 @@ def test_python_canopen_sdo_aborts_over_vcan(emulator: tuple[str, Path]) -> None
                          (lambda: node.sdo.upload(0x1018, 7), 0x06090011),
                          (lambda: node.sdo.download(0x1000, 0, b"\0\0\0\0"), 0x06010002),
                          (lambda: node.sdo.download(0x1017, 0, b"\x01"), 0x06070013),
-                         (lambda: node.sdo.download(0x6060, 0, b"\x09"), 0x06090030)):  # CSV: not emulated
+                         (lambda: node.sdo.download(0x6060, 0, b"\x08"), 0x06090030)):  # CSP: not emulated
             with pytest.raises(canopen.SdoAbortedError) as ei:
                 fn()
             assert ei.value.code == code
