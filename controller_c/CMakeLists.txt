@@ -84,6 +84,16 @@ target_link_libraries(fakecan PRIVATE dl)
 add_executable(rig_host tools/rig_host.c)
 target_link_libraries(rig_host PRIVATE canio actuator_codec)
 
+# The bus fault injector between two interfaces (docs/faults.md): pure fault logic in src/gw.c.
+add_library(gw_core STATIC src/gw.c)
+target_include_directories(gw_core PUBLIC src)
+target_link_libraries(gw_core PUBLIC m)
+add_executable(gateway tools/gateway.c)
+target_link_libraries(gateway PRIVATE gw_core canio)
+add_executable(test_gateway tests/test_gateway.c)
+target_link_libraries(test_gateway PRIVATE gw_core)
+add_test(NAME gateway COMMAND test_gateway)
+
 # libFuzzer harnesses (controller_c/fuzz/, scripts/fuzz.sh): clang only, -DACTUATOR_FUZZ=ON.
 option(ACTUATOR_FUZZ "build the libFuzzer harnesses (needs clang)" OFF)
 if(ACTUATOR_FUZZ)

@@ -105,3 +105,22 @@ int canio_send(int fd, const char *iface, const struct can_frame *fr) {
     }
     return CANIO_DROPPED;
 }
+
+int canio_try_send(int fd, const char *iface, const struct can_frame *fr) {
+    ssize_t n;
+    do {
+        n = write(fd, fr, sizeof *fr);
+    } while (n < 0 && errno == EINTR);
+    if (n == (ssize_t)sizeof *fr) {
+        return CANIO_SENT;
+    }
+    if (n < 0 && (errno == ENOBUFS || errno == EAGAIN)) {
+        return CANIO_DROPPED;
+    }
+    if (n >= 0) {
+        fprintf(stderr, "%s: write: short write of CAN frame (%zd bytes)\n", iface, n);
+    } else {
+        fprintf(stderr, "%s: write: %s\n", iface, strerror(errno));
+    }
+    return CANIO_ERROR;
+}

@@ -43,5 +43,8 @@ enum {
 #define CANIO_SEND_TRIES 20
 #define CANIO_SEND_WAIT_MS 5 /* poll(POLLOUT) between tries on a full TX queue */
 int canio_send(int fd, const char *iface, const struct can_frame *fr);
+/* One write, no waiting (a flood source must not stall): CANIO_SENT, CANIO_DROPPED on a full TX
+ * queue (ENOBUFS/EAGAIN), or CANIO_ERROR (message printed). */
+int canio_try_send(int fd, const char *iface, const struct can_frame *fr);
 
 #endif

@@ -1,0 +1,475 @@
+/* See gw.h. */
+#include "gw.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static const char *const KINDS[GW_N_KINDS] = {"drop",    "delay",       "duplicate", "reorder",
+                                              "corrupt", "corrupt_dlc", "babble",    "link_down"};
+
+const char *gw_kind_name(int kind) {
+    return kind >= 0 && kind < GW_N_KINDS ? KINDS[kind] : "?";
+}
+
+void gw_init(gw_t *g) {
+    memset(g, 0, sizeof *g);
+}
+
+/* xorshift64* (Vigna): a small, seedable, reproducible generator. */
+static uint64_t rng_next(uint64_t *s) {
+    uint64_t x = *s;
+    x ^= x >> 12;
+    x ^= x << 25;
+    x ^= x >> 27;
+    *s = x;
+    return x * 0x2545F4914F6CDD1DULL;
+}
+
+static double rng_unit(uint64_t *s) {
+    return (double)(rng_next(s) >> 11) * (1.0 / 9007199254740992.0);
+}
+
+/* ---------------------------------------------------------------- config */
+
+static int set_err(char *err, size_t n, const char *key, const char *msg, const char *val) {
+    snprintf(err, n, "%s: %s (got '%s')", key, msg, val);
+    return -1;
+}
+
+static int parse_i64(const char *v, int64_t lo, int64_t hi, int64_t *out) {
+    char *end;
+    errno = 0;
+    long long x = strtoll(v, &end, 0);
+    if (errno || end == v || *end || x < lo || x > hi) {
+        return -1;
+    }
+    *out = x;
+    return 0;
+}
+
+static int parse_f64(const char *v, double lo, double hi, double *out) {
+    char *end;
+    errno = 0;
+    double x = strtod(v, &end);
+    if (errno || end == v || *end || !isfinite(x) || x < lo || x > hi) {
+        return -1;
+    }
+    *out = x;
+    return 0;
+}
+
+static int parse_ids(const char *v, uint32_t *ids, int max, int *n) {
+    char buf[256];
+    if (strlen(v) >= sizeof buf) {
+        return -1;
+    }
+    strcpy(buf, v);
+    *n = 0;
+    for (char *save = NULL, *t = strtok_r(buf, ",", &save); t; t = strtok_r(NULL, ",", &save)) {
+        int64_t id;
+        if (*n >= max || parse_i64(t, 0, 0x7FF, &id) != 0) {
+            return -1;
+        }
+        ids[(*n)++] = (uint32_t)id;
+    }
+    return *n > 0 ? 0 : -1;
+}
+
+static int find_kind(const char *v) {
+    for (int k = 0; k < GW_N_KINDS; k++) {
+        if (strcmp(v, KINDS[k]) == 0) {
+            return k;
+        }
+    }
+    return -1;
+}
+
+/* One key=value of a fault line. */
+static int fault_key(gw_fault_t *f, const char *k, const char *v, char *err, size_t n) {
+    int64_t i;
+    if (strcmp(k, "kind") == 0) {
+        f->kind = find_kind(v);
+        return f->kind < 0 ? set_err(err, n, k,
+                                     "unknown fault kind (drop, delay, duplicate, reorder, "
+                                     "corrupt, corrupt_dlc, babble, link_down)",
+                                     v)
+                           : 0;
+    }
+    if (strcmp(k, "dir") == 0) {
+        f->dir = strcmp(v, "c2d") == 0    ? GW_C2D
+                 : strcmp(v, "d2c") == 0  ? GW_D2C
+                 : strcmp(v, "both") == 0 ? GW_BOTH
+                                          : 0;
+        return f->dir ? 0 : set_err(err, n, k, "must be c2d, d2c or both", v);
+    }
+    if (strcmp(k, "ids") == 0) {
+        return parse_ids(v, f->ids, GW_MAX_IDS, &f->n_ids) == 0
+                   ? 0
+                   : set_err(err, n, k, "must be 1..16 comma-separated 11-bit IDs", v);
+    }
+    struct {
+        const char *name;
+        int64_t lo, hi, *dst;
+    } ints[] = {{"start_us", 0, INT64_MAX / 4, &f->start_us},
+                {"end_us", 1, INT64_MAX / 4, &f->end_us},
+                {"delay_us", 0, 60000000, &f->delay_us},
+                {"hold_us", 1, 60000000, &f->hold_us}};
+    for (size_t j = 0; j < sizeof ints / sizeof ints[0]; j++) {
+        if (strcmp(k, ints[j].name) == 0) {
+            return parse_i64(v, ints[j].lo, ints[j].hi, ints[j].dst) == 0
+                       ? 0
+                       : set_err(err, n, k, "must be an integer in range", v);
+        }
+    }
+    if (strcmp(k, "count") == 0 || strcmp(k, "seed") == 0 || strcmp(k, "bits") == 0 ||
+        strcmp(k, "dlc") == 0 || strcmp(k, "babble_id") == 0) {
+        int64_t hi = k[0] == 'b' && k[1] == 'i' ? 64
+                     : k[0] == 'd'              ? 8
+                     : k[0] == 'b'              ? 0x7FF
+                                                : INT64_MAX;
+        if (parse_i64(v, 0, hi, &i) != 0) {
+            return set_err(err, n, k, "must be an integer in range", v);
+        }
+        if (k[0] == 'c') {
+            f->count = (uint64_t)i;
+        } else if (k[0] == 's') {
+            f->seed = (uint64_t)i;
+        } else if (k[1] == 'i') {
+            f->bits = (uint32_t)i;
+        } else if (k[0] == 'd') {
+            f->dlc = (uint8_t)i;
+        } else {
+            f->babble_id = (uint32_t)i;
+        }
+        return 0;
+    }
+    if (strcmp(k, "prob") == 0) {
+        return parse_f64(v, 0.0, 1.0, &f->prob) == 0 ? 0
+                                                     : set_err(err, n, k, "must be in [0, 1]", v);
+    }
+    if (strcmp(k, "rate_hz") == 0) {
+        return parse_f64(v, 1.0, 1e6, &f->rate_hz) == 0
+                   ? 0
+                   : set_err(err, n, k, "must be in [1, 1e6]", v);
+    }
+    return set_err(err, n, k, "unknown key", v);
+}
+
+static int parse_fault(gw_t *g, char *rest, char *err, size_t n) {
+    if (g->n >= GW_MAX_FAULTS) {
+        snprintf(err, n, "fault: more than %d faults", GW_MAX_FAULTS);
+        return -1;
+    }
+    gw_fault_t f;
+    memset(&f, 0, sizeof f);
+    f.kind = -1;
+    f.dir = GW_BOTH;
+    f.end_us = INT64_MAX / 4;
+    f.prob = 1.0;
+    f.seed = 1;
+    f.hold_us = 20000;
+    f.rate_hz = 8000.0; /* ~ a 1 Mbit/s classic CAN bus full of 8-byte frames */
+    f.bits = 1;
+    for (char *save = NULL, *t = strtok_r(rest, " \t", &save); t;
+         t = strtok_r(NULL, " \t", &save)) {
+        char *eq = strchr(t, '=');
+        if (eq == NULL || eq == t) {
+            return set_err(err, n, "fault", "expected key=value", t);
+        }
+        *eq = '\0';
+        if (fault_key(&f, t, eq + 1, err, n) != 0) {
+            return -1;
+        }
+    }
+    if (f.kind < 0) {
+        snprintf(err, n, "kind: missing");
+        return -1;
+    }
+    if (f.end_us <= f.start_us) {
+        snprintf(err, n, "end_us: must be after start_us");
+        return -1;
+    }
+    if (f.kind == GW_CORRUPT && f.bits == 0) {
+        snprintf(err, n, "bits: must be >= 1 for corrupt");
+        return -1;
+    }
+    if (f.kind == GW_BABBLE && f.dir == GW_BOTH) {
+        snprintf(err, n,
+                 "dir: babble needs one side (c2d: flood on the drive side, d2c: controller)");
+        return -1;
+    }
+    f.rng = f.seed * 0x9E3779B97F4A7C15ULL + 0x632BE59BD9B4E019ULL + (uint64_t)g->n;
+    if (f.rng == 0) {
+        f.rng = 1;
+    }
+    g->f[g->n++] = f;
+    return 0;
+}
+
+int gw_parse_line(gw_t *g, const char *line, char *err, size_t errlen) {
+    char buf[1024];
+    if (strlen(line) >= sizeof buf) {
+        snprintf(err, errlen, "line: longer than %zu characters", sizeof buf - 1);
+        return -1;
+    }
+    strcpy(buf, line);
+    char *hash = strchr(buf, '#');
+    if (hash) {
+        *hash = '\0';
+    }
+    char *p = buf + strspn(buf, " \t\r");
+    size_t len = strlen(p);
+    while (len && (p[len - 1] == ' ' || p[len - 1] == '\t' || p[len - 1] == '\r')) {
+        p[--len] = '\0';
+    }
+    if (*p == '\0') {
+        return 0;
+    }
+    if (strncmp(p, "fault", 5) == 0 && (p[5] == ' ' || p[5] == '\t')) {
+        return parse_fault(g, p + 6, err, errlen);
+    }
+    if (strncmp(p, "exempt", 6) == 0 && (p[6] == ' ' || p[6] == '\t')) {
+        int n;
+        if (parse_ids(p + 7 + strspn(p + 7, " \t"), g->exempt + g->n_exempt,
+                      GW_MAX_EXEMPT - g->n_exempt, &n) != 0) {
+            return set_err(err, errlen, "exempt", "must be comma-separated 11-bit IDs", p + 7);
+        }
+        g->n_exempt += n;
+        return 0;
+    }
+    return set_err(err, errlen, "directive", "must be 'fault' or 'exempt'", p);
+}
+
+int gw_load(gw_t *g, const char *path, char *err, size_t errlen) {
+    FILE *fh = fopen(path, "r");
+    if (fh == NULL) {
+        snprintf(err, errlen, "%s: cannot open: %s", path, strerror(errno));
+        return -1;
+    }
+    char line[1100], msg[400];
+    int lineno = 0, rc = 0;
+    while (fgets(line, sizeof line, fh)) {
+        lineno++;
+        line[strcspn(line, "\n")] = '\0';
+        if (gw_parse_line(g, line, msg, sizeof msg) != 0) {
+            snprintf(err, errlen, "%s:%d: %s", path, lineno, msg);
+            rc = -1;
+            break;
+        }
+    }
+    fclose(fh);
+    return rc;
+}
+
+/* ---------------------------------------------------------------- processing */
+
+static int exempt(const gw_t *g, uint32_t id) {
+    for (int i = 0; i < g->n_exempt; i++) {
+        if (g->exempt[i] == id) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* Window, direction, ID and count of fault f for a frame of ID id going dir at scenario time t. */
+static int matches(const gw_t *g, const gw_fault_t *f, int dir, uint32_t id, int64_t t) {
+    if (!g->started || t < f->start_us || t >= f->end_us || !(f->dir & dir)) {
+        return 0;
+    }
+    if (f->count && f->hits >= f->count) {
+        return 0;
+    }
+    if (f->n_ids == 0) {
+        return !exempt(g, id);
+    }
+    for (int i = 0; i < f->n_ids; i++) {
+        if (f->ids[i] == id) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* matches() and the fault's probability draw (one draw per matching frame). */
+static int hit(gw_t *g, gw_fault_t *f, int dir, uint32_t id, int64_t t) {
+    if (!matches(g, f, dir, id, t)) {
+        return 0;
+    }
+    if (f->prob < 1.0 && !(rng_unit(&f->rng) < f->prob)) {
+        return 0;
+    }
+    f->hits++;
+    g->st.hit[f->kind]++;
+    return 1;
+}
+
+static void enqueue(gw_t *g, const struct can_frame *fr, int dir, int64_t due_us) {
+    if (g->nq >= GW_QUEUE) {
+        g->st.queue_full++;
+        return;
+    }
+    size_t i = g->nq;
+    while (i > 0 && g->q[i - 1].due_us > due_us) { /* stable: after every entry due no later */
+        i--;
+    }
+    memmove(&g->q[i + 1], &g->q[i], (g->nq - i) * sizeof g->q[0]);
+    g->q[i] = (gw_out_t){*fr, dir, due_us, g->seq++};
+    g->nq++;
+}
+
+static void corrupt(gw_fault_t *f, struct can_frame *fr, int change_dlc) {
+    if (change_dlc) {
+        uint8_t old = fr->can_dlc > 8 ? 8 : fr->can_dlc;
+        fr->can_dlc = f->dlc;
+        for (int b = old; b < 8; b++) {
+            fr->data[b] = 0; /* what a receiver of the longer frame would see: zeros */
+        }
+    }
+    int nbits = (fr->can_dlc > 8 ? 8 : fr->can_dlc) * 8;
+    for (uint32_t i = 0; i < f->bits && nbits > 0; i++) {
+        uint64_t bit = rng_next(&f->rng) % (uint64_t)nbits;
+        fr->data[bit / 8] ^= (uint8_t)(1u << (bit % 8));
+    }
+}
+
+void gw_process(gw_t *g, int dir, const struct can_frame *in, int64_t now_us) {
+    g->st.rx[dir]++;
+    uint32_t id = in->can_id & CAN_SFF_MASK;
+    int plain = !(in->can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG));
+    if (!g->started && dir == GW_C2D && plain && id == GW_SYNC_ID && in->can_dlc == 1) {
+        g->started = 1;
+        g->t0_us = now_us;
+    }
+    int64_t t = now_us - g->t0_us;
+    struct can_frame fr = *in;
+    int64_t due = now_us;
+    int copies = 1;
+    int held_by = -1;
+    for (int i = 0; i < g->n; i++) {
+        gw_fault_t *f = &g->f[i];
+        if (f->kind == GW_REORDER && f->held && f->held_dir == dir) {
+            continue; /* this frame releases the held one (below); it is not held itself */
+        }
+        if (f->kind == GW_BABBLE || !hit(g, f, dir, id, t)) {
+            continue;
+        }
+        switch (f->kind) {
+        case GW_DROP:
+        case GW_LINK_DOWN:
+            copies = 0;
+            break;
+        case GW_DELAY:
+            due += f->delay_us;
+            break;
+        case GW_DUPLICATE:
+            copies = copies ? 2 : 0;
+            break;
+        case GW_CORRUPT:
+        case GW_CORRUPT_DLC:
+            corrupt(f, &fr, f->kind == GW_CORRUPT_DLC);
+            break;
+        case GW_REORDER:
+            held_by = i;
+            break;
+        default:
+            break;
+        }
+        if (copies == 0) {
+            break;
+        }
+    }
+    if (copies && held_by >= 0) {
+        gw_fault_t *f = &g->f[held_by];
+        f->held = 1;
+        f->held_dir = dir;
+        f->held_fr = fr;
+        f->held_until_us = due + f->hold_us;
+        copies = 0;
+    }
+    for (int c = 0; c < copies; c++) {
+        enqueue(g, &fr, dir, due);
+    }
+    for (int i = 0; i < g->n; i++) { /* a frame in the held one's direction: it goes after it */
+        gw_fault_t *f = &g->f[i];
+        if (f->kind == GW_REORDER && f->held && i != held_by && f->held_dir == dir) {
+            enqueue(g, &f->held_fr, dir, due);
+            f->held = 0;
+        }
+    }
+}
+
+int gw_pop(gw_t *g, int64_t now_us, gw_out_t *out) {
+    if (g->nq == 0 || g->q[0].due_us > now_us) {
+        return 0;
+    }
+    *out = g->q[0];
+    g->nq--;
+    memmove(&g->q[0], &g->q[1], g->nq * sizeof g->q[0]);
+    g->st.tx[out->dir]++;
+    return 1;
+}
+
+int64_t gw_next_due(const gw_t *g) {
+    int64_t next = g->nq ? g->q[0].due_us : INT64_MAX;
+    for (int i = 0; i < g->n; i++) {
+        const gw_fault_t *f = &g->f[i];
+        if (f->kind == GW_REORDER && f->held && f->held_until_us < next) {
+            next = f->held_until_us;
+        }
+        if (f->kind == GW_BABBLE && g->started && (f->count == 0 || f->hits < f->count)) {
+            int64_t at = f->next_babble_us > f->start_us ? f->next_babble_us : f->start_us;
+            if (at < f->end_us && g->t0_us + at < next) {
+                next = g->t0_us + at;
+            }
+        }
+    }
+    return next;
+}
+
+int gw_babble(gw_t *g, int64_t now_us, gw_out_t *out) {
+    for (int i = 0; i < g->n; i++) {
+        gw_fault_t *f = &g->f[i];
+        if (f->kind == GW_REORDER && f->held && f->held_until_us <= now_us) {
+            enqueue(g, &f->held_fr, f->held_dir, now_us);
+            f->held = 0; /* nothing followed within hold_us: sent late, alone */
+        }
+    }
+    if (!g->started) {
+        return 0;
+    }
+    int64_t t = now_us - g->t0_us;
+    for (int i = 0; i < g->n; i++) {
+        gw_fault_t *f = &g->f[i];
+        if (f->kind != GW_BABBLE || t < f->start_us || t >= f->end_us ||
+            (f->count && f->hits >= f->count)) {
+            continue;
+        }
+        int64_t period = (int64_t)llround(1e6 / f->rate_hz);
+        if (period < 1) {
+            period = 1;
+        }
+        if (f->next_babble_us < f->start_us || f->next_babble_us < t - 10000) {
+            f->next_babble_us = t; /* window opened, or the sender fell behind: no catch-up burst */
+        }
+        if (f->next_babble_us > t) {
+            continue;
+        }
+        f->next_babble_us += period;
+        f->hits++;
+        g->st.hit[GW_BABBLE]++;
+        memset(out, 0, sizeof *out);
+        out->fr.can_id = f->babble_id;
+        out->fr.can_dlc = 8;
+        uint64_t r = rng_next(&f->rng);
+        memcpy(out->fr.data, &r, 8);
+        out->dir = f->dir;
+        out->due_us = now_us;
+        g->st.tx[f->dir]++;
+        return 1;
+    }
+    return 0;
+}

@@ -1,0 +1,122 @@
+/* gw: the pure fault logic of the bus fault injector (tools/gateway.c, docs/faults.md).
+ *
+ * The gateway sits between two CAN interfaces, the controller side and the drive side, and
+ * forwards every frame both ways. gw_process() is handed each received frame with its direction
+ * and the time (µs, any monotonic origin); it applies the faults whose window, direction and IDs
+ * match, and queues what is to be sent, each with the instant it is due. gw_pop() hands back the
+ * frames due at a given time, in due order (equal due times keep their arrival order);
+ * gw_babble() the flood frames of an active babble fault. Nothing here does I/O or reads a clock,
+ * so every fault is unit-tested with chosen times (controller_c/tests/test_gateway.c).
+ *
+ * Fault windows are relative to the first SYNC (ID 0x080, DLC 1) seen from the controller side:
+ * before it no fault is active. Truth frames and any other IDs listed with "exempt" are never
+ * touched by a fault that names no IDs (an "all IDs" fault), so scoring keeps its truth.
+ *
+ * Config (one directive a line, key=value tokens; '#' starts a comment; errors name FILE:LINE:
+ * key): exempt 0x281 0x282 0x283 0x284 fault kind=drop dir=d2c ids=0x182 start_us=1000000
+ * end_us=1200000 [prob=0.5 seed=7] [count=1] fault kind=delay dir=both delay_us=40000 ...
+ * kind=duplicate  kind=reorder [hold_us=20000] fault kind=corrupt bits=3 [seed=1] kind=corrupt_dlc
+ * dlc=2 [bits=0] fault kind=babble babble_id=0x001 rate_hz=8000 dir=c2d   kind=link_down
+ */
+#ifndef GW_H
+#define GW_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include <linux/can.h>
+
+enum {
+    GW_C2D = 1,
+    GW_D2C = 2,
+    GW_BOTH = 3
+}; /* direction: controller -> drive, drive -> controller */
+
+enum {
+    GW_DROP,
+    GW_DELAY,
+    GW_DUPLICATE,
+    GW_REORDER,
+    GW_CORRUPT,
+    GW_CORRUPT_DLC,
+    GW_BABBLE,
+    GW_LINK_DOWN,
+    GW_N_KINDS
+};
+
+#define GW_MAX_FAULTS 32
+#define GW_MAX_IDS 16
+#define GW_MAX_EXEMPT 32
+#define GW_QUEUE 4096 /* frames waiting to be sent (delayed, held); more are dropped and counted   \
+                       */
+#define GW_SYNC_ID 0x080u
+
+typedef struct {
+    int kind, dir;
+    uint32_t ids[GW_MAX_IDS];
+    int n_ids;                /* 0: every ID that is not exempt */
+    int64_t start_us, end_us; /* window from the first SYNC, [start, end) */
+    double prob;              /* drop/duplicate/corrupt: the chance a matching frame is hit */
+    uint64_t count;           /* at most this many frames hit (0: no limit): 1 single, N burst */
+    uint64_t seed;
+    int64_t delay_us;         /* delay */
+    int64_t hold_us;          /* reorder: longest hold without a following frame */
+    uint32_t bits;            /* corrupt: bits flipped in the payload */
+    uint8_t dlc;              /* corrupt_dlc: the new DLC */
+    uint32_t babble_id;       /* babble */
+    double rate_hz;           /* babble: frames per second */
+    uint64_t rng;             /* state (xorshift64*) */
+    uint64_t hits;            /* frames this fault acted on */
+    int64_t next_babble_us;   /* babble: next flood frame due (scenario time) */
+    int held;                 /* reorder: a frame is held */
+    int held_dir;             /* reorder: its direction */
+    struct can_frame held_fr; /* reorder: the held frame */
+    int64_t held_until_us;    /* reorder: sent alone at this time if nothing follows */
+} gw_fault_t;
+
+typedef struct {
+    struct can_frame fr;
+    int dir;        /* GW_C2D: send on the drive side; GW_D2C: on the controller side */
+    int64_t due_us; /* absolute, in the caller's time base */
+    uint64_t seq;
+} gw_out_t;
+
+typedef struct {
+    uint64_t rx[3], tx[3];    /* per direction (index GW_C2D, GW_D2C) */
+    uint64_t hit[GW_N_KINDS]; /* frames acted on, per kind */
+    uint64_t queue_full;      /* frames lost because the queue was full */
+} gw_stats_t;
+
+typedef struct {
+    gw_fault_t f[GW_MAX_FAULTS];
+    int n;
+    uint32_t exempt[GW_MAX_EXEMPT];
+    int n_exempt;
+    int started;   /* the first SYNC has been seen */
+    int64_t t0_us; /* its time */
+    gw_out_t q[GW_QUEUE];
+    size_t nq;
+    uint64_t seq;
+    gw_stats_t st;
+} gw_t;
+
+const char *gw_kind_name(int kind);
+
+void gw_init(gw_t *g);
+/* One config line (without its newline). 0, or -1 with "key: message" in err. */
+int gw_parse_line(gw_t *g, const char *line, char *err, size_t errlen);
+/* A whole config file: 0, or -1 with "FILE:LINE: key: message" in err. */
+int gw_load(gw_t *g, const char *path, char *err, size_t errlen);
+
+/* A frame received travelling in direction dir at now_us: faults applied, outputs queued. */
+void gw_process(gw_t *g, int dir, const struct can_frame *in, int64_t now_us);
+/* The next queued frame due at or before now_us, in due order: 1 and *out, or 0. */
+int gw_pop(gw_t *g, int64_t now_us, gw_out_t *out);
+/* The earliest instant anything (queued frame, held frame, babble frame) is due; INT64_MAX if none.
+ */
+int64_t gw_next_due(const gw_t *g);
+/* Releases held (reorder) frames whose hold expired, and gives the next due babble frame: 1 and
+ * *out (send it now), or 0. Call it until it returns 0 whenever the loop wakes. */
+int gw_babble(gw_t *g, int64_t now_us, gw_out_t *out);
+
+#endif

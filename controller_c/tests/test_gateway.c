@@ -1,0 +1,231 @@
+/* The gateway's fault logic (src/gw.c) with chosen times: every fault kind, windows, directions,
+ * counts, the seeded probability, the config parser's located errors. */
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "check.h"
+#include "gw.h"
+
+static gw_t g;
+
+static struct can_frame frame(uint32_t id, uint8_t dlc, uint8_t b0) {
+    struct can_frame f;
+    memset(&f, 0, sizeof f);
+    f.can_id = id;
+    f.can_dlc = dlc;
+    f.data[0] = b0;
+    return f;
+}
+
+static void setup(const char *line) {
+    char err[300];
+    gw_init(&g);
+    CHECK(gw_parse_line(&g, "exempt 0x281,0x282", err, sizeof err) == 0);
+    if (line) {
+        int rc = gw_parse_line(&g, line, err, sizeof err);
+        if (rc != 0) {
+            fprintf(stderr, "parse: %s\n", err);
+        }
+        CHECK(rc == 0);
+    }
+    struct can_frame sync = frame(GW_SYNC_ID, 1, 1);
+    gw_process(&g, GW_C2D, &sync, 1000); /* scenario time 0 = t 1000 µs */
+    gw_out_t o;
+    while (gw_pop(&g, 1000, &o)) { /* the SYNC itself (unless an all-IDs fault took it) */
+        CHECK(o.fr.can_id == GW_SYNC_ID && o.dir == GW_C2D);
+    }
+    CHECK(g.started && g.t0_us == 1000);
+}
+
+/* Send one frame at scenario time t (µs); how many came out by t + 1 (and the first in *o). */
+static int through(int dir, uint32_t id, int64_t t, gw_out_t *o) {
+    struct can_frame f = frame(id, 7, 0x5A);
+    gw_process(&g, dir, &f, 1000 + t);
+    int n = 0;
+    gw_out_t tmp;
+    while (gw_pop(&g, 1000 + t + 1, n ? &tmp : o)) {
+        n++;
+    }
+    return n;
+}
+
+static void test_forward_and_window(void) {
+    gw_out_t o;
+    setup("fault kind=drop dir=d2c ids=0x182 start_us=100000 end_us=200000");
+    CHECK(through(GW_D2C, 0x182, 99999, &o) == 1 && o.dir == GW_D2C && o.fr.data[0] == 0x5A);
+    CHECK(through(GW_D2C, 0x182, 100000, &o) == 0);
+    CHECK(through(GW_D2C, 0x182, 199999, &o) == 0);
+    CHECK(through(GW_D2C, 0x182, 200000, &o) == 1);
+    CHECK(through(GW_D2C, 0x181, 150000, &o) == 1); /* other ID */
+    CHECK(through(GW_C2D, 0x182, 150000, &o) == 1); /* other direction */
+    CHECK(g.st.hit[GW_DROP] == 2);
+}
+
+static void test_no_fault_before_first_sync(void) {
+    char err[200];
+    gw_init(&g);
+    CHECK(gw_parse_line(&g, "fault kind=link_down", err, sizeof err) == 0);
+    struct can_frame f = frame(0x701, 1, 0);
+    gw_process(&g, GW_D2C, &f, 5);
+    gw_out_t o;
+    CHECK(gw_pop(&g, 5, &o) == 1); /* boot-up before SYNC passes */
+    struct can_frame sync = frame(GW_SYNC_ID, 1, 1);
+    gw_process(&g, GW_C2D, &sync, 10); /* the SYNC that starts the clock is itself in the window */
+    CHECK(gw_pop(&g, 10, &o) == 0);
+}
+
+static void test_single_and_burst(void) {
+    gw_out_t o;
+    setup("fault kind=drop ids=0x182 count=1");
+    CHECK(through(GW_D2C, 0x182, 10, &o) == 0);
+    CHECK(through(GW_D2C, 0x182, 20, &o) == 1);
+    setup("fault kind=drop ids=0x182 count=3");
+    int got = 0;
+    for (int i = 0; i < 6; i++) {
+        got += through(GW_D2C, 0x182, 10 * (i + 1), &o);
+    }
+    CHECK(got == 3);
+}
+
+static void test_probability_is_seeded(void) {
+    gw_out_t o;
+    int a[200], b[200], passed = 0;
+    setup("fault kind=drop prob=0.3 seed=42");
+    for (int i = 0; i < 200; i++) {
+        passed += a[i] = through(GW_D2C, 0x181, i + 1, &o);
+    }
+    setup("fault kind=drop prob=0.3 seed=42");
+    for (int i = 0; i < 200; i++) {
+        b[i] = through(GW_D2C, 0x181, i + 1, &o);
+    }
+    CHECK(memcmp(a, b, sizeof a) == 0);
+    CHECK(passed > 110 && passed < 170); /* 140 expected */
+}
+
+static void test_exempt_ids(void) {
+    gw_out_t o;
+    setup("fault kind=link_down");
+    CHECK(through(GW_D2C, 0x281, 10, &o) == 1); /* truth passes an all-IDs fault */
+    CHECK(through(GW_D2C, 0x181, 10, &o) == 0);
+    CHECK(through(GW_C2D, 0x201, 10, &o) == 0);
+    setup("fault kind=drop ids=0x281");
+    CHECK(through(GW_D2C, 0x281, 10, &o) == 0); /* but can be named */
+}
+
+static void test_delay_keeps_order(void) {
+    gw_out_t o;
+    setup("fault kind=delay ids=0x182 delay_us=40000");
+    struct can_frame f1 = frame(0x182, 7, 1), f2 = frame(0x183, 7, 2), f3 = frame(0x182, 7, 3);
+    gw_process(&g, GW_D2C, &f1, 2000);
+    gw_process(&g, GW_D2C, &f2, 2000);
+    gw_process(&g, GW_D2C, &f3, 2100);
+    CHECK(gw_next_due(&g) == 2000);
+    CHECK(gw_pop(&g, 2000, &o) == 1 && o.fr.can_id == 0x183);
+    CHECK(gw_pop(&g, 41999, &o) == 0);
+    CHECK(gw_next_due(&g) == 42000);
+    CHECK(gw_pop(&g, 42000, &o) == 1 && o.fr.data[0] == 1);
+    CHECK(gw_pop(&g, 42100, &o) == 1 && o.fr.data[0] == 3);
+    CHECK(gw_next_due(&g) == INT64_MAX);
+}
+
+static void test_duplicate(void) {
+    gw_out_t o;
+    setup("fault kind=duplicate ids=0x201 dir=c2d");
+    CHECK(through(GW_C2D, 0x201, 10, &o) == 2);
+    CHECK(through(GW_D2C, 0x201, 10, &o) == 1);
+}
+
+static void test_reorder(void) {
+    gw_out_t o;
+    setup("fault kind=reorder ids=0x182 dir=d2c count=1 hold_us=5000");
+    struct can_frame a = frame(0x182, 7, 1), b = frame(0x183, 7, 2);
+    gw_process(&g, GW_D2C, &a, 2000);
+    CHECK(gw_pop(&g, 2000, &o) == 0); /* held */
+    gw_process(&g, GW_D2C, &b, 2100);
+    CHECK(gw_pop(&g, 2100, &o) == 1 && o.fr.can_id == 0x183);
+    CHECK(gw_pop(&g, 2100, &o) == 1 && o.fr.can_id == 0x182);
+    CHECK(g.st.hit[GW_REORDER] == 1);
+    /* nothing follows: the held frame goes out alone after hold_us */
+    setup("fault kind=reorder ids=0x182 dir=d2c count=1 hold_us=5000");
+    gw_process(&g, GW_D2C, &a, 2000);
+    CHECK(gw_next_due(&g) == 7000);
+    CHECK(gw_babble(&g, 7000, &o) == 0);
+    CHECK(gw_pop(&g, 7000, &o) == 1 && o.fr.can_id == 0x182 && o.dir == GW_D2C);
+}
+
+static void test_corrupt(void) {
+    gw_out_t o;
+    setup("fault kind=corrupt ids=0x182 bits=1 seed=3");
+    CHECK(through(GW_D2C, 0x182, 10, &o) == 1);
+    CHECK(o.fr.can_dlc == 7);
+    struct can_frame ref = frame(0x182, 7, 0x5A);
+    int diff = 0;
+    for (int i = 0; i < 8; i++) {
+        diff += __builtin_popcount((unsigned)(o.fr.data[i] ^ ref.data[i]));
+    }
+    CHECK(diff == 1);
+    setup("fault kind=corrupt_dlc ids=0x182 dlc=3 bits=0");
+    CHECK(through(GW_D2C, 0x182, 10, &o) == 1);
+    CHECK(o.fr.can_dlc == 3 && o.fr.data[0] == 0x5A);
+    setup("fault kind=corrupt_dlc ids=0x182 dlc=8 bits=0");
+    CHECK(through(GW_D2C, 0x182, 10, &o) == 1 && o.fr.can_dlc == 8 && o.fr.data[7] == 0);
+}
+
+static void test_babble(void) {
+    gw_out_t o;
+    setup("fault kind=babble babble_id=0x001 dir=c2d rate_hz=1000 start_us=10000 end_us=20000");
+    CHECK(gw_babble(&g, 1000 + 9999, &o) == 0);
+    CHECK(gw_next_due(&g) == 1000 + 10000);
+    int n = 0;
+    for (int64_t t = 10000; t < 25000; t += 100) {
+        while (gw_babble(&g, 1000 + t, &o)) {
+            CHECK(o.fr.can_id == 0x001 && o.fr.can_dlc == 8 && o.dir == GW_C2D);
+            n++;
+        }
+    }
+    CHECK(n == 10); /* 10 ms at 1 kHz */
+}
+
+static void test_config_errors(void) {
+    char err[300];
+    gw_init(&g);
+    CHECK(gw_parse_line(&g, "fault kind=smash", err, sizeof err) != 0 && strstr(err, "kind:"));
+    CHECK(gw_parse_line(&g, "fault kind=drop prob=2", err, sizeof err) != 0 &&
+          strstr(err, "prob:"));
+    CHECK(gw_parse_line(&g, "fault kind=drop ids=0x800", err, sizeof err) != 0 &&
+          strstr(err, "ids:"));
+    CHECK(gw_parse_line(&g, "fault kind=drop start_us=5 end_us=5", err, sizeof err) != 0 &&
+          strstr(err, "end_us:"));
+    CHECK(gw_parse_line(&g, "fault dir=c2d", err, sizeof err) != 0 && strstr(err, "kind: missing"));
+    CHECK(gw_parse_line(&g, "fault kind=babble", err, sizeof err) != 0 && strstr(err, "dir:"));
+    CHECK(gw_parse_line(&g, "fault kind=drop bogus=1", err, sizeof err) != 0 &&
+          strstr(err, "bogus:"));
+    CHECK(gw_parse_line(&g, "frobnicate", err, sizeof err) != 0 && strstr(err, "directive"));
+    CHECK(gw_parse_line(&g, "  # comment only", err, sizeof err) == 0 && g.n == 0);
+    FILE *f = fopen("test_gateway_bad.cfg", "w");
+    CHECK(f != NULL);
+    if (f) {
+        fputs("# ok\nfault kind=drop\nfault kind=delay delay_us=-1\n", f);
+        fclose(f);
+        gw_init(&g);
+        CHECK(gw_load(&g, "test_gateway_bad.cfg", err, sizeof err) != 0);
+        CHECK(strstr(err, "test_gateway_bad.cfg:3: delay_us:") != NULL);
+        remove("test_gateway_bad.cfg");
+    }
+}
+
+int main(void) {
+    test_forward_and_window();
+    test_no_fault_before_first_sync();
+    test_single_and_burst();
+    test_probability_is_seeded();
+    test_exempt_ids();
+    test_delay_keeps_order();
+    test_duplicate();
+    test_reorder();
+    test_corrupt();
+    test_babble();
+    test_config_errors();
+    return check_report("test_gateway");
+}
