@@ -116,6 +116,7 @@ static int fault_key(gw_fault_t *f, const char *k, const char *v, char *err, siz
     } ints[] = {{"start_us", 0, INT64_MAX / 4, &f->start_us},
                 {"end_us", 1, INT64_MAX / 4, &f->end_us},
                 {"delay_us", 0, 60000000, &f->delay_us},
+                {"delay_syncs", 0, 100000, &f->delay_syncs},
                 {"hold_us", 1, 60000000, &f->hold_us}};
     for (size_t j = 0; j < sizeof ints / sizeof ints[0]; j++) {
         if (strcmp(k, ints[j].name) == 0) {
@@ -231,6 +232,11 @@ int gw_parse_line(gw_t *g, const char *line, char *err, size_t errlen) {
     if (strncmp(p, "fault", 5) == 0 && (p[5] == ' ' || p[5] == '\t')) {
         return parse_fault(g, p + 6, err, errlen);
     }
+    if (strncmp(p, "clock dt_us=", 12) == 0) {
+        return parse_i64(p + 12, 1, 10000000, &g->dt_us) == 0
+                   ? 0
+                   : set_err(err, errlen, "clock", "dt_us must be an integer in [1, 1e7]", p + 12);
+    }
     if (strncmp(p, "exempt", 6) == 0 && (p[6] == ' ' || p[6] == '\t')) {
         int n;
         if (parse_ids(p + 7 + strspn(p + 7, " \t"), g->exempt + g->n_exempt,
@@ -240,7 +246,7 @@ int gw_parse_line(gw_t *g, const char *line, char *err, size_t errlen) {
         g->n_exempt += n;
         return 0;
     }
-    return set_err(err, errlen, "directive", "must be 'fault' or 'exempt'", p);
+    return set_err(err, errlen, "directive", "must be 'fault', 'exempt' or 'clock dt_us=N'", p);
 }
 
 int gw_load(gw_t *g, const char *path, char *err, size_t errlen) {
@@ -307,7 +313,8 @@ static int hit(gw_t *g, gw_fault_t *f, int dir, uint32_t id, int64_t t) {
     return 1;
 }
 
-static void enqueue(gw_t *g, const struct can_frame *fr, int dir, int64_t due_us) {
+static void enqueue_at(gw_t *g, const struct can_frame *fr, int dir, int64_t due_us,
+                       uint64_t due_sync) {
     if (g->nq >= GW_QUEUE) {
         g->st.queue_full++;
         return;
@@ -317,8 +324,37 @@ static void enqueue(gw_t *g, const struct can_frame *fr, int dir, int64_t due_us
         i--;
     }
     memmove(&g->q[i + 1], &g->q[i], (g->nq - i) * sizeof g->q[0]);
-    g->q[i] = (gw_out_t){*fr, dir, due_us, g->seq++};
+    g->q[i] = (gw_out_t){*fr, dir, due_us, g->seq++, due_sync};
     g->nq++;
+}
+
+static void enqueue(gw_t *g, const struct can_frame *fr, int dir, int64_t due_us) {
+    enqueue_at(g, fr, dir, due_us, 0);
+}
+
+/* After SYNC number g->syncs was queued: the frames waiting for it are due now, after it (in
+ * their arrival order), then the queue is put back in (due, seq) order by an insertion sort. */
+static void release_syncs(gw_t *g, int64_t now_us) {
+    for (size_t i = 0; i < g->nq; i++) {
+        if (g->q[i].due_us == INT64_MAX && g->q[i].due_sync <= g->syncs) {
+            g->q[i].due_us = now_us;
+            g->q[i].seq = g->seq++;
+        }
+    }
+    for (size_t i = 1; i < g->nq; i++) {
+        gw_out_t o = g->q[i];
+        size_t j = i;
+        while (j > 0 && (g->q[j - 1].due_us > o.due_us ||
+                         (g->q[j - 1].due_us == o.due_us && g->q[j - 1].seq > o.seq))) {
+            g->q[j] = g->q[j - 1];
+            j--;
+        }
+        g->q[j] = o;
+    }
+}
+
+static int64_t scn_time(const gw_t *g, int64_t now_us) {
+    return g->dt_us > 0 ? (int64_t)(g->syncs - 1) * g->dt_us : now_us - g->t0_us;
 }
 
 static void corrupt(gw_fault_t *f, struct can_frame *fr, int change_dlc) {
@@ -340,13 +376,18 @@ void gw_process(gw_t *g, int dir, const struct can_frame *in, int64_t now_us) {
     g->st.rx[dir]++;
     uint32_t id = in->can_id & CAN_SFF_MASK;
     int plain = !(in->can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG));
-    if (!g->started && dir == GW_C2D && plain && id == GW_SYNC_ID && in->can_dlc == 1) {
-        g->started = 1;
-        g->t0_us = now_us;
+    int is_sync = dir == GW_C2D && plain && id == GW_SYNC_ID && in->can_dlc == 1;
+    if (is_sync) {
+        g->syncs++;
+        if (!g->started) {
+            g->started = 1;
+            g->t0_us = now_us;
+        }
     }
-    int64_t t = now_us - g->t0_us;
+    int64_t t = scn_time(g, now_us);
     struct can_frame fr = *in;
     int64_t due = now_us;
+    uint64_t due_sync = 0;
     int copies = 1;
     int held_by = -1;
     for (int i = 0; i < g->n; i++) {
@@ -364,6 +405,9 @@ void gw_process(gw_t *g, int dir, const struct can_frame *in, int64_t now_us) {
             break;
         case GW_DELAY:
             due += f->delay_us;
+            if (f->delay_syncs) {
+                due_sync = g->syncs + (uint64_t)f->delay_syncs;
+            }
             break;
         case GW_DUPLICATE:
             copies = copies ? 2 : 0;
@@ -391,7 +435,10 @@ void gw_process(gw_t *g, int dir, const struct can_frame *in, int64_t now_us) {
         copies = 0;
     }
     for (int c = 0; c < copies; c++) {
-        enqueue(g, &fr, dir, due);
+        enqueue_at(g, &fr, dir, due_sync ? INT64_MAX : due, due_sync);
+    }
+    if (is_sync) {
+        release_syncs(g, now_us);
     }
     for (int i = 0; i < g->n; i++) { /* a frame in the held one's direction: it goes after it */
         gw_fault_t *f = &g->f[i];
@@ -420,11 +467,11 @@ int64_t gw_next_due(const gw_t *g) {
         if (f->kind == GW_REORDER && f->held && f->held_until_us < next) {
             next = f->held_until_us;
         }
-        if (f->kind == GW_BABBLE && g->started && (f->count == 0 || f->hits < f->count)) {
-            int64_t at = f->next_babble_us > f->start_us ? f->next_babble_us : f->start_us;
-            if (at < f->end_us && g->t0_us + at < next) {
-                next = g->t0_us + at;
-            }
+        if (f->kind != GW_BABBLE || !g->started || (f->count && f->hits >= f->count)) {
+            continue;
+        }
+        if (f->babbling && f->next_babble_us < next) {
+            next = f->next_babble_us; /* the opening of a window is seen at the next wake-up */
         }
     }
     return next;
@@ -441,21 +488,26 @@ int gw_babble(gw_t *g, int64_t now_us, gw_out_t *out) {
     if (!g->started) {
         return 0;
     }
-    int64_t t = now_us - g->t0_us;
+    int64_t t = scn_time(g, now_us);
     for (int i = 0; i < g->n; i++) {
         gw_fault_t *f = &g->f[i];
-        if (f->kind != GW_BABBLE || t < f->start_us || t >= f->end_us ||
-            (f->count && f->hits >= f->count)) {
+        if (f->kind != GW_BABBLE) {
+            continue;
+        }
+        int open = t >= f->start_us && t < f->end_us && !(f->count && f->hits >= f->count);
+        if (!open) {
+            f->babbling = 0;
             continue;
         }
         int64_t period = (int64_t)llround(1e6 / f->rate_hz);
         if (period < 1) {
             period = 1;
         }
-        if (f->next_babble_us < f->start_us || f->next_babble_us < t - 10000) {
-            f->next_babble_us = t; /* window opened, or the sender fell behind: no catch-up burst */
+        if (!f->babbling || f->next_babble_us < now_us - 10000) {
+            f->babbling = 1;
+            f->next_babble_us = now_us; /* window opened, or the sender fell behind: no burst */
         }
-        if (f->next_babble_us > t) {
+        if (f->next_babble_us > now_us) {
             continue;
         }
         f->next_babble_us += period;

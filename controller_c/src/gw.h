@@ -9,8 +9,11 @@
  * so every fault is unit-tested with chosen times (controller_c/tests/test_gateway.c).
  *
  * Fault windows are relative to the first SYNC (ID 0x080, DLC 1) seen from the controller side:
- * before it no fault is active. Truth frames and any other IDs listed with "exempt" are never
- * touched by a fault that names no IDs (an "all IDs" fault), so scoring keeps its truth.
+ * before it no fault is active. With "clock dt_us=N" scenario time is counted in SYNCs, (k - 1) N
+ * during cycle k, so windows land on the same cycles in lock-step (faster than real time) and in
+ * real time; without it, it is the time since the first SYNC. Truth frames and any other IDs listed
+ * with "exempt" are never touched by a fault that names no IDs (an "all IDs" fault), so scoring
+ * keeps its truth.
  *
  * Config (one directive a line, key=value tokens; '#' starts a comment; errors name FILE:LINE:
  * key): exempt 0x281 0x282 0x283 0x284 fault kind=drop dir=d2c ids=0x182 start_us=1000000
@@ -47,8 +50,9 @@ enum {
 #define GW_MAX_FAULTS 32
 #define GW_MAX_IDS 16
 #define GW_MAX_EXEMPT 32
-#define GW_QUEUE 4096 /* frames waiting to be sent (delayed, held); more are dropped and counted   \
-                       */
+#define GW_QUEUE                                                                                   \
+    4096 /* frames waiting to be sent (delayed, held); more are dropped and counted                \
+          */
 #define GW_SYNC_ID 0x080u
 
 typedef struct {
@@ -60,6 +64,7 @@ typedef struct {
     uint64_t count;           /* at most this many frames hit (0: no limit): 1 single, N burst */
     uint64_t seed;
     int64_t delay_us;         /* delay */
+    int64_t delay_syncs;      /* delay: until this many more SYNCs have passed */
     int64_t hold_us;          /* reorder: longest hold without a following frame */
     uint32_t bits;            /* corrupt: bits flipped in the payload */
     uint8_t dlc;              /* corrupt_dlc: the new DLC */
@@ -67,7 +72,8 @@ typedef struct {
     double rate_hz;           /* babble: frames per second */
     uint64_t rng;             /* state (xorshift64*) */
     uint64_t hits;            /* frames this fault acted on */
-    int64_t next_babble_us;   /* babble: next flood frame due (scenario time) */
+    int64_t next_babble_us;   /* babble: next flood frame due (caller's time base) */
+    int babbling;             /* babble: its window is open */
     int held;                 /* reorder: a frame is held */
     int held_dir;             /* reorder: its direction */
     struct can_frame held_fr; /* reorder: the held frame */
@@ -77,8 +83,9 @@ typedef struct {
 typedef struct {
     struct can_frame fr;
     int dir;        /* GW_C2D: send on the drive side; GW_D2C: on the controller side */
-    int64_t due_us; /* absolute, in the caller's time base */
+    int64_t due_us; /* absolute, in the caller's time base; INT64_MAX: waits for a SYNC */
     uint64_t seq;
+    uint64_t due_sync; /* with due_us INT64_MAX: released once this many SYNCs have passed */
 } gw_out_t;
 
 typedef struct {
@@ -94,6 +101,9 @@ typedef struct {
     int n_exempt;
     int started;   /* the first SYNC has been seen */
     int64_t t0_us; /* its time */
+    int64_t
+        dt_us; /* "clock dt_us=N": scenario time = (SYNCs seen - 1) x N, as lock-step counts it */
+    uint64_t syncs; /* SYNCs seen from the controller side */
     gw_out_t q[GW_QUEUE];
     size_t nq;
     uint64_t seq;

@@ -176,7 +176,6 @@ static void test_babble(void) {
     gw_out_t o;
     setup("fault kind=babble babble_id=0x001 dir=c2d rate_hz=1000 start_us=10000 end_us=20000");
     CHECK(gw_babble(&g, 1000 + 9999, &o) == 0);
-    CHECK(gw_next_due(&g) == 1000 + 10000);
     int n = 0;
     for (int64_t t = 10000; t < 25000; t += 100) {
         while (gw_babble(&g, 1000 + t, &o)) {
@@ -185,6 +184,32 @@ static void test_babble(void) {
         }
     }
     CHECK(n == 10); /* 10 ms at 1 kHz */
+}
+
+/* "clock dt_us": windows count SYNCs (lock-step runs faster than real time); delay_syncs. */
+static void test_sync_clock(void) {
+    char err[200];
+    gw_out_t o;
+    gw_init(&g);
+    CHECK(gw_parse_line(&g, "clock dt_us=20000", err, sizeof err) == 0);
+    CHECK(gw_parse_line(&g, "fault kind=drop ids=0x182 start_us=40000 end_us=60000", err,
+                        sizeof err) == 0);
+    CHECK(gw_parse_line(&g, "fault kind=delay ids=0x183 delay_syncs=1", err, sizeof err) == 0);
+    struct can_frame sync = frame(GW_SYNC_ID, 1, 1), fb = frame(0x182, 7, 0),
+                     fb3 = frame(0x183, 7, 9);
+    int passed[5];
+    for (int k = 1; k <= 5; k++) { /* 1 ms per cycle of wall time: cycle 3 is t = 40 ms */
+        gw_process(&g, GW_C2D, &sync, k * 1000);
+        CHECK(gw_pop(&g, k * 1000, &o) == 1 && o.fr.can_id == GW_SYNC_ID);
+        if (k > 1) { /* Feedback(k-1) of 0x183, held one SYNC, comes right after SYNC(k) */
+            CHECK(gw_pop(&g, k * 1000, &o) == 1 && o.fr.can_id == 0x183);
+        }
+        gw_process(&g, GW_D2C, &fb, k * 1000 + 100);
+        gw_process(&g, GW_D2C, &fb3, k * 1000 + 100);
+        passed[k - 1] = gw_pop(&g, k * 1000 + 100, &o);
+        CHECK(gw_pop(&g, k * 1000 + 100, &o) == 0);
+    }
+    CHECK(passed[0] && passed[1] && !passed[2] && passed[3] && passed[4]);
 }
 
 static void test_config_errors(void) {
@@ -226,6 +251,7 @@ int main(void) {
     test_reorder();
     test_corrupt();
     test_babble();
+    test_sync_clock();
     test_config_errors();
     return check_report("test_gateway");
 }
