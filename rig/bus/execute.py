@@ -41,6 +41,7 @@ from protocol.frames import (
     unpack_frame,
 )
 from rig.bus.canif import check_interface
+from rig.bus.gateway import start_gateway
 from rig.errors import ProcessError, RigError
 from rig.paths import BUILD_HINT, REPO
 from rig.progress import Progress
@@ -67,6 +68,7 @@ class Processes:
     host: subprocess.Popen[bytes] | None = None
     plant: subprocess.Popen[bytes] | None = None
     controller: subprocess.Popen[bytes] | None = None
+    gateway: subprocess.Popen[bytes] | None = None  # the bus fault injector (rig.bus.gateway)
     logs: list[IO[bytes]] = field(default_factory=list)
 
 
@@ -311,10 +313,14 @@ def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle |
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError):  # not in the main thread: leave handlers alone
             old_handlers[sig] = signal.signal(sig, on_signal)
-    if plan.rt_args("plant"):
-        plant_server = None  # a real-time run's plant asks Linux for its own --rt: its own process
+    if plan.rt_args("plant") or plan.gateway_config is not None:
+        plant_server = None  # real time: the plant asks for its own --rt; gateway: it is on the drive side
     try:
         host = _start_host(plan, procs)
+        if plan.gateway_config is not None:
+            procs.gateway = start_gateway(plan.host_bin.parent / "gateway", plan.interface,
+                                          plan.gateway_config, out,
+                                          lambda cmd, log, so: _start(cmd, log, procs, so))
         st["rig_host_start"] = time.monotonic() - t0
         _start_plant(plan, procs, prog, plant_server)
         st["plant_boot"] = time.monotonic() - t0 - st["rig_host_start"]
@@ -358,6 +364,9 @@ def _stop_all(procs: Processes, host: _HostOutput | None, server: PlantServer | 
     """Stop controller, plant, then rig_host (which drains its socket first): their statuses."""
     ctrl_rc = _stop(procs.controller, 5.0)
     plant_rc = server.end(procs.plant) if server is not None else _stop(procs.plant, 10.0)
+    _stop(procs.gateway, 5.0)  # it sends what it still holds, then its statistics
+    if procs.gateway is not None and procs.gateway.stdout is not None:
+        procs.gateway.stdout.close()
     # Everything sent is queued at rig_host now (the controller's 0 V shutdown frames too): on
     # SIGTERM it drains its socket, writes its statistics and exits.
     time.sleep(0.05)

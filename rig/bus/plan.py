@@ -55,6 +55,7 @@ class RunPlan:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     boot_timeout_s: float = 90.0  # Python start-up in the emulated VM is slow
     realtime: RealtimeOptions | None = None  # --rt of each process (real-time runs only)
+    gateway_config: str | None = None  # the bus fault injector's config (rig.bus.gateway); None: no gateway
 
     def rt_args(self, process: str) -> list[str]:
         return self.realtime.args(process) if self.realtime is not None and self.mode == "realtime" else []
@@ -79,13 +80,20 @@ class RunPlan:
         rows, cols = self.ref_lsb.shape
         return REFS_MAGIC + struct.pack("<II", rows, cols) + np.asarray(self.ref_lsb, dtype="<i4").tobytes()
 
+    @property
+    def drive_interface(self) -> str:
+        """Where the drives (the emulator) are: the gateway's far side, or the controller's interface."""
+        from rig.bus.gateway import drive_side
+
+        return drive_side(self.interface) if self.gateway_config is not None else self.interface
+
     def host_cmd(self) -> list[str]:
         return [str(self.host_bin), "--interface", self.interface, "--canlog", str(self.canlog),
                 "--refs", str(self.refs_file), "--nodes", _ids(self.node_ids),
                 "--progress-every", str(HOST_PROGRESS_EVERY), *self.rt_args("host")]
 
     def plant_cmd(self) -> list[str]:
-        cmd = [sys.executable, "-m", "plant_py", "--interface", self.interface, "--mode", self.mode,
+        cmd = [sys.executable, "-m", "plant_py", "--interface", self.drive_interface, "--mode", self.mode,
                "--dt", repr(self.dt_s), "--nodes", _ids(self.node_ids), "--idle-exit-s",
                str(PLANT_IDLE_EXIT_S), "--stats-json", str(self.out_dir / "plant_stats.json")]
         if self.plant_scenario is not None:
@@ -131,7 +139,19 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
     return RunPlan(name=case.name, interface=interface, mode=run_mode, dt_s=case.dt_s, cycles=case.cycles,
                    controller_config=case.scenario.controller, node_ids=case.node_ids, ref_lsb=case.ref_lsb,
                    out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta,
-                   realtime=case.scenario.realtime or DEFAULT_REALTIME)
+                   realtime=case.scenario.realtime or DEFAULT_REALTIME,
+                   gateway_config=gateway_config_of(case))
+
+
+def gateway_config_of(case: Case) -> str | None:
+    """The gateway's config text of a case with a [bus] table (rig.inputs.busfaults), else None."""
+    from protocol import protocol
+
+    bus = case.scenario.bus
+    if bus is None:
+        return None
+    truth = tuple(protocol().frame_id("truth", n) for n in case.node_ids)
+    return bus.gateway_text(case.dt_s, truth)
 
 
 def plan_references(name: str, interface: str, mode: str, dt_s: float, controller_config: Path,

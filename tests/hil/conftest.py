@@ -32,7 +32,7 @@ def vcan(c_build: Path) -> str:
 
 
 def _our_processes() -> list[str]:
-    """Command lines of plant/controller processes still alive (strays)."""
+    """Command lines of plant/controller/gateway processes still alive (strays)."""
     out = []
     for pid in os.listdir("/proc"):
         if not pid.isdigit() or int(pid) == os.getpid():
@@ -41,7 +41,7 @@ def _our_processes() -> list[str]:
             cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except OSError:
             continue
-        if "actuator_controller" in cmd or "-m plant_py" in cmd:
+        if "actuator_controller" in cmd or "-m plant_py" in cmd or cmd.split(" ")[0].endswith("/gateway"):
             out.append(f"{pid}: {cmd}")
     return out
 

@@ -1,0 +1,218 @@
+"""The ``[bus]`` table of a scenario: the bus fault injector (controller_c/tools/gateway.c).
+
+```toml
+[bus]
+gateway = true            # run through the gateway even without faults (default: when faults exist)
+
+[[bus.faults]]
+kind = "drop"             # drop | delay | duplicate | reorder | corrupt | corrupt_dlc | babble | link_down
+dir = "d2c"               # c2d (controller -> drives) | d2c (drives -> controller) | both (default)
+ids = [0x182]             # 11-bit IDs; absent: every ID except the emulator's truth frames (0x280+n)
+t_s = 1.0                 # window start, scenario time from the first SYNC (or cycle = 51: cycle 1 = t 0)
+duration_s = 0.2          # window length (or cycles = 10); absent: to the end of the run
+prob = 0.5                # drop / duplicate / corrupt: the chance per matching frame (default 1)
+seed = 7                  # of that draw and of the corrupted bits
+count = 1                 # at most this many frames (1: a single drop, N: a burst)
+delay_cycles = 2          # delay: until N more SYNCs have passed (or delay_us, wall-clock µs)
+hold_us = 20000           # reorder: the longest a frame is held waiting for one to overtake it
+bits = 3                  # corrupt, corrupt_dlc: bits flipped in the payload
+dlc = 2                   # corrupt_dlc: the new DLC
+babble_id = 0x001         # babble: the flooded ID, at rate_hz frames/s (default 8000: a full 1 Mbit/s bus)
+```
+
+Every error is a ConfigError "FILE:LINE: bus.faults[i].key: message" (exit 2); the gateway's own
+config (:meth:`BusFaults.gateway_text`) is the translation, in µs, that tools/gateway.c reads.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rig.errors import ConfigError
+
+KINDS = ("drop", "delay", "duplicate", "reorder", "corrupt", "corrupt_dlc", "babble", "link_down")
+DIRS = ("c2d", "d2c", "both")
+_BUS_KEYS = ("gateway", "faults")
+_FAULT_KEYS = ("kind", "dir", "ids", "t_s", "duration_s", "cycle", "cycles", "prob", "seed", "count",
+               "delay_cycles", "delay_us", "hold_us", "bits", "dlc", "babble_id", "rate_hz")
+_ONLY = {"prob": ("drop", "duplicate", "corrupt", "corrupt_dlc"), "delay_cycles": ("delay",),
+         "delay_us": ("delay",), "hold_us": ("reorder",), "bits": ("corrupt", "corrupt_dlc"),
+         "dlc": ("corrupt_dlc",), "babble_id": ("babble",), "rate_hz": ("babble",)}
+
+
+@dataclass(frozen=True)
+class BusFault:
+    kind: str
+    dir: str
+    ids: tuple[int, ...]
+    start: float  # seconds, or the cycle number (cycle 1 = the first SYNC, t = 0) when start_cycles
+    length: float | None  # seconds or cycles; None: to the end of the run
+    start_cycles: bool = False
+    length_cycles: bool = False
+    options: tuple[tuple[str, str], ...] = ()  # gateway keys already in its units (µs, counts)
+    delay_cycles: int | None = None
+
+
+@dataclass(frozen=True)
+class BusFaults:
+    faults: tuple[BusFault, ...] = ()
+    gateway: bool = True  # run through the gateway
+
+    def gateway_text(self, dt_s: float, exempt: tuple[int, ...]) -> str:
+        """The gateway's config file (src/gw.h), times in µs from the first SYNC."""
+        lines = ["# written by rig.inputs.busfaults from the scenario's [bus] table",
+                 f"clock dt_us={round(dt_s * 1e6)}"]
+        if exempt:
+            lines.append("exempt " + ",".join(f"0x{i:03x}" for i in exempt))
+        for f in self.faults:
+            start_s = (f.start - 1) * dt_s if f.start_cycles else f.start
+            toks = [f"kind={f.kind}", f"dir={f.dir}", f"start_us={round(start_s * 1e6)}"]
+            if f.length is not None:
+                length_s = f.length * dt_s if f.length_cycles else f.length
+                toks.append(f"end_us={round((start_s + length_s) * 1e6)}")
+            if f.ids:
+                toks.append("ids=" + ",".join(f"0x{i:03x}" for i in f.ids))
+            if f.delay_cycles is not None:
+                toks.append(f"delay_syncs={f.delay_cycles}")
+            toks += [f"{k}={v}" for k, v in f.options]
+            lines.append("fault " + " ".join(toks))
+        return "\n".join(lines) + "\n"
+
+
+def _locate(text: str, index: int, key: str | None) -> int | None:
+    """Line (1-based) of the index-th [[bus.faults]] header, or of key inside that block."""
+    lines = text.splitlines()
+    heads = [i for i, ln in enumerate(lines) if re.match(r"\s*\[\[\s*bus\.faults\s*\]\]", ln)]
+    if index >= len(heads):
+        return None
+    start = heads[index]
+    if key is None:
+        return start + 1
+    for j in range(start + 1, len(lines)):
+        if re.match(r"\s*\[", lines[j]):
+            break
+        if re.match(rf"\s*{re.escape(key)}\s*=", lines[j]):
+            return j + 1
+    return start + 1
+
+
+class _Ctx:
+    def __init__(self, src: str, text: str) -> None:
+        self.src, self.text = src, text
+
+    def err(self, index: int, key: str | None, msg: str) -> ConfigError:
+        line = _locate(self.text, index, key)
+        where = f"{self.src}:{line}" if line else self.src
+        return ConfigError(f"{where}: bus.faults[{index}]{'.' + key if key else ''}: {msg}")
+
+
+def _number(ctx: _Ctx, i: int, f: dict[str, Any], key: str, lo: float, hi: float,
+            integer: bool = False) -> float:
+    v = f[key]
+    ok = (not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+          and (isinstance(v, int) or not integer))
+    if not ok or not lo <= v <= hi:
+        what = "an integer" if integer else "a number"
+        raise ctx.err(i, key, f"must be {what} in [{lo:g}, {hi:g}] (got {v!r})")
+    return float(v)
+
+
+def _window(ctx: _Ctx, i: int, f: dict[str, Any]) -> tuple[float, bool, float | None, bool]:
+    if "t_s" in f and "cycle" in f:
+        raise ctx.err(i, "cycle", "give t_s or cycle, not both")
+    if "duration_s" in f and "cycles" in f:
+        raise ctx.err(i, "cycles", "give duration_s or cycles, not both")
+    start = 0.0
+    if "t_s" in f:
+        start = _number(ctx, i, f, "t_s", 0.0, 1e6)
+    elif "cycle" in f:
+        start = _number(ctx, i, f, "cycle", 1, 1e8, integer=True)
+    length: float | None = None
+    if "duration_s" in f:
+        length = _number(ctx, i, f, "duration_s", 1e-6, 1e6)
+    elif "cycles" in f:
+        length = _number(ctx, i, f, "cycles", 1, 1e8, integer=True)
+    return start, "cycle" in f, length, "cycles" in f
+
+
+def _options(ctx: _Ctx, i: int, f: dict[str, Any], kind: str) -> tuple[tuple[str, str], ...]:
+    for k, kinds in _ONLY.items():
+        if k in f and kind not in kinds:
+            raise ctx.err(i, k, f"only for kind = {' | '.join(repr(x) for x in kinds)}")
+    spec = {"prob": (0.0, 1.0, False), "seed": (0, 2**62, True), "count": (1, 2**62, True),
+            "delay_us": (0, 6e7, True), "hold_us": (1, 6e7, True), "bits": (0, 64, True),
+            "dlc": (0, 8, True), "babble_id": (0, 0x7FF, True), "rate_hz": (1, 1e6, False)}
+    out = []
+    for k, (lo, hi, integer) in spec.items():
+        if k in f:
+            x = _number(ctx, i, f, k, lo, hi, integer)
+            out.append((k, str(int(x)) if integer else repr(x)))
+    if kind == "corrupt_dlc" and "dlc" not in f:
+        raise ctx.err(i, None, "dlc: missing (the new DLC, 0..8, for kind = \"corrupt_dlc\")")
+    if kind == "babble" and "babble_id" not in f:
+        raise ctx.err(i, None, "babble_id: missing (the flooded ID, for kind = \"babble\")")
+    if kind == "corrupt" and f.get("bits", 1) == 0:
+        raise ctx.err(i, "bits", "must be >= 1 for kind = \"corrupt\"")
+    return tuple(out)
+
+
+def _fault(ctx: _Ctx, i: int, f: Any) -> BusFault:
+    if not isinstance(f, dict):
+        raise ctx.err(i, None, "must be a table")
+    for k in f:
+        if k not in _FAULT_KEYS:
+            raise ctx.err(i, k, f"unknown key (allowed: {', '.join(_FAULT_KEYS)})")
+    kind = f.get("kind")
+    if kind not in KINDS:
+        raise ctx.err(i, "kind", f"must be one of {', '.join(KINDS)} (got {kind!r})")
+    d = f.get("dir", "both")
+    if d not in DIRS or (kind == "babble" and d == "both"):
+        allowed = "c2d or d2c for babble (the side flooded)" if kind == "babble" else ", ".join(DIRS)
+        raise ctx.err(i, "dir", f"must be {allowed} (got {d!r})")
+    ids = f.get("ids", [])
+    if not isinstance(ids, list) or not 0 <= len(ids) <= 16 or any(
+            isinstance(x, bool) or not isinstance(x, int) or not 0 <= x <= 0x7FF for x in ids):
+        raise ctx.err(i, "ids", f"must be a list of up to 16 11-bit IDs (got {ids!r})")
+    start, start_cycles, length, length_cycles = _window(ctx, i, f)
+    delay_cycles = None
+    if "delay_cycles" in f:
+        if "delay_us" in f:
+            raise ctx.err(i, "delay_us", "give delay_cycles or delay_us, not both")
+        delay_cycles = int(_number(ctx, i, f, "delay_cycles", 0, 3000, integer=True))
+    elif kind == "delay" and "delay_us" not in f:
+        raise ctx.err(i, None, "delay_cycles: missing (or delay_us) for kind = \"delay\"")
+    return BusFault(kind, d, tuple(ids), start, length, start_cycles, length_cycles,
+                    _options(ctx, i, f, kind), delay_cycles)
+
+
+def load_bus(doc: Any, src: str, text: str) -> BusFaults | None:
+    """The [bus] table (None when absent); ``text`` is the scenario's text (for line numbers)."""
+    if doc is None:
+        return None
+    ctx = _Ctx(src, text)
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{src}: bus: must be a table")
+    for k in doc:
+        if k not in _BUS_KEYS:
+            raise ConfigError(f"{src}: bus.{k}: unknown key (allowed: {', '.join(_BUS_KEYS)})")
+    gw = doc.get("gateway", True)
+    if not isinstance(gw, bool):
+        raise ConfigError(f"{src}: bus.gateway: must be true or false (got {gw!r})")
+    raw = doc.get("faults", [])
+    if not isinstance(raw, list):
+        raise ConfigError(f"{src}: bus.faults: must be an array of tables ([[bus.faults]])")
+    faults = tuple(_fault(ctx, i, f) for i, f in enumerate(raw))
+    if faults and not gw:
+        raise ConfigError(f"{src}: bus.gateway: false, but bus.faults need the gateway")
+    return BusFaults(faults=faults, gateway=gw) if gw else None
+
+
+def scenario_text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError):
+        return ""
