@@ -8,6 +8,7 @@
 #include <stdio.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <linux/can/raw.h>
@@ -123,4 +124,31 @@ int canio_try_send(int fd, const char *iface, const struct can_frame *fr) {
         fprintf(stderr, "%s: write: %s\n", iface, strerror(errno));
     }
     return CANIO_ERROR;
+}
+
+static int64_t mono_ns(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+int canio_send_within(int fd, const char *iface, const struct can_frame *fr, int max_wait_ms) {
+    int64_t deadline = mono_ns() + (int64_t)max_wait_ms * 1000000LL;
+    for (;;) {
+        int rc = canio_try_send(fd, iface, fr);
+        if (rc != CANIO_DROPPED) {
+            return rc;
+        }
+        int64_t left_ms = (deadline - mono_ns()) / 1000000LL;
+        if (left_ms <= 0) {
+            return CANIO_DROPPED;
+        }
+        struct pollfd p = {fd, POLLOUT, 0};
+        int wait = left_ms < CANIO_SEND_WAIT_MS ? (int)left_ms : CANIO_SEND_WAIT_MS;
+        if (poll(&p, 1, wait) > 0) {
+            /* POLLOUT says the socket has room, not the device queue: do not spin on it */
+            struct timespec nap = {0, 1000000L};
+            nanosleep(&nap, NULL);
+        }
+    }
 }

@@ -333,22 +333,30 @@ static uint32_t node_id_of(uint32_t node1_frame_id, int node_id) {
     return (node1_frame_id - 1u) + (uint32_t)node_id;
 }
 
-/* Write one frame (canio_send: a full TX queue is waited out briefly, then counted as a drop);
- * any other error is fatal (the interface went away). */
+/* Write one frame. A full TX queue is waited out for at most TX_FULL_MAX_MS, then the bus is
+ * taken as unusable (docs/faults.md: 0 V where it can still reach, exit 1 within 60 ms); any
+ * other error is fatal too (the interface went away: ENETDOWN, ENODEV). Once fatal, the last
+ * frames (0 V) are tried once each, without waiting (shutdown_bus). */
+#define TX_FULL_MAX_MS 20
 static int send_frame(ctl_t *c, uint32_t id, const uint8_t *data, int len) {
     struct can_frame fr;
     memset(&fr, 0, sizeof fr);
     fr.can_id = id;
     fr.can_dlc = (uint8_t)len;
     memcpy(fr.data, data, (size_t)len);
-    int rc = canio_send(c->fd, c->opt.iface, &fr);
-    if (rc == CANIO_ERROR) {
-        c->fatal = 1;
-        return -1;
-    }
+    int rc = c->fatal ? canio_try_send(c->fd, c->opt.iface, &fr)
+                      : canio_send_within(c->fd, c->opt.iface, &fr, TX_FULL_MAX_MS);
     if (rc == CANIO_DROPPED) {
         c->st.tx_dropped++;
-        vlog(c, "TX queue full, dropped frame 0x%03x", id);
+        if (!c->fatal) {
+            fprintf(stderr,
+                    "%s: write: TX queue full for %d ms (%s): the bus takes no frames; stopping\n",
+                    c->opt.iface, TX_FULL_MAX_MS, strerror(ENOBUFS));
+        }
+    }
+    if (rc != CANIO_SENT) {
+        c->fatal = 1;
+        return -1;
     }
     return 0;
 }
@@ -860,14 +868,21 @@ out:
     return end;
 }
 
-/* 0 V with the shutdown flag on every channel, then NMT pre-operational for all nodes. */
+/* 0 V with the shutdown flag on every channel, then NMT pre-operational for all nodes. After a
+ * bus error each 0 V frame is still tried once (to the nodes it can still reach). */
 static void shutdown_bus(ctl_t *c) {
     uint8_t counter = c->counter ? c->counter : 1u;
-    for (int i = 0; i < N_CH && !c->fatal; i++) {
-        (void)send_command(c, i, 0.0, counter, CMD_SHUTDOWN);
+    int was_fatal = c->fatal, reached = 0;
+    for (int i = 0; i < N_CH; i++) {
+        reached += send_command(c, i, 0.0, counter, CMD_SHUTDOWN) == 0;
     }
     if (!c->fatal) {
         (void)send_nmt(c, NMT_PREOP, 0);
+    }
+    if (was_fatal) {
+        fprintf(stderr,
+                "actuator_controller: bus error: 0 V (shutdown) sent to %d of %d nodes; exit 1\n",
+                reached, N_CH);
     }
 }
 

@@ -91,3 +91,21 @@ int bind(int fd, const struct sockaddr *addr, socklen_t len) {
     }
     return real(fd, addr, len);
 }
+
+/* $FAKECAN_FAIL_AFTER=N: every write to the fake socket after the N-th fails with
+ * $FAKECAN_FAIL_ERRNO (ENOBUFS: a TX queue that stays full, or ENETDOWN: the interface went
+ * down), for the controller's bus-error reaction (tests/unit/test_controller_busdown.py). */
+ssize_t write(int fd, const void *buf, size_t n) {
+    static ssize_t (*real)(int, const void *, size_t);
+    static long writes;
+    if (real == NULL) {
+        *(void **)&real = dlsym(RTLD_NEXT, "write");
+    }
+    const char *after = getenv("FAKECAN_FAIL_AFTER");
+    if (fd == fake_fd && after && ++writes > atol(after)) {
+        const char *e = getenv("FAKECAN_FAIL_ERRNO");
+        errno = e && strcmp(e, "ENETDOWN") == 0 ? ENETDOWN : ENOBUFS;
+        return -1;
+    }
+    return real(fd, buf, n);
+}

@@ -1,0 +1,47 @@
+"""The controller's reaction to a bus it can no longer write to (docs/faults.md): a TX queue that
+stays full (ENOBUFS) or an interface gone down (ENETDOWN) in the middle of a lock-step cycle gives
+a clear message, 0 V tried on every node, exit 1 within 60 ms, through the fake CAN socket of
+tests/unit/test_controller_cli.py (controller_c/tests/fakecan.c fails the writes)."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.unit.test_controller_cli import FakeBus, _boot, _cfg
+
+REACTION_MAX_S = 0.060
+
+
+@pytest.mark.parametrize("err, message", [
+    ("ENOBUFS", "fakecan0: write: TX queue full for 20 ms (No buffer space available): the bus takes no frames"),
+    ("ENETDOWN", "fakecan0: write: Network is down"),
+])
+def test_write_failure_exits_1_within_60ms(c_build: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                           err: str, message: str) -> None:
+    # writes: 1 NMT start, 2 SYNC(1), 3..6 Command(1) of channels 1..4, 7 SYNC(2): the 3rd command fails
+    monkeypatch.setenv("FAKECAN_FAIL_AFTER", "4")
+    monkeypatch.setenv("FAKECAN_FAIL_ERRNO", err)
+    bus = FakeBus(c_build, tmp_path, _cfg(sync_timeout_s=0.3), "--cycles", "50")
+    _boot(bus)
+    assert bus.recv() == (0x000, bytes([1, 0]))
+    assert bus.recv() == (0x080, bytes([1]))
+    for ch in range(4):
+        bus.send(0x181 + ch, struct.pack("<iHB", 0, 0, 1))
+        bus.send(0x301 + ch, struct.pack("<iB", 1000, 1))
+    t_inputs = time.monotonic()  # the last input: the controller computes and sends now
+    while bus.proc.poll() is None and time.monotonic() - t_inputs < 5:
+        time.sleep(0.0005)
+    reaction = time.monotonic() - t_inputs
+    rc, _out, stderr = bus.finish()
+    print(f"{err}: exit {rc} {reaction * 1e3:.1f} ms after the last input\n{stderr}")
+    assert rc == 1
+    assert message in stderr
+    assert "actuator_controller: bus error: 0 V (shutdown) sent to 0 of 4 nodes; exit 1" in stderr
+    assert reaction <= REACTION_MAX_S
+    stats = json.loads(bus.stats.read_text())
+    assert stats["exit"] == "io_error"
