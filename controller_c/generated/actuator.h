@@ -365,7 +365,7 @@ struct actuator_command_node1_t {
     uint8_t cmd_sync_counter;
 
     /**
-     * Bit 0 voltage saturated, bit 1 feedback missing (held), bit 2 reference missing (held), bit 3 shutdown (0 V).
+     * Bit 0 voltage saturated, bit 1 feedback missing (held), bit 2 reference missing (held), bit 3 shutdown (0 V), bit 4 channel faulted by the supervision (0 V).
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1

@@ -106,3 +106,74 @@ def test_gateway_fault(vcan: str, tmp_path: Path, name: str) -> None:
     for c in res.channels:
         if c.gated:
             assert c.passed, c
+
+
+def _everything_at_once(tmp_path: Path) -> Path:
+    """A 30 s lock-step scenario with every gateway fault kind active (sync_timeout 50 ms: a lost
+    frame costs 50 ms, not 0.5 s)."""
+    ini = tmp_path / "ctl.ini"
+    ini.write_text((REPO / "controller_c" / "config" / "faults.ini").read_text()
+                   .replace("sync_timeout_s = 0.5", "sync_timeout_s = 0.05"))
+    faults = [
+        'kind = "drop"\ndir = "d2c"\nids = [0x181, 0x182, 0x183, 0x184]\nprob = 0.02\nseed = 1',
+        'kind = "delay"\ndir = "d2c"\nids = [0x184]\nt_s = 3.0\nduration_s = 2.0\ndelay_cycles = 1',
+        'kind = "duplicate"\ndir = "c2d"\nprob = 0.1\nseed = 2',
+        'kind = "reorder"\ndir = "d2c"\nids = [0x182]',
+        'kind = "corrupt"\ndir = "d2c"\nids = [0x181, 0x183]\nprob = 0.02\nbits = 2\nseed = 3',
+        'kind = "corrupt_dlc"\ndir = "both"\nprob = 0.01\ndlc = 2\nseed = 4',
+        'kind = "babble"\ndir = "c2d"\nbabble_id = 0x001\nrate_hz = 500\nt_s = 5.0\nduration_s = 20.0',
+        'kind = "babble"\ndir = "d2c"\nbabble_id = 0x6F0\nrate_hz = 500\nt_s = 5.0\nduration_s = 20.0',
+        'kind = "link_down"\nt_s = 15.0\nduration_s = 0.5',
+    ]
+    body = "".join(f"\n[[bus.faults]]\n{f}\n" for f in faults)
+    p = tmp_path / "everything.toml"
+    p.write_text(f'name = "gw_everything"\nmode = "lockstep"\ncontroller = "{ini}"\nduration_s = 30.0\n'
+                 f'[profile]\nkind = "wr1"\n[acceptance]\nchannels = []\n{body}')
+    return p
+
+
+def test_every_fault_at_once_30s(vcan: str, tmp_path: Path) -> None:
+    from rig.record.mcapfile import read_topics
+
+    res = run_scenario(_everything_at_once(tmp_path), vcan, tmp_path / "runs", mode="lockstep")
+    print(res.summary())
+    gw = _gateway_stats(res.out_dir)
+    print("gateway:", gw, "\ncontroller:", res.controller_stats)
+    assert res.error is None, res.error
+    assert res.cycles_done == res.cycles_expected == 1500
+    assert all(gw["hits"][k] > 0 for k in gw["hits"]), gw
+    topics = read_topics(res.out_dir / "recording.mcap")
+    assert sum(len(v) for v in topics.values()) > 1500 * 8
+
+
+def test_interface_down_controller_exits_1_within_60ms(vcan: str, tmp_path: Path) -> None:
+    """`ip link set vcan0 down` mid-run: the controller sees ENETDOWN (poll error or write), says
+    so, tries 0 V, exits 1; the time from the link going down to its exit is measured here."""
+    import subprocess
+    import time
+
+    seen: dict[str, float] = {}
+
+    def on_cycle(k: int, procs: object) -> None:
+        ctrl = getattr(procs, "controller", None)
+        if k < 60 or "down" in seen or ctrl is None:
+            return
+        t0 = time.monotonic()
+        subprocess.run(["ip", "link", "set", vcan, "down"], check=True)
+        seen["down"] = time.monotonic()
+        try:
+            ctrl.wait(5.0)
+        finally:
+            seen["exit"] = time.monotonic()
+            seen["ip_s"] = seen["down"] - t0
+
+    try:
+        res = run_scenario(REPO / "scenarios" / "nominal_wr1.toml", vcan, tmp_path, on_cycle=on_cycle)
+    finally:
+        subprocess.run(["ip", "link", "set", vcan, "up"], check=True)
+    log = (res.out_dir / "controller.log").read_text()
+    reaction = seen["exit"] - seen["down"]
+    print(f"link down -> controller exit: {reaction * 1e3:.1f} ms (ip: {seen['ip_s'] * 1e3:.1f} ms)\n{log}")
+    assert "down" in seen
+    assert f"{vcan}: " in log and "bus error: 0 V (shutdown)" in log, log
+    assert reaction <= 0.060

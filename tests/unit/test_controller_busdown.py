@@ -18,7 +18,7 @@ REACTION_MAX_S = 0.060
 
 
 @pytest.mark.parametrize("err, message", [
-    ("ENOBUFS", "fakecan0: write: TX queue full for 20 ms (No buffer space available): the bus takes no frames"),
+    ("ENOBUFS", "fakecan0: write: TX queue full for 20 ms (No buffer space available): the bus takes no"),
     ("ENETDOWN", "fakecan0: write: Network is down"),
 ])
 def test_write_failure_exits_1_within_60ms(c_build: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -1,0 +1,107 @@
+"""Forwarding latency of the bus fault injector (controller_c/tools/gateway.c) with no faults.
+
+Frames are sent on the controller side one at a time; two sockets with kernel receive
+timestamps (SO_TIMESTAMPNS), one on each interface, see each frame arrive, and the latency is the
+difference of the two timestamps (the gateway's read, fault logic and write). Prints the median,
+p99 and max. Needs vcan (natively, or in the VM: ``python -m rig.bus.vm -- python
+bench/bench_gateway.py``; figures from the VM are not native figures).
+
+    python bench/bench_gateway.py [--frames 2000] [--interface vcan0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import select
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from rig.bus.canif import bring_up_vcan  # noqa: E402
+from rig.bus.gateway import drive_side, gateway_cmd  # noqa: E402
+from rig.paths import BUILD_DIR  # noqa: E402
+
+SO_TIMESTAMPNS = 35
+FRAME = struct.Struct("<IB3x8s")
+
+
+def _rx(iface: str) -> socket.socket:
+    s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    s.bind((iface,))
+    return s
+
+
+def _recv_ts(s: socket.socket, timeout_s: float) -> tuple[int, int] | None:
+    """(can_id, kernel receive time ns) of the next frame, or None on timeout."""
+    if not select.select([s], [], [], timeout_s)[0]:
+        return None
+    data, anc, _flags, _addr = s.recvmsg(16, 64)
+    can_id = FRAME.unpack(data)[0]
+    for level, kind, raw in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            sec, nsec = struct.unpack("qq", raw[:16])
+            return can_id, sec * 1_000_000_000 + nsec
+    raise RuntimeError("no kernel timestamp on the received frame")
+
+
+def measure(iface: str, frames: int) -> np.ndarray:
+    drive = drive_side(iface)
+    bring_up_vcan(iface)
+    bring_up_vcan(drive)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = Path(tmp) / "gw.cfg"
+        cfg.write_text("clock dt_us=20000\n")
+        gw = subprocess.Popen(gateway_cmd(BUILD_DIR / "gateway", iface, cfg, Path(tmp) / "stats.json"),
+                              stdout=subprocess.PIPE)
+        try:
+            assert gw.stdout is not None and gw.stdout.readline().strip() == b"READY"
+            tx = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+            tx.bind((iface,))
+            a, b = _rx(iface), _rx(drive)
+            lat = []
+            for i in range(frames):
+                tx.send(FRAME.pack(0x123, 8, struct.pack("<Q", i)))
+                ra, rb = _recv_ts(a, 2.0), _recv_ts(b, 2.0)
+                if ra is None or rb is None:
+                    raise RuntimeError(f"frame {i} not forwarded within 2 s")
+                lat.append(rb[1] - ra[1])
+            for s in (tx, a, b):
+                s.close()
+        finally:
+            gw.terminate()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                gw.wait(5)
+            if gw.poll() is None:
+                gw.kill()
+                gw.wait()
+            if gw.stdout is not None:
+                gw.stdout.close()
+    return np.asarray(lat, dtype=np.float64) / 1e3  # µs
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--interface", default="vcan0")
+    ns = ap.parse_args()
+    t0 = time.monotonic()
+    us = measure(ns.interface, ns.frames)
+    print(f"gateway forwarding latency, {len(us)} frames one at a time, kernel timestamps "
+          f"{ns.interface} -> {drive_side(ns.interface)}: median {np.median(us):.1f} us, "
+          f"p99 {np.percentile(us, 99):.1f} us, max {us.max():.1f} us ({time.monotonic() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
