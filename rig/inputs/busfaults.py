@@ -1,5 +1,6 @@
 """The ``[bus]`` table of a scenario: the bus fault injector (controller_c/tools/gateway.c).
 
+<!-- snippet: partial -->
 ```toml
 [bus]
 gateway = true            # run through the gateway even without faults (default: when faults exist)
