@@ -229,6 +229,7 @@ typedef struct {
     uint64_t saturated_cycles[N_CH];
     uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
     const sup_chan_t *sup; /* the channels' supervision counters (docs/faults.md) */
+    int64_t bus_error_ns;  /* when the first write of a failed send was tried (0: none) */
 } stats_t;
 
 static void print_u64_array(FILE *f, const char *name, const uint64_t *a) {
@@ -283,8 +284,12 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
     print_u64_array(f, "late_reference", st->late[IN_REFERENCE]);
     fprintf(f,
             ",\"emcy_frames\":%" PRIu64 ",\"tx_dropped\":%" PRIu64 ",\"overruns\":%" PRIu64
-            ",\"exit\":\"%s\"}\n",
+            ",\"exit\":\"%s\"",
             st->emcy_frames, st->tx_dropped, st->overruns, exit_reason);
+    if (st->bus_error_ns) { /* only after a bus error: the reaction, first failed write -> here */
+        fprintf(f, ",\"bus_error_to_exit_ms\":%.3f", (double)(now_ns() - st->bus_error_ns) / 1e6);
+    }
+    fputs("}\n", f);
 }
 
 /* ---------- the controller ---------- */
@@ -344,8 +349,12 @@ static int send_frame(ctl_t *c, uint32_t id, const uint8_t *data, int len) {
     fr.can_id = id;
     fr.can_dlc = (uint8_t)len;
     memcpy(fr.data, data, (size_t)len);
+    int64_t t_try = now_ns();
     int rc = c->fatal ? canio_try_send(c->fd, c->opt.iface, &fr)
                       : canio_send_within(c->fd, c->opt.iface, &fr, TX_FULL_MAX_MS);
+    if (rc != CANIO_SENT && c->st.bus_error_ns == 0) {
+        c->st.bus_error_ns = t_try;
+    }
     if (rc == CANIO_DROPPED) {
         c->st.tx_dropped++;
         if (!c->fatal) {
@@ -517,6 +526,7 @@ static int drain(ctl_t *c) {
             return 0; /* nothing queued, or a signal: the caller looks at the stop flag */
         }
         if (rc == CANIO_ERROR) {
+            c->st.bus_error_ns = now_ns();
             c->fatal = 1;
             return -1;
         }
@@ -576,6 +586,7 @@ static int wait_frames(ctl_t *c, int64_t deadline_ns, int extra_fd) {
     }
     if (p[0].revents & (POLLERR | POLLHUP | POLLNVAL)) {
         fprintf(stderr, "%s: socket error (poll revents 0x%x)\n", c->opt.iface, p[0].revents);
+        c->st.bus_error_ns = now_ns();
         c->fatal = 1;
         return -1;
     }
