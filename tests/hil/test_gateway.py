@@ -31,11 +31,30 @@ def _gateway_stats(out_dir: Path) -> dict:
     return json.loads((out_dir / "gateway_stats.json").read_text())
 
 
+def _with_patient_controller(src: Path, tmp_path: Path) -> Path:
+    """src with memo.ini's sync_timeout_s at 5 s: a guest stalled by a loaded host (> 0.5 s, seen
+    in the VM) must not turn a late frame into a missing one in only one of the two runs."""
+    ini = tmp_path / "memo_patient.ini"
+    ini.write_text((REPO / "controller_c" / "config" / "memo.ini").read_text()
+                   .replace("sync_timeout_s = 0.5", "sync_timeout_s = 5.0"))
+    lines = [f'controller = "{ini}"' if ln.startswith("controller =") else ln
+             for ln in src.read_text().splitlines()]
+    out = tmp_path / src.name
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
 def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path) -> None:
-    direct = run_scenario(REPO / "scenarios" / "nominal_wr1.toml", vcan, tmp_path / "direct")
-    through = run_scenario(FAULTS / "gw_nofault_wr1.toml", vcan, tmp_path / "gw")
+    direct = run_scenario(_with_patient_controller(REPO / "scenarios" / "nominal_wr1.toml", tmp_path),
+                          vcan, tmp_path / "direct")
+    through = run_scenario(_with_patient_controller(FAULTS / "gw_nofault_wr1.toml", tmp_path),
+                           vcan, tmp_path / "gw")
     assert direct.error is None and through.error is None, (direct.error, through.error)
     assert direct.data is not None and through.data is not None
+    for r in (direct, through):
+        st = r.controller_stats or {}
+        print(r.name, {k: st.get(k) for k in ("missing_feedback", "late_feedback", "missing_reference")})
+        assert st["missing_feedback"] == [0, 0, 0, 0] and st["missing_reference"] == [0, 0, 0, 0], st
     st = _gateway_stats(through.out_dir)
     assert st["started"] == 1 and st["rx_c2d"] > 0 and st["rx_d2c"] > 0
     assert st["rx_c2d"] == st["tx_c2d"] and st["rx_d2c"] == st["tx_d2c"], st
