@@ -127,12 +127,13 @@ def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, t
     assert res.cycles_done == res.cycles_expected
 
 
-# A child that sends junk for 20 s: wrong DLC on a feedback ID, an unknown ID, a stale reference.
+# A child that sends junk until the test kills it (at most 15 min: on a loaded machine the plant's start-up
+# in the VM alone can outlast a fixed 20 s): wrong DLC on a feedback ID, an unknown ID, a stale reference.
 _INJECTOR = r"""
 import socket, struct, sys, time
 s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW); s.bind((sys.argv[1],))
 fr = struct.Struct("=IB3x8s")
-t_end = time.monotonic() + 20
+t_end = time.monotonic() + 900
 while time.monotonic() < t_end:
     for cid, data in ((0x181, b"\x01\x02"), (0x123, b"\xde\xad"), (0x682, b"\x00\x00\x00\x00\x00"),
                       (0x201, b"\x01")):
