@@ -43,8 +43,13 @@ target_link_libraries(actuator_law PRIVATE m)
 add_library(canio STATIC src/canio.c src/numparse.c src/rt.c)
 target_include_directories(canio PUBLIC src)
 
-add_executable(actuator_controller src/main.c)
-target_link_libraries(actuator_controller PRIVATE law_core canio actuator_codec)
+# The cia402 profile's pure CANopen units (SDO client, NMT, heartbeat, CiA 402 driver).
+add_library(co_core STATIC src/co_master.c src/cia402.c)
+target_include_directories(co_core PUBLIC src)
+target_link_libraries(co_core PUBLIC m)
+
+add_executable(actuator_controller src/main.c src/co_link.c)
+target_link_libraries(actuator_controller PRIVATE law_core co_core canio actuator_codec)
 
 add_executable(bench_controller bench/bench_controller.c)
 target_link_libraries(bench_controller PRIVATE law_core)
@@ -57,6 +62,10 @@ add_test(NAME law COMMAND test_law)
 add_executable(test_supervise tests/test_supervise.c)
 target_link_libraries(test_supervise PRIVATE law_core)
 add_test(NAME supervise COMMAND test_supervise)
+
+add_executable(test_canopen tests/test_canopen.c)
+target_link_libraries(test_canopen PRIVATE co_core actuator_codec)
+add_test(NAME canopen COMMAND test_canopen)
 
 add_executable(test_config tests/test_config.c)
 target_link_libraries(test_config PRIVATE law_core)

@@ -15,8 +15,23 @@
 
 #include "proto_bits.h"
 
-enum { KIND_F, KIND_I };
-enum { RULE_ANY, RULE_POS, RULE_NONNEG, RULE_VLIM, RULE_BOOL, RULE_CPR, RULE_NODE, RULE_COUNT };
+enum { KIND_F, KIND_I, KIND_E }; /* float, integer, one of names (its index) */
+enum {
+    RULE_ANY,
+    RULE_POS,
+    RULE_NONNEG,
+    RULE_VLIM,
+    RULE_BOOL,
+    RULE_CPR,
+    RULE_NODE,
+    RULE_COUNT,
+    RULE_SYNC,
+    RULE_U16,
+    RULE_MS,
+    RULE_PDO,
+    RULE_PROFILE,
+    RULE_DMODE
+};
 
 typedef struct {
     const char *name;
@@ -35,6 +50,22 @@ static const key_def_t CONTROLLER_KEYS[] = {
     {"fb_accel_limit_rad_s2", KIND_F, RULE_NONNEG, 4000.0},
     {"hb_consumer_s", KIND_F, RULE_NONNEG, 0.0},
     {"emcy_node_id", KIND_I, RULE_NODE, 127},
+    {"profile", KIND_E, RULE_PROFILE, 0}, /* docs/controller.md "Profiles" */
+    {"drive_mode", KIND_E, RULE_DMODE, 0},
+    {"sync_counter", KIND_I, RULE_SYNC, 240},
+    {"hb_producer_ms", KIND_I, RULE_U16, 100},
+    {"drive_hb_ms", KIND_I, RULE_U16, 100},
+    {"drive_hb_timeout_ms", KIND_I, RULE_U16, 0},
+    {"rpdo_deadline_ms", KIND_I, RULE_U16, 0},
+    {"sdo_timeout_ms", KIND_I, RULE_MS, 1000},
+    {"sdo_config", KIND_I, RULE_BOOL, 1},
+    {"rpdo", KIND_I, RULE_PDO, 1},
+    {"tpdo", KIND_I, RULE_PDO, 3},
+    {"drive_fault_stop_all", KIND_I, RULE_BOOL, 0},
+    {"enable_timeout_s", KIND_F, RULE_POS, 3.0},
+    {"kt_over_ra", KIND_F, RULE_POS, 0.15},
+    {"ke_v_s_rad", KIND_F, RULE_POS, 0.121},
+    {"rated_torque_mnm", KIND_F, RULE_POS, 7000.0},
 };
 enum {
     K_DT,
@@ -46,8 +77,12 @@ enum {
     K_ACCEL_LIM,
     K_HB_CONSUMER,
     K_EMCY_NODE,
-    N_CONTROLLER_KEYS
+    K_PROFILE,
+    K_CANOPEN_LAST = K_PROFILE + 16,
+    N_CONTROLLER_KEYS = K_CANOPEN_LAST
 };
+_Static_assert(sizeof CONTROLLER_KEYS / sizeof CONTROLLER_KEYS[0] == N_CONTROLLER_KEYS,
+               "one enum entry per controller key");
 
 static const key_def_t CHANNEL_KEYS[] = {
     {"kp", KIND_F, RULE_ANY, 2.5},
@@ -93,10 +128,14 @@ _Static_assert(N_SECTIONS == 2 + LAW_N_CHANNELS, "one [channel.N] section per ch
 /* Range of the integer rules (RULE_BOOL, RULE_CPR, RULE_NODE, RULE_COUNT). */
 static const struct {
     long long lo, hi;
-} INT_RANGE[] = {[RULE_BOOL] = {0, 1},
-                 [RULE_CPR] = {1, INT32_MAX},
-                 [RULE_NODE] = {1, NODE_ID_MAX},
-                 [RULE_COUNT] = {0, 1000000}};
+} INT_RANGE[] = {[RULE_BOOL] = {0, 1},           [RULE_CPR] = {1, INT32_MAX},
+                 [RULE_NODE] = {1, NODE_ID_MAX}, [RULE_COUNT] = {0, 1000000},
+                 [RULE_SYNC] = {0, 240},         [RULE_U16] = {0, 65535},
+                 [RULE_MS] = {1, 60000},         [RULE_PDO] = {1, 4}};
+
+/* The names of the KIND_E rules, index = value. */
+static const char *const CHOICES[][2] = {[RULE_PROFILE] = {"rig", "cia402"},
+                                         [RULE_DMODE] = {"voltage", "cst"}};
 
 typedef struct {
     int set;
@@ -105,8 +144,10 @@ typedef struct {
 } slot_t;
 
 typedef struct {
-    slot_t v[N_SECTIONS][N_CHANNEL_KEYS]; /* controller uses the first N_CONTROLLER_KEYS */
-    int section_line[N_SECTIONS];         /* 0 = not seen */
+    /* each section uses the first N_CONTROLLER_KEYS or N_CHANNEL_KEYS */
+    slot_t v[N_SECTIONS][(int)N_CONTROLLER_KEYS > (int)N_CHANNEL_KEYS ? (int)N_CONTROLLER_KEYS
+                                                                      : (int)N_CHANNEL_KEYS];
+    int section_line[N_SECTIONS]; /* 0 = not seen */
 } parse_t;
 
 static int fail(char *err, size_t err_len, const char *name, int line, const char *fmt, ...) {
@@ -182,6 +223,13 @@ static int fail_rule(char *err, size_t err_len, const char *name, int line, cons
                     CMD_VOLTAGE_MAX_V, text);
     case RULE_BOOL:
         return fail(err, err_len, name, line, "key '%s': must be 0 or 1, got '%s'", k->name, text);
+    case RULE_SYNC:
+        return fail(err, err_len, name, line, "key '%s': must be 0 or 2..240, got '%s'", k->name,
+                    text);
+    case RULE_PROFILE:
+    case RULE_DMODE:
+        return fail(err, err_len, name, line, "key '%s': must be %s or %s, got '%s'", k->name,
+                    CHOICES[k->rule][0], CHOICES[k->rule][1], text);
     default: /* RULE_CPR, RULE_NODE, RULE_COUNT */
         return fail(err, err_len, name, line, "key '%s': must be %lld..%lld, got '%s'", k->name,
                     INT_RANGE[k->rule].lo, INT_RANGE[k->rule].hi, text);
@@ -190,6 +238,15 @@ static int fail_rule(char *err, size_t err_len, const char *name, int line, cons
 
 static int parse_value(const char *name, int line, const key_def_t *k, const char *text,
                        double *out, char *err, size_t err_len) {
+    if (k->kind == KIND_E) {
+        for (int i = 0; i < 2; i++) {
+            if (strcmp(text, CHOICES[k->rule][i]) == 0) {
+                *out = (double)i;
+                return 0;
+            }
+        }
+        return fail_rule(err, err_len, name, line, k, text);
+    }
     if (k->kind == KIND_I) {
         if (!match_int(text)) {
             return fail(err, err_len, name, line, "key '%s': %s: '%s'", k->name,
@@ -197,7 +254,8 @@ static int parse_value(const char *name, int line, const key_def_t *k, const cha
         }
         errno = 0;
         long long v = strtoll(text, NULL, 10);
-        if (errno == ERANGE || v < INT_RANGE[k->rule].lo || v > INT_RANGE[k->rule].hi) {
+        if (errno == ERANGE || v < INT_RANGE[k->rule].lo || v > INT_RANGE[k->rule].hi ||
+            (k->rule == RULE_SYNC && v == 1)) {
             return fail_rule(err, err_len, name, line, k, text);
         }
         *out = (double)v;
@@ -433,7 +491,23 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
                      &cfg->fb_speed_limit_rad_s,
                      &cfg->fb_accel_limit_rad_s2,
                      &cfg->hb_consumer_s,
-                     &cfg->emcy_node_id};
+                     &cfg->emcy_node_id,
+                     &cfg->profile,
+                     &cfg->drive_mode,
+                     &cfg->sync_counter,
+                     &cfg->hb_producer_ms,
+                     &cfg->drive_hb_ms,
+                     &cfg->drive_hb_timeout_ms,
+                     &cfg->rpdo_deadline_ms,
+                     &cfg->sdo_timeout_ms,
+                     &cfg->sdo_config,
+                     &cfg->rpdo,
+                     &cfg->tpdo,
+                     &cfg->drive_fault_stop_all,
+                     &cfg->enable_timeout_s,
+                     &cfg->kt_over_ra,
+                     &cfg->ke_v_s_rad,
+                     &cfg->rated_torque_mnm};
     _Static_assert(sizeof ctl / sizeof ctl[0] == N_CONTROLLER_KEYS, "one field per key");
     for (int k = 0; k < N_CONTROLLER_KEYS; k++) {
         const slot_t *s = &p->v[SEC_CONTROLLER][k];
@@ -588,6 +662,26 @@ void config_get_supervise(const ctrl_config_t *cfg, double *out) {
     out[2] = cfg->fb_accel_limit_rad_s2;
     out[3] = cfg->hb_consumer_s;
     out[4] = cfg->emcy_node_id;
+}
+
+void config_get_canopen(const ctrl_config_t *cfg, double *out) {
+    const double v[CONFIG_N_CANOPEN_VALUES] = {cfg->profile,
+                                               cfg->drive_mode,
+                                               cfg->sync_counter,
+                                               cfg->hb_producer_ms,
+                                               cfg->drive_hb_ms,
+                                               cfg->drive_hb_timeout_ms,
+                                               cfg->rpdo_deadline_ms,
+                                               cfg->sdo_timeout_ms,
+                                               cfg->sdo_config,
+                                               cfg->rpdo,
+                                               cfg->tpdo,
+                                               cfg->drive_fault_stop_all,
+                                               cfg->enable_timeout_s,
+                                               cfg->kt_over_ra,
+                                               cfg->ke_v_s_rad,
+                                               cfg->rated_torque_mnm};
+    memcpy(out, v, sizeof v);
 }
 
 void config_get_channel(const ctrl_config_t *cfg, int ch, double *out) {

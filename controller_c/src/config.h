@@ -23,6 +23,22 @@ typedef struct {
     double fb_accel_limit_rad_s2; /* 0 = off */
     double hb_consumer_s;         /* 0 = off */
     double emcy_node_id;          /* integer: the controller's own node (its EMCY COB-ID) */
+    /* CANopen profile (docs/controller.md "Profiles"); used when profile = cia402. */
+    double profile;               /* 0 rig, 1 cia402 */
+    double drive_mode;            /* 0 voltage (mode -1, 0x2010 mV), 1 cst (mode 10, 0x6071) */
+    double sync_counter;          /* 0 (SYNC without data) or 2..240 (0x1019) */
+    double hb_producer_ms;        /* the controller's heartbeat (node emcy_node_id), 0 = off */
+    double drive_hb_ms;           /* written to each drive's 0x1017 */
+    double drive_hb_timeout_ms;   /* written to each drive's 0x1016 sub 1 (0 = off) */
+    double rpdo_deadline_ms;      /* written to 0x1400+rpdo-1 sub 5 (0 = off) */
+    double sdo_timeout_ms;        /* per SDO transfer */
+    double sdo_config;            /* 1: write the PDO/heartbeat/SYNC configuration; 0: only check */
+    double rpdo, tpdo;            /* PDO numbers 1..4 */
+    double drive_fault_stop_all;  /* 1: a drive fault stops every channel (exit 1) */
+    double enable_timeout_s;      /* CiA 402 state machine to OPERATION ENABLED */
+    double kt_over_ra;            /* Nm/V (CST conversion) */
+    double ke_v_s_rad;            /* V s/rad */
+    double rated_torque_mnm;      /* the drive's 0x6076 */
     law_cfg_t ch[LAW_N_CHANNELS]; /* prepared (law_prepare() done) */
     ctrl_channel_t chan[LAW_N_CHANNELS];
 } ctrl_config_t;
@@ -40,6 +56,9 @@ void config_get_controller(const ctrl_config_t *cfg, double *out);
 /* out[5] = fb_missing_max_cycles, fb_speed_limit_rad_s, fb_accel_limit_rad_s2, hb_consumer_s,
  * emcy_node_id. */
 void config_get_supervise(const ctrl_config_t *cfg, double *out);
+/* out[CONFIG_N_CANOPEN_VALUES] = profile .. rated_torque_mnm in the key table's order. */
+#define CONFIG_N_CANOPEN_VALUES 16
+void config_get_canopen(const ctrl_config_t *cfg, double *out);
 /* out[CONFIG_N_CHANNEL_VALUES] = the law parameters in the law_channel_init() order without dt_s
  * (LAW_N_PARAMS - 1 of them), then node_id. */
 #define CONFIG_N_CHANNEL_VALUES LAW_N_PARAMS

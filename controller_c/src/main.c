@@ -23,6 +23,7 @@
 
 #include "actuator.h"
 #include "canio.h"
+#include "co_link.h"
 #include "config.h"
 #include "law.h"
 #include "numparse.h"
@@ -290,7 +291,7 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
 /* ---------- the controller ---------- */
 
 /* What a received CAN ID is, from an 11-bit lookup table built from the config. */
-enum { ID_UNKNOWN = 0, ID_FEEDBACK, ID_REFERENCE, ID_HEARTBEAT, ID_EMCY };
+enum { ID_UNKNOWN = 0, ID_FEEDBACK, ID_REFERENCE, ID_HEARTBEAT, ID_EMCY, ID_SDO };
 
 typedef struct {
     options_t opt;
@@ -314,6 +315,8 @@ typedef struct {
     sup_cfg_t sup_cfg; /* supervision (supervise.h, docs/faults.md) */
     sup_chan_t sup[N_CH];
     rt_state_t rt; /* what --rt obtained */
+    int cia402;    /* profile = cia402 (co_link.h) */
+    co_link_t co;
 } ctl_t;
 
 static void vlog(const ctl_t *c, const char *fmt, ...) {
@@ -361,6 +364,9 @@ static int send_nmt(ctl_t *c, uint8_t cmd, uint8_t node) {
 }
 
 static int send_sync(ctl_t *c, uint8_t counter) {
+    if (c->cia402) {
+        return co_send_sync(&c->co, counter) != 0 ? (c->fatal = 1, -1) : 0;
+    }
     struct actuator_sync_t m = {.sync_counter = counter};
     uint8_t d[8];
     int len = actuator_sync_pack(d, &m, sizeof d);
@@ -368,6 +374,9 @@ static int send_sync(ctl_t *c, uint8_t counter) {
 }
 
 static int send_command(ctl_t *c, int ch, double u_V, uint8_t counter, uint8_t flags) {
+    if (c->cia402) {
+        return co_send_command(&c->co, ch, u_V, c->out[ch].w_rad_s) != 0 ? (c->fatal = 1, -1) : 0;
+    }
     struct actuator_command_node1_t m = {
         .cmd_voltage = actuator_command_node1_cmd_voltage_encode(u_V),
         .cmd_sync_counter = counter,
@@ -398,6 +407,14 @@ static void build_id_table(ctl_t *c) {
             c->id_kind[id] = map[m].kind;
             c->id_chan[id] = (uint8_t)i;
         }
+        if (c->cfg.profile == 1.0) { /* cia402: feedback = the configured TPDO, SDO answers */
+            c->id_kind[node_id_of(ACTUATOR_FEEDBACK_NODE1_FRAME_ID, n)] = ID_UNKNOWN;
+            uint32_t ids[2] = {CO_TPDO_BASE((int)c->cfg.tpdo) + (uint32_t)n, CO_SDO_TX_BASE + n};
+            for (int k = 0; k < 2; k++) {
+                c->id_kind[ids[k]] = k ? ID_SDO : ID_FEEDBACK;
+                c->id_chan[ids[k]] = (uint8_t)i;
+            }
+        }
     }
 }
 
@@ -405,7 +422,7 @@ static void build_id_table(ctl_t *c) {
 static int open_can(ctl_t *c) {
     /* Only the frames this controller consumes: feedback, references, heartbeats, EMCY of its
      * nodes. The mask includes EFF and RTR so extended and remote frames never match. */
-    struct can_filter flt[4 * N_CH];
+    struct can_filter flt[5 * N_CH];
     size_t nf = 0;
     for (uint32_t id = 0; id <= CAN_SFF_MASK; id++) {
         if (c->id_kind[id] != ID_UNKNOWN && nf < sizeof flt / sizeof flt[0]) {
@@ -449,6 +466,16 @@ static int accept_input(ctl_t *c, input_kind_t kind, int ch, uint8_t counter) {
 }
 
 static void on_feedback(ctl_t *c, int ch, const struct can_frame *fr) {
+    int32_t pos;
+    if (c->cia402) { /* no counter echo: a TPDO belongs to the cycle whose window it came in */
+        if (!co_on_tpdo(&c->co, ch, fr, &pos)) {
+            c->st.malformed_frames++;
+        } else if (accept_input(c, IN_FEEDBACK, ch, c->counter)) {
+            c->in[ch].counts = pos;
+            c->in[ch].fb_valid = 1;
+        }
+        return;
+    }
     struct actuator_feedback_node1_t m;
     if (!UNPACKED(c, fr, feedback_node1, FEEDBACK_NODE1, m)) {
         return;
@@ -494,6 +521,9 @@ static void on_emcy(ctl_t *c, int ch, const struct can_frame *fr) {
         return;
     }
     c->st.emcy_frames++;
+    if (c->cia402) {
+        co_on_emcy(&c->co, ch, m.emcy_error_code);
+    }
     fprintf(stderr,
             "actuator_controller: EMCY from node %d: error code 0x%04x, register 0x%02x, "
             "vendor 0x%08x\n",
@@ -537,6 +567,8 @@ static int drain(ctl_t *c) {
         case ID_EMCY:
             c->last_rx_ns = now_ns();
             on_emcy(c, ch, &fr);
+            break;
+        case ID_SDO: /* an SDO answer outside a transfer (co_link.c runs them) */
             break;
         default:
             c->st.unknown_ids++;
@@ -762,7 +794,7 @@ static end_t run_verdict(const ctl_t *c, int stop_signal, int64_t now) {
 
 /* The end of a cycle, the same in both modes: u(k) out, then the verdict. */
 static end_t end_cycle(ctl_t *c) {
-    if (finish_cycle(c) != 0) {
+    if (finish_cycle(c) != 0 || (c->cia402 && c->co.stop_run)) {
         return END_ERROR;
     }
     return run_verdict(c, g_stop_signal, now_ns());
@@ -862,6 +894,10 @@ out:
 
 /* 0 V with the shutdown flag on every channel, then NMT pre-operational for all nodes. */
 static void shutdown_bus(ctl_t *c) {
+    if (c->cia402) {
+        co_shutdown(&c->co);
+        return;
+    }
     uint8_t counter = c->counter ? c->counter : 1u;
     for (int i = 0; i < N_CH && !c->fatal; i++) {
         (void)send_command(c, i, 0.0, counter, CMD_SHUTDOWN);
@@ -920,6 +956,27 @@ static int prepare_run(ctl_t *c) {
     return 0;
 }
 
+/* co_link.c hands the frames it does not consume during start-up back (heartbeats). */
+static void co_other(void *ctx, const struct can_frame *fr) {
+    ctl_t *c = ctx;
+    uint32_t id = fr->can_id & CAN_SFF_MASK;
+    if (c->id_kind[id] == ID_HEARTBEAT) {
+        c->last_rx_ns = now_ns();
+        on_heartbeat(c, c->id_chan[id], fr);
+    }
+}
+
+/* profile = cia402: start-up of every drive (co_link.c) instead of NMT start. */
+static int start_cia402(ctl_t *c) {
+    co_link_init(&c->co, &c->cfg, c->fd, c->opt.iface);
+    c->co.on_other = co_other;
+    c->co.ctx = c;
+    c->co.stop = &g_stop_signal;
+    c->co.verbose = c->opt.verbose;
+    int rc = co_bringup(&c->co);
+    return rc < 0 ? (g_stop_signal ? -1 : EXIT_RUNTIME) : rc;
+}
+
 int main(int argc, char **argv) {
     static ctl_t c; /* large (ID tables, rings' headers): static, zeroed */
     int rc = parse_options(argc, argv, &c.opt);
@@ -942,6 +999,7 @@ int main(int argc, char **argv) {
             return EXIT_RUNTIME;
         }
     }
+    c.cia402 = c.cfg.profile == 1.0;
     build_id_table(&c);
     c.fd = -1;
     rc = open_can(&c);
@@ -962,8 +1020,10 @@ int main(int argc, char **argv) {
     if (rc < 0) {
         end = END_SIGNAL;
     } else {
-        if (send_nmt(&c, NMT_START, 0) != 0) {
-            return EXIT_RUNTIME;
+        rc = c.cia402 ? start_cia402(&c) : send_nmt(&c, NMT_START, 0) != 0 ? EXIT_RUNTIME : 0;
+        if (rc != 0) {
+            shutdown_bus(&c);
+            return rc > 0 ? rc : EXIT_OK;
         }
         vlog(&c, "NMT start-all sent; %s cycles of %g s",
              c.opt.mode == MODE_REALTIME ? "realtime" : "lock-step", c.cfg.dt_s);

@@ -1,0 +1,219 @@
+/* co_master.c and cia402.c with the time passed in: SDO client (expedited download, expedited
+ * and segmented upload, aborts both ways, timeout), NMT and heartbeat frames, the CiA 402 enable
+ * sequence, the start-up plan, the RPDO/TPDO layout and the torque conversion. */
+#include <string.h>
+
+#include "actuator.h"
+#include "check.h"
+#include "cia402.h"
+#include "co_master.h"
+
+#define MS 1000LL
+
+static co_frame_t resp(uint8_t node, const uint8_t d[8]) {
+    co_frame_t f = {CO_SDO_TX_BASE + node, 8, {0}};
+    memcpy(f.data, d, 8);
+    return f;
+}
+
+static void test_download(void) {
+    sdo_client_t s;
+    co_frame_t out;
+    sdo_init(&s, 5, 100 * MS);
+    sdo_download(&s, 0x1017, 0, 100, 2, 0, &out);
+    /* 0x2B: ccs 1, n = 2, expedited, size indicated */
+    const uint8_t req[8] = {0x2B, 0x17, 0x10, 0x00, 100, 0, 0, 0};
+    CHECK(out.id == 0x605 && out.len == 8 && memcmp(out.data, req, 8) == 0);
+    co_frame_t other = resp(6, (const uint8_t[8]){0x60, 0x17, 0x10, 0, 0, 0, 0, 0});
+    CHECK(sdo_process(&s, &other, 1, &out) == 0 && s.status == SDO_BUSY); /* another node */
+    co_frame_t ok = resp(5, (const uint8_t[8]){0x60, 0x17, 0x10, 0, 0, 0, 0, 0});
+    CHECK(sdo_process(&s, &ok, 1, &out) == 0 && s.status == SDO_DONE);
+    /* 4-byte download: 0x23 */
+    sdo_download(&s, 0x1600, 1, 0x60400010u, 4, 0, &out);
+    CHECK(out.data[0] == 0x23 && out.data[4] == 0x10 && out.data[7] == 0x60 && out.data[3] == 1);
+    /* a response for another object: the client aborts 0x05040001 */
+    co_frame_t wrong = resp(5, (const uint8_t[8]){0x60, 0x00, 0x16, 2, 0, 0, 0, 0});
+    CHECK(sdo_process(&s, &wrong, 1, &out) == 1 && s.status == SDO_ABORTED && !s.by_server);
+    CHECK(out.data[0] == 0x80 && out.data[4] == 0x01 && out.data[7] == 0x05);
+}
+
+static void test_abort_and_timeout(void) {
+    sdo_client_t s;
+    co_frame_t out;
+    sdo_init(&s, 1, 50 * MS);
+    sdo_download(&s, 0x6041, 0, 1, 2, 0, &out);
+    co_frame_t ab = resp(1, (const uint8_t[8]){0x80, 0x41, 0x60, 0, 0x02, 0x00, 0x01, 0x06});
+    CHECK(sdo_process(&s, &ab, 10, &out) == 0);
+    CHECK(s.status == SDO_ABORTED && s.by_server && s.abort_code == 0x06010002u);
+    CHECK(strcmp(sdo_abort_text(0x06010002u), "attempt to write a read-only object") == 0);
+    CHECK(strcmp(sdo_abort_text(0x12345678u), "unknown abort code") == 0);
+    /* timeout: nothing before the deadline, then one abort 0x05040000 */
+    sdo_upload(&s, 0x1000, 0, 1000 * MS, &out);
+    CHECK(out.data[0] == 0x40 && out.data[1] == 0x00 && out.data[2] == 0x10);
+    CHECK(sdo_poll(&s, 1049 * MS, &out) == 0 && s.status == SDO_BUSY);
+    CHECK(sdo_poll(&s, 1050 * MS, &out) == 1 && s.status == SDO_TIMEOUT);
+    CHECK(out.id == 0x601 && out.data[0] == 0x80 && out.data[6] == 0x04 && out.data[7] == 0x05);
+    CHECK(sdo_poll(&s, 2000 * MS, &out) == 0); /* once */
+    /* a late answer after the timeout changes nothing */
+    co_frame_t late = resp(1, (const uint8_t[8]){0x43, 0x00, 0x10, 0, 0x92, 0x01, 0, 0});
+    CHECK(sdo_process(&s, &late, 2001 * MS, &out) == 0 && s.status == SDO_TIMEOUT);
+    /* a frame of the wrong length from the server */
+    sdo_upload(&s, 0x1000, 0, 0, &out);
+    co_frame_t shortf = resp(1, (const uint8_t[8]){0x43, 0x00, 0x10, 0, 0x92, 0x01, 0, 0});
+    shortf.len = 5;
+    CHECK(sdo_process(&s, &shortf, 1, &out) == 1 && s.status == SDO_ABORTED);
+}
+
+static void test_upload(void) {
+    sdo_client_t s;
+    co_frame_t out;
+    sdo_init(&s, 2, 100 * MS);
+    /* expedited, 4 bytes (0x43) */
+    sdo_upload(&s, 0x1000, 0, 0, &out);
+    co_frame_t e = resp(2, (const uint8_t[8]){0x43, 0x00, 0x10, 0, 0x92, 0x01, 0x02, 0x00});
+    CHECK(sdo_process(&s, &e, 1, &out) == 0 && s.status == SDO_DONE);
+    CHECK(s.len == 4 && sdo_value_u32(&s) == 0x00020192u);
+    /* expedited, 1 byte (0x4F: n = 3) */
+    sdo_upload(&s, 0x6061, 0, 0, &out);
+    co_frame_t b = resp(2, (const uint8_t[8]){0x4F, 0x61, 0x60, 0, 0xFF, 0xAA, 0xAA, 0xAA});
+    CHECK(sdo_process(&s, &b, 1, &out) == 0 && s.len == 1 && sdo_value_u32(&s) == 0xFFu);
+    /* segmented: "ActuatorEmu" (11 bytes) in two segments, toggle 0 then 1 */
+    sdo_upload(&s, 0x1008, 0, 0, &out);
+    co_frame_t init = resp(2, (const uint8_t[8]){0x41, 0x08, 0x10, 0, 11, 0, 0, 0});
+    CHECK(sdo_process(&s, &init, 1, &out) == 1 && out.data[0] == 0x60 && s.expected == 11);
+    co_frame_t s1 = {0x582, 8, {0x00, 'A', 'c', 't', 'u', 'a', 't', 'o'}};
+    CHECK(sdo_process(&s, &s1, 2, &out) == 1 && out.data[0] == 0x70);
+    co_frame_t s2 = {0x582, 8, {0x10 | (3 << 1) | 1, 'r', 'E', 'm', 'u', 0, 0, 0}};
+    CHECK(sdo_process(&s, &s2, 3, &out) == 0 && s.status == SDO_DONE);
+    CHECK(s.len == 11 && memcmp(s.buf, "ActuatorEmu", 11) == 0);
+    /* toggle error: the client aborts 0x05030000 */
+    sdo_upload(&s, 0x1008, 0, 0, &out);
+    CHECK(sdo_process(&s, &init, 1, &out) == 1);
+    co_frame_t bad = {0x582, 8, {0x10, 'A', 'c', 't', 'u', 'a', 't', 'o'}};
+    CHECK(sdo_process(&s, &bad, 2, &out) == 1 && s.status == SDO_ABORTED);
+    CHECK(s.abort_code == CO_SDO_ABORT_TOGGLE && out.data[0] == 0x80);
+    /* a segmented upload larger than the buffer is refused */
+    sdo_upload(&s, 0x1008, 0, 0, &out);
+    co_frame_t big = resp(2, (const uint8_t[8]){0x41, 0x08, 0x10, 0, 200, 0, 0, 0});
+    CHECK(sdo_process(&s, &big, 1, &out) == 1 && s.abort_code == CO_SDO_ABORT_NO_MEM);
+    /* a segment timeout restarts per segment */
+    sdo_upload(&s, 0x1008, 0, 0, &out);
+    CHECK(sdo_process(&s, &init, 90 * MS, &out) == 1);
+    CHECK(sdo_poll(&s, 150 * MS, &out) == 0 && sdo_poll(&s, 190 * MS, &out) == 1);
+}
+
+static void test_nmt_and_heartbeat(void) {
+    co_frame_t f;
+    co_nmt_frame(CO_NMT_RESET_COMM, 3, &f);
+    CHECK(f.id == 0 && f.len == 2 && f.data[0] == 0x82 && f.data[1] == 3);
+    co_hb_producer_t h;
+    co_hb_init(&h, 127, 100);
+    CHECK(co_hb_process(&h, 5000 * MS, &f) == 1 && f.id == 0x77F && f.len == 1 &&
+          f.data[0] == CO_HB_OPERATIONAL);
+    CHECK(co_hb_process(&h, 5099 * MS, &f) == 0);
+    CHECK(co_hb_process(&h, 5100 * MS, &f) == 1);
+    CHECK(co_hb_process(&h, 9000 * MS, &f) == 1); /* after a long block: one, not a burst */
+    CHECK(co_hb_process(&h, 9001 * MS, &f) == 0);
+    co_hb_init(&h, 127, 0);
+    CHECK(co_hb_process(&h, 0, &f) == 0); /* off */
+}
+
+static void test_states_and_enable(void) {
+    CHECK(cia402_state(0x0250) == DS_SWITCH_ON_DISABLED);
+    CHECK(cia402_state(0x0231) == DS_READY_TO_SWITCH_ON);
+    CHECK(cia402_state(0x0233) == DS_SWITCHED_ON);
+    CHECK(cia402_state(0x0237) == DS_OPERATION_ENABLED);
+    CHECK(cia402_state(0x0217) == DS_QUICK_STOP_ACTIVE);
+    CHECK(cia402_state(0x0218) == DS_FAULT && cia402_state(0x021F) == DS_FAULT_REACTION_ACTIVE);
+    CHECK(cia402_state(0x0000) == DS_NOT_READY);
+    CHECK(strcmp(cia402_state_name(DS_SWITCH_ON_DISABLED), "SWITCH ON DISABLED") == 0);
+    cia402_enable_t e;
+    uint16_t cw = 0;
+    cia402_enable_init(&e, 0, 1000 * MS);
+    CHECK(cia402_enable_step(&e, 0x0250, 1, &cw) == CIA402_EN_WRITE && cw == 0x06);
+    CHECK(cia402_enable_step(&e, 0x0231, 2, &cw) == CIA402_EN_WRITE && cw == 0x07);
+    CHECK(cia402_enable_step(&e, 0x0233, 3, &cw) == CIA402_EN_WRITE && cw == 0x0F);
+    CHECK(cia402_enable_step(&e, 0x0237, 4, &cw) == CIA402_EN_DONE);
+    /* stuck in SWITCH ON DISABLED: fails at the timeout, reporting the state */
+    cia402_enable_init(&e, 0, 1000 * MS);
+    CHECK(cia402_enable_step(&e, 0x0250, 999 * MS, &cw) == CIA402_EN_WRITE);
+    CHECK(cia402_enable_step(&e, 0x0250, 1000 * MS, &cw) == CIA402_EN_FAILED);
+    CHECK(e.state == DS_SWITCH_ON_DISABLED && !e.fault);
+    /* FAULT: at once */
+    cia402_enable_init(&e, 0, 1000 * MS);
+    CHECK(cia402_enable_step(&e, 0x0218, 1, &cw) == CIA402_EN_FAILED && e.fault);
+}
+
+static const cia402_cfg_t CFG = {
+    CIA402_MODE_VOLTAGE, 1, 3, 1, 240, 100, 127, 500, 0, 0.15, 0.121, 7000.0};
+
+static void test_plan(void) {
+    co_op_t ops[CIA402_PLAN_MAX];
+    int n = cia402_plan(&CFG, 2, ops, CIA402_PLAN_MAX);
+    CHECK(n > 20 && n <= CIA402_PLAN_MAX);
+    /* heartbeat consumer: master 127, 500 ms */
+    CHECK(ops[2].index == 0x1016 && ops[2].sub == 1 && ops[2].value == (127u << 16 | 500u));
+    /* RPDO1 made invalid first, mapped controlword + 0x2010 (32 bits), made valid last */
+    CHECK(ops[3].index == 0x1400 && ops[3].value == 0x80000202u);
+    CHECK(ops[6].index == 0x1600 && ops[6].value == 0x60400010u);
+    CHECK(ops[7].index == 0x1600 && ops[7].value == 0x20100020u);
+    CHECK(ops[10].index == 0x1400 && ops[10].sub == 1 && ops[10].value == 0x202u);
+    /* TPDO3 on 0x382: statusword + position actual */
+    CHECK(ops[11].index == 0x1802 && ops[11].value == 0x80000382u);
+    CHECK(ops[14].index == 0x1A02 && ops[15].value == 0x60640020u);
+    /* the end: mode -1 written, 0x6061 read back */
+    CHECK(ops[n - 2].index == 0x6060 && !ops[n - 2].check && ops[n - 2].value == 0xFFu);
+    CHECK(ops[n - 1].index == 0x6061 && ops[n - 1].check && ops[n - 1].mask == 0xFFu);
+    /* without sdo_config only the read-backs and the mode remain */
+    cia402_cfg_t c = CFG;
+    c.sdo_config = 0;
+    c.mode = CIA402_MODE_CST;
+    int m = cia402_plan(&c, 2, ops, CIA402_PLAN_MAX);
+    CHECK(m == 10);
+    CHECK(ops[2].check && ops[2].value == 0x60710010u);
+    for (int i = 0; i < m - 2; i++) {
+        CHECK(ops[i].check);
+    }
+    CHECK(ops[m - 2].value == 10u);
+}
+
+static void test_pdos_and_conversion(void) {
+    co_frame_t f;
+    cia402_rpdo(&CFG, 3, 0x0F, -1234, &f);
+    CHECK(f.id == 0x203 && f.len == 6 && f.data[0] == 0x0F && f.data[1] == 0);
+    CHECK(f.data[2] == 0x2E && f.data[3] == 0xFB && f.data[4] == 0xFF && f.data[5] == 0xFF);
+    /* voltage mode rounds like the DBC's CMD_Voltage (the rig profile's command) */
+    double us[] = {0.0, 1.0, -3.2345, 12.0005, 46.9999, -47.0};
+    for (size_t i = 0; i < sizeof us / sizeof us[0]; i++) {
+        CHECK(cia402_target(&CFG, us[i], 5.0) == actuator_command_node1_cmd_voltage_encode(us[i]));
+    }
+    CHECK(cia402_target(&CFG, 500.0, 0.0) == 200000);
+    /* CST: 1 V at standstill = 0.15 Nm = 21.4 per mille of 7 Nm -> 21; back-EMF subtracted */
+    cia402_cfg_t c = CFG;
+    c.mode = CIA402_MODE_CST;
+    CHECK(cia402_target(&c, 1.0, 0.0) == 21);
+    CHECK_NEAR(cia402_torque_Nm(&c, 10.0, 50.0), 0.15 * (10.0 - 0.121 * 50.0), 1e-12);
+    CHECK(cia402_target(&c, 10.0, 50.0) == 85); /* 0.5925 Nm = 84.6 per mille */
+    CHECK(cia402_target(&c, 1000.0, 0.0) == 1000 && cia402_target(&c, -1000.0, 0.0) == -1000);
+    cia402_rpdo(&c, 1, 0x06, -21, &f);
+    CHECK(f.len == 4 && f.data[2] == 0xEB && f.data[3] == 0xFF);
+    /* TPDO: statusword + position, exactly 6 bytes */
+    co_frame_t t = {0x381, 6, {0x37, 0x02, 0x10, 0x27, 0x00, 0x80}};
+    uint16_t sw;
+    int32_t pos;
+    CHECK(cia402_tpdo_decode(&t, &sw, &pos) == 0 && sw == 0x0237 && pos == (int32_t)0x80002710u);
+    t.len = 5;
+    CHECK(cia402_tpdo_decode(&t, &sw, &pos) == -1);
+    CHECK(cia402_rpdo_id(&CFG, 4) == 0x204 && cia402_tpdo_id(&CFG, 4) == 0x384);
+}
+
+int main(void) {
+    test_download();
+    test_abort_and_timeout();
+    test_upload();
+    test_nmt_and_heartbeat();
+    test_states_and_enable();
+    test_plan();
+    test_pdos_and_conversion();
+    return check_report("test_canopen");
+}
