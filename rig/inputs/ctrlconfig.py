@@ -19,7 +19,9 @@ import math
 import os
 import re
 from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from protocol import CMD_VOLTAGE_MAX_V, N_CHANNELS, NODE_ID_MAX
 from rig.errors import ConfigError
@@ -63,11 +65,29 @@ class ControllerConfig:
     fb_accel_limit_rad_s2: float = 4000.0
     hb_consumer_s: float = 0.0
     emcy_node_id: int = 127
+    # CANopen profile (docs/controller.md "Profiles"); the enum keys hold their names.
+    profile: str = "rig"
+    drive_mode: str = "voltage"
+    sync_counter: int = 240
+    hb_producer_ms: int = 100
+    drive_hb_ms: int = 100
+    drive_hb_timeout_ms: int = 0
+    rpdo_deadline_ms: int = 0
+    sdo_timeout_ms: int = 1000
+    sdo_config: int = 1
+    rpdo: int = 1
+    tpdo: int = 3
+    drive_fault_stop_all: int = 0
+    enable_timeout_s: float = 3.0
+    kt_over_ra: float = 0.15
+    ke_v_s_rad: float = 0.121
+    rated_torque_mnm: float = 7000.0
 
 
 # key -> (kind, rule, default). kind: "f" float, "i" integer. rule: "any" (finite), "pos" (> 0),
 # "nonneg" (>= 0), "vlim" (0 < v <= 200), "bool" (0/1), "cpr" (1..2^31-1), "node" (1..127),
-# "count" (0..1000000).
+# "count" (0..1000000), "sync" (0 or 2..240), "u16" (0..65535), "ms" (1..60000), "pdo" (1..4);
+# kind "e": one of the names in _CHOICES[rule], its index the value (default 0 = the first name).
 _CONTROLLER_KEYS: dict[str, tuple[str, str, float]] = {
     "dt_s": ("f", "pos", 0.02),
     "sync_timeout_s": ("f", "pos", 0.5),
@@ -78,7 +98,27 @@ _CONTROLLER_KEYS: dict[str, tuple[str, str, float]] = {
     "fb_accel_limit_rad_s2": ("f", "nonneg", 4000.0),
     "hb_consumer_s": ("f", "nonneg", 0.0),
     "emcy_node_id": ("i", "node", 127),
+    "profile": ("e", "profile", 0),  # docs/controller.md "Profiles"
+    "drive_mode": ("e", "dmode", 0),
+    "sync_counter": ("i", "sync", 240),
+    "hb_producer_ms": ("i", "u16", 100),
+    "drive_hb_ms": ("i", "u16", 100),
+    "drive_hb_timeout_ms": ("i", "u16", 0),
+    "rpdo_deadline_ms": ("i", "u16", 0),
+    "sdo_timeout_ms": ("i", "ms", 1000),
+    "sdo_config": ("i", "bool", 1),
+    "rpdo": ("i", "pdo", 1),
+    "tpdo": ("i", "pdo", 3),
+    "drive_fault_stop_all": ("i", "bool", 0),
+    "enable_timeout_s": ("f", "pos", 3.0),
+    "kt_over_ra": ("f", "pos", 0.15),
+    "ke_v_s_rad": ("f", "pos", 0.121),
+    "rated_torque_mnm": ("f", "pos", 7000.0),
 }
+_CHOICES = {"profile": ("rig", "cia402"), "dmode": ("voltage", "cst")}
+_INT_RANGE = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, NODE_ID_MAX),
+              "count": (0, COUNT_MAX), "sync": (0, 240), "u16": (0, 65535), "ms": (1, 60000),
+              "pdo": (1, 4)}
 _CHANNEL_KEYS: dict[str, tuple[str, str, float]] = {
     "kp": ("f", "any", 2.5),
     "ki": ("f", "any", 15.0),
@@ -105,6 +145,11 @@ _RULE_TEXT = {
     "cpr": "must be 1..2147483647",
     "node": f"must be 1..{NODE_ID_MAX}",
     "count": f"must be 0..{COUNT_MAX}",
+    "sync": "must be 0 or 2..240",
+    "u16": "must be 0..65535",
+    "ms": "must be 1..60000",
+    "pdo": "must be 1..4",
+    **{rule: f"must be {names[0]} or {names[1]}" for rule, names in _CHOICES.items()},
 }
 
 
@@ -123,15 +168,18 @@ def _strip_inline_comment(line: str) -> str:
 def _parse_value(name: str, lineno: int, key: str, kind: str, rule: str, text: str) -> float | int:
     what = f"key '{key}'"
     value: float | int
+    if kind == "e":
+        if text not in _CHOICES[rule]:
+            raise _err(name, lineno, what, f"{_RULE_TEXT[rule]}, got '{text}'")
+        return _CHOICES[rule].index(text)
     if kind == "i":
         if not _INT_RE.fullmatch(text):
             if _FLOAT_RE.fullmatch(text):
                 raise _err(name, lineno, what, f"not an integer: '{text}'")
             raise _err(name, lineno, what, f"not a number: '{text}'")
         value = int(text)
-        lo, hi = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, NODE_ID_MAX),
-                  "count": (0, COUNT_MAX)}[rule]
-        if not lo <= value <= hi:
+        lo, hi = _INT_RANGE[rule]
+        if not lo <= value <= hi or (rule == "sync" and value == 1):
             raise _err(name, lineno, what, f"{_RULE_TEXT[rule]}, got '{text}'")
         return value
     if not _FLOAT_RE.fullmatch(text):
@@ -271,7 +319,18 @@ def loads(text: str, name: str = "<string>") -> ControllerConfig:
                             fb_missing_max_cycles=int(ctl("fb_missing_max_cycles")),
                             fb_speed_limit_rad_s=ctl("fb_speed_limit_rad_s"),
                             fb_accel_limit_rad_s2=ctl("fb_accel_limit_rad_s2"),
-                            hb_consumer_s=ctl("hb_consumer_s"), emcy_node_id=emcy)
+                            hb_consumer_s=ctl("hb_consumer_s"), emcy_node_id=emcy, **_canopen(ctl))
+
+
+def _canopen(ctl: Callable[[str], float]) -> dict[str, Any]:
+    """The CANopen profile's keys (every key after emcy_node_id) as ControllerConfig fields."""
+    keys = list(_CONTROLLER_KEYS)
+    out: dict[str, Any] = {}
+    for key in keys[keys.index("profile"):]:
+        kind, rule, _ = _CONTROLLER_KEYS[key]
+        v = ctl(key)
+        out[key] = _CHOICES[rule][int(v)] if kind == "e" else int(v) if kind == "i" else v
+    return out
 
 
 def _latest(cands: list[tuple[str, int]]) -> tuple[str, int]:
@@ -318,7 +377,8 @@ def dumps(cfg: ControllerConfig) -> str:
     """Config text that both parsers read back to an equal ControllerConfig (repr round-trips)."""
     out = ["[controller]"]
     for key in _CONTROLLER_KEYS:
-        out.append(f"{key} = {getattr(cfg, key)!r}")
+        v = getattr(cfg, key)
+        out.append(f"{key} = {v}" if isinstance(v, str) else f"{key} = {v!r}")
     for n, ch in enumerate(cfg.channels, start=1):
         out.append("")
         out.append(f"[channel.{n}]")

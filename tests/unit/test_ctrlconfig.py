@@ -78,6 +78,15 @@ BAD = [
      "2: key 'emcy_node_id': node_id 3 used by channel 3 and the controller"),
     ("[controller]\nemcy_node_id = 9\n[channel.2]\nnode_id = 9\n",
      "4: key 'emcy_node_id': node_id 9 used by channel 2 and the controller"),
+    ("[controller]\nprofile = canopen\n", "2: key 'profile': must be rig or cia402, got 'canopen'"),
+    ("[controller]\nprofile = 1\n", "2: key 'profile': must be rig or cia402, got '1'"),
+    ("[controller]\ndrive_mode = csv\n", "2: key 'drive_mode': must be voltage or cst, got 'csv'"),
+    ("[controller]\nsync_counter = 1\n", "2: key 'sync_counter': must be 0 or 2..240, got '1'"),
+    ("[controller]\nsync_counter = 241\n", "2: key 'sync_counter': must be 0 or 2..240, got '241'"),
+    ("[controller]\nhb_producer_ms = 65536\n", "2: key 'hb_producer_ms': must be 0..65535, got '65536'"),
+    ("[controller]\nsdo_timeout_ms = 0\n", "2: key 'sdo_timeout_ms': must be 1..60000, got '0'"),
+    ("[controller]\ntpdo = 5\n", "2: key 'tpdo': must be 1..4, got '5'"),
+    ("[controller]\nrated_torque_mnm = 0\n", "2: key 'rated_torque_mnm': must be > 0, got '0'"),
 ]
 
 
@@ -100,6 +109,9 @@ def cparse(c_build: Path) -> CParse:
         sup = (ctypes.c_double * 5)()
         lib.config_get_supervise(cfg, sup)
         out += list(sup)
+        co = (ctypes.c_double * 16)()
+        lib.config_get_canopen(cfg, co)
+        out += list(co)
         for ch in range(4):
             cv = (ctypes.c_double * 15)()
             lib.config_get_channel(cfg, ch, cv)
@@ -113,6 +125,11 @@ def _flat(cfg: ctrlconfig.ControllerConfig) -> list[float]:
     out = [cfg.dt_s, cfg.sync_timeout_s, cfg.peer_timeout_s, cfg.node_wait_s,
            float(cfg.fb_missing_max_cycles), cfg.fb_speed_limit_rad_s, cfg.fb_accel_limit_rad_s2,
            cfg.hb_consumer_s, float(cfg.emcy_node_id)]
+    keys = list(ctrlconfig._CONTROLLER_KEYS)
+    for key in keys[keys.index("profile"):]:
+        kind, rule, _ = ctrlconfig._CONTROLLER_KEYS[key]
+        v = getattr(cfg, key)
+        out.append(float(ctrlconfig._CHOICES[rule].index(v)) if kind == "e" else float(v))
     for ch in cfg.channels:
         out += [ch.kp, ch.ki, *ch.a, *ch.b, float(ch.nl_enable), ch.nl_c, ch.nl_alpha, ch.nl_beta,
                 float(ch.counts_per_rev), ch.v_limit_volt, float(ch.node_id)]
@@ -128,7 +145,7 @@ def test_key_tables_are_the_same_in_c_and_python() -> None:
                               ("CHANNEL_KEYS", ctrlconfig._CHANNEL_KEYS)):
         body = re.search(rf"static const key_def_t {c_table}\[\] = \{{(.*?)\n\}};", text, re.S)
         assert body is not None, c_table
-        rows = re.findall(r'\{"(\w+)", KIND_([FI]), RULE_(\w+), ([-+0-9.eE]+)\}', body[1])
+        rows = re.findall(r'\{"(\w+)", KIND_([FIE]), RULE_(\w+), ([-+0-9.eE]+)\}', body[1])
         c_keys = [(name, kind.lower(), rule.lower(), float(default)) for name, kind, rule, default in rows]
         py_keys = [(name, kind, rule, float(default)) for name, (kind, rule, default) in py_table.items()]
         assert c_keys == py_keys, c_table
