@@ -18,8 +18,8 @@ from __future__ import annotations
 import math
 import os
 import re
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
