@@ -40,7 +40,7 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
     ``report=False``: no candump log and figures here (rig.vmrun makes them for the suite at once).
     """
     t1 = time.monotonic()
-    data = extract_cycles(bus.frames, plan.node_ids)
+    data = extract_cycles(bus.frames, plan.node_ids, drive_profile=plan.plant_profile)
     channels = score_cycles(case, data) if data.cycles else []
     error = bus.error
     if error is None and data.cycles < case.cycles:

@@ -313,6 +313,8 @@ def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle |
             old_handlers[sig] = signal.signal(sig, on_signal)
     if plan.rt_args("plant"):
         plant_server = None  # a real-time run's plant asks Linux for its own --rt: its own process
+    if plan.plant_profile != "rig":
+        plant_server = None  # the long-lived emulator serves the rig profile only
     try:
         host = _start_host(plan, procs)
         st["rig_host_start"] = time.monotonic() - t0

@@ -55,6 +55,7 @@ class RunPlan:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     boot_timeout_s: float = 90.0  # Python start-up in the emulated VM is slow
     realtime: RealtimeOptions | None = None  # --rt of each process (real-time runs only)
+    plant_profile: str = "rig"  # the emulator's --profile (the scenario's [drive] table)
 
     def rt_args(self, process: str) -> list[str]:
         return self.realtime.args(process) if self.realtime is not None and self.mode == "realtime" else []
@@ -92,6 +93,8 @@ class RunPlan:
             cmd += ["--scenario", str(self.plant_scenario)]
         if self.plant_integrator is not None:
             cmd += ["--integrator", self.plant_integrator]
+        if self.plant_profile != "rig":
+            cmd += ["--profile", self.plant_profile]
         return cmd + self.rt_args("plant")
 
     def controller_cmd(self) -> list[str]:
@@ -131,7 +134,8 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
     return RunPlan(name=case.name, interface=interface, mode=run_mode, dt_s=case.dt_s, cycles=case.cycles,
                    controller_config=case.scenario.controller, node_ids=case.node_ids, ref_lsb=case.ref_lsb,
                    out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta,
-                   realtime=case.scenario.realtime or DEFAULT_REALTIME)
+                   realtime=case.scenario.realtime or DEFAULT_REALTIME,
+                   plant_profile=case.scenario.drive.profile)
 
 
 def plan_references(name: str, interface: str, mode: str, dt_s: float, controller_config: Path,

@@ -21,6 +21,7 @@ from protocol import N_CHANNELS, RUN_MODES
 from rig.errors import ConfigError
 from rig.inputs import profiles
 from rig.inputs.acceptance import Acceptance, Bounds
+from rig.inputs.drive import DriveOptions, load_drive
 from rig.inputs.memo import MEMO_RESULTS
 from rig.inputs.profiles import Profile
 from rig.inputs.realtime import RealtimeOptions, load_realtime
@@ -31,7 +32,7 @@ PROFILE_KINDS = ("wr1", "wr2", "csv", "zero")
 TAIL_S = 1.0  # default duration = longest profile + this (lets the response settle)
 
 _TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_case", "profile", "plant",
-             "acceptance", "realtime")
+             "acceptance", "realtime", "drive")
 _PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
 _ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels", "corrupted")
 
@@ -49,6 +50,7 @@ class Scenario:
     plant: PlantConfig
     acceptance: Acceptance
     realtime: RealtimeOptions | None = None  # the [realtime] table (rig.inputs.realtime); None: absent
+    drive: DriveOptions = DriveOptions()  # the [drive] table (rig.inputs.drive)
 
 
 def _err(src: str, key: str, msg: str) -> ConfigError:
@@ -181,7 +183,8 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
     return Scenario(name=name, description=description, path=path, mode=mode, duration_s=duration,
                     controller=controller, memo_case=memo_case, profiles=tuple(chans), plant=plant,
                     acceptance=Acceptance(bounds, tuple(sorted(set(gated))), corrupted),
-                    realtime=load_realtime(doc.get("realtime"), src))
+                    realtime=load_realtime(doc.get("realtime"), src),
+                    drive=load_drive(doc.get("drive"), src, controller))
 
 
 def load(path: str | Path) -> Scenario:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -46,8 +47,9 @@ class _Cycle:
 class _Matcher:
     """Places each frame of a recording in its cycle (see extract_cycles)."""
 
-    def __init__(self, node_ids: Sequence[int], lookback: int) -> None:
+    def __init__(self, node_ids: Sequence[int], lookback: int, drive_profile: str = "rig") -> None:
         p = protocol()
+        self.cia402 = drive_profile == "cia402"
         self.p = p
         self.node_to_ch = {n: i for i, n in enumerate(node_ids)}
         self.lookback = lookback
@@ -102,6 +104,8 @@ class _Matcher:
             if tr is not None:
                 r.w[ch], r.a[ch] = tr[0], tr[1]
                 r.raw.append(bytes([0x28, ch]) + tr[2])
+        elif kind == "command" and self.cia402:
+            self._add_cia402_command(ch, data)
         elif kind == "command":
             volts, ctr, _flags = self.cmd.unpack(data)
             r = self.row_for(int(ctr))
@@ -113,6 +117,15 @@ class _Matcher:
             r = self.row_for(int(ctr))
             if r is not None:
                 r.ref[ch] = w_r
+
+
+    def _add_cia402_command(self, ch: int, data: bytes) -> None:
+        """cia402 RPDO: controlword + 0x2010 (mV, 6 bytes; CST's 4 bytes carry a torque, not a
+        voltage: u stays NaN). No counter: the command belongs to the cycle of the last SYNC."""
+        r = self.rows[-1]
+        if len(data) == 6 and ch not in r.u:
+            r.u[ch] = struct.unpack("<Hi", data)[1] * 0.001
+            r.raw.append(bytes([0x20, ch]) + data)
 
 
 def _arrays(rows: list[_Cycle]) -> CycleData:
@@ -137,7 +150,8 @@ def _arrays(rows: list[_Cycle]) -> CycleData:
                      fb_bytes=[b"".join(r.raw) for r in rows])
 
 
-def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: int = 3) -> CycleData:
+def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: int = 3,
+                   drive_profile: str = "rig") -> CycleData:
     """Per-cycle arrays from a recording in bus order.
 
     Feedback, commands and references carry the SYNC counter of their cycle: each is matched to
@@ -146,7 +160,7 @@ def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: i
     same node's Feedback and takes that Feedback's cycle; when that Feedback never comes (a
     dropped-feedback fault), the cycle in which it arrived.
     """
-    m = _Matcher(node_ids, lookback)
+    m = _Matcher(node_ids, lookback, drive_profile)
     for t_ns, cid, data, _tx in frames:
         m.add(t_ns, cid, data)
     for ch in list(m.pending_truth):
