@@ -62,8 +62,8 @@ class Drive402:
         if target not in (0, self.id):
             return
         self.log.nmt.append((cmd, target))
-        if cmd in (0x81, 0x82):  # a reset: boot-up again (python-canopen's slave only sets the state)
-            threading.Thread(target=self.boot, daemon=True).start()
+        if cmd in (0x81, 0x82):  # a reset: boot-up again (python-canopen's slave only sets the state);
+            self.boot()  # in the notifier thread, so the SDO writes that follow see it done
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         if index == self.abort_index:

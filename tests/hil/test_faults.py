@@ -4,6 +4,8 @@ inside the memo's bounds, the recording complete, no process left."""
 
 from __future__ import annotations
 
+import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -61,14 +63,53 @@ def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path
             assert c.passed, c
 
 
-@pytest.mark.xfail(strict=True, reason="drive watchdog lands with the CiA 402 branch")
 def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
-    """The emulated drive goes torque-off (status bit, EMCY) when commands stop: the controller is
-    SIGKILLed mid-run and the plant's feedback must show 0 applied voltage within 3 cycles.
-    scenarios/faults/drive_cmd_timeout.toml is left out of the acceptance set until then."""
-    from rig.record.mcapfile import read_topics
+    """The C controller in profile = cia402 (controller_c/config/cia402_watchdog.ini) drives the
+    cia402 emulator in real time and is SIGKILLed mid-run: every drive must go torque-off by itself
+    with an EMCY, heartbeat 0x8130 (its 0x1016 consumer, 300 ms of wall time) or RPDO timeout
+    0x8250 (0x1400 sub 5, plant time), within its deadline of the controller's last frame."""
+    import signal
+    import threading
 
-    res = run_scenario(FAULTS / "drive_cmd_timeout.toml", vcan, tmp_path, mode="realtime")
-    topics = read_topics(res.out_dir / "recording.mcap")
-    emcy = sum(len(topics.get(f"/ch{n}/emcy", [])) for n in range(1, 5))  # the drives', not the controller's
-    assert emcy > 0, "no EMCY from the drive after its command timeout"
+    import can
+
+    frames: list[tuple[float, int, bytes]] = []
+    stop = threading.Event()
+    sniff = can.Bus(interface="socketcan", channel=vcan)
+
+    def listen() -> None:
+        while not stop.is_set():
+            m = sniff.recv(0.1)
+            if m is not None:
+                frames.append((m.timestamp, m.arbitration_id, bytes(m.data)))
+
+    killed: list[float] = []
+
+    def kill_at_cycle_50(k: int, procs: object) -> None:
+        ctl = getattr(procs, "controller", None)
+        if k >= 50 and not killed and ctl is not None and ctl.poll() is None:
+            ctl.send_signal(signal.SIGKILL)
+            killed.append(k)
+            time.sleep(3.0)  # the emulator keeps running: its wall-clock watchdog must fire
+
+    t = threading.Thread(target=listen, daemon=True)
+    t.start()
+    try:
+        res = run_scenario(FAULTS / "drive_cmd_timeout.toml", vcan, tmp_path, mode="realtime",
+                           on_cycle=kill_at_cycle_50)
+    finally:
+        stop.set()
+        t.join(5)
+        sniff.shutdown()
+    assert killed, f"the run ended before cycle 50: {res.error}"
+    ctl_ids = {0x77F, 0x080} | {0x201 + i for i in range(4)}  # heartbeat, SYNC, RPDOs
+    t_last = max(ts for ts, cid, _ in frames if cid in ctl_ids)
+    for node in range(1, 5):
+        emcy = [(ts, struct.unpack_from("<H", d)[0]) for ts, cid, d in frames
+                if cid == 0x80 + node and len(d) == 8 and ts > t_last]
+        assert emcy, f"node {node}: no EMCY after the controller died"
+        ts, code = emcy[0]
+        assert code in (0x8130, 0x8250), hex(code)
+        late = ts - t_last
+        print(f"node {node}: EMCY 0x{code:04X} {late * 1e3:.0f} ms after the controller's last frame")
+        assert late <= 0.3 + 1.0, late  # 300 ms deadline + the emulator's poll in the ~40x slower VM
