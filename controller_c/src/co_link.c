@@ -340,7 +340,7 @@ void co_on_emcy(co_link_t *l, int ch, uint16_t code) {
 }
 
 void co_shutdown(co_link_t *l) {
-    if (l->fatal) {
+    if (l->fatal || l->iface == NULL) { /* a socket error, or no start-up began (a signal) */
         return;
     }
     for (int ch = 0; ch < CO_N_CH; ch++) {
