@@ -146,6 +146,8 @@ def test_cia402_voltage_lockstep_equals_rig_profile(vcan: str, tmp_path: Path, n
     rig = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "rig", mode="lockstep")
     co = run_scenario(SCN / "cia402_voltage_wr1.toml", vcan, tmp_path / "cia402", mode="lockstep")
     assert rig.error is None and co.error is None, co.error
+    for r in (rig, co):  # a timed-out lock-step cycle would make the runs differ for another reason
+        assert (r.controller_stats or {})["missing_feedback"] == [0, 0, 0, 0], r.controller_stats
     assert rig.data is not None and co.data is not None
     assert co.data.cycles == rig.data.cycles == rig.cycles_expected
     n = rig.data.cycles
