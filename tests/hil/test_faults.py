@@ -66,8 +66,9 @@ def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path
 def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
     """The C controller in profile = cia402 (controller_c/config/cia402_watchdog.ini) drives the
     cia402 emulator in real time and is SIGKILLed mid-run: every drive must go torque-off by itself
-    with an EMCY, heartbeat 0x8130 (its 0x1016 consumer, 300 ms of wall time) or RPDO timeout
-    0x8250 (0x1400 sub 5, plant time), within its deadline of the controller's last frame."""
+    with an EMCY, heartbeat 0x8130 (its 0x1016 consumer, 1.5 s of wall time) or RPDO timeout
+    0x8250 (0x1400 sub 5, plant time), within its deadline of the controller's last frame. No drive
+    may have faulted before the kill (a controller starved for 1.5 s on a loaded machine would)."""
     import signal
     import threading
 
@@ -90,7 +91,7 @@ def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
         if k >= 50 and not killed and ctl is not None and ctl.poll() is None:
             ctl.send_signal(signal.SIGKILL)
             killed.append(k)
-            time.sleep(3.0)  # the emulator keeps running: its wall-clock watchdog must fire
+            time.sleep(5.0)  # the emulator keeps running: its wall-clock watchdog must fire
 
     t = threading.Thread(target=listen, daemon=True)
     t.start()
@@ -104,6 +105,8 @@ def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
     assert killed, f"the run ended before cycle 50: {res.error}"
     ctl_ids = {0x77F, 0x080} | {0x201 + i for i in range(4)}  # heartbeat, SYNC, RPDOs
     t_last = max(ts for ts, cid, _ in frames if cid in ctl_ids)
+    early = [(cid, d.hex()) for ts, cid, d in frames if 0x81 <= cid <= 0x84 and ts <= t_last]
+    assert not early, f"a drive faulted before the controller was killed: {early}"
     for node in range(1, 5):
         emcy = [(ts, struct.unpack_from("<H", d)[0]) for ts, cid, d in frames
                 if cid == 0x80 + node and len(d) == 8 and ts > t_last]
@@ -112,4 +115,4 @@ def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
         assert code in (0x8130, 0x8250), hex(code)
         late = ts - t_last
         print(f"node {node}: EMCY 0x{code:04X} {late * 1e3:.0f} ms after the controller's last frame")
-        assert late <= 0.3 + 1.0, late  # 300 ms deadline + the emulator's poll in the ~40x slower VM
+        assert late <= 1.5 + 1.0, late  # the 1.5 s deadline + the emulator's poll in the ~40x slower VM
