@@ -31,6 +31,7 @@ class Protection:
         self.overspeed_rad_s = [math.inf] * n
         self._last_rpdo = [0.0] * n
         self._last_hb: dict[int, float] = {}
+        self._hb_lost = [False] * n  # per drive: this loss was reported (re-armed by a heartbeat)
         self._armed = [False] * n  # a deadline runs only once its first message has arrived
         self._at_stop = [0] * n
 
@@ -40,6 +41,9 @@ class Protection:
 
     def heartbeat_seen(self, node_id: int, t_wall: float) -> None:
         self._last_hb[node_id] = t_wall
+        for i, m in enumerate(self.hb_node):
+            if m == node_id:
+                self._hb_lost[i] = False
 
     def check_sync(self, i: int, t_s: float, w_rad_s: float, at_stop: int) -> int | None:
         """At a SYNC, in plant time: command deadline, over-speed, end stop."""
@@ -57,9 +61,9 @@ class Protection:
         """Whenever the node polls, in wall time: the master's heartbeat."""
         m, tmo = self.hb_node[i], self.hb_timeout_s[i]
         last = self._last_hb.get(m)
-        if not (m and tmo) or last is None:
+        if not (m and tmo) or last is None or self._hb_lost[i]:
             return None
         if t_wall - last > tmo:
-            del self._last_hb[m]  # once per loss; re-armed by the next heartbeat
+            self._hb_lost[i] = True  # once per loss and drive (every drive watching m faults)
             return EC_HEARTBEAT
         return None

@@ -187,6 +187,20 @@ def test_master_heartbeat_loss_faults_even_without_sync(pair: tuple) -> None:
     assert node.co.drives[0].state != ENABLED
 
 
+def test_master_heartbeat_loss_faults_every_drive_that_watches_it(pair: tuple) -> None:
+    """One master, four drives watching it: each faults (the loss is not consumed by the first)."""
+    node, m, clock = make(pair, "cia402")
+    for nd in (1, 2, 3, 4):
+        m.sdo_write(nd, 0x1016, 1, "I", (0x7F << 16) | 150)
+        m.enable(nd)
+    m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    m.send(0x77F, b"\x05")
+    clock.t += 0.3
+    out = m.send(0x7F0, b"")
+    assert [_emcy(out, nd) for nd in (1, 2, 3, 4)] == [[(EC_HEARTBEAT, 0x11)]] * 4
+    assert all(d.state != ENABLED for d in node.co.drives)
+
+
 def test_end_stop_and_overspeed_are_faults(pair: tuple) -> None:
     p = ChannelParams()
     node, m, _ = make(pair, "cia402", params=[p] * 4)
