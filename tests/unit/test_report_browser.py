@@ -51,7 +51,7 @@ def suite_report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[d
 
 def test_report_size_for_the_acceptance_set(suite_report: tuple[Path, list[dict[str, object]]]) -> None:
     html, cases = suite_report
-    assert len(cases) == 11
+    assert len(cases) == len(acceptance_set())  # every case of the set is in the report
     assert html.stat().st_size < 5_000_000
 
 
