@@ -78,11 +78,13 @@ def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
     stop = threading.Event()
     sniff = can.Bus(interface="socketcan", channel=vcan)
 
-    def listen() -> None:
-        while not stop.is_set():
-            m = sniff.recv(0.1)
+    def listen() -> None:  # until stopped AND drained: in the slow VM it may lag seconds behind
+        while True:
+            m = sniff.recv(0.5)
             if m is not None:
                 frames.append((m.timestamp, m.arbitration_id, bytes(m.data)))
+            elif stop.is_set():
+                return
 
     killed: list[float] = []
 
@@ -100,7 +102,7 @@ def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
                            on_cycle=kill_at_cycle_50)
     finally:
         stop.set()
-        t.join(5)
+        t.join(120)
         sniff.shutdown()
     assert killed, f"the run ended before cycle 50: {res.error}"
     ctl_ids = {0x77F, 0x080} | {0x201 + i for i in range(4)}  # heartbeat, SYNC, RPDOs
