@@ -46,15 +46,17 @@ class Sniffer:
         self.t = threading.Thread(target=self._run, daemon=True)
         self.t.start()
 
-    def _run(self) -> None:
-        while not self.stop:
-            m = self.bus.recv(0.1)
+    def _run(self) -> None:  # until stopped and drained: in the slow VM it may lag behind the bus
+        while True:
+            m = self.bus.recv(0.5)
             if m is not None:
                 self.frames.append((m.arbitration_id, bytes(m.data)))
+            elif self.stop:
+                return
 
     def close(self) -> None:
         self.stop = True
-        self.t.join(5)
+        self.t.join(120)
         self.bus.shutdown()
 
 
