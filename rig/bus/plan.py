@@ -56,6 +56,7 @@ class RunPlan:
     boot_timeout_s: float = 90.0  # Python start-up in the emulated VM is slow
     realtime: RealtimeOptions | None = None  # --rt of each process (real-time runs only)
     gateway_config: str | None = None  # the bus fault injector's config (rig.bus.gateway); None: no gateway
+    plant_profile: str = "rig"  # the emulator's --profile (the scenario's [drive] table)
 
     def rt_args(self, process: str) -> list[str]:
         return self.realtime.args(process) if self.realtime is not None and self.mode == "realtime" else []
@@ -100,6 +101,8 @@ class RunPlan:
             cmd += ["--scenario", str(self.plant_scenario)]
         if self.plant_integrator is not None:
             cmd += ["--integrator", self.plant_integrator]
+        if self.plant_profile != "rig":
+            cmd += ["--profile", self.plant_profile]
         return cmd + self.rt_args("plant")
 
     def controller_cmd(self) -> list[str]:
@@ -140,7 +143,8 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
                    controller_config=case.scenario.controller, node_ids=case.node_ids, ref_lsb=case.ref_lsb,
                    out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta,
                    realtime=case.scenario.realtime or DEFAULT_REALTIME,
-                   gateway_config=gateway_config_of(case))
+                   gateway_config=gateway_config_of(case),
+                   plant_profile=case.scenario.drive.profile)
 
 
 def gateway_config_of(case: Case) -> str | None:

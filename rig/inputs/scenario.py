@@ -22,6 +22,7 @@ from rig.errors import ConfigError
 from rig.inputs import profiles
 from rig.inputs.acceptance import Acceptance, Bounds
 from rig.inputs.busfaults import BusFaults, load_bus, scenario_text
+from rig.inputs.drive import DriveOptions, load_drive
 from rig.inputs.memo import MEMO_RESULTS
 from rig.inputs.profiles import Profile
 from rig.inputs.realtime import RealtimeOptions, load_realtime
@@ -32,7 +33,7 @@ PROFILE_KINDS = ("wr1", "wr2", "csv", "zero")
 TAIL_S = 1.0  # default duration = longest profile + this (lets the response settle)
 
 _TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_case", "profile", "plant",
-             "acceptance", "realtime", "bus")
+             "acceptance", "realtime", "bus", "drive")
 _PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
 _ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels", "corrupted")
 
@@ -51,6 +52,7 @@ class Scenario:
     acceptance: Acceptance
     realtime: RealtimeOptions | None = None  # the [realtime] table (rig.inputs.realtime); None: absent
     bus: BusFaults | None = None  # the [bus] table (rig.inputs.busfaults): run through the gateway
+    drive: DriveOptions = DriveOptions()  # the [drive] table (rig.inputs.drive)
 
 
 def _err(src: str, key: str, msg: str) -> ConfigError:
@@ -184,7 +186,8 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
                     controller=controller, memo_case=memo_case, profiles=tuple(chans), plant=plant,
                     acceptance=Acceptance(bounds, tuple(sorted(set(gated))), corrupted),
                     realtime=load_realtime(doc.get("realtime"), src),
-                    bus=load_bus(doc.get("bus"), src, scenario_text(path) if "bus" in doc else ""))
+                    bus=load_bus(doc.get("bus"), src, scenario_text(path) if "bus" in doc else ""),
+                    drive=load_drive(doc.get("drive"), src, controller))
 
 
 def load(path: str | Path) -> Scenario:
