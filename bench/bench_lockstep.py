@@ -1,10 +1,12 @@
-"""Lock-step end-to-end throughput over the bus: C controller + Python plant + harness.
+"""Lock-step end-to-end throughput over the bus: C controller + plant emulator + harness.
 
-    python bench/bench_lockstep.py [--runs 3] [--scenario scenarios/nominal_wr1.toml]
+    python bench/bench_lockstep.py [--runs 3] [--scenario scenarios/nominal_wr1.toml] [--cores c,python]
 
 Needs a CAN-capable kernel; on this project's machines run it inside the VM:
     python -m rig.bus.vm -- python bench/bench_lockstep.py
-Prints cycles/s and the factor over real time (50 Hz) for each run, and the median.
+Prints cycles/s and the factor over real time (50 Hz) for each run and each plant core
+(``--plant-core`` of the emulator, plant_py/core.py; the runs alternate between the cores so both
+see the same machine load), the median per core and, with two cores, their ratio.
 """
 
 from __future__ import annotations
@@ -26,25 +28,34 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "nominal_wr1.toml")
     ap.add_argument("--interface", default="vcan0")
+    ap.add_argument("--cores", default="c,python", help="plant cores to compare, comma-separated (c, python)")
     ns = ap.parse_args()
+    cores = [c.strip() for c in ns.cores.split(",") if c.strip()]
     bring_up_vcan(ns.interface)
-    rates = []
+    rates: dict[str, list[float]] = {c: [] for c in cores}
     where = "VM (QEMU TCG)" if os.environ.get("RIG_IN_VM") == "1" else "native"
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(ns.runs):
-            res = run_scenario(ns.scenario, ns.interface, Path(tmp), mode="lockstep")
-            if res.error:
-                raise SystemExit(f"run {i + 1} failed: {res.error}")
-            st = res.controller_stats or {}
-            sp = st.get("sync_period_us", {})
-            rate = res.bus_rate_cycles_s
-            rates.append(rate)
-            print(f"run {i + 1}: {res.cycles_done} cycles at {rate:.0f} cycles/s (first to last SYNC) = "
-                  f"{res.speed_x_realtime:.1f}x real time; loop (controller run) {res.wall_s:.2f} s, "
-                  f"whole case {res.case_s:.2f} s; "
-                  f"SYNC period us median {sp.get('median')} p99 {sp.get('p99')}", flush=True)
-    med = statistics.median(rates)
-    print(f"lock-step median ({where}): {med:.0f} cycles/s = {med * 0.02:.1f}x real time")
+            for core in cores:
+                os.environ["PLANT_PY_CORE"] = core  # the emulator's --plant-core default
+                res = run_scenario(ns.scenario, ns.interface, Path(tmp), mode="lockstep")
+                if res.error:
+                    raise SystemExit(f"run {i + 1} ({core} core) failed: {res.error}")
+                st = res.controller_stats or {}
+                sp = st.get("sync_period_us", {})
+                got = (res.plant_stats or {}).get("plant_core", "?")
+                rate = res.bus_rate_cycles_s
+                rates[core].append(rate)
+                print(f"run {i + 1} [{core} core, emulator reports {got}]: {res.cycles_done} cycles at "
+                      f"{rate:.0f} cycles/s (first to last SYNC) = {res.speed_x_realtime:.1f}x real time; "
+                      f"loop (controller run) {res.wall_s:.2f} s, whole case {res.case_s:.2f} s; "
+                      f"SYNC period us median {sp.get('median')} p99 {sp.get('p99')}", flush=True)
+    med = {c: statistics.median(r) for c, r in rates.items()}
+    for c, m in med.items():
+        print(f"lock-step median ({where}, {c} plant core): {m:.0f} cycles/s = {m * 0.02:.1f}x real time")
+    if len(cores) == 2:
+        a, b = cores
+        print(f"ratio {a} / {b} core: {med[a] / med[b]:.2f}")
 
 
 if __name__ == "__main__":

@@ -34,9 +34,14 @@ target_include_directories(law_core PUBLIC src)
 target_link_libraries(law_core PUBLIC m)
 
 # The same law.c for ctypes (rig/law/claw.py), and the batch kernels of the sweep (rig/sweep/kernel.py).
-add_library(actuator_law SHARED src/law.c src/config.c src/law_batch.c src/sim_batch.c)
+add_library(actuator_law SHARED src/law.c src/config.c src/law_batch.c src/sim_batch.c src/plant_exact.c)
 target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
+
+# The emulator's C core (plant_py/core.py): the same exact plant, step + latch + pack + send per SYNC.
+add_library(actuator_plant SHARED src/plant_core.c src/plant_exact.c)
+target_include_directories(actuator_plant PUBLIC src)
+target_link_libraries(actuator_plant PRIVATE actuator_codec m)
 
 # The raw CAN socket, checked number parsing and the real-time options, shared by actuator_controller and rig_host
 # (like can-utils' lib.o).

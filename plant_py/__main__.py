@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -16,6 +17,7 @@ from types import FrameType
 
 from plant_py import rt
 from plant_py.config import PlantConfig, load_plant_file
+from plant_py.core import PLANT_CORES
 from plant_py.errors import PlantError
 from plant_py.model import INTEGRATORS
 from plant_py.node import MODES, PROFILES, PlantNode
@@ -71,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--profile", choices=PROFILES, default="rig",
                     help="rig: the DBC's frames (default); cia402: PDOs by mapping, CiA 402 drives "
                          "(docs/real-drives.md)")
+    ap.add_argument("--plant-core", choices=PLANT_CORES, default=os.environ.get("PLANT_PY_CORE", "c"),
+                    help="c: the per-SYNC physics and Truth/Feedback frames in C (the rig profile's exact "
+                         "plant without faults or events, else python); python: all in Python "
+                         "(plant_py/core.py); default $PLANT_PY_CORE or c")
     ap.add_argument("--stats-json", type=Path, help="also write the exit statistics to this file")
     ap.add_argument("--rt", type=_rt_spec, default=rt.RtOptions(),
                     help="real time (docs/realtime.md): fifo=N,mlock,cpu=N,gc=on|freeze|off; '!' after an "
@@ -83,10 +89,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.plant_core not in PLANT_CORES:  # a bad $PLANT_PY_CORE (argparse checks only the option)
+        print(f"plant_py: --plant-core / PLANT_PY_CORE: one of {', '.join(PLANT_CORES)} expected "
+              f"(got {args.plant_core!r})", file=sys.stderr)
+        return 2
     if args.serve:
         from plant_py import serve
 
-        return serve.main(args.interface, args.bustype)
+        return serve.main(args.interface, args.bustype, args.plant_core)
     try:
         cfg = load_plant_file(args.scenario) if args.scenario is not None else PlantConfig()
     except PlantError as exc:
@@ -111,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = PlantNode.from_config(bus, cfg, args.nodes, integrator=args.integrator, mode=args.mode,
-                                         dt_s=args.dt, profile=args.profile)
+                                         dt_s=args.dt, profile=args.profile, plant_core=args.plant_core)
         except PlantError as exc:
             print(f"plant_py: {exc}", file=sys.stderr)
             return 2

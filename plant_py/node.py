@@ -23,6 +23,7 @@ from typing import Any
 
 import can
 
+from plant_py import core
 from plant_py.canopen.slave import CanopenSlave
 from plant_py.config import PlantConfig, PlantEvent, PlantFault
 from plant_py.errors import PlantError
@@ -75,7 +76,7 @@ class PlantNode:
                  mode: str = "lockstep", dt_s: float = 0.02, events: Sequence[PlantEvent] = (),
                  faults: Sequence[PlantFault] = (), heartbeat_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, raw: bool | None = None,
-                 proto: Protocol | None = None, profile: str = "rig") -> None:
+                 proto: Protocol | None = None, profile: str = "rig", plant_core: str = "python") -> None:
         if mode not in MODES:
             raise PlantError(f"mode: must be one of {', '.join(MODES)} (got {mode!r})", field="mode")
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -147,6 +148,7 @@ class PlantNode:
         self._send_truth = self.transport.sender(self._truth_codec.fmt, self._truth_codec.length)
         if self.transport.kernel_filters and self._co402 is None:  # cia402: COB-IDs are configurable
             self._set_kernel_filters()
+        self._core = core.select(self, plant_core)  # the per-SYNC path in C (plant_py/core.py), or None
 
     @classmethod
     def from_config(cls, bus: can.BusABC, cfg: PlantConfig, nodes: Sequence[int] = (1, 2, 3, 4),
@@ -232,6 +234,8 @@ class PlantNode:
         return self.get_stats()
 
     def get_stats(self) -> dict[str, Any]:
+        if self._core is not None:
+            self._core.store(self.plant)
         s = dict(self.stats)
         s["missing_commands"] = list(self.stats["missing_commands"])
         s["fault_cycles"] = dict(self.stats["fault_cycles"])
@@ -239,7 +243,7 @@ class PlantNode:
             s["cia402"] = dict(self._co402.stats, faults=dict(self._co402.faults))
         s.update(wall_s=round(self.clock() - self._t0, 6), t_plant_s=round(self.plant.t_s, 9),
                  mode=self.mode, integrator=self.plant.integrator,
-                 io=self.transport.name,
+                 io=self.transport.name, plant_core=self._core.name if self._core else "python",
                  nodes=list(self.nodes), nmt_state=list(self.nmt_state))
         return s
 
@@ -272,6 +276,8 @@ class PlantNode:
         elif arb_id == self._nmt_id:
             self._on_nmt(data)
         elif arb_id in self.co.rx_index:
+            if self._core is not None:
+                self._core.store(self.plant)  # SDO reads see the C core's state
             self.co.on_sdo(self.co.rx_index[arb_id], data)
         elif self._co402 is not None and arb_id in self._co402.rx:
             self._co402.on_frame(arb_id, data, self.plant.t_s, self.clock())
@@ -332,6 +338,9 @@ class PlantNode:
 
     def _on_sync(self, k: int) -> None:
         now = self.clock()
+        if self._core is not None:
+            self._core.on_sync(self, k, now)
+            return
         plant = self.plant
         prev = self._counter
         if prev is not None:

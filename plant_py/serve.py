@@ -75,7 +75,8 @@ def _write_log(path: str | None, text: str) -> None:
             fh.write(text + "\n")
 
 
-def _open_node(req: dict[str, Any], interface: str, bustype: str) -> tuple[Any, PlantNode]:
+def _open_node(req: dict[str, Any], interface: str, bustype: str,
+               plant_core: str = "c") -> tuple[Any, PlantNode]:
     """(bus, node) for one run request; PlantError for a bad [plant] table or request."""
     import can
 
@@ -86,7 +87,8 @@ def _open_node(req: dict[str, Any], interface: str, bustype: str) -> tuple[Any, 
     try:
         node = PlantNode.from_config(bus, cfg, nodes, integrator=req.get("integrator"),
                                      mode=req.get("mode", "lockstep"), dt_s=float(req.get("dt", 0.02)),
-                                     heartbeat_s=PREOP_HEARTBEAT_S)
+                                     heartbeat_s=PREOP_HEARTBEAT_S,
+                                     plant_core=str(req.get("plant_core", plant_core)))
     except (PlantError, ValueError, TypeError):
         bus.shutdown()
         raise
@@ -96,8 +98,9 @@ def _open_node(req: dict[str, Any], interface: str, bustype: str) -> tuple[Any, 
 class Server:
     """The serve loop: requests on standard input, the bus through one PlantNode per run."""
 
-    def __init__(self, interface: str, bustype: str = "socketcan") -> None:
+    def __init__(self, interface: str, bustype: str = "socketcan", plant_core: str = "c") -> None:
         self.interface = interface
+        self.plant_core = plant_core
         self.bustype = bustype
         self.lines = _Lines(sys.stdin.fileno())
         os.set_blocking(self.lines.fd, False)
@@ -126,7 +129,7 @@ class Server:
                 _reply({"error": f"not a run request: {line[:80]!r}", "exit_code": 2})
             return False
         try:
-            bus, node = _open_node(req, self.interface, self.bustype)
+            bus, node = _open_node(req, self.interface, self.bustype, self.plant_core)
         except (PlantError, ValueError, TypeError, KeyError) as exc:
             _write_log(req.get("log"), f"plant_py: {exc}")
             _reply({"error": f"plant_py: {exc}", "exit_code": 2})
@@ -143,8 +146,9 @@ class Server:
     def _serve_run(self, req: dict[str, Any], node: PlantNode) -> None:
         nodes = ",".join(map(str, node.nodes))
         io = "raw socket" if node.raw else "python-can"
+        core = "C" if node._core is not None else "Python"
         _write_log(req.get("log"), f"plant_py: nodes {nodes} on {self.interface} ({self.bustype}, "
-                   f"{node.mode}, {node.plant.integrator}, {io} I/O, served)")
+                   f"{node.mode}, {node.plant.integrator}, {io} I/O, {core} plant core, served)")
         node.start()
         _reply({"started": True})
         idle = req.get("idle_exit_s")
@@ -178,8 +182,8 @@ class Server:
         _reply({"stats": stats})
 
 
-def main(interface: str, bustype: str = "socketcan") -> int:
-    srv = Server(interface, bustype)
+def main(interface: str, bustype: str = "socketcan", plant_core: str = "c") -> int:
+    srv = Server(interface, bustype, plant_core)
     old = {s: signal.signal(s, srv.on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         return srv.serve()

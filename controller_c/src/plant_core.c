@@ -1,0 +1,137 @@
+/* plant_core.h: the emulator's per-SYNC path in C (step, latch, pack, send). The frames are
+ * byte for byte plant_py/node.py's _emit without faults (tests/sim/test_plant_core.py). */
+#include "plant_core.h"
+
+#include <errno.h>
+#include <math.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "actuator.h"
+#include "law_batch.h"
+#include "proto_bits.h"
+
+#define ENOBUFS_TRIES 20 /* plant_py/transport.py: the queue is full for a moment, 0.1 ms apart */
+
+int plant_core_size(void) {
+    return (int)sizeof(plant_core_t);
+}
+
+int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
+                    const uint32_t *truth_id, const uint32_t *fb_id, const double *lims) {
+    if (n < 1 || n > PLANT_CORE_MAX_CH) {
+        return -1;
+    }
+    memset(pc, 0, sizeof *pc);
+    pc->n = n;
+    for (int i = 0; i < n; i++) {
+        pch_init(&pc->ch[i], params + (size_t)i * SIM_BATCH_N_PLANT, dt);
+        pc->truth_id[i] = truth_id[i];
+        pc->fb_id[i] = fb_id[i];
+    }
+    pc->w_lo = lims[0];
+    pc->a_lo = lims[1];
+    pc->w_hi = lims[2];
+    pc->a_hi = lims[3];
+    return 0;
+}
+
+void plant_core_set_state(plant_core_t *pc, int ch, const double *st) {
+    pch_t *c = &pc->ch[ch];
+    c->th = st[0];
+    c->w = st[1];
+    c->accel = st[2];
+    c->stuck = st[3] != 0.0;
+    c->at_stop = (int)st[4];
+}
+
+void plant_core_get_state(const plant_core_t *pc, int ch, double *st) {
+    const pch_t *c = &pc->ch[ch];
+    st[0] = c->th;
+    st[1] = c->w;
+    st[2] = c->accel;
+    st[3] = c->stuck;
+    st[4] = c->at_stop;
+}
+
+/* Python's min(max(x, lo), hi). */
+static double clamp(double x, double lo, double hi) {
+    const double m = lo > x ? lo : x; /* max(x, lo): x unless lo > x */
+    return hi < m ? hi : m;
+}
+
+static int write_frame(int fd, const uint8_t *frame) {
+    for (int attempt = 0; attempt < ENOBUFS_TRIES; attempt++) {
+        if (write(fd, frame, PLANT_CORE_FRAME) == PLANT_CORE_FRAME) {
+            return 1;
+        }
+        if (errno != ENOBUFS || attempt == ENOBUFS_TRIES - 1) {
+            return 0;
+        }
+        const struct timespec wait = {0, 100000};
+        nanosleep(&wait, NULL);
+    }
+    return 0;
+}
+
+static void frame_header(uint8_t *f, uint32_t id, uint8_t len) {
+    memset(f, 0, PLANT_CORE_FRAME);
+    memcpy(f, &id, sizeof id); /* struct can_frame: native-order can_id, then len */
+    f[4] = len;
+}
+
+int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts,
+                    const uint8_t *ops, const uint8_t *cmd_missing, int k, int fd, uint8_t *out,
+                    int *tx_errors) {
+    uint8_t local[PLANT_CORE_MAX_FRAMES * PLANT_CORE_FRAME];
+    uint8_t *buf = fd >= 0 ? local : out;
+    const int n = pc->n;
+    for (int s = 0; s < n_steps; s++) {
+        for (int i = 0; i < n; i++) {
+            step_exact(&pc->ch[i], h, volts[i]);
+        }
+    }
+    int nf = 0;
+    for (int i = 0; i < n; i++) {
+        if (!ops[i]) {
+            continue;
+        }
+        const pch_t *c = &pc->ch[i];
+        struct actuator_truth_node1_t t = {(float)clamp(c->w, pc->w_lo, pc->w_hi),
+                                           (float)clamp(c->accel, pc->a_lo, pc->a_hi)};
+        uint8_t *f = buf + (size_t)nf++ * PLANT_CORE_FRAME;
+        frame_header(f, pc->truth_id[i], ACTUATOR_TRUTH_NODE1_LENGTH);
+        actuator_truth_node1_pack(f + 8, &t, 8);
+    }
+    for (int i = 0; i < n; i++) {
+        if (!ops[i]) {
+            continue;
+        }
+        const pch_t *c = &pc->ch[i];
+        const int64_t cnt = (int64_t)floor(c->th * c->cpr_2pi);
+        unsigned status = 0;
+        if (c->at_stop) {
+            status |= c->at_stop > 0 ? FB_UPPER_STOP : FB_LOWER_STOP;
+        }
+        if (c->stuck) {
+            status |= FB_STUCK;
+        }
+        if (cmd_missing[i]) {
+            status |= FB_CMD_MISSING;
+        }
+        struct actuator_feedback_node1_t fb = {(int32_t)(uint32_t)(uint64_t)cnt, (uint16_t)status,
+                                               (uint8_t)k};
+        uint8_t *f = buf + (size_t)nf++ * PLANT_CORE_FRAME;
+        frame_header(f, pc->fb_id[i], ACTUATOR_FEEDBACK_NODE1_LENGTH);
+        actuator_feedback_node1_pack(f + 8, &fb, 8);
+    }
+    if (fd >= 0) {
+        for (int j = 0; j < nf; j++) {
+            if (!write_frame(fd, buf + (size_t)j * PLANT_CORE_FRAME)) {
+                (*tx_errors)++;
+            }
+        }
+    }
+    return nf;
+}

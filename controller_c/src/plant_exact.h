@@ -1,0 +1,24 @@
+/* The exact plant integrator, shared by sim_batch.c and plant_core.c (plant_exact.c). */
+#ifndef PLANT_EXACT_H
+#define PLANT_EXACT_H
+
+typedef struct {
+    double p11, p12, p21, p22, psi1, psi2;
+} coeffs_t;
+
+/* One channel: constants derived from its parameters, and its state. */
+typedef struct {
+    double kt_ra, load, ks, Ts, Tr, inv_J, k, c, mu, q2, th_lo, th_hi, half_period_s, cpr_2pi;
+    int frictionless;
+    coeffs_t full;  /* coefficients for full_dt (model.py caches them per dt) */
+    double full_dt; /* any other step length computes its own */
+    double th, w, accel;
+    int stuck, at_stop;
+} pch_t;
+
+/* p: SIM_BATCH_N_PLANT doubles (law_batch.h order); state zero (theta = w = 0, free). */
+void pch_init(pch_t *c, const double *p, double dt);
+/* Advance by h > 0 with voltage v held (model.py Plant._step_exact). */
+void step_exact(pch_t *c, double h, double v);
+
+#endif

@@ -1,0 +1,203 @@
+"""The emulator's per-SYNC work in C (controller_c/src/plant_core.c), called from the node.
+
+For the ``rig`` profile with the exact integrator and a scenario without plant events or faults,
+one ctypes call per SYNC steps every channel's exact plant (controller_c/src/plant_exact.c, the
+same port the sweep uses, bit-equal to :meth:`plant_py.model.Plant.step`), latches the encoders,
+packs Truth(k) then Feedback(k) with the DBC-generated C codec and writes the frames on the node's
+own raw socket (or hands them back for python-can's send). NMT, heartbeats, SDO, command decoding,
+the zero-order hold and the statistics stay in Python (plant_py/node.py). Anything else (faults,
+events, ``cia402``, ``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core".
+
+The C side owns the channel states while it runs; :meth:`CCore.store` copies them back into the
+Python plant (for SDO reads and the statistics). A plant changed from Python after the first SYNC
+(``set_state``, ``set_params``) is not seen by the C core: only scenario events do that, and they
+keep the Python path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+from functools import cache
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from plant_py.model import ChannelState, Plant
+from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
+
+if TYPE_CHECKING:
+    from plant_py.node import PlantNode
+
+PLANT_CORES = ("c", "python")
+MAX_CH = 4
+FRAME = 16
+_PARAM_FIELDS = ("J_kgm2", "ks_Nm_rad", "kt_ra_Nm_V", "f_Nms_rad", "Ts_Nm", "Tr_Nm", "load_Nm",
+                 "counts_per_rev", "travel_mm", "lead_mm")  # controller_c/src/law_batch.h order
+_REPO = Path(__file__).resolve().parent.parent
+_D = ctypes.c_double
+
+
+def library_path() -> Path:
+    """$ACTUATOR_PLANT_LIB, else libactuator_plant.so in $ACTUATOR_BUILD_DIR or build/controller_c."""
+    env = os.environ.get("ACTUATOR_PLANT_LIB")
+    if env:
+        return Path(env)
+    build = Path(os.environ.get("ACTUATOR_BUILD_DIR", _REPO / "build" / "controller_c"))
+    return build / "libactuator_plant.so"
+
+
+@cache
+def _load(path: str) -> ctypes.CDLL:
+    lib = ctypes.CDLL(path)
+    lib.plant_core_size.restype = ctypes.c_int
+    lib.plant_core_size.argtypes = []
+    lib.plant_core_init.restype = ctypes.c_int
+    lib.plant_core_init.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D), _D,
+                                    ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_uint32),
+                                    ctypes.POINTER(_D)]
+    lib.plant_core_set_state.restype = None
+    lib.plant_core_set_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
+    lib.plant_core_get_state.restype = None
+    lib.plant_core_get_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
+    lib.plant_core_sync.restype = ctypes.c_int
+    lib.plant_core_sync.argtypes = [ctypes.c_void_p, ctypes.c_int, _D, ctypes.POINTER(_D), ctypes.c_char_p,
+                                    ctypes.c_char_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p,
+                                    ctypes.POINTER(ctypes.c_int)]
+    return lib
+
+
+def load_library() -> tuple[ctypes.CDLL | None, str]:
+    """(the library, "") or (None, why not)."""
+    path = library_path()
+    if not path.is_file():
+        return None, (f"{path} not built (cmake -S controller_c -B build/controller_c -G Ninja && "
+                      "cmake --build build/controller_c)")
+    try:
+        return _load(str(path)), ""
+    except (OSError, AttributeError) as exc:
+        return None, f"{path}: {exc}"
+
+
+def python_path_reason(node: PlantNode) -> str:
+    """Why this node's scenario needs the Python path ("" when the C core can serve it)."""
+    if node.profile != "rig":
+        return f"profile {node.profile}"
+    if node.plant.integrator != "exact":
+        return f"integrator {node.plant.integrator}"
+    if node.plant.n_channels > MAX_CH:
+        return f"{node.plant.n_channels} channels"
+    if node._faults:
+        return "the scenario has faults"
+    if node._events.pending:
+        return "the scenario has plant events"
+    return ""
+
+
+def select(node: PlantNode, want: str) -> CCore | None:
+    """The C core for this node when asked for and possible; one line on stderr when asked for
+    and not possible (a WARNING when the library is missing: the run is slower, not different)."""
+    if want not in PLANT_CORES:
+        raise ValueError(f"plant core: one of {', '.join(PLANT_CORES)} expected (got {want!r})")
+    if want == "python":
+        return None
+    reason = python_path_reason(node)
+    if reason:
+        print(f"plant_py: plant core: python ({reason}; the C core serves the rig profile's exact plant "
+              "without faults or events)", file=sys.stderr, flush=True)
+        return None
+    lib, why = load_library()
+    if lib is None:
+        print(f"plant_py: WARNING: C plant core unavailable, falling back to the Python path: {why}",
+              file=sys.stderr, flush=True)
+        return None
+    return CCore(lib, node)
+
+
+class CCore:
+    """One node's C core: the plant state in C, one call per SYNC (docs/hil.md)."""
+
+    name = "c"
+
+    def __init__(self, lib: ctypes.CDLL, node: PlantNode) -> None:
+        self.lib = lib
+        plant = node.plant
+        n = plant.n_channels
+        self.n = n
+        self.buf = ctypes.create_string_buffer(lib.plant_core_size())
+        params = (_D * (n * len(_PARAM_FIELDS)))(*[float(getattr(p, f)) for p in plant.params
+                                                   for f in _PARAM_FIELDS])
+        ids = ctypes.c_uint32 * n
+        (wlo, alo), (whi, ahi) = node._truth_lims
+        lims = (_D * 4)(wlo, alo, whi, ahi)
+        if lib.plant_core_init(self.buf, n, params, node.dt_s, ids(*node._truth_ids), ids(*node._fb_ids),
+                               lims) != 0:
+            raise ValueError(f"plant core: {n} channels")
+        self.loaded = False  # the Python plant's state goes to C at the first SYNC
+        self.volts = (_D * n)()
+        self.out = ctypes.create_string_buffer(2 * MAX_CH * FRAME)
+        self.err = ctypes.c_int(0)
+        self._err_ref = ctypes.byref(self.err)
+        tr = node.transport
+        sock = getattr(tr, "sock", None)
+        # Frames go straight onto the raw socket the node owns (struct can_frame is native order:
+        # little-endian hosts only, as the raw transport's own sender); else back to Python's send.
+        self.fd = sock.fileno() if sock is not None and getattr(tr, "_whole", False) else -1
+        self.io = "c-write" if self.fd >= 0 else "python-send"
+
+    def load(self, plant: Plant) -> None:
+        """Python plant state -> C."""
+        st = (_D * 5)()
+        for i, s in enumerate(plant.states):
+            st[:] = [s.theta_rad, s.w_rad_s, s.accel_rad_s2, 1.0 if s.stuck else 0.0, float(s.at_stop)]
+            self.lib.plant_core_set_state(self.buf, i, st)
+
+    def store(self, plant: Plant) -> None:
+        """C state -> the Python plant (SDO reads, statistics)."""
+        if not self.loaded:
+            return
+        st = (_D * 5)()
+        for i in range(self.n):
+            self.lib.plant_core_get_state(self.buf, i, st)
+            plant.states[i] = ChannelState(st[0], st[1], st[2], st[3] != 0.0, int(st[4]))
+
+    def on_sync(self, node: PlantNode, k: int, now: float) -> None:
+        """plant_py.node.PlantNode._on_sync without faults and events, the physics and TPDOs in C."""
+        if not self.loaded:
+            self.load(node.plant)
+            self.loaded = True
+        prev = node._counter
+        stats = node.stats
+        n_steps, h = 0, node.dt_s
+        if prev is not None:
+            if k == prev:
+                stats["sync_duplicates"] += 1
+                return
+            gap = (k - prev - 1) % SYNC_COUNTER_MAX + 1
+            stats["sync_gaps"] += gap - 1
+            if node.mode == "lockstep":
+                n_steps = gap  # dt per SYNC, one plant step each
+            else:
+                assert node._t_last_sync is not None
+                h = max(0.0, now - node._t_last_sync)
+                n_steps = 1 if h > 0.0 else 0  # Plant.step(0, ...) does nothing
+        node._counter = k
+        node._t_last_sync = now
+        stats["syncs"] += 1
+        self.volts[:] = node.applied_V  # type: ignore[assignment]
+        ops = bytes([st == HB_OPERATIONAL for st in node.nmt_state])
+        nf = self.lib.plant_core_sync(self.buf, n_steps, h, self.volts, ops, bytes(node._cmd_missing), k,
+                                      self.fd, self.out, self._err_ref)
+        plant = node.plant
+        for _ in range(n_steps):
+            plant.t_s += h  # as Plant.step adds it, step by step
+        if self.fd >= 0:
+            stats["frames_sent"] += nf - self.err.value
+            stats["tx_errors"] += self.err.value
+            self.err.value = 0
+        else:
+            raw = self.out.raw
+            for j in range(nf):
+                f = raw[j * FRAME:(j + 1) * FRAME]
+                node._send(int.from_bytes(f[:4], sys.byteorder), f[8:8 + f[4]])
+        node._zoh_switch(k, prev)
