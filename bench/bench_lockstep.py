@@ -14,13 +14,16 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 
-from rig.bus.canif import bring_up_vcan
-from rig.runner import run_scenario
-
 REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:  # this checkout's rig, whatever is installed
+    sys.path.insert(0, str(REPO))
+
+from rig.bus.canif import bring_up_vcan  # noqa: E402
+from rig.runner import run_scenario  # noqa: E402
 
 
 def main() -> None:

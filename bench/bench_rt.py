@@ -1,6 +1,6 @@
 """Real-time latency of the rig against the machine's own floor (rt-tests' cyclictest).
 
-    python bench/bench_rt.py [--runs 1] [--scenario scenarios/realtime_wr1.toml] [--idle-s 30]
+    python bench/bench_rt.py [--runs 1] [--scenario scenarios/realtime_wr1.toml] [--idle-s 30] [--cores c]
 
 Needs a CAN-capable kernel and cyclictest (Debian: apt-get install rt-tests); on this project's
 machines run it inside the VM, where it measures the guest's floor:
@@ -13,6 +13,9 @@ machines run it inside the VM, where it measures the guest's floor:
 3. the rig's latency chain (rig.score.latency) and each figure as a ratio to the cyclictest max
    of the same machine, against the targets: SYNC -> feedback p99 <= 2x that max, and < 2 ms in
    the VM (< 200 us on a host with vcan).
+
+``--cores c,python`` runs each run once per plant core (the emulator's ``--plant-core``,
+plant_py/core.py), alternating, and ends with the SYNC -> last feedback figures per core side by side.
 """
 
 from __future__ import annotations
@@ -91,7 +94,9 @@ def main() -> int:
     ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "realtime_wr1.toml")
     ap.add_argument("--idle-s", type=float, default=30.0)
     ap.add_argument("--interface", default="vcan0")
+    ap.add_argument("--cores", default="c", help="plant cores, comma-separated (c, python), alternating")
     ns = ap.parse_args()
+    cores = [c.strip() for c in ns.cores.split(",") if c.strip()]
     if shutil.which("cyclictest") is None:
         raise SystemExit("cyclictest not found: apt-get install rt-tests")
     case = load_case(ns.scenario)
@@ -106,8 +111,10 @@ def main() -> int:
     r = subprocess.run(cyclictest_cmd(prio, interval, ns.idle_s), capture_output=True, text=True, check=False)
     idle = parse_cyclictest(r.stdout + r.stderr)
     rc = 0
+    per_core: dict[str, list[dict[str, Any]]] = {c: [] for c in cores}
     with tempfile.TemporaryDirectory() as tmp:
-        for i in range(ns.runs):
+        for i, core in ((i, c) for i in range(ns.runs) for c in cores):
+            os.environ["PLANT_PY_CORE"] = core  # the emulator's --plant-core default
             ct = subprocess.Popen(cyclictest_cmd(prio, interval, case.cycles * case.dt_s + 120),
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             try:
@@ -116,9 +123,16 @@ def main() -> int:
                 ct.send_signal(signal.SIGINT)  # cyclictest prints its summary on SIGINT
                 out, _ = ct.communicate(timeout=60)
             loaded = parse_cyclictest(out)
-            print(f"run {i + 1}: {'PASS' if res.passed else 'FAIL'} {res.error or ''}")
+            got = (res.plant_stats or {}).get("plant_core", "?")
+            print(f"run {i + 1} [{core} plant core, emulator reports {got}]: "
+                  f"{'PASS' if res.passed else 'FAIL'} {res.error or ''}")
             print("\n".join(report(res.latency or {"channels": []}, idle, loaded, in_vm)), flush=True)
+            per_core[core].append((res.latency or {}).get("sync_to_last_feedback_us") or {})
             rc |= 0 if res.passed else 1
+    for core, figs in per_core.items():
+        print(f"{core} plant core, SYNC -> last feedback per run (p50 / p99 / max us): "
+              + "; ".join(f"{d.get('p50') or 0:.0f} / {d.get('p99') or 0:.0f} / {d.get('max') or 0:.0f}"
+                          for d in figs))
     return rc
 
 

@@ -5,8 +5,8 @@
 #include <errno.h>
 #include <math.h>
 #include <string.h>
+#include <sys/socket.h>
 #include <time.h>
-#include <unistd.h>
 
 #include "actuator.h"
 #include "law_batch.h"
@@ -61,18 +61,37 @@ static double clamp(double x, double lo, double hi) {
     return hi < m ? hi : m;
 }
 
-static int write_frame(int fd, const uint8_t *frame) {
-    for (int attempt = 0; attempt < ENOBUFS_TRIES; attempt++) {
-        if (write(fd, frame, PLANT_CORE_FRAME) == PLANT_CORE_FRAME) {
-            return 1;
-        }
-        if (errno != ENOBUFS || attempt == ENOBUFS_TRIES - 1) {
-            return 0;
-        }
-        const struct timespec wait = {0, 100000};
-        nanosleep(&wait, NULL);
+/* Send nf frames with one sendmmsg(2) call (one syscall per cycle instead of one per frame; the
+ * kernel queues them in order). A full queue (ENOBUFS) is retried for the rest, 0.1 ms apart, as
+ * plant_py/transport.py does per frame; any other error drops that frame. Returns frames sent. */
+static int send_frames(int fd, uint8_t *buf, int nf) {
+    struct iovec iov[PLANT_CORE_MAX_FRAMES];
+    struct mmsghdr msgs[PLANT_CORE_MAX_FRAMES];
+    memset(msgs, 0, sizeof msgs);
+    for (int j = 0; j < nf; j++) {
+        iov[j].iov_base = buf + (size_t)j * PLANT_CORE_FRAME;
+        iov[j].iov_len = PLANT_CORE_FRAME;
+        msgs[j].msg_hdr.msg_iov = &iov[j];
+        msgs[j].msg_hdr.msg_iovlen = 1;
     }
-    return 0;
+    int next = 0, lost = 0, tries = 0;
+    while (next < nf) {
+        const int r = sendmmsg(fd, msgs + next, (unsigned)(nf - next), 0);
+        if (r > 0) {
+            next += r;
+            tries = 0;
+            continue;
+        }
+        if (errno == ENOBUFS && ++tries < ENOBUFS_TRIES) {
+            const struct timespec wait = {0, 100000};
+            nanosleep(&wait, NULL);
+            continue;
+        }
+        next++; /* frame msgs[next] is lost (counted by the caller); go on with the rest */
+        lost++;
+        tries = 0;
+    }
+    return nf - lost;
 }
 
 static void frame_header(uint8_t *f, uint32_t id, uint8_t len) {
@@ -126,12 +145,8 @@ int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts
         frame_header(f, pc->fb_id[i], ACTUATOR_FEEDBACK_NODE1_LENGTH);
         actuator_feedback_node1_pack(f + 8, &fb, 8);
     }
-    if (fd >= 0) {
-        for (int j = 0; j < nf; j++) {
-            if (!write_frame(fd, buf + (size_t)j * PLANT_CORE_FRAME)) {
-                (*tx_errors)++;
-            }
-        }
+    if (fd >= 0 && nf > 0) {
+        *tx_errors += nf - send_frames(fd, buf, nf);
     }
     return nf;
 }

@@ -33,9 +33,9 @@ void plant_core_set_state(plant_core_t *pc, int ch, const double *st);
 void plant_core_get_state(const plant_core_t *pc, int ch, double *st);
 /* One SYNC with counter k: n_steps steps of h s with volts held (h > 0; n_steps 0: no step),
  * then Truth then Feedback of every channel with ops[i] != 0; cmd_missing[i] sets the
- * FB_CMD_MISSING status bit. fd >= 0: each frame is written to fd (ENOBUFS retried as
+ * FB_CMD_MISSING status bit. fd >= 0: the frames are sent on fd (ENOBUFS retried as
  * plant_py/transport.py does) and *tx_errors counts the failures; fd < 0: the frames go to out
- * (PLANT_CORE_MAX_FRAMES * 16 bytes). Returns the number of frames built. */
+ * (PLANT_CORE_MAX_FRAMES * 16 bytes). One sendmmsg(2) per call. Returns the frames built. */
 int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts,
                     const uint8_t *ops, const uint8_t *cmd_missing, int k, int fd, uint8_t *out,
                     int *tx_errors);

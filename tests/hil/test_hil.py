@@ -67,6 +67,7 @@ def test_lockstep_bus_run_equals_in_process_simulation(vcan: str, tmp_path: Path
 
     res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
     assert res.error is None and res.data is not None
+    assert (res.plant_stats or {}).get("plant_core") == "c"  # the emulator's C core (plant_py/core.py)
     sim = closedloop.simulate(scenario.load(SCN / "nominal_wr1.toml"), law="c", wire=True)
     n = res.data.cycles
     assert np.array_equal(res.data.counts[:n], np.asarray(sim.counts)[:n])
