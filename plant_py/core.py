@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import select as _select
 import sys
 from functools import cache
 from pathlib import Path
@@ -25,6 +26,7 @@ from typing import TYPE_CHECKING
 
 from plant_py.model import ChannelState, Plant
 from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
+from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
 
 if TYPE_CHECKING:
     from plant_py.node import PlantNode
@@ -32,6 +34,8 @@ if TYPE_CHECKING:
 PLANT_CORES = ("c", "python")
 MAX_CH = 4
 FRAME = 16
+RX_BATCH = 32  # controller_c/src/plant_core.h PLANT_CORE_RX_BATCH
+_COUNTS = ("commands", "commands_not_operational", "stale_commands", "malformed_frames")  # PC_* order
 _PARAM_FIELDS = ("J_kgm2", "ks_Nm_rad", "kt_ra_Nm_V", "f_Nms_rad", "Ts_Nm", "Tr_Nm", "load_Nm",
                  "counts_per_rev", "travel_mm", "lead_mm")  # controller_c/src/law_batch.h order
 _REPO = Path(__file__).resolve().parent.parent
@@ -60,6 +64,15 @@ def _load(path: str) -> ctypes.CDLL:
     lib.plant_core_set_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
     lib.plant_core_get_state.restype = None
     lib.plant_core_get_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
+    lib.plant_core_set_cmd_ids.restype = None
+    lib.plant_core_set_cmd_ids.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint32)]
+    lib.plant_core_recv.restype = ctypes.c_int
+    lib.plant_core_recv.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int), ctypes.c_int]
+    lib.plant_core_commands.restype = ctypes.c_int
+    lib.plant_core_commands.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int),
+                                        ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_uint, _D,
+                                        ctypes.POINTER(_D), ctypes.POINTER(ctypes.c_uint),
+                                        ctypes.POINTER(ctypes.c_int)]
     lib.plant_core_sync.restype = ctypes.c_int
     lib.plant_core_sync.argtypes = [ctypes.c_void_p, ctypes.c_int, _D, ctypes.POINTER(_D), ctypes.c_char_p,
                                     ctypes.c_char_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p,
@@ -144,6 +157,18 @@ class CCore:
         # little-endian hosts only, as the raw transport's own sender); else back to Python's send.
         self.fd = sock.fileno() if sock is not None and getattr(tr, "_whole", False) else -1
         self.io = "c-write" if self.fd >= 0 else "python-send"
+        self.sock = sock
+        # the receive side in C (poll): the node's commands decoded there, the rest in Python
+        cmd_ids = sorted(node._cmd_index, key=node._cmd_index.__getitem__)
+        lib.plant_core_set_cmd_ids(self.buf, ids(*cmd_ids))
+        self.rx = ctypes.create_string_buffer(RX_BATCH * FRAME)
+        self.rx_view = memoryview(self.rx)
+        self.rx_lens = (ctypes.c_int * RX_BATCH)()
+        self.pending = (_D * n)()
+        self.got = ctypes.c_uint(0)
+        self.counts = (ctypes.c_int * 4)()
+        self._got_ref = ctypes.byref(self.got)
+        self._volt_scale = float(node._volt_scale)
 
     def load(self, plant: Plant) -> None:
         """Python plant state -> C."""
@@ -201,3 +226,61 @@ class CCore:
                 f = raw[j * FRAME:(j + 1) * FRAME]
                 node._send(int.from_bytes(f[:4], sys.byteorder), f[8:8 + f[4]])
         node._zoh_switch(k, prev)
+
+    def poll(self, node: PlantNode, timeout_s: float) -> int:
+        """plant_py.node.PlantNode.poll on the raw socket, the node's commands decoded in C.
+
+        Frames are handled in bus order: a run of commands in C, then the next other frame (SYNC,
+        NMT, SDO, unknown, malformed) through the node's own _handle, then C again.
+        """
+        if not node._started:
+            node.start()
+        node._heartbeat_if_due()
+        if timeout_s > 0 and not _select.select([self.fd], [], [], timeout_s)[0]:
+            return 0
+        lib, rx, lens, total = self.lib, self.rx, self.rx_lens, 0
+        while True:
+            n = lib.plant_core_recv(self.fd, rx, lens, RX_BATCH)
+            if n < 0:
+                raise OSError(-n, os.strerror(-n))
+            total += n
+            i = 0
+            while i < n:
+                counter = node._counter if node._counter is not None else -1
+                op = 0
+                for ch, st in enumerate(node.nmt_state):
+                    if st == HB_OPERATIONAL:
+                        op |= 1 << ch
+                j = lib.plant_core_commands(self.buf, rx, lens, i, n, counter, op, self._volt_scale,
+                                            self.pending, self._got_ref, self.counts)
+                if self.got.value:
+                    got = self.got.value
+                    for ch in range(self.n):
+                        if got >> ch & 1:
+                            node._pending_V[ch] = self.pending[ch]
+                    self.got.value = 0
+                if j < n:
+                    self._handle_other(node, j)
+                i = j + 1
+            if n < RX_BATCH:
+                break
+        if total:
+            stats = node.stats
+            for c, key in enumerate(_COUNTS):
+                if self.counts[c]:
+                    stats[key] += self.counts[c]
+                    self.counts[c] = 0
+            stats["frames_received"] += total
+            node.last_rx = node.clock()
+        return total
+
+    def _handle_other(self, node: PlantNode, j: int) -> None:
+        """Frame j of the receive buffer through the node, as RawSocketTransport.recv parses it."""
+        if self.rx_lens[j] != FRAME:
+            node.stats["malformed_frames"] += 1
+            return
+        can_id, dlc, data = unpack_frame(bytes(self.rx_view[j * FRAME:(j + 1) * FRAME]))
+        if is_data_frame(can_id, dlc):
+            node._handle(can_id & (CAN_EFF_FLAG | CAN_EFF_MASK), data[:dlc])
+        else:
+            node.stats["malformed_frames"] += 1

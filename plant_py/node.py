@@ -195,6 +195,8 @@ class PlantNode:
 
         Sends heartbeats when due. Returns the number of frames handled.
         """
+        if self._core is not None and self._core.fd >= 0:
+            return self._core.poll(self, timeout_s)  # the same, the node's commands decoded in C
         if not self._started:
             self.start()
         self._heartbeat_if_due()

@@ -150,3 +150,70 @@ int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts
     }
     return nf;
 }
+
+void plant_core_set_cmd_ids(plant_core_t *pc, const uint32_t *cmd_id) {
+    for (int i = 0; i < pc->n; i++) {
+        pc->cmd_id[i] = cmd_id[i];
+    }
+}
+
+int plant_core_recv(int fd, uint8_t *buf, int *lens, int max) {
+    struct iovec iov[PLANT_CORE_RX_BATCH];
+    struct mmsghdr msgs[PLANT_CORE_RX_BATCH];
+    if (max > PLANT_CORE_RX_BATCH) {
+        max = PLANT_CORE_RX_BATCH;
+    }
+    memset(msgs, 0, sizeof msgs);
+    for (int j = 0; j < max; j++) {
+        iov[j].iov_base = buf + (size_t)j * PLANT_CORE_FRAME;
+        iov[j].iov_len = PLANT_CORE_FRAME;
+        msgs[j].msg_hdr.msg_iov = &iov[j];
+        msgs[j].msg_hdr.msg_iovlen = 1;
+    }
+    const int r = recvmmsg(fd, msgs, (unsigned)max, MSG_DONTWAIT, NULL);
+    if (r < 0) {
+        return errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR ? 0 : -errno;
+    }
+    for (int j = 0; j < r; j++) {
+        lens[j] = (int)msgs[j].msg_len;
+    }
+    return r;
+}
+
+int plant_core_commands(const plant_core_t *pc, const uint8_t *buf, const int *lens, int from,
+                        int n, int counter, unsigned op_mask, double volt_scale, double *pending,
+                        unsigned *got, int *counts) {
+    for (int j = from; j < n; j++) {
+        const uint8_t *f = buf + (size_t)j * PLANT_CORE_FRAME;
+        uint32_t id;
+        memcpy(&id, f, sizeof id);
+        if (lens[j] != PLANT_CORE_FRAME || f[4] > 8) {
+            return j;
+        }
+        int i = 0;
+        while (i < pc->n && pc->cmd_id[i] != id) { /* id has no flag bits: a classic frame */
+            i++;
+        }
+        if (i == pc->n) {
+            return j;
+        }
+        if (f[4] != ACTUATOR_COMMAND_NODE1_LENGTH) {
+            counts[PC_MALFORMED]++;
+            continue;
+        }
+        struct actuator_command_node1_t c;
+        actuator_command_node1_unpack(&c, f + 8, ACTUATOR_COMMAND_NODE1_LENGTH);
+        if (!(op_mask >> i & 1u)) {
+            counts[PC_NOT_OPERATIONAL]++;
+            continue;
+        }
+        if ((int)c.cmd_sync_counter != counter) {
+            counts[PC_STALE]++;
+            continue;
+        }
+        counts[PC_COMMANDS]++;
+        pending[i] = (c.cmd_flags & CMD_SHUTDOWN) ? 0.0 : (double)c.cmd_voltage * volt_scale;
+        *got |= 1u << i;
+    }
+    return n;
+}

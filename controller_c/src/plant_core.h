@@ -17,7 +17,7 @@
 typedef struct {
     int n;
     pch_t ch[PLANT_CORE_MAX_CH];
-    uint32_t truth_id[PLANT_CORE_MAX_CH], fb_id[PLANT_CORE_MAX_CH];
+    uint32_t truth_id[PLANT_CORE_MAX_CH], fb_id[PLANT_CORE_MAX_CH], cmd_id[PLANT_CORE_MAX_CH];
     double w_lo, w_hi, a_lo,
         a_hi; /* Truth's signal ranges from the DBC (the node clamps to them) */
 } plant_core_t;
@@ -39,5 +39,25 @@ void plant_core_get_state(const plant_core_t *pc, int ch, double *st);
 int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts,
                     const uint8_t *ops, const uint8_t *cmd_missing, int k, int fd, uint8_t *out,
                     int *tx_errors);
+
+/* The receive side (plant_py/core.py CCore.poll): the node's RPDO1 (Command) frames are decoded
+ * here; every other frame goes back to Python in bus order. */
+#define PLANT_CORE_RX_BATCH 32
+enum { PC_COMMANDS, PC_NOT_OPERATIONAL, PC_STALE, PC_MALFORMED, PC_N_COUNTS };
+
+/* The Command IDs of the channels (plant_py/node.py _cmd_index). */
+void plant_core_set_cmd_ids(plant_core_t *pc, const uint32_t *cmd_id);
+/* Up to max frames already queued on fd (recvmmsg, MSG_DONTWAIT) into buf (16 bytes each), their
+ * lengths into lens. Returns the number read, 0 when none is queued, -errno on an error. */
+int plant_core_recv(int fd, uint8_t *buf, int *lens, int max);
+/* Frames buf[from..n) in order while each is a classic data frame (no flags) with one of this
+ * node's Command IDs, as plant_py/node.py _on_command: a length other than the DBC's counts
+ * malformed; a channel not in op_mask (NMT operational) counts not operational; a counter other
+ * than counter (-1: no SYNC yet) counts stale; else pending[i] = 0 when CMD_SHUTDOWN, else the raw
+ * voltage times volt_scale, and bit i of *got is set. counts[PC_N_COUNTS] are incremented.
+ * Returns the index of the first frame that is not a command (n when all were). */
+int plant_core_commands(const plant_core_t *pc, const uint8_t *buf, const int *lens, int from,
+                        int n, int counter, unsigned op_mask, double volt_scale, double *pending,
+                        unsigned *got, int *counts);
 
 #endif
