@@ -177,3 +177,17 @@ def test_missing_library_is_loud(monkeypatch: pytest.MonkeyPatch, capfd: pytest.
         side.bus.close()
     with pytest.raises(ValueError, match="plant core"):
         core.select(side.node, "fortran")
+
+
+def test_cli_rejects_a_bad_plant_core() -> None:
+    import os
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "plant_py", "--interface", "vcan-none", "--bustype", "virtual"]
+    r = subprocess.run(base + ["--plant-core", "fortran"], capture_output=True, text=True, cwd=REPO,
+                       timeout=60)
+    assert r.returncode == 2 and "--plant-core" in r.stderr
+    env = dict(os.environ, PLANT_PY_CORE="fortran")
+    r = subprocess.run(base, capture_output=True, text=True, cwd=REPO, env=env, timeout=60)
+    assert r.returncode == 2 and "PLANT_PY_CORE" in r.stderr and "fortran" in r.stderr
