@@ -1,0 +1,63 @@
+/* The emulator's per-SYNC work in C for the `rig` profile (plant_py/core.py loads it with ctypes):
+ * step the exact plant of every channel, latch the encoders, pack Truth(k) then Feedback(k) with
+ * the DBC-generated codec and write them on the node's own socket (or into a buffer for the caller
+ * to send). NMT, heartbeats, commands, the zero-order hold and the scenario stay in Python
+ * (plant_py/node.py); docs/hil.md "The emulator's C core". */
+#ifndef PLANT_CORE_H
+#define PLANT_CORE_H
+
+#include <stdint.h>
+
+#include "plant_exact.h"
+
+#define PLANT_CORE_MAX_CH 4
+#define PLANT_CORE_FRAME 16 /* sizeof(struct can_frame) */
+#define PLANT_CORE_MAX_FRAMES (2 * PLANT_CORE_MAX_CH)
+
+typedef struct {
+    int n;
+    pch_t ch[PLANT_CORE_MAX_CH];
+    uint32_t truth_id[PLANT_CORE_MAX_CH], fb_id[PLANT_CORE_MAX_CH], cmd_id[PLANT_CORE_MAX_CH];
+    double w_lo, w_hi, a_lo,
+        a_hi; /* Truth's signal ranges from the DBC (the node clamps to them) */
+} plant_core_t;
+
+/* Bytes a caller allocates for one plant_core_t (ctypes does not see the struct). */
+int plant_core_size(void);
+/* n channels (1..4), params [n][SIM_BATCH_N_PLANT], ids of Truth and Feedback per channel,
+ * lims = {w_lo, a_lo, w_hi, a_hi}. Returns 0, or -1 for n out of range. */
+int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
+                    const uint32_t *truth_id, const uint32_t *fb_id, const double *lims);
+/* State of channel ch as {theta, w, accel, stuck, at_stop} (model.py ChannelState order). */
+void plant_core_set_state(plant_core_t *pc, int ch, const double *st);
+void plant_core_get_state(const plant_core_t *pc, int ch, double *st);
+/* One SYNC with counter k: n_steps steps of h s with volts held (h > 0; n_steps 0: no step),
+ * then Truth then Feedback of every channel with ops[i] != 0; cmd_missing[i] sets the
+ * FB_CMD_MISSING status bit. fd >= 0: the frames are sent on fd (ENOBUFS retried as
+ * plant_py/transport.py does) and *tx_errors counts the failures; fd < 0: the frames go to out
+ * (PLANT_CORE_MAX_FRAMES * 16 bytes). One sendmmsg(2) per call. Returns the frames built. */
+int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts,
+                    const uint8_t *ops, const uint8_t *cmd_missing, int k, int fd, uint8_t *out,
+                    int *tx_errors);
+
+/* The receive side (plant_py/core.py CCore.poll): the node's RPDO1 (Command) frames are decoded
+ * here; every other frame goes back to Python in bus order. */
+#define PLANT_CORE_RX_BATCH 32
+enum { PC_COMMANDS, PC_NOT_OPERATIONAL, PC_STALE, PC_MALFORMED, PC_N_COUNTS };
+
+/* The Command IDs of the channels (plant_py/node.py _cmd_index). */
+void plant_core_set_cmd_ids(plant_core_t *pc, const uint32_t *cmd_id);
+/* Up to max frames already queued on fd (recvmmsg, MSG_DONTWAIT) into buf (16 bytes each), their
+ * lengths into lens. Returns the number read, 0 when none is queued, -errno on an error. */
+int plant_core_recv(int fd, uint8_t *buf, int *lens, int max);
+/* Frames buf[from..n) in order while each is a classic data frame (no flags) with one of this
+ * node's Command IDs, as plant_py/node.py _on_command: a length other than the DBC's counts
+ * malformed; a channel not in op_mask (NMT operational) counts not operational; a counter other
+ * than counter (-1: no SYNC yet) counts stale; else pending[i] = 0 when CMD_SHUTDOWN, else the raw
+ * voltage times volt_scale, and bit i of *got is set. counts[PC_N_COUNTS] are incremented.
+ * Returns the index of the first frame that is not a command (n when all were). */
+int plant_core_commands(const plant_core_t *pc, const uint8_t *buf, const int *lens, int from,
+                        int n, int counter, unsigned op_mask, double volt_scale, double *pending,
+                        unsigned *got, int *counts);
+
+#endif
