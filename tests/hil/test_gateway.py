@@ -70,7 +70,8 @@ def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path
 class Expect:
     zero_within: tuple[int, ...] = ()  # channels (1-based) that must go to 0 V within 3 cycles of K0
     faults: tuple[int, int, int, int] | None = (0, 0, 0, 0)  # supervision channel_faults, None: any
-    counter: tuple[str, int] | None = None  # a controller statistic that must be >= the value
+    # a controller statistic (key, channel index or None for a scalar, lo, hi): lo <= value <= hi
+    counter: tuple[str, int | None, int, int] | None = None
     gw_kind: str | None = None  # the gateway must have acted on frames with this fault kind
     u_max: float = 47.0  # no command beyond the saturation limit
 
@@ -79,15 +80,17 @@ MATRIX = {
     "gw_drop_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0), gw_kind="drop"),
     "gw_drop_single_ch2": Expect(gw_kind="drop"),
     "gw_drop_prob": Expect(faults=None, gw_kind="drop"),
-    "gw_delay_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0), counter=("stale_frames", 3),
+    # Feedback(k) arrives in cycle k + 1: late (the last cycle's counter), so ch2's is missing
+    "gw_delay_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0), counter=("late_feedback", 1, 3, 10**9),
                            gw_kind="delay"),
     "gw_duplicate_ch2": Expect(gw_kind="duplicate"),
     "gw_reorder_ch2": Expect(gw_kind="reorder"),
     "gw_corrupt_ch2": Expect(faults=None, gw_kind="corrupt"),
-    "gw_corrupt_dlc_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0), counter=("malformed_frames", 3),
-                                 gw_kind="corrupt_dlc"),
+    "gw_corrupt_dlc_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0),
+                                 counter=("malformed_frames", None, 3, 10**9), gw_kind="corrupt_dlc"),
     "gw_babble": Expect(faults=None, gw_kind="babble"),
-    "gw_unknown_flood": Expect(counter=("unknown_ids", 100), gw_kind="babble"),
+    # the flood never reaches the controller: its socket's CAN_RAW_FILTER drops it in the kernel
+    "gw_unknown_flood": Expect(counter=("unknown_ids", None, 0, 0), gw_kind="babble"),
     "gw_link_down": Expect(zero_within=(1, 2, 3, 4), faults=(1, 1, 1, 1), gw_kind="link_down"),
 }
 
@@ -118,8 +121,9 @@ def test_gateway_fault(vcan: str, tmp_path: Path, name: str) -> None:
     if exp.faults is not None:
         assert tuple(sup["channel_faults"]) == exp.faults, sup
     if exp.counter is not None:
-        key, least = exp.counter
-        assert stats[key] >= least, (key, stats[key])
+        key, ch, lo, hi = exp.counter
+        value = stats[key] if ch is None else stats[key][ch]
+        assert lo <= value <= hi, (key, stats[key])
     u = res.data.u_V[np.isfinite(res.data.u_V)]
     assert np.abs(u).max() <= exp.u_max
     for c in res.channels:
@@ -192,7 +196,11 @@ def test_interface_down_controller_exits_1_within_60ms(vcan: str, tmp_path: Path
         subprocess.run(["ip", "link", "set", vcan, "up"], check=True)
     log = (res.out_dir / "controller.log").read_text()
     reaction = seen["exit"] - seen["down"]
-    print(f"link down -> controller exit: {reaction * 1e3:.1f} ms (ip: {seen['ip_s'] * 1e3:.1f} ms)\n{log}")
+    # `ip` returns after the kernel took the link down; under a loaded VM it alone can take longer
+    # than the reaction, so the figure is from its return (an upper bound would add ip_s)
+    own = (res.controller_stats or {}).get("bus_error_to_exit_ms")
+    print(f"link down -> controller exit: {reaction * 1e3:.1f} ms after `ip` returned (ip: "
+          f"{seen['ip_s'] * 1e3:.1f} ms); controller: {own} ms from the error to its exit\n{log}")
     assert "down" in seen
     assert f"{vcan}: " in log and "bus error: 0 V (shutdown)" in log, log
     assert reaction <= 0.060
