@@ -612,16 +612,9 @@ static int wait_frames(ctl_t *c, int64_t deadline_ns, int extra_fd) {
 }
 
 static int all_inputs_in(const ctl_t *c) {
-    /* A faulted channel's feedback is not waited for (lock-step would stall every cycle), unless
-     * every channel is faulted: then nothing paces the loop, it would outrun the drives and their
-     * feedback, always of a past cycle, could never restart a channel (link down, docs/faults.md).
-     */
-    int all_faulted = 1;
     for (int i = 0; i < N_CH; i++) {
-        all_faulted &= c->sup[i].faulted != 0;
-    }
-    for (int i = 0; i < N_CH; i++) {
-        if ((!c->in[i].fb_valid && (!c->sup[i].faulted || all_faulted)) || !c->in[i].ref_valid) {
+        /* A faulted channel's feedback is not waited for (lock-step would stall every cycle). */
+        if ((!c->in[i].fb_valid && !c->sup[i].faulted) || !c->in[i].ref_valid) {
             return 0;
         }
     }
