@@ -32,11 +32,42 @@ step asan
 RUNS=${FUZZ_RUNS:-200000} step scripts/fuzz.sh
 export RIG_REQUIRE_BROWSER=1  # the report test must really open the page in Chromium (setup installs it)
 step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
+# The HIL tier inside the VM. An emulated guest running a lock-step test keeps about one host
+# core busy, so the tests that do not depend on wall-clock timing run in two guests at once (one
+# per core of this 2-core machine; each guest's output is printed when both are done); then the
+# tests marked `realtime` run in a third guest with the machine to themselves.
+HIL_A=(tests/hil/test_gateway.py tests/hil/test_canopen.py tests/hil/test_canopen_csv.py
+       tests/hil/test_canopen_decode.py)
+hil_vm() {  # NAME PYTEST-ARGS...: one guest running pytest (exec: call it in a subshell or with &)
+  local name=$1; shift
+  exec "$PY" -m rig.bus.vm --timeout-s 1500 -- "$PY" -m pytest -p no:cacheprovider \
+    --basetemp "/tmp/rig-hil-$name" "$@"
+}
+hil_in_vms() {
+  local ign=() f rc_a rc_b rc_c
+  for f in "${HIL_A[@]}"; do ign+=(--ignore "$f"); done
+  mkdir -p build
+  echo "two guests in parallel: build/hil-a.log (${#HIL_A[@]} files), build/hil-b.log (the rest)"
+  hil_vm a "${HIL_A[@]}" -m "not realtime" > build/hil-a.log 2>&1 &
+  local pid_a=$!
+  hil_vm b tests/hil "${ign[@]}" -m "not realtime" > build/hil-b.log 2>&1 &
+  local pid_b=$!
+  # background jobs of a script ignore Ctrl-C: pass it on (rig.bus.vm stops its guest on SIGTERM)
+  trap 'kill -TERM "$pid_a" "$pid_b" 2>/dev/null; trap - INT TERM; exit 130' INT TERM
+  wait "$pid_a"; rc_a=$?
+  wait "$pid_b"; rc_b=$?
+  trap - INT TERM
+  echo "--- guest a (status $rc_a)"; cat build/hil-a.log
+  echo "--- guest b (status $rc_b)"; cat build/hil-b.log
+  echo "--- guest c: the real-time tests, alone"
+  (hil_vm c tests/hil -m realtime); rc_c=$?
+  [ "$rc_a" -eq 0 ] && [ "$rc_b" -eq 0 ] && [ "$rc_c" -eq 0 ]
+}
 export RIG_REQUIRE_HIL=1  # the HIL tier must not skip here: no vcan is a failure
 if "$PY" -c 'import socket; socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)' 2>/dev/null; then
   step "$PY" -m pytest tests/hil -p no:cacheprovider
 else
-  step "$PY" -m rig.bus.vm --timeout-s 1500 -- "$PY" -m pytest tests/hil -p no:cacheprovider
+  step hil_in_vms
 fi
 echo
 if [ ${#failed[@]} -gt 0 ]; then

@@ -149,11 +149,23 @@ def main(args: list[str] | None = None) -> int:
     argv = ns.command[1:] if ns.command[:1] == ["--"] else ns.command
     if not argv:
         ap.error("no command given (use: python -m rig.bus.vm -- COMMAND ...)")
+    signal.signal(signal.SIGTERM, _terminated)  # run_in_vm's cleanup must run: no QEMU left behind
     try:
         return run_in_vm(argv, ns.rwdir, ns.interface, ns.cpus, ns.memory, ns.timeout_s)
     except RigError as exc:
         print(f"rig.bus.vm: {exc}", file=sys.stderr)
         return 1
+    except _Terminated:
+        print("rig.bus.vm: terminated (SIGTERM); the guest was stopped", file=sys.stderr)
+        return 143
+
+
+class _Terminated(Exception):
+    """SIGTERM arrived: unwinds through run_in_vm's finally, which kills the guest's process group."""
+
+
+def _terminated(_signum: int, _frame: object) -> None:
+    raise _Terminated()
 
 
 if __name__ == "__main__":

@@ -63,6 +63,7 @@ def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path
             assert c.passed, c
 
 
+@pytest.mark.realtime
 def test_drive_command_timeout_torque_off(vcan: str, tmp_path: Path) -> None:
     """The C controller in profile = cia402 (controller_c/config/cia402_watchdog.ini) drives the
     cia402 emulator in real time and is SIGKILLed mid-run: every drive must go torque-off by itself

@@ -74,6 +74,7 @@ def test_lockstep_bus_run_equals_in_process_simulation(vcan: str, tmp_path: Path
     assert np.allclose(res.data.u_V[:n], np.asarray(sim.u_V)[:n], rtol=0, atol=0.0005 + 1e-9)
 
 
+@pytest.mark.realtime
 def test_realtime_run_completes_with_jitter_statistics(vcan: str, tmp_path: Path) -> None:
     res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="realtime")
     print(res.summary()["controller_stats"])

@@ -15,6 +15,7 @@ from scripts.rt_robustness import line, run_with_candump
 
 REPO = Path(__file__).resolve().parents[2]
 RUNS = 3
+pytestmark = pytest.mark.realtime
 
 
 @pytest.mark.skipif(shutil.which("candump") is None, reason="candump (can-utils) not installed")
