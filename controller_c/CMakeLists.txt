@@ -29,12 +29,13 @@ target_include_directories(actuator_codec PUBLIC ${GEN})
 target_compile_options(actuator_codec PRIVATE -Wno-error -w)
 target_link_libraries(actuator_codec PUBLIC m)
 
-add_library(law_core STATIC src/law.c src/config.c src/supervise.c)
+add_library(law_core STATIC src/law.c src/config.c src/supervise.c src/e2e.c)
 target_include_directories(law_core PUBLIC src)
 target_link_libraries(law_core PUBLIC m)
 
 # The same law.c for ctypes (rig/law/claw.py), and the batch kernels of the sweep (rig/sweep/kernel.py).
-add_library(actuator_law SHARED src/law.c src/config.c src/law_batch.c src/sim_batch.c src/plant_exact.c)
+add_library(actuator_law SHARED src/law.c src/config.c src/law_batch.c src/sim_batch.c src/plant_exact.c
+            src/e2e.c)
 target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
 
@@ -67,6 +68,10 @@ add_test(NAME law COMMAND test_law)
 add_executable(test_supervise tests/test_supervise.c)
 target_link_libraries(test_supervise PRIVATE law_core)
 add_test(NAME supervise COMMAND test_supervise)
+
+add_executable(test_e2e tests/test_e2e.c)
+target_link_libraries(test_e2e PRIVATE law_core)
+add_test(NAME e2e COMMAND test_e2e)
 
 add_executable(test_canopen tests/test_canopen.c)
 target_link_libraries(test_canopen PRIVATE co_core actuator_codec)

@@ -77,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="c: the per-SYNC physics and Truth/Feedback frames in C (the rig profile's exact "
                          "plant without faults or events, else python); python: all in Python "
                          "(plant_py/core.py); default $PLANT_PY_CORE or c")
+    ap.add_argument("--e2e", action="store_true", help="E2E protection: CRC on Feedback (appended) and "
+                    "Command (checked), plant_py/e2e.py")
     ap.add_argument("--stats-json", type=Path, help="also write the exit statistics to this file")
     ap.add_argument("--rt", type=_rt_spec, default=rt.RtOptions(),
                     help="real time (docs/realtime.md): fifo=N,mlock,cpu=N,gc=on|freeze|off; '!' after an "
@@ -121,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = PlantNode.from_config(bus, cfg, args.nodes, integrator=args.integrator, mode=args.mode,
-                                         dt_s=args.dt, profile=args.profile, plant_core=args.plant_core)
+                                         dt_s=args.dt, profile=args.profile, plant_core=args.plant_core,
+                                         e2e=args.e2e)
         except PlantError as exc:
             print(f"plant_py: {exc}", file=sys.stderr)
             return 2

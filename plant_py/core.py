@@ -102,6 +102,8 @@ def python_path_reason(node: PlantNode) -> str:
         return f"{node.plant.n_channels} channels"
     if node._faults:
         return "the scenario has faults"
+    if node.e2e:
+        return "E2E protection"
     if node._events.pending:
         return "the scenario has plant events"
     return ""

@@ -24,6 +24,7 @@ from typing import Any
 import can
 
 from plant_py import core
+from plant_py import e2e as e2e_mod
 from plant_py.canopen.slave import CanopenSlave
 from plant_py.config import PlantConfig, PlantEvent, PlantFault
 from plant_py.errors import PlantError
@@ -76,7 +77,8 @@ class PlantNode:
                  mode: str = "lockstep", dt_s: float = 0.02, events: Sequence[PlantEvent] = (),
                  faults: Sequence[PlantFault] = (), heartbeat_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, raw: bool | None = None,
-                 proto: Protocol | None = None, profile: str = "rig", plant_core: str = "python") -> None:
+                 proto: Protocol | None = None, profile: str = "rig", plant_core: str = "python",
+                 e2e: bool = False) -> None:
         if mode not in MODES:
             raise PlantError(f"mode: must be one of {', '.join(MODES)} (got {mode!r})", field="mode")
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -146,6 +148,7 @@ class PlantNode:
         # One sender per layout: the raw transport packs header and payload in one struct call.
         self._send_fb = self.transport.sender(self._fb_codec.fmt, self._fb_codec.length)
         self._send_truth = self.transport.sender(self._truth_codec.fmt, self._truth_codec.length)
+        self.e2e = e2e_mod.attach(self, e2e)  # CRC on Feedback (sent) and Command (checked)
         if self.transport.kernel_filters and self._co402 is None:  # cia402: COB-IDs are configurable
             self._set_kernel_filters()
         self._core = core.select(self, plant_core)  # the per-SYNC path in C (plant_py/core.py), or None
@@ -295,6 +298,11 @@ class PlantNode:
 
     def _on_command(self, i: int, data: bytes) -> None:
         c = self._cmd_codec
+        if self.e2e:
+            checked = e2e_mod.checked_command(self, i, data)
+            if checked is None:
+                return
+            data = checked
         if len(data) != c.length:
             self.stats["malformed_frames"] += 1
             return

@@ -88,7 +88,8 @@ def _open_node(req: dict[str, Any], interface: str, bustype: str,
         node = PlantNode.from_config(bus, cfg, nodes, integrator=req.get("integrator"),
                                      mode=req.get("mode", "lockstep"), dt_s=float(req.get("dt", 0.02)),
                                      heartbeat_s=PREOP_HEARTBEAT_S,
-                                     plant_core=str(req.get("plant_core", plant_core)))
+                                     plant_core=str(req.get("plant_core", plant_core)),
+                                     e2e=req.get("e2e") is True)
     except (PlantError, ValueError, TypeError):
         bus.shutdown()
         raise

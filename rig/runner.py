@@ -40,7 +40,7 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
     ``report=False``: no candump log and figures here (rig.vmrun makes them for the suite at once).
     """
     t1 = time.monotonic()
-    data = extract_cycles(bus.frames, plan.node_ids, drive_profile=plan.plant_profile)
+    data = extract_cycles(bus.frames, plan.node_ids, drive_profile=plan.plant_profile, e2e=plan.e2e)
     channels = score_cycles(case, data) if data.cycles else []
     error = bus.error
     if error is None and data.cycles < case.cycles:
@@ -52,7 +52,7 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
                          bounds=case.scenario.acceptance.bounds,
                          case_s=case_s_before + time.monotonic() - t0,
                          latency=chain_latency(bus.frames, plan.node_ids, case.dt_s, plan.mode,
-                                               bus.controller_stats, bus.plant_stats))
+                                               bus.controller_stats, bus.plant_stats, e2e=plan.e2e))
     (plan.out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
     t2 = time.monotonic()
     from rig.report.hooks import after_run  # recording.log (candump) and figures

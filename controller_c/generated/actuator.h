@@ -313,7 +313,7 @@ struct actuator_emcy_node1_t {
 /**
  * Signals in message Feedback_Node1.
  *
- * TPDO1 of drive node 1, sent on every SYNC: encoder counts latched at the SYNC instant.
+ * TPDO1 of drive node 1, sent on every SYNC: encoder counts latched at the SYNC instant. With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 8: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 7 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */
@@ -345,7 +345,7 @@ struct actuator_feedback_node1_t {
 /**
  * Signals in message Command_Node1.
  *
- * RPDO1 of drive node 1: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold).
+ * RPDO1 of drive node 1: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold). With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 7: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 6 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */
@@ -469,7 +469,7 @@ struct actuator_emcy_node2_t {
 /**
  * Signals in message Feedback_Node2.
  *
- * TPDO1 of drive node 2, sent on every SYNC: encoder counts latched at the SYNC instant.
+ * TPDO1 of drive node 2, sent on every SYNC: encoder counts latched at the SYNC instant. With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 8: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 7 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */
@@ -499,7 +499,7 @@ struct actuator_feedback_node2_t {
 /**
  * Signals in message Command_Node2.
  *
- * RPDO1 of drive node 2: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold).
+ * RPDO1 of drive node 2: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold). With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 7: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 6 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */
@@ -621,7 +621,7 @@ struct actuator_emcy_node3_t {
 /**
  * Signals in message Feedback_Node3.
  *
- * TPDO1 of drive node 3, sent on every SYNC: encoder counts latched at the SYNC instant.
+ * TPDO1 of drive node 3, sent on every SYNC: encoder counts latched at the SYNC instant. With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 8: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 7 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */
@@ -651,7 +651,7 @@ struct actuator_feedback_node3_t {
 /**
  * Signals in message Command_Node3.
  *
- * RPDO1 of drive node 3: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold).
+ * RPDO1 of drive node 3: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold). With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 7: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 6 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */
@@ -773,7 +773,7 @@ struct actuator_emcy_node4_t {
 /**
  * Signals in message Feedback_Node4.
  *
- * TPDO1 of drive node 4, sent on every SYNC: encoder counts latched at the SYNC instant.
+ * TPDO1 of drive node 4, sent on every SYNC: encoder counts latched at the SYNC instant. With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 8: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 7 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */
@@ -803,7 +803,7 @@ struct actuator_feedback_node4_t {
 /**
  * Signals in message Command_Node4.
  *
- * RPDO1 of drive node 4: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold).
+ * RPDO1 of drive node 4: motor voltage computed from the samples of cycle SYNC_Counter; the drive applies it from the next SYNC (zero-order hold). With E2E on (controller key e2e, scenario [e2e]; off by default) one more byte follows this layout, DLC 7: CRC-8 SAE J1850 over the COB-ID (low, high byte) and these 6 bytes (protocol/e2e.py, docs/faults.md).
  *
  * All signal values are as on the CAN bus.
  */

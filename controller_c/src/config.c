@@ -66,6 +66,7 @@ static const key_def_t CONTROLLER_KEYS[] = {
     {"kt_over_ra", KIND_F, RULE_POS, 0.15},
     {"ke_v_s_rad", KIND_F, RULE_POS, 0.121},
     {"rated_torque_mnm", KIND_F, RULE_POS, 7000.0},
+    {"e2e", KIND_I, RULE_BOOL, 0}, /* docs/faults.md "End-to-end protection"; rig profile only */
 };
 enum {
     K_DT,
@@ -79,7 +80,8 @@ enum {
     K_EMCY_NODE,
     K_PROFILE,
     K_CANOPEN_LAST = K_PROFILE + 16,
-    N_CONTROLLER_KEYS = K_CANOPEN_LAST
+    K_E2E = K_CANOPEN_LAST,
+    N_CONTROLLER_KEYS
 };
 _Static_assert(sizeof CONTROLLER_KEYS / sizeof CONTROLLER_KEYS[0] == N_CONTROLLER_KEYS,
                "one enum entry per controller key");
@@ -507,7 +509,8 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
                      &cfg->enable_timeout_s,
                      &cfg->kt_over_ra,
                      &cfg->ke_v_s_rad,
-                     &cfg->rated_torque_mnm};
+                     &cfg->rated_torque_mnm,
+                     &cfg->e2e};
     _Static_assert(sizeof ctl / sizeof ctl[0] == N_CONTROLLER_KEYS, "one field per key");
     for (int k = 0; k < N_CONTROLLER_KEYS; k++) {
         const slot_t *s = &p->v[SEC_CONTROLLER][k];
@@ -680,7 +683,8 @@ void config_get_canopen(const ctrl_config_t *cfg, double *out) {
                                                cfg->enable_timeout_s,
                                                cfg->kt_over_ra,
                                                cfg->ke_v_s_rad,
-                                               cfg->rated_torque_mnm};
+                                               cfg->rated_torque_mnm,
+                                               cfg->e2e};
     memcpy(out, v, sizeof v);
 }
 

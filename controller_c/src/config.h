@@ -39,6 +39,7 @@ typedef struct {
     double kt_over_ra;            /* Nm/V (CST conversion) */
     double ke_v_s_rad;            /* V s/rad */
     double rated_torque_mnm;      /* the drive's 0x6076 */
+    double e2e;                   /* 1: CRC-8 on Command and Feedback (e2e.h, docs/faults.md) */
     law_cfg_t ch[LAW_N_CHANNELS]; /* prepared (law_prepare() done) */
     ctrl_channel_t chan[LAW_N_CHANNELS];
 } ctrl_config_t;
@@ -56,8 +57,8 @@ void config_get_controller(const ctrl_config_t *cfg, double *out);
 /* out[5] = fb_missing_max_cycles, fb_speed_limit_rad_s, fb_accel_limit_rad_s2, hb_consumer_s,
  * emcy_node_id. */
 void config_get_supervise(const ctrl_config_t *cfg, double *out);
-/* out[CONFIG_N_CANOPEN_VALUES] = profile .. rated_torque_mnm in the key table's order. */
-#define CONFIG_N_CANOPEN_VALUES 16
+/* out[CONFIG_N_CANOPEN_VALUES] = profile .. rated_torque_mnm, e2e in the key table's order. */
+#define CONFIG_N_CANOPEN_VALUES 17
 void config_get_canopen(const ctrl_config_t *cfg, double *out);
 /* out[CONFIG_N_CHANNEL_VALUES] = the law parameters in the law_channel_init() order without dt_s
  * (LAW_N_PARAMS - 1 of them), then node_id. */

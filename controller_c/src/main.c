@@ -25,6 +25,7 @@
 #include "canio.h"
 #include "co_link.h"
 #include "config.h"
+#include "e2e.h"
 #include "law.h"
 #include "numparse.h"
 #include "proto_bits.h"
@@ -228,6 +229,7 @@ typedef struct {
     size_t cap;
     uint64_t late[N_INPUTS][N_CH], missing_feedback[N_CH], missing_reference[N_CH];
     uint64_t saturated_cycles[N_CH];
+    uint64_t e2e_errors[N_CH]; /* feedback with a wrong CRC or length, e2e = 1 (e2e.h) */
     uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
     const sup_chan_t *sup; /* the channels' supervision counters (docs/faults.md) */
     int64_t bus_error_ns;  /* when the first write of a failed send was tried (0: none) */
@@ -283,6 +285,8 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
     print_u64_array(f, "saturated_cycles", st->saturated_cycles);
     fputc(',', f);
     print_u64_array(f, "late_reference", st->late[IN_REFERENCE]);
+    fputc(',', f);
+    print_u64_array(f, "e2e_errors", st->e2e_errors);
     fprintf(f,
             ",\"emcy_frames\":%" PRIu64 ",\"tx_dropped\":%" PRIu64 ",\"overruns\":%" PRIu64
             ",\"exit\":\"%s\"",
@@ -401,11 +405,14 @@ static int send_command(ctl_t *c, int ch, double u_V, uint8_t counter, uint8_t f
     };
     uint8_t d[8];
     int len = actuator_command_node1_pack(d, &m, sizeof d);
+    uint32_t id = node_id_of(ACTUATOR_COMMAND_NODE1_FRAME_ID, c->cfg.chan[ch].node_id);
+    if (len >= 0 && c->cfg.e2e != 0.0) {
+        len = e2e_protect(id, d, len); /* the CRC byte after the DBC layout */
+    }
     if (len < 0) {
         return -1;
     }
-    return send_frame(c, node_id_of(ACTUATOR_COMMAND_NODE1_FRAME_ID, c->cfg.chan[ch].node_id), d,
-                      len);
+    return send_frame(c, id, d, len);
 }
 
 static void build_id_table(ctl_t *c) {
@@ -494,6 +501,17 @@ static void on_feedback(ctl_t *c, int ch, const struct can_frame *fr) {
         return;
     }
     struct actuator_feedback_node1_t m;
+    struct can_frame plain;
+    if (c->cfg.e2e != 0.0) { /* a wrong CRC or length: counted, and the sample is missing */
+        if (!e2e_check(fr->can_id, fr->data, fr->can_dlc, ACTUATOR_FEEDBACK_NODE1_LENGTH)) {
+            c->st.e2e_errors[ch]++;
+            vlog(c, "channel %d: feedback fails the E2E check (dlc %d)", ch + 1, fr->can_dlc);
+            return;
+        }
+        plain = *fr;
+        plain.can_dlc = ACTUATOR_FEEDBACK_NODE1_LENGTH;
+        fr = &plain;
+    }
     if (!UNPACKED(c, fr, feedback_node1, FEEDBACK_NODE1, m)) {
         return;
     }
@@ -1026,6 +1044,14 @@ int main(int argc, char **argv) {
         }
     }
     c.cia402 = c.cfg.profile == 1.0;
+    if (c.cia402 && c.cfg.e2e != 0.0) {
+        fprintf(stderr, "%s: e2e = 1 needs profile = rig (CiA 402 drives have no E2E)\n",
+                c.opt.config_path);
+        if (json) {
+            fclose(json);
+        }
+        return EXIT_USAGE;
+    }
     build_id_table(&c);
     c.fd = -1;
     rc = open_can(&c);

@@ -57,6 +57,7 @@ class RunPlan:
     realtime: RealtimeOptions | None = None  # --rt of each process (real-time runs only)
     gateway_config: str | None = None  # the bus fault injector's config (rig.bus.gateway); None: no gateway
     plant_profile: str = "rig"  # the emulator's --profile (the scenario's [drive] table)
+    e2e: bool = False  # the emulator's --e2e (the scenario's [e2e] table; the controller's INI says it too)
 
     def rt_args(self, process: str) -> list[str]:
         return self.realtime.args(process) if self.realtime is not None and self.mode == "realtime" else []
@@ -103,6 +104,8 @@ class RunPlan:
             cmd += ["--integrator", self.plant_integrator]
         if self.plant_profile != "rig":
             cmd += ["--profile", self.plant_profile]
+        if self.e2e:
+            cmd += ["--e2e"]
         return cmd + self.rt_args("plant")
 
     def controller_cmd(self) -> list[str]:
@@ -144,7 +147,7 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
                    out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta,
                    realtime=case.scenario.realtime or DEFAULT_REALTIME,
                    gateway_config=gateway_config_of(case),
-                   plant_profile=case.scenario.drive.profile)
+                   plant_profile=case.scenario.drive.profile, e2e=case.scenario.e2e)
 
 
 def gateway_config_of(case: Case) -> str | None:

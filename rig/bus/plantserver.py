@@ -109,7 +109,7 @@ class PlantServer:
         proc = self._ensure()
         req = {"scenario": str(plan.plant_scenario) if plan.plant_scenario is not None else None,
                "mode": plan.mode, "dt": plan.dt_s, "nodes": list(plan.node_ids),
-               "integrator": plan.plant_integrator, "idle_exit_s": PLANT_IDLE_EXIT_S,
+               "integrator": plan.plant_integrator, "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e,
                "stats_json": str(plan.out_dir / "plant_stats.json"), "log": str(plan.out_dir / "plant.log")}
         try:
             self._send({"run": req})

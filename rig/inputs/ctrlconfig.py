@@ -82,6 +82,7 @@ class ControllerConfig:
     kt_over_ra: float = 0.15
     ke_v_s_rad: float = 0.121
     rated_torque_mnm: float = 7000.0
+    e2e: int = 0  # 1: CRC-8 on Command and Feedback (protocol/e2e.py, docs/faults.md)
 
 
 # key -> (kind, rule, default). kind: "f" float, "i" integer. rule: "any" (finite), "pos" (> 0),
@@ -114,6 +115,7 @@ _CONTROLLER_KEYS: dict[str, tuple[str, str, float]] = {
     "kt_over_ra": ("f", "pos", 0.15),
     "ke_v_s_rad": ("f", "pos", 0.121),
     "rated_torque_mnm": ("f", "pos", 7000.0),
+    "e2e": ("i", "bool", 0),  # docs/faults.md "End-to-end protection"; rig profile only
 }
 _CHOICES = {"profile": ("rig", "cia402"), "dmode": ("voltage", "cst")}
 _INT_RANGE = {"bool": (0, 1), "cpr": (1, COUNTS_PER_REV_MAX), "node": (1, NODE_ID_MAX),

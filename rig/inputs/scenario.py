@@ -23,6 +23,7 @@ from rig.inputs import profiles
 from rig.inputs.acceptance import Acceptance, Bounds
 from rig.inputs.busfaults import BusFaults, load_bus, scenario_text
 from rig.inputs.drive import DriveOptions, load_drive
+from rig.inputs.e2e import load_e2e
 from rig.inputs.memo import MEMO_RESULTS
 from rig.inputs.profiles import Profile
 from rig.inputs.realtime import RealtimeOptions, load_realtime
@@ -33,7 +34,7 @@ PROFILE_KINDS = ("wr1", "wr2", "csv", "zero")
 TAIL_S = 1.0  # default duration = longest profile + this (lets the response settle)
 
 _TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_case", "profile", "plant",
-             "acceptance", "realtime", "bus", "drive")
+             "acceptance", "realtime", "bus", "drive", "e2e")
 _PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
 _ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels", "corrupted")
 
@@ -53,6 +54,7 @@ class Scenario:
     realtime: RealtimeOptions | None = None  # the [realtime] table (rig.inputs.realtime); None: absent
     bus: BusFaults | None = None  # the [bus] table (rig.inputs.busfaults): run through the gateway
     drive: DriveOptions = DriveOptions()  # the [drive] table (rig.inputs.drive)
+    e2e: bool = False  # the [e2e] table (rig.inputs.e2e): CRC on Command and Feedback
 
 
 def _err(src: str, key: str, msg: str) -> ConfigError:
@@ -187,7 +189,7 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
                     acceptance=Acceptance(bounds, tuple(sorted(set(gated))), corrupted),
                     realtime=load_realtime(doc.get("realtime"), src),
                     bus=load_bus(doc.get("bus"), src, scenario_text(path) if "bus" in doc else ""),
-                    drive=load_drive(doc.get("drive"), src, controller))
+                    drive=load_drive(doc.get("drive"), src, controller), e2e=load_e2e(doc, src, controller))
 
 
 def load(path: str | Path) -> Scenario:

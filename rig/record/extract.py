@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol import N_CHANNELS, protocol
+from protocol.e2e import PROTECTED_KINDS
+from protocol.e2e import check as e2e_check
 from rig.record.canlog import Frame
 from rig.record.legacy import legacy_reference_map
 
@@ -48,8 +50,10 @@ class _Cycle:
 class _Matcher:
     """Places each frame of a recording in its cycle (see extract_cycles)."""
 
-    def __init__(self, node_ids: Sequence[int], lookback: int, drive_profile: str = "rig") -> None:
+    def __init__(self, node_ids: Sequence[int], lookback: int, drive_profile: str = "rig",
+                 e2e: bool = False) -> None:
         p = protocol()
+        self.e2e = e2e
         self.cia402 = drive_profile == "cia402"
         self.p = p
         self.node_to_ch = {n: i for i, n in enumerate(node_ids)}
@@ -84,6 +88,11 @@ class _Matcher:
         ch = self.node_to_ch.get(node)
         if ch is None or not self.rows:
             return
+        if self.e2e and kind in PROTECTED_KINDS:
+            plain = e2e_check(cid, data, self.p.kinds[kind].length)
+            if plain is None:
+                return  # a wrong CRC or length: the controller or the plant counted it (e2e_errors)
+            data = plain
         try:
             self._add_kind(kind, ch, data)
         except ValueError:
@@ -152,7 +161,7 @@ def _arrays(rows: list[_Cycle]) -> CycleData:
 
 
 def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: int = 3,
-                   drive_profile: str = "rig") -> CycleData:
+                   drive_profile: str = "rig", e2e: bool = False) -> CycleData:
     """Per-cycle arrays from a recording in bus order.
 
     Feedback, commands and references carry the SYNC counter of their cycle: each is matched to
@@ -161,8 +170,9 @@ def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: i
     same node's Feedback and takes that Feedback's cycle; when that Feedback never comes (a
     dropped-feedback fault), the cycle in which it arrived. A recording made before the
     references moved to 0x680 + node has them read from 0x300 + node (rig.record.legacy).
+    ``e2e``: Command and Feedback carry the CRC byte (protocol/e2e.py); one that fails is dropped.
     """
-    m = _Matcher(node_ids, lookback, drive_profile)
+    m = _Matcher(node_ids, lookback, drive_profile, e2e)
     old_refs = legacy_reference_map(frames, node_ids)
     for t_ns, cid, data, _tx in frames:
         m.add(t_ns, old_refs.get(cid, cid), data)

@@ -49,13 +49,17 @@ class ChainArrays:
         return len(self.sync_t_ns)
 
 
-def chain_arrays(frames: Sequence[FrameT], node_ids: Sequence[int]) -> ChainArrays:
-    """First arrival of Feedback(k) and Command(k) per channel, relative to SYNC(k)."""
+def chain_arrays(frames: Sequence[FrameT], node_ids: Sequence[int], e2e: bool = False) -> ChainArrays:
+    """First arrival of Feedback(k) and Command(k) per channel, relative to SYNC(k).
+
+    ``e2e``: the frames carry the CRC byte after the DBC layout (protocol/e2e.py; not checked here)."""
     p = protocol()
     sync_id = p.sync.frame_id
     fb_ch = {p.frame_id("feedback", n): i for i, n in enumerate(node_ids)}
     cmd_ch = {p.frame_id("command", n): i for i, n in enumerate(node_ids)}
     fb_len, cmd_len = p.kinds["feedback"].length, p.kinds["command"].length
+    fb_ctr, cmd_ctr = fb_len - 1, cmd_len - 2
+    fb_len, cmd_len = fb_len + int(e2e), cmd_len + int(e2e)
     syncs: list[tuple[int, int]] = []  # (t_ns, counter)
     fb: list[list[float]] = []
     cmd: list[list[float]] = []
@@ -67,9 +71,9 @@ def chain_arrays(frames: Sequence[FrameT], node_ids: Sequence[int]) -> ChainArra
                 cmd.append([math.nan] * N_CHANNELS)
             continue
         if cid in fb_ch and len(data) == fb_len:
-            rows, ch, ctr = fb, fb_ch[cid], data[fb_len - 1]
+            rows, ch, ctr = fb, fb_ch[cid], data[fb_ctr]
         elif cid in cmd_ch and len(data) == cmd_len:
-            rows, ch, ctr = cmd, cmd_ch[cid], data[cmd_len - 2]
+            rows, ch, ctr = cmd, cmd_ch[cid], data[cmd_ctr]
         else:
             continue
         for r in range(len(syncs) - 1, max(-1, len(syncs) - 1 - LOOKBACK), -1):
@@ -153,9 +157,9 @@ def summarize(a: ChainArrays, dt_s: float, mode: str) -> dict[str, Any]:
 
 def chain_latency(frames: Sequence[FrameT], node_ids: Sequence[int], dt_s: float, mode: str,
                   controller_stats: dict[str, Any] | None = None,
-                  plant_stats: dict[str, Any] | None = None) -> dict[str, Any]:
+                  plant_stats: dict[str, Any] | None = None, e2e: bool = False) -> dict[str, Any]:
     """summarize(chain_arrays(...)) plus what the two processes counted themselves."""
-    out = summarize(chain_arrays(frames, node_ids), dt_s, mode)
+    out = summarize(chain_arrays(frames, node_ids, e2e), dt_s, mode)
     cs, ps = controller_stats or {}, plant_stats or {}
     out["controller"] = {k: cs.get(k) for k in ("late_feedback", "missing_feedback", "late_reference",
                                                 "missing_reference", "overruns", "tx_dropped")}

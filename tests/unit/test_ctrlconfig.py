@@ -109,7 +109,7 @@ def cparse(c_build: Path) -> CParse:
         sup = (ctypes.c_double * 5)()
         lib.config_get_supervise(cfg, sup)
         out += list(sup)
-        co = (ctypes.c_double * 16)()
+        co = (ctypes.c_double * 17)()
         lib.config_get_canopen(cfg, co)
         out += list(co)
         for ch in range(4):
