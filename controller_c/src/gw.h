@@ -47,7 +47,7 @@ enum {
     GW_N_KINDS
 };
 
-#define GW_MAX_FAULTS 32
+#define GW_MAX_FAULTS 1024 /* scripts/soak_faults.py: one window per 10 s slot for ~2.8 h */
 #define GW_MAX_IDS 16
 #define GW_MAX_EXEMPT 32
 #define GW_QUEUE                                                                                   \

@@ -1,0 +1,176 @@
+"""Fault soak (not CI): one real-time run of N minutes through the bus fault injector, cycling
+through the fault matrix (docs/faults.md), with the RSS of every process at start and end, the
+overruns and every counter of the controller, the emulator and the gateway.
+
+    python -m rig.bus.vm --timeout-s 5000 -- python scripts/soak_faults.py --minutes 60
+
+The run is a generated scenario: w_r1 repeated on every channel for the whole run (a CSV profile),
+real time, controller_c/config/faults.ini, and one [[bus.faults]] window per slot (--slot-s, 10 s):
+slot 0 nominal, then the kinds of SOAK_MATRIX one after another, each from 1 s into its slot, over
+and over. Nothing is gated (the faulted channels are expected to fault): the run passes when every
+cycle completed, no process failed and the gateway acted on every kind. Writes soak.json and the
+usual run folder under runs/soak_faults/; prints the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from rig.bus.canif import bring_up_vcan  # noqa: E402
+from rig.bus.execute import Processes  # noqa: E402
+from rig.inputs import profiles  # noqa: E402
+from rig.inputs.case import load_case  # noqa: E402
+from rig.runner import run_case  # noqa: E402
+
+GW_MAX_FAULTS = 1024  # controller_c/src/gw.h
+PROFILE_STEP_S = 0.05  # the CSV's sampling of w_r1 (linear interpolation between rows)
+# One window per slot, in this order: the gateway scenarios of the fault matrix (scenarios/faults/gw_*).
+SOAK_MATRIX: tuple[tuple[str, str], ...] = (
+    ("drop burst ch2", 'kind = "drop"\ndir = "d2c"\nids = [0x182]\ncycles = 10'),
+    ("drop single ch2", 'kind = "drop"\ndir = "d2c"\nids = [0x182]\ncycles = 10\ncount = 1'),
+    ("drop 5 %", 'kind = "drop"\ndir = "d2c"\nids = [0x181, 0x182, 0x183, 0x184]\ncycles = 50\n'
+     'prob = 0.05\nseed = 7'),
+    ("delay ch2", 'kind = "delay"\ndir = "d2c"\nids = [0x182]\ncycles = 10\ndelay_cycles = 1'),
+    ("duplicate ch2", 'kind = "duplicate"\nids = [0x182, 0x202]\ncycles = 50'),
+    ("reorder ch2", 'kind = "reorder"\ndir = "d2c"\nids = [0x182]\ncycles = 50'),
+    ("corrupt ch2", 'kind = "corrupt"\ndir = "d2c"\nids = [0x182]\ncycles = 10\nbits = 2\nseed = 3'),
+    ("corrupt_dlc ch2", 'kind = "corrupt_dlc"\ndir = "d2c"\nids = [0x182]\ncycles = 10\ndlc = 3'),
+    ("babble", 'kind = "babble"\ndir = "c2d"\nbabble_id = 0x001\nrate_hz = 2000\ncycles = 50'),
+    ("unknown flood", 'kind = "babble"\ndir = "d2c"\nbabble_id = 0x6F0\nrate_hz = 2000\ncycles = 50'),
+    ("link down", 'kind = "link_down"\ncycles = 10'),
+)
+PROCS = ("controller", "plant", "gateway", "host")
+
+
+def rss_kb(pid: int) -> int | None:
+    try:
+        for ln in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if ln.startswith("VmRSS:"):
+                return int(ln.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+class RssProbe:
+    """on_cycle hook: RSS of every process at cycle 10 and at the latest cycle all were alive."""
+
+    def __init__(self) -> None:
+        self.first: dict[str, int | None] = {}
+        self.last: dict[str, int | None] = {}
+        self.cycle = 0
+
+    def __call__(self, k: int, procs: Processes) -> None:
+        if k <= self.cycle or (self.first and k % 50):  # every cycle until the first figures, then 1 Hz
+            return
+        self.cycle = k
+        now: dict[str, int | None] = {}
+        for name in PROCS:
+            p = getattr(procs, name)
+            now[name] = rss_kb(p.pid) if p is not None and p.poll() is None else None
+        if not self.first and k >= 10:
+            self.first = now
+        if all(v is not None for v in now.values()):
+            self.last = now
+
+
+def profile_csv(seconds: float, path: Path) -> Path:
+    """w_r1 repeated for `seconds` on all four channels (rig/inputs/profiles.py from_csv format)."""
+    base = profiles.by_kind("wr1")
+    period = base.duration_s + 1.0  # the profile, then 1 s at rest, over and over
+    t = np.arange(0.0, seconds + PROFILE_STEP_S, PROFILE_STEP_S)
+    w = base.sample(np.mod(t, period))
+    rows = [f"{ti:.2f}," + ",".join([f"{wi:.6f}"] * 4) for ti, wi in zip(t, w, strict=True)]
+    path.write_text("time_s,ch1,ch2,ch3,ch4\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def soak_scenario(minutes: float, slot_s: float, dt_s: float, tmp: Path) -> tuple[Path, list[str]]:
+    """The generated scenario and the fault name of each slot ("nominal" for slot 0)."""
+    seconds = minutes * 60.0
+    n_slots = int(seconds // slot_s)
+    if n_slots - 1 > GW_MAX_FAULTS:
+        raise SystemExit(f"soak_faults: {n_slots - 1} fault windows, the gateway takes {GW_MAX_FAULTS}: "
+                         "a longer --slot-s")
+    csv = profile_csv(seconds, tmp / "wr1_repeated.csv")
+    names = ["nominal"]
+    body = []
+    for s in range(1, n_slots):
+        name, fault = SOAK_MATRIX[(s - 1) % len(SOAK_MATRIX)]
+        names.append(name)
+        cycle = int(round((s * slot_s + 1.0) / dt_s)) + 1  # 1 s into the slot (cycle 1 = t 0)
+        body.append(f"\n[[bus.faults]]\n{fault}\ncycle = {cycle}\n")
+    ctrl = REPO / "controller_c" / "config" / "faults.ini"
+    head = (f'name = "soak_faults"\nmode = "realtime"\ncontroller = "{ctrl}"\nduration_s = {seconds}\n'
+            f'[profile]\nkind = "csv"\nfile = "{csv}"\n'
+            '[realtime]\npriority = 80\nmlock = true\ngc = "off"\n'
+            '[acceptance]\nchannels = []\n[bus]\ngateway = true\n')
+    out = tmp / "soak_faults.toml"
+    out.write_text(head + "".join(body))
+    return out, names
+
+
+def report(res: Any, probe: RssProbe, minutes: float, names: list[str]) -> dict[str, Any]:
+    gw_path = res.out_dir / "gateway_stats.json"
+    gw = json.loads(gw_path.read_text()) if gw_path.is_file() else {}
+    ctl, plant = res.controller_stats or {}, res.plant_stats or {}
+    # the controller's timer overruns (SYNC periods it missed); the emulator has no timer of its own:
+    # its analogue is a SYNC counter gap
+    overruns = {"controller": ctl.get("overruns"), "plant_sync_gaps": plant.get("sync_gaps")}
+    kinds_hit = dict(gw.get("hits") or {})
+    return {"minutes": minutes, "cycles": res.cycles_done, "cycles_expected": res.cycles_expected,
+            "error": res.error, "fault_slots": len(names) - 1, "rss_kb_start": probe.first,
+            "rss_kb_end": probe.last, "overruns": overruns, "gateway_hits": kinds_hit,
+            "controller": ctl, "plant": plant, "gateway": gw}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--slot-s", type=float, default=10.0, help="one fault window per slot of this length")
+    ap.add_argument("--interface", default="vcan0")
+    ap.add_argument("--out", type=Path, default=REPO / "runs" / "soak_faults")
+    ns = ap.parse_args()
+    if not (ns.minutes > 0 and ns.slot_s >= 3.0):
+        ap.error("--minutes must be > 0 and --slot-s >= 3 (the longest window is 1 s from 1 s in)")
+    bring_up_vcan(ns.interface)
+    with tempfile.TemporaryDirectory() as tmp:
+        path, names = soak_scenario(ns.minutes, ns.slot_s, 0.02, Path(tmp))
+        case = load_case(path)
+        probe = RssProbe()
+        res = run_case(case, ns.interface, ns.out, on_cycle=probe)
+    soak = report(res, probe, ns.minutes, names)
+    (res.out_dir / "soak.json").write_text(json.dumps(soak, indent=2) + "\n")
+    ctl, plant = soak["controller"], soak["plant"]
+    print(f"soak_faults {ns.minutes} min: {res.cycles_done}/{res.cycles_expected} cycles, "
+          f"{soak['fault_slots']} fault windows, error: {res.error}")
+    print(f"  RSS kB start {probe.first}\n  RSS kB end   {probe.last}")
+    print(f"  overruns {soak['overruns']}")
+    print(f"  gateway hits {soak['gateway_hits']}, queue_full {soak['gateway'].get('queue_full')}")
+    for key in ("supervision", "missing_feedback", "late_feedback", "missing_reference", "stale_frames",
+                "malformed_frames", "unknown_ids", "emcy_frames", "e2e_errors", "tx_dropped", "exit"):
+        print(f"  controller {key}: {ctl.get(key)}")
+    for key in ("missing_commands", "stale_commands", "sync_gaps", "malformed_frames", "unknown_ids",
+                "tx_errors", "frames_sent", "frames_received"):
+        print(f"  plant {key}: {plant.get(key)}")
+    print(f"  soak.json: {res.out_dir / 'soak.json'}")
+    kinds = {f.split("\n")[0].split('"')[1] for _n, f in SOAK_MATRIX[:max(0, soak["fault_slots"])]}
+    every_kind = all((soak["gateway_hits"].get(k) or 0) > 0 for k in kinds)
+    ok = res.error is None and res.cycles_done == res.cycles_expected and every_kind
+    print("PASS" if ok else "FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
