@@ -313,6 +313,7 @@ typedef struct {
     uint8_t prev_counter; /* of the previous cycle */
     int computed;         /* u(k) of the current cycle has been computed and sent */
     int have[N_INPUTS][N_CH], have_prev[N_INPUTS][N_CH]; /* input of this / the last cycle seen */
+    int fb_heard[N_CH], fb_heard_prev[N_CH]; /* a feedback frame of any cycle, this / last cycle */
     law_input_t in[N_CH];
     law_state_t law[N_CH];
     law_output_t out[N_CH];
@@ -515,6 +516,7 @@ static void on_feedback(ctl_t *c, int ch, const struct can_frame *fr) {
     if (!UNPACKED(c, fr, feedback_node1, FEEDBACK_NODE1, m)) {
         return;
     }
+    c->fb_heard[ch] = 1;
     if (accept_input(c, IN_FEEDBACK, ch, m.fb_sync_counter)) {
         c->in[ch].counts = m.fb_counts;
         c->in[ch].fb_valid = 1;
@@ -662,9 +664,20 @@ static int wait_frames(ctl_t *c, int64_t deadline_ns, int extra_fd) {
 }
 
 static int all_inputs_in(const ctl_t *c) {
+    /* A faulted channel's feedback is not waited for (lock-step would stall every cycle on a
+     * silent node), unless every channel is faulted and this one's node is heard again (a
+     * feedback frame of any cycle, this or the last): then nothing else paces the loop, it
+     * would outrun the drives and their feedback, always of a past cycle, could never restart
+     * a channel (a link down, docs/faults.md). While nothing is heard (the link still down)
+     * nothing is waited for. */
+    int all_faulted = 1;
     for (int i = 0; i < N_CH; i++) {
-        /* A faulted channel's feedback is not waited for (lock-step would stall every cycle). */
-        if ((!c->in[i].fb_valid && !c->sup[i].faulted) || !c->in[i].ref_valid) {
+        all_faulted &= c->sup[i].faulted != 0;
+    }
+    for (int i = 0; i < N_CH; i++) {
+        int heard = c->fb_heard[i] || c->fb_heard_prev[i];
+        if ((!c->in[i].fb_valid && (!c->sup[i].faulted || (all_faulted && heard))) ||
+            !c->in[i].ref_valid) {
             return 0;
         }
     }
@@ -681,6 +694,8 @@ static int start_cycle(ctl_t *c, int64_t *last_sync_ns) {
     c->counter = (uint8_t)(c->counter % SYNC_COUNTER_MAX + 1u);
     memcpy(c->have_prev, c->have, sizeof c->have);
     memset(c->have, 0, sizeof c->have);
+    memcpy(c->fb_heard_prev, c->fb_heard, sizeof c->fb_heard);
+    memset(c->fb_heard, 0, sizeof c->fb_heard);
     for (int i = 0; i < N_CH; i++) {
         c->in[i].fb_valid = c->in[i].ref_valid = 0;
     }

@@ -74,6 +74,7 @@ class Expect:
     counter: tuple[str, int | None, int, int] | None = None
     gw_kind: str | None = None  # the gateway must have acted on frames with this fault kind
     u_max: float = 47.0  # no command beyond the saturation limit
+    restarts: tuple[int, int, int, int] | None = None  # supervision restarts, None: not checked
 
 
 MATRIX = {
@@ -91,7 +92,8 @@ MATRIX = {
     "gw_babble": Expect(faults=None, gw_kind="babble"),
     # the flood never reaches the controller: its socket's CAN_RAW_FILTER drops it in the kernel
     "gw_unknown_flood": Expect(counter=("unknown_ids", None, 0, 0), gw_kind="babble"),
-    "gw_link_down": Expect(zero_within=(1, 2, 3, 4), faults=(1, 1, 1, 1), gw_kind="link_down"),
+    "gw_link_down": Expect(zero_within=(1, 2, 3, 4), faults=(1, 1, 1, 1), gw_kind="link_down",
+                           restarts=(1, 1, 1, 1)),
 }
 
 
@@ -120,6 +122,8 @@ def test_gateway_fault(vcan: str, tmp_path: Path, name: str) -> None:
         assert 1 <= r <= 3
     if exp.faults is not None:
         assert tuple(sup["channel_faults"]) == exp.faults, sup
+    if exp.restarts is not None:
+        assert tuple(sup["restarts"]) == exp.restarts, sup
     if exp.counter is not None:
         key, ch, lo, hi = exp.counter
         value = stats[key] if ch is None else stats[key][ch]
