@@ -70,3 +70,34 @@ def test_corrupted_feedback_with_and_without_e2e(vcan: str, tmp_path: Path) -> N
     for c in res.channels:
         if c.gated:
             assert c.passed, c
+
+
+def test_e2e_on_without_faults_scores_like_off(vcan: str, tmp_path: Path) -> None:
+    """nominal_wr1 with E2E on both ends (served emulator, no gateway) equals the run without:
+    counts, commands and scores; no E2E error on either side."""
+    src = REPO / "scenarios" / "nominal_wr1.toml"
+    ini = tmp_path / "memo_e2e.ini"
+    base = (REPO / "controller_c" / "config" / "memo.ini").read_text().replace(
+        "sync_timeout_s = 0.5", "sync_timeout_s = 5.0")  # a stalled guest must not drop a frame
+    (tmp_path / "memo_plain.ini").write_text(base)
+    ini.write_text(base.replace("[controller]\n", "[controller]\ne2e = 1\n", 1))
+    runs = {}
+    variants = (("plain", tmp_path / "memo_plain.ini", ""), ("e2e", ini, "\n[e2e]\nenabled = true\n"))
+    for name, cfg, extra in variants:
+        lines = [f'controller = "{cfg}"' if ln.startswith("controller =") else ln
+                 for ln in src.read_text().splitlines()]
+        scn = tmp_path / name / "nominal_wr1.toml"
+        scn.parent.mkdir()
+        scn.write_text("\n".join(lines) + "\n" + extra)
+        res = run_scenario(scn, vcan, tmp_path / name / "runs")
+        assert res.error is None, res.error
+        assert res.data is not None and res.cycles_done == res.cycles_expected
+        runs[name] = res
+    plain, e2e = runs["plain"], runs["e2e"]
+    assert (e2e.controller_stats or {})["e2e_errors"] == [0, 0, 0, 0]
+    assert (e2e.plant_stats or {})["e2e_errors"] == [0, 0, 0, 0]
+    assert (e2e.controller_stats or {})["missing_feedback"] == [0, 0, 0, 0]
+    np.testing.assert_array_equal(e2e.data.counts, plain.data.counts)
+    np.testing.assert_array_equal(e2e.data.u_V, plain.data.u_V)
+    for a, b in zip(plain.channels, e2e.channels, strict=True):
+        assert a.score == b.score
