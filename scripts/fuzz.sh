@@ -32,6 +32,8 @@ for f in ("protocol/test_vectors.txt", "protocol/hand_vectors.txt"):
             continue
         data = bytes.fromhex(parts[2]) if all(c in "0123456789abcdefABCDEF" for c in parts[2]) else b""
         recs.append(bytes([kind, len(data)]) + data.ljust(8, b"\0")[:8])
+# an E2E-protected Feedback of node 2 (fuzz_frames kind 9; tests/unit/test_e2e.py's hand vector)
+recs.append(bytes([9, 8]) + bytes.fromhex("e803000000000742"))
 for i, r in enumerate(recs):
     (out / f"v{i:03d}").write_bytes(r + bytes([8, 0]) + b"\0" * 8)  # the frame, then a cycle end
 (out / "all").write_bytes(b"".join(r + bytes([8, 0]) + b"\0" * 8 for r in recs))

@@ -1,6 +1,7 @@
 /* libFuzzer harness: every decoder of a frame the C programs receive (the cantools unpackers the
  * controller and rig_host call: NMT, SYNC, EMCY, Feedback, Command, Truth, Reference, Heartbeat),
- * then the decoded feedback through the supervision and the law, as main.c does per cycle.
+ * then the decoded feedback through the supervision and the law, as main.c does per cycle; and a
+ * Feedback with end-to-end protection (e2e_check, then the unpacker of the plain length).
  * Input: a sequence of records [kind, dlc, 8 data bytes]; the dlc is taken modulo 16 (a corrupt
  * DLC, as the bus fault injector makes) and the exact-length check of main.c is applied before
  * feeding the law. Invariants: the law's output is finite and within its voltage limit.
@@ -12,6 +13,7 @@
 #include <string.h>
 
 #include "actuator.h"
+#include "e2e.h"
 #include "law.h"
 #include "supervise.h"
 
@@ -51,7 +53,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     law_input_t in = {0, 0, 0.0, 0};
     int64_t t = 0;
     for (size_t off = 0; off + REC <= size; off += REC) {
-        const uint8_t kind = data[off] % 9u;
+        const uint8_t kind = data[off] % 10u;
         const size_t dlc = data[off + 1] % 16u;
         const uint8_t *d = data + off + 2;
         const size_t len = dlc > 8 ? 8 : dlc;
@@ -107,6 +109,15 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
             struct actuator_heartbeat_node1_t m;
             if (actuator_heartbeat_node1_unpack(&m, d, len) == 0) {
                 sup_heartbeat(&sup, t);
+            }
+            break;
+        }
+        case 9: { /* E2E on: the CRC byte after the layout, checked first (main.c on_feedback) */
+            struct actuator_feedback_node1_t m;
+            if (e2e_check(0x182u, d, (int)dlc, ACTUATOR_FEEDBACK_NODE1_LENGTH) &&
+                actuator_feedback_node1_unpack(&m, d, ACTUATOR_FEEDBACK_NODE1_LENGTH) == 0) {
+                in.counts = m.fb_counts;
+                in.fb_valid = 1;
             }
             break;
         }
