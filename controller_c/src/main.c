@@ -1050,6 +1050,11 @@ int main(int argc, char **argv) {
         fprintf(stderr, "%s\n", err);
         return EXIT_USAGE;
     }
+    if (c.cfg.profile == 1.0 && c.cfg.e2e != 0.0) {
+        fprintf(stderr, "%s: e2e = 1 needs profile = rig (CiA 402 drives have no E2E)\n",
+                c.opt.config_path);
+        return EXIT_USAGE;
+    }
     FILE *json = NULL;
     if (c.opt.stats_json) {
         json = fopen(c.opt.stats_json, "w");
@@ -1059,14 +1064,6 @@ int main(int argc, char **argv) {
         }
     }
     c.cia402 = c.cfg.profile == 1.0;
-    if (c.cia402 && c.cfg.e2e != 0.0) {
-        fprintf(stderr, "%s: e2e = 1 needs profile = rig (CiA 402 drives have no E2E)\n",
-                c.opt.config_path);
-        if (json) {
-            fclose(json);
-        }
-        return EXIT_USAGE;
-    }
     build_id_table(&c);
     c.fd = -1;
     rc = open_can(&c);

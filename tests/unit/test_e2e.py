@@ -161,6 +161,7 @@ def test_controller_e2e_needs_the_rig_profile(c_build: Path, tmp_path: Path) -> 
     rc, _out, err = bus.finish()
     assert rc == 2
     assert "e2e = 1 needs profile = rig (CiA 402 drives have no E2E)" in err
+    assert not bus.stats.exists()  # refused before anything is written
 
 
 def test_emulator_e2e(capsys: pytest.CaptureFixture[str]) -> None:
