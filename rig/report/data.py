@@ -192,9 +192,11 @@ def controller_from_metadata(
 
 
 def per_cycle_flags(
-    frames: list[Frame], node_ids: list[int], n: int, lookback: int = 3
+    frames: list[Frame], node_ids: list[int], n: int, lookback: int = 3, e2e: bool = False
 ) -> tuple[BoolArray, BoolArray, BoolArray]:
-    """(stuck, fault, saturated) [n, 4] from feedback status bits and command flags, by sync counter."""
+    """(stuck, fault, saturated) [n, 4] from feedback status bits and command flags, by sync counter.
+
+    ``e2e``: the frames carry the CRC byte after the layout (protocol/e2e.py; not checked here)."""
     p = protocol()
     node_to_ch = {nd: i for i, nd in enumerate(node_ids)}
     stuck = np.zeros((n, N_CHANNELS), dtype=bool)
@@ -209,8 +211,8 @@ def per_cycle_flags(
             continue
         if not counters:
             continue
-        is_fb = len(data) == 7 and (cid - fb_base) in node_to_ch
-        is_cmd = len(data) == 6 and (cid - cmd_base) in node_to_ch
+        is_fb = len(data) == 7 + e2e and (cid - fb_base) in node_to_ch
+        is_cmd = len(data) == 6 + e2e and (cid - cmd_base) in node_to_ch
         if not (is_fb or is_cmd):
             continue
         ctr = data[6] if is_fb else data[4]
@@ -283,12 +285,12 @@ def from_frames(
     cfg = controller_from_metadata(meta, scn)
     dt = cfg.dt_s
     node_ids = [ch.node_id for ch in cfg.channels]
-    data = extract_cycles(frames, node_ids)
+    data = extract_cycles(frames, node_ids, e2e=bool(cfg.e2e))
     n = data.cycles
     if n == 0:
         where = run_dir if run_dir is not None else name
         raise RunFolderError(f"{where}: the recording holds no SYNC frame of the rig's protocol")
-    stuck, fault, sat = per_cycle_flags(frames, node_ids, n)
+    stuck, fault, sat = per_cycle_flags(frames, node_ids, n, e2e=bool(cfg.e2e))
     fault |= data.fb_missing
     expected: int | None = None
     if "cycles" in meta.get("run", {}):

@@ -273,3 +273,16 @@ def test_extract_cycles_strips_and_drops(tmp_path: Path) -> None:
     assert list(d.u_V[0]) == [1.0] * 4
     off = extract_cycles(frames, (1, 2, 3, 4))  # without: every protected frame is the wrong length
     assert off.fb_missing[0].all()
+
+
+def test_report_flags_read_protected_frames() -> None:
+    from rig.report.data import per_cycle_flags
+
+    frames = [(0, 0x080, bytes([1]), False)]
+    for ch in range(4):  # status 4: stuck; flags 1: saturated
+        frames.append((1, 0x181 + ch, e2e.protect(0x181 + ch, struct.pack("<iHB", 0, 4, 1)), False))
+        frames.append((2, 0x201 + ch, e2e.protect(0x201 + ch, struct.pack("<iBB", 0, 1, 1)), True))
+    stuck, _fault, sat = per_cycle_flags(frames, [1, 2, 3, 4], 1, e2e=True)
+    assert stuck.all() and sat.all()
+    stuck, _fault, sat = per_cycle_flags(frames, [1, 2, 3, 4], 1)
+    assert not stuck.any() and not sat.any()
