@@ -25,6 +25,7 @@
 #include "canio.h"
 #include "co_link.h"
 #include "config.h"
+#include "e2e.h"
 #include "law.h"
 #include "numparse.h"
 #include "proto_bits.h"
@@ -228,6 +229,7 @@ typedef struct {
     size_t cap;
     uint64_t late[N_INPUTS][N_CH], missing_feedback[N_CH], missing_reference[N_CH];
     uint64_t saturated_cycles[N_CH];
+    uint64_t e2e_errors[N_CH]; /* feedback with a wrong CRC or length, e2e = 1 (e2e.h) */
     uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
     const sup_chan_t *sup; /* the channels' supervision counters (docs/faults.md) */
     int64_t bus_error_ns;  /* when the first write of a failed send was tried (0: none) */
@@ -283,6 +285,8 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
     print_u64_array(f, "saturated_cycles", st->saturated_cycles);
     fputc(',', f);
     print_u64_array(f, "late_reference", st->late[IN_REFERENCE]);
+    fputc(',', f);
+    print_u64_array(f, "e2e_errors", st->e2e_errors);
     fprintf(f,
             ",\"emcy_frames\":%" PRIu64 ",\"tx_dropped\":%" PRIu64 ",\"overruns\":%" PRIu64
             ",\"exit\":\"%s\"",
@@ -309,6 +313,7 @@ typedef struct {
     uint8_t prev_counter; /* of the previous cycle */
     int computed;         /* u(k) of the current cycle has been computed and sent */
     int have[N_INPUTS][N_CH], have_prev[N_INPUTS][N_CH]; /* input of this / the last cycle seen */
+    int fb_heard[N_CH], fb_heard_prev[N_CH]; /* a feedback frame of any cycle, this / last cycle */
     law_input_t in[N_CH];
     law_state_t law[N_CH];
     law_output_t out[N_CH];
@@ -401,11 +406,14 @@ static int send_command(ctl_t *c, int ch, double u_V, uint8_t counter, uint8_t f
     };
     uint8_t d[8];
     int len = actuator_command_node1_pack(d, &m, sizeof d);
+    uint32_t id = node_id_of(ACTUATOR_COMMAND_NODE1_FRAME_ID, c->cfg.chan[ch].node_id);
+    if (len >= 0 && c->cfg.e2e != 0.0) {
+        len = e2e_protect(id, d, len); /* the CRC byte after the DBC layout */
+    }
     if (len < 0) {
         return -1;
     }
-    return send_frame(c, node_id_of(ACTUATOR_COMMAND_NODE1_FRAME_ID, c->cfg.chan[ch].node_id), d,
-                      len);
+    return send_frame(c, id, d, len);
 }
 
 static void build_id_table(ctl_t *c) {
@@ -494,9 +502,21 @@ static void on_feedback(ctl_t *c, int ch, const struct can_frame *fr) {
         return;
     }
     struct actuator_feedback_node1_t m;
+    struct can_frame plain;
+    if (c->cfg.e2e != 0.0) { /* a wrong CRC or length: counted, and the sample is missing */
+        if (!e2e_check(fr->can_id, fr->data, fr->can_dlc, ACTUATOR_FEEDBACK_NODE1_LENGTH)) {
+            c->st.e2e_errors[ch]++;
+            vlog(c, "channel %d: feedback fails the E2E check (dlc %d)", ch + 1, fr->can_dlc);
+            return;
+        }
+        plain = *fr;
+        plain.can_dlc = ACTUATOR_FEEDBACK_NODE1_LENGTH;
+        fr = &plain;
+    }
     if (!UNPACKED(c, fr, feedback_node1, FEEDBACK_NODE1, m)) {
         return;
     }
+    c->fb_heard[ch] = 1;
     if (accept_input(c, IN_FEEDBACK, ch, m.fb_sync_counter)) {
         c->in[ch].counts = m.fb_counts;
         c->in[ch].fb_valid = 1;
@@ -644,9 +664,20 @@ static int wait_frames(ctl_t *c, int64_t deadline_ns, int extra_fd) {
 }
 
 static int all_inputs_in(const ctl_t *c) {
+    /* A faulted channel's feedback is not waited for (lock-step would stall every cycle on a
+     * silent node), unless every channel is faulted and this one's node is heard again (a
+     * feedback frame of any cycle, this or the last): then nothing else paces the loop, it
+     * would outrun the drives and their feedback, always of a past cycle, could never restart
+     * a channel (a link down, docs/faults.md). While nothing is heard (the link still down)
+     * nothing is waited for. */
+    int all_faulted = 1;
     for (int i = 0; i < N_CH; i++) {
-        /* A faulted channel's feedback is not waited for (lock-step would stall every cycle). */
-        if ((!c->in[i].fb_valid && !c->sup[i].faulted) || !c->in[i].ref_valid) {
+        all_faulted &= c->sup[i].faulted != 0;
+    }
+    for (int i = 0; i < N_CH; i++) {
+        int heard = c->fb_heard[i] || c->fb_heard_prev[i];
+        if ((!c->in[i].fb_valid && (!c->sup[i].faulted || (all_faulted && heard))) ||
+            !c->in[i].ref_valid) {
             return 0;
         }
     }
@@ -663,6 +694,8 @@ static int start_cycle(ctl_t *c, int64_t *last_sync_ns) {
     c->counter = (uint8_t)(c->counter % SYNC_COUNTER_MAX + 1u);
     memcpy(c->have_prev, c->have, sizeof c->have);
     memset(c->have, 0, sizeof c->have);
+    memcpy(c->fb_heard_prev, c->fb_heard, sizeof c->fb_heard);
+    memset(c->fb_heard, 0, sizeof c->fb_heard);
     for (int i = 0; i < N_CH; i++) {
         c->in[i].fb_valid = c->in[i].ref_valid = 0;
     }
@@ -1015,6 +1048,11 @@ int main(int argc, char **argv) {
     char err[512];
     if (config_load(c.opt.config_path, &c.cfg, err, sizeof err) != 0) {
         fprintf(stderr, "%s\n", err);
+        return EXIT_USAGE;
+    }
+    if (c.cfg.profile == 1.0 && c.cfg.e2e != 0.0) {
+        fprintf(stderr, "%s: e2e = 1 needs profile = rig (CiA 402 drives have no E2E)\n",
+                c.opt.config_path);
         return EXIT_USAGE;
     }
     FILE *json = NULL;
