@@ -5,11 +5,15 @@ Starting Python and importing python-can, cantools and numpy costs seconds in th
 stays up and reads one JSON request a line on standard input:
 
 ``{"run": {"scenario": PATH|null, "mode": M, "dt": S, "nodes": [..], "integrator": I|null,
-"idle_exit_s": S|null, "stats_json": PATH|null, "log": PATH|null}}``
+"profile": "rig"|"cia402", "idle_exit_s": S|null, "stats_json": PATH|null, "log": PATH|null}}``
     builds a fresh :class:`~plant_py.node.PlantNode` from the scenario's ``[plant]`` table on a
     fresh bus socket (nothing queued from an earlier run), sends its boot-up frames and serves the
     bus; replies ``{"started": ...}`` (or ``{"error": ..., "exit_code": 2}`` for a bad ``[plant]``
-    table: the process stays up for the next request).
+    table or request: the process stays up for the next request). ``profile`` (default ``rig``)
+    is ``--profile`` of a one-run emulator: a ``cia402`` node is built exactly as
+    ``python -m plant_py --profile cia402`` builds it (its dictionary at its defaults, the CiA 402
+    drives powered up in SWITCH ON DISABLED, the 1 s default heartbeat), nothing kept from
+    an earlier run.
 ``{"end": true}``
     ends the run: the statistics go to ``stats_json`` and, as a JSON line, to ``log`` (the same
     lines a one-run emulator prints); replies ``{"stats": {...}}``.
@@ -20,7 +24,9 @@ go to standard output, one JSON line each; anything else (warnings) to standard 
 While every node is pre-operational the heartbeat (CiA 301 producer heartbeat time, object
 0x1017) is sent every ``PREOP_HEARTBEAT_S`` instead of every second, so a controller started
 after the boot-up frames hears its nodes at once instead of waiting up to a second for the next
-heartbeat (docs/reference.md §8); from NMT start on it is 1 s as in a one-run emulator.
+heartbeat (docs/reference.md §8); from NMT start on it is 1 s as in a one-run emulator. The
+``cia402`` profile keeps a one-run emulator's heartbeat throughout: its master resets each node's
+communication and waits for that boot-up, then sets the period itself over SDO (object 0x1017).
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from typing import Any
 
 from plant_py.config import PlantConfig, load_plant_file
 from plant_py.errors import PlantError
-from plant_py.node import PlantNode
+from plant_py.node import PROFILES, PlantNode
 from protocol import HB_PREOP
 
 PREOP_HEARTBEAT_S = 0.02  # heartbeat period while every node waits for NMT start
@@ -83,12 +89,15 @@ def _open_node(req: dict[str, Any], interface: str, bustype: str,
     scenario = req.get("scenario")
     cfg = load_plant_file(Path(scenario)) if scenario else PlantConfig()
     nodes = tuple(int(n) for n in req.get("nodes", (1, 2, 3, 4)))
+    profile = req.get("profile", "rig")
+    if profile not in PROFILES:
+        raise PlantError(f"profile: must be one of {', '.join(PROFILES)} (got {profile!r})", field="profile")
+    extra: dict[str, Any] = {"heartbeat_s": PREOP_HEARTBEAT_S} if profile == "rig" else {"profile": profile}
     bus = can.Bus(interface=bustype, channel=interface)
     try:
         node = PlantNode.from_config(bus, cfg, nodes, integrator=req.get("integrator"),
                                      mode=req.get("mode", "lockstep"), dt_s=float(req.get("dt", 0.02)),
-                                     heartbeat_s=PREOP_HEARTBEAT_S,
-                                     plant_core=str(req.get("plant_core", plant_core)))
+                                     plant_core=str(req.get("plant_core", plant_core)), **extra)
     except (PlantError, ValueError, TypeError):
         bus.shutdown()
         raise
@@ -155,10 +164,12 @@ class Server:
         sock = getattr(node.transport, "sock", None)
         fds = [self.lines.fd] + ([sock] if sock is not None else [])
         error = None
-        preop, wait = True, PREOP_HEARTBEAT_S
+        preop, wait = node.profile == "rig", PREOP_HEARTBEAT_S
         while not self.stopping and not self.lines.eof:
             if preop and not all(st == HB_PREOP for st in node.nmt_state):  # NMT start: 1 s from now on
                 preop, wait, node.heartbeat_s = False, _POLL_S, RUN_HEARTBEAT_S
+            if node.profile != "rig":  # as PlantNode.run: wake for the next heartbeat, at least every _POLL_S
+                wait = min(_POLL_S, max(0.0, node._next_hb - node.clock()))
             if idle is not None and node.clock() - node.last_rx > float(idle):
                 break
             ready = select.select(fds, [], [], wait if sock is not None else 0)[0]

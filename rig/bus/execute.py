@@ -315,8 +315,6 @@ def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle |
             old_handlers[sig] = signal.signal(sig, on_signal)
     if plan.rt_args("plant") or plan.gateway_config is not None:
         plant_server = None  # real time: the plant asks for its own --rt; gateway: it is on the drive side
-    if plan.plant_profile != "rig":
-        plant_server = None  # the long-lived emulator serves the rig profile only
     try:
         host = _start_host(plan, procs)
         if plan.gateway_config is not None:

@@ -3,8 +3,9 @@
 A suite run over the bus starts the emulator once and hands it one run after another
 (:func:`rig.bus.execute.run_bus` with ``plant_server=``): Python's start-up and imports are paid
 once per suite instead of once per scenario (seconds each in the emulated VM, docs/hil.md). Each
-run still gets a fresh node built from its scenario's ``[plant]`` table on a fresh socket, so a
-run served this way sends the same frames as a run with its own emulator.
+run still gets a fresh node built from its scenario's ``[plant]`` table and its ``[drive]`` profile
+(``rig`` or ``cia402``) on a fresh socket, so a run served this way sends the same frames as a run
+with its own emulator.
 
 If the emulator dies (a test kills it mid-run, or it crashes), the next run starts a new one.
 """
@@ -109,7 +110,8 @@ class PlantServer:
         proc = self._ensure()
         req = {"scenario": str(plan.plant_scenario) if plan.plant_scenario is not None else None,
                "mode": plan.mode, "dt": plan.dt_s, "nodes": list(plan.node_ids),
-               "integrator": plan.plant_integrator, "idle_exit_s": PLANT_IDLE_EXIT_S,
+               "integrator": plan.plant_integrator, "profile": plan.plant_profile,
+               "idle_exit_s": PLANT_IDLE_EXIT_S,
                "stats_json": str(plan.out_dir / "plant_stats.json"), "log": str(plan.out_dir / "plant.log")}
         try:
             self._send({"run": req})

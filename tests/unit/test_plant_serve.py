@@ -57,3 +57,23 @@ def test_serves_runs_one_after_another_and_reports_bad_input(tmp_path: Path) -> 
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+def test_serves_the_cia402_profile_and_refuses_an_unknown_one(tmp_path: Path) -> None:
+    scn = str(REPO / "scenarios" / "cia402_cst_wr1.toml")
+    p = _server()
+    try:
+        rep = _ask(p, {"run": {"scenario": scn, "profile": "canopen", "log": str(tmp_path / "bad.log")}})
+        assert rep["exit_code"] == 2 and "profile" in str(rep["error"]), rep
+        for profile in ("cia402", "rig", "cia402"):
+            assert _ask(p, {"run": {"scenario": scn, "profile": profile}}) == {"started": True}
+            st = _ask(p, {"end": True})["stats"]
+            assert isinstance(st, dict) and st["nmt_state"] == [0x7F] * 4
+            assert ("cia402" in st) == (profile == "cia402"), st  # the CiA 402 drives' counters
+        assert p.stdin is not None
+        p.stdin.close()
+        assert p.wait(20) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
