@@ -45,7 +45,7 @@ target_link_libraries(actuator_plant PRIVATE actuator_codec m)
 
 # The raw CAN socket, checked number parsing and the real-time options, shared by actuator_controller and rig_host
 # (like can-utils' lib.o).
-add_library(canio STATIC src/canio.c src/numparse.c src/rt.c)
+add_library(canio STATIC src/canio.c src/numparse.c src/rt.c src/lifeline.c)
 target_include_directories(canio PUBLIC src)
 
 # The cia402 profile's pure CANopen units (SDO client, NMT, heartbeat, CiA 402 driver).

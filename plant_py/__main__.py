@@ -88,6 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from plant_py.lifeline import arm  # RIG_PARENT_PID: die with the harness (plant_py/lifeline.py)
+
+    if rc := arm():
+        return rc
     args = build_parser().parse_args(argv)
     if args.plant_core not in PLANT_CORES:  # a bad $PLANT_PY_CORE (argparse checks only the option)
         print(f"plant_py: --plant-core / PLANT_PY_CORE: one of {', '.join(PLANT_CORES)} expected "

@@ -26,6 +26,7 @@
 #include "co_link.h"
 #include "config.h"
 #include "law.h"
+#include "lifeline.h"
 #include "numparse.h"
 #include "proto_bits.h"
 #include "rt.h"
@@ -1005,7 +1006,8 @@ static int start_cia402(ctl_t *c) {
 
 int main(int argc, char **argv) {
     static ctl_t c; /* large (ID tables, rings' headers): static, zeroed */
-    int rc = parse_options(argc, argv, &c.opt);
+    int rc = lifeline_from_env("actuator_controller");
+    rc = rc ? rc : parse_options(argc, argv, &c.opt);
     if (rc < 0) {
         return EXIT_OK; /* --help */
     }

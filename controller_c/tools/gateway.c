@@ -27,6 +27,7 @@
 
 #include "canio.h"
 #include "gw.h"
+#include "lifeline.h"
 
 #define BATCH 64
 #define MAX_SLEEP_US 50000
@@ -169,7 +170,8 @@ int main(int argc, char **argv) {
     io_t io;
     memset(&io, 0, sizeof io);
     const char *cfg = NULL, *json_path = NULL;
-    int rc = parse_args(argc, argv, &io, &cfg, &json_path);
+    int rc = lifeline_from_env("gateway");
+    rc = rc ? rc : parse_args(argc, argv, &io, &cfg, &json_path);
     if (rc != 0) {
         return rc < 0 ? 0 : rc;
     }

@@ -33,6 +33,7 @@
 
 #include "actuator.h"
 #include "canio.h"
+#include "lifeline.h"
 #include "numparse.h"
 #include "proto_bits.h"
 #include "rt.h"
@@ -329,7 +330,8 @@ static void install_signals(void) {
 int main(int argc, char **argv) {
     static host_t h;
     static options_t opt;
-    int rc = parse_options(argc, argv, &opt);
+    int rc = lifeline_from_env("rig_host");
+    rc = rc ? rc : parse_options(argc, argv, &opt);
     if (rc != 0) {
         return rc < 0 ? 0 : rc;
     }

@@ -17,7 +17,6 @@ whether the other side is the emulator or real drives.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import os
 import select
@@ -51,14 +50,15 @@ if TYPE_CHECKING:  # what executing a plan does not need (inside the VM, rig.bus
     from rig.record.canlog import Frame
     from rig.record.mcapfile import Recorder
 
-_PR_SET_PDEATHSIG = 1
 _SUPERVISE_S = 0.02  # how often the harness looks at its processes during the loop
 
 
-def _die_with_parent() -> None:
-    """preexec_fn: the child gets SIGTERM if the harness dies (even by SIGKILL): no strays."""
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+def child_env() -> dict[str, str]:
+    """The environment of every child: RIG_PARENT_PID makes it arm PR_SET_PDEATHSIG itself at start
+    (controller_c/src/lifeline.h, plant_py/lifeline.py), so it gets SIGTERM if the harness dies
+    (even by SIGKILL): no strays. Not a preexec_fn, which would make subprocess fork instead of
+    vfork (~0.1 s per start in the emulated VM, docs/hil.md)."""
+    return {**os.environ, "RIG_PARENT_PID": str(os.getpid())}
 
 
 @dataclass
@@ -185,7 +185,7 @@ def _start(cmd: list[str], log: Path, procs: Processes, stdout: int | None = Non
     procs.logs.append(fh)
     return subprocess.Popen(cmd, stdout=stdout if stdout is not None else fh,
                             stderr=fh if stdout is not None else subprocess.STDOUT, cwd=REPO,
-                            preexec_fn=_die_with_parent)
+                            env=child_env())
 
 
 def _start_host(plan: RunPlan, procs: Processes) -> _HostOutput:

@@ -23,7 +23,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any
 
-from rig.bus.execute import _die_with_parent, _stop
+from rig.bus.execute import _stop, child_env
 from rig.bus.plan import PLANT_IDLE_EXIT_S
 from rig.errors import ConfigError, ProcessError
 from rig.paths import REPO
@@ -68,7 +68,7 @@ class PlantServer:
             [sys.executable, "-m", "plant_py", "--serve", "--interface", self.interface],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=self._log_fh if self._log_fh is not None else subprocess.DEVNULL,
-            cwd=REPO, preexec_fn=_die_with_parent)
+            cwd=REPO, env=child_env())
         assert self.proc.stdout is not None
         os.set_blocking(self.proc.stdout.fileno(), False)
         self._buf = b""
