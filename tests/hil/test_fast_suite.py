@@ -5,7 +5,9 @@
 * a run executed without recording (the guest's part in the VM) and recorded, extracted and scored
   afterwards (the host's part) scores exactly as a run recorded at once;
 * killing the served emulator mid-run fails that run, leaves no stray, and the next run gets a
-  fresh emulator.
+  fresh emulator;
+* the served emulator serves the cia402 profile too: two cia402 runs in a row, then a CST run and
+  a rig run, through one server, each equal the same scenario run with its own emulator.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from rig.bus.plantserver import PlantServer
 from rig.inputs.case import load_case
 from rig.record.mcapfile import read_topics
 from rig.runner import run_case, run_scenario, score_run
+from rig.score.result import ScenarioResult
 from rig.vmrun import bus_from_folder
 
 REPO = Path(__file__).resolve().parents[2]
@@ -102,3 +105,34 @@ def test_killing_the_served_plant_fails_that_run_only(vcan: str, tmp_path: Path)
     assert 100 <= bad.cycles_done < bad.cycles_expected
     assert len(read_topics(bad.out_dir / "recording.mcap")["/sync"]) >= 100
     assert good.error is None and good.passed
+
+
+def _same_cia402_run(a: ScenarioResult, b: ScenarioResult) -> None:
+    """Counts and commands of every cycle, the scores, summary.json's channels: equal."""
+    da, db = a.data, b.data
+    assert da is not None and db is not None and da.cycles == db.cycles == a.cycles_expected
+    for r in (a, b):  # a timed-out lock-step cycle would make the runs differ for another reason
+        assert (r.controller_stats or {})["missing_feedback"] == [0, 0, 0, 0], r.controller_stats
+    assert np.array_equal(da.counts, db.counts)
+    assert np.array_equal(da.u_V, db.u_V, equal_nan=True)
+    assert [c.score for c in a.channels] == [c.score for c in b.channels]
+    sa, sb = (json.loads((r.out_dir / "summary.json").read_text()) for r in (a, b))
+    assert sa["channels"] == sb["channels"]
+
+
+def test_the_served_plant_serves_cia402_drives_as_their_own_process(vcan: str, tmp_path: Path) -> None:
+    names = ("cia402_voltage_wr1.toml", "cia402_cst_wr1.toml", "nominal_wr1.toml")
+    own = {n: run_scenario(SCN / n, vcan, tmp_path / "own", mode="lockstep") for n in names}
+    for n, r in own.items():
+        assert r.error is None and r.passed, (n, r.error)
+    seq = ("cia402_voltage_wr1.toml", "cia402_voltage_wr1.toml", "cia402_cst_wr1.toml", "nominal_wr1.toml")
+    with PlantServer(vcan, log=tmp_path / "plant_server.log") as server:
+        served = [run_case(load_case(SCN / n), vcan, tmp_path / "served", mode="lockstep",
+                           plant_server=server) for n in seq]
+        assert server.starts == 1 and server.runs == len(seq)
+    for n, r in zip(seq, served, strict=True):
+        assert r.error is None and r.passed, (n, r.error)
+        assert "served" in (r.out_dir / "plant.log").read_text().splitlines()[0]
+        _same_cia402_run(own[n], r)  # the cia402 run before left nothing behind, of either profile
+    _same_run(own["nominal_wr1.toml"], served[3])
+    assert (served[0].plant_stats or {}).get("cia402") and "cia402" not in (served[3].plant_stats or {})
