@@ -101,10 +101,21 @@ def _print(total_s: float, out: Path, label: str) -> None:
               f"per later run: plant {sum(r.get('plant_boot', 0) for r in rest) / max(len(rest), 1):.2f} s, "
               f"rig_host {sum(r.get('rig_host_start', 0) for r in rest) / max(len(rest), 1):.2f} s, "
               f"stop {sum(r.get('stop', 0) for r in rest) / max(len(rest), 1):.2f} s")
+    if g and g.get("runs"):
+        _per_run(g)
     loop = tot.get("sync_span", 0.0)
     over = total_s - loop
     print(f"  overhead beyond the control loops: {over:.1f} s = {over / max(n, 1):.2f} s per scenario "
           "(VM boot included)")
+
+
+def _per_run(g: dict[str, Any]) -> None:
+    """One line per run in the guest: its start-up stages (the cia402 ones included)."""
+    print(f"  per run in the guest (served emulator started {g.get('plant_server_starts', '?')} time(s)):")
+    print(f"    {'scenario':24s} {'rig_host':>8s} {'plant':>8s} {'loop':>8s} {'stop':>8s} {'whole':>8s}")
+    keys = ("rig_host_start", "plant_boot", "loop", "stop", "case_s")
+    for r in g["runs"]:
+        print(f"    {r.get('name', '?'):24s} " + " ".join(f"{float(r.get(k, 0.0)):8.2f}" for k in keys))
 
 
 def main() -> None:
