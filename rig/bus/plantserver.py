@@ -3,8 +3,9 @@
 A suite run over the bus starts the emulator once and hands it one run after another
 (:func:`rig.bus.execute.run_bus` with ``plant_server=``): Python's start-up and imports are paid
 once per suite instead of once per scenario (seconds each in the emulated VM, docs/hil.md). Each
-run still gets a fresh node built from its scenario's ``[plant]`` table on a fresh socket, so a
-run served this way sends the same frames as a run with its own emulator.
+run still gets a fresh node built from its scenario's ``[plant]`` table and its ``[drive]`` profile
+(``rig`` or ``cia402``) on a fresh socket, so a run served this way sends the same frames as a run
+with its own emulator.
 
 If the emulator dies (a test kills it mid-run, or it crashes), the next run starts a new one.
 """
@@ -22,7 +23,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any
 
-from rig.bus.execute import _die_with_parent, _stop
+from rig.bus.execute import _stop, child_env
 from rig.bus.plan import PLANT_IDLE_EXIT_S
 from rig.errors import ConfigError, ProcessError
 from rig.paths import REPO
@@ -67,7 +68,7 @@ class PlantServer:
             [sys.executable, "-m", "plant_py", "--serve", "--interface", self.interface],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=self._log_fh if self._log_fh is not None else subprocess.DEVNULL,
-            cwd=REPO, preexec_fn=_die_with_parent)
+            cwd=REPO, env=child_env())
         assert self.proc.stdout is not None
         os.set_blocking(self.proc.stdout.fileno(), False)
         self._buf = b""
@@ -109,7 +110,8 @@ class PlantServer:
         proc = self._ensure()
         req = {"scenario": str(plan.plant_scenario) if plan.plant_scenario is not None else None,
                "mode": plan.mode, "dt": plan.dt_s, "nodes": list(plan.node_ids),
-               "integrator": plan.plant_integrator, "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e,
+               "integrator": plan.plant_integrator, "profile": plan.plant_profile,
+               "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e,
                "stats_json": str(plan.out_dir / "plant_stats.json"), "log": str(plan.out_dir / "plant.log")}
         try:
             self._send({"run": req})
