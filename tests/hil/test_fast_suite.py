@@ -131,7 +131,8 @@ def test_the_served_plant_serves_cia402_drives_as_their_own_process(vcan: str, t
                            plant_server=server) for n in seq]
         assert server.starts == 1 and server.runs == len(seq)
     for n, r in zip(seq, served, strict=True):
-        assert r.error is None and r.passed, (n, r.error)
+        assert r.error is None and r.passed, (n, r.error, r.cycles_done, [c.score for c in r.channels],
+                                              r.controller_stats, r.plant_stats)
         assert "served" in (r.out_dir / "plant.log").read_text().splitlines()[0]
         _same_cia402_run(own[n], r)  # the cia402 run before left nothing behind, of either profile
     _same_run(own["nominal_wr1.toml"], served[3])
