@@ -32,6 +32,7 @@ from rig.bus.execute import Processes  # noqa: E402
 from rig.inputs import profiles  # noqa: E402
 from rig.inputs.case import load_case  # noqa: E402
 from rig.runner import run_case  # noqa: E402
+from scripts.soak_rt import rss_kb  # noqa: E402  (one /proc reader for both soaks)
 
 GW_MAX_FAULTS = 1024  # controller_c/src/gw.h
 PROFILE_STEP_S = 0.05  # the CSV's sampling of w_r1 (linear interpolation between rows)
@@ -51,16 +52,6 @@ SOAK_MATRIX: tuple[tuple[str, str], ...] = (
     ("link down", 'kind = "link_down"\ncycles = 10'),
 )
 PROCS = ("controller", "plant", "gateway", "host")
-
-
-def rss_kb(pid: int) -> int | None:
-    try:
-        for ln in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if ln.startswith("VmRSS:"):
-                return int(ln.split()[1])
-    except OSError:
-        return None
-    return None
 
 
 class RssProbe:
