@@ -40,7 +40,7 @@ HIL_A=(tests/hil/test_gateway.py tests/hil/test_canopen.py tests/hil/test_canope
        tests/hil/test_canopen_decode.py tests/hil/test_cia402_controller.py)
 hil_vm() {  # NAME PYTEST-ARGS...: one guest running pytest (exec: call it in a subshell or with &)
   local name=$1; shift
-  exec "$PY" -m rig.bus.vm --timeout-s 2400 -- "$PY" -m pytest -p no:cacheprovider \
+  exec "$PY" -m rig.bus.vm --timeout-s 2400 -- "$PY" -m pytest -p no:cacheprovider --durations=15 \
     --basetemp "/tmp/rig-hil-$name" "$@"
 }
 hil_in_vms() {

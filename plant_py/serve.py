@@ -138,26 +138,30 @@ class Server:
             if not (isinstance(msg, dict) and msg.get("end")):  # an end with no run: nothing to end
                 _reply({"error": f"not a run request: {line[:80]!r}", "exit_code": 2})
             return False
+        # A run may name its own interface (a gateway run: the drives are on the gateway's far side).
+        iface = req.get("interface") or self.interface
         try:
-            bus, node = _open_node(req, self.interface, self.bustype, self.plant_core)
+            if not isinstance(iface, str) or not 0 < len(iface) < 16:  # IFNAMSIZ
+                raise PlantError(f"interface: a network interface name (got {iface!r})", field="interface")
+            bus, node = _open_node(req, iface, self.bustype, self.plant_core)
         except (PlantError, ValueError, TypeError, KeyError) as exc:
             _write_log(req.get("log"), f"plant_py: {exc}")
             _reply({"error": f"plant_py: {exc}", "exit_code": 2})
             return False
         except OSError as exc:
-            _reply({"error": f"{self.interface}: cannot open SocketCAN interface: {exc}", "exit_code": 1})
+            _reply({"error": f"{iface}: cannot open SocketCAN interface: {exc}", "exit_code": 1})
             return False
         try:
-            self._serve_run(req, node)
+            self._serve_run(req, node, iface)
         finally:
             bus.shutdown()
         return True
 
-    def _serve_run(self, req: dict[str, Any], node: PlantNode) -> None:
+    def _serve_run(self, req: dict[str, Any], node: PlantNode, iface: str) -> None:
         nodes = ",".join(map(str, node.nodes))
         io = "raw socket" if node.raw else "python-can"
         core = "C" if node._core is not None else "Python"
-        _write_log(req.get("log"), f"plant_py: nodes {nodes} on {self.interface} ({self.bustype}, "
+        _write_log(req.get("log"), f"plant_py: nodes {nodes} on {iface} ({self.bustype}, "
                    f"{node.mode}, {node.plant.integrator}, {io} I/O, {core} plant core, served)")
         node.start()
         _reply({"started": True})

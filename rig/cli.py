@@ -141,12 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("run_dir")
     v = sub.add_parser("vm", help="run a command inside the vcan VM")
     v.add_argument("command", nargs=argparse.REMAINDER)
-    try:
-        from rig.analysis import cli as analysis_cli
-    except ImportError:  # analysis is optional at import time; its own tests cover it
-        analysis_cli = None  # type: ignore[assignment]
-    if analysis_cli is not None:
-        analysis_cli.add_parser(sub)
+    from rig.analysis import options as analysis_options  # only the options: no scipy
+
+    analysis_options.add_parser(sub)
     from rig.report import cli as report_cli
 
     report_cli.add_parsers(sub)

@@ -65,6 +65,7 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
 
 
 def run_scenario(path: Path, interface: str, out_root: Path, progress: Progress | None = None,
-                 mode: str | None = None, on_cycle: OnCycle | None = None) -> ScenarioResult:
+                 mode: str | None = None, on_cycle: OnCycle | None = None,
+                 plant_server: PlantServer | None = None) -> ScenarioResult:
     """load_case + run_case: one scenario file."""
-    return run_case(load_case(path), interface, out_root, progress, mode, on_cycle)
+    return run_case(load_case(path), interface, out_root, progress, mode, on_cycle, plant_server)

@@ -24,46 +24,9 @@ from rig.analysis import cst_cli
 from rig.analysis.describing import DFReport, analyse_df
 from rig.analysis.margins import LoopReport, analyse
 from rig.analysis.model import Loop, LoopController, PlantParams, build_loop
+from rig.analysis.options import CLI_DOC, DEFAULT_CONFIG, add_parser, configure_parser  # noqa: F401 (re-exported)
 from rig.analysis.step import closed_loop_signals
 from rig.errors import AnalysisError, RigError
-from rig.paths import REPO
-
-DEFAULT_CONFIG = REPO / "controller_c" / "config" / "memo.ini"
-
-
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p: argparse.ArgumentParser = subparsers.add_parser(
-        "analyze", help="frequency-domain / describing-function analysis of a controller config",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    configure_parser(p)
-    return p
-
-
-def configure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="controller config INI (default: memo.ini)")
-    p.add_argument("--channel", type=int, default=1, help="channel 1..4 of the config and scenario")
-    p.add_argument("--scenario", help="scenario TOML whose [plant] table gives the plant")
-    for flag, dest, unit in (("--J", "J", "kg m^2"), ("--ks", "ks", "Nm/rad"), ("--kt-ra", "kt_ra", "Nm/V"),
-                             ("--f", "f", "Nm s/rad"), ("--Ts", "Ts", "Nm"), ("--Tr", "Tr", "Nm")):
-        p.add_argument(flag, dest=dest, type=float, help=f"override the plant's {dest} ({unit})")
-    p.add_argument("--compare", action="append", default=[], metavar="FILE.ini",
-                   help="also analyse this config (same plant, same channel) and overlay it; repeatable")
-    p.add_argument("--nl", choices=("off", "small-signal"), default="off",
-                   help="small-signal: include the nonlinear term linearised at e_w = w = 0 (if enabled)")
-    p.add_argument("--sweep", action="store_true", help="margins over a grid of J and ks")
-    p.add_argument("--J-grid", nargs=3, type=float, metavar=("LO", "HI", "N"), default=[1e-3, 1e-2, 10],
-                   help="J grid (default 1e-3 1e-2 10)")
-    p.add_argument("--ks-grid", nargs=3, type=float, metavar=("LO", "HI", "N"), default=[0.0, 5e-2, 11],
-                   help="ks grid (default 0 5e-2 11)")
-    p.add_argument("--log-J", action="store_true", help="log-spaced J grid")
-    p.add_argument("--step", type=float, metavar="A",
-                   help="print the predicted response to a step of A rad/s")
-    p.add_argument("--step-samples", type=int, default=50, help="samples of the step response (default 50)")
-    p.add_argument("--no-df", action="store_true", help="skip the describing-function analysis")
-    p.add_argument("--out", help="folder for analysis_*.png and analysis.json")
-    p.add_argument("--json", action="store_true", help="print JSON instead of the readable report")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    cst_cli.add_options(p)
 
 
 def _plant_from_args(args: argparse.Namespace) -> PlantParams:
@@ -231,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="rig analyze", description=__doc__,
+    ap = argparse.ArgumentParser(prog="rig analyze", description=CLI_DOC,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     configure_parser(ap)
     return run(ap.parse_args(argv))

@@ -18,18 +18,6 @@ from rig.analysis.torque import CONVERSIONS, build_cst_loop, kd_of, ke_of
 from rig.errors import AnalysisError
 
 
-def add_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--drive", choices=("voltage", "cst"), default="voltage",
-                   help="cst: the plant behind a torque-mode drive, margins next to the voltage-mode ones")
-    p.add_argument("--conversion", choices=CONVERSIONS, default="measured",
-                   help="--drive cst: the controller's T = (kT/ra)(u - kE w) with the true w (ideal), the "
-                        "differenced encoder one cycle late (measured, default) or without kE w (none)")
-    p.add_argument("--current-bw-hz", type=float, default=0.0,
-                   help="--drive cst: the drive's current loop bandwidth (Hz; 0 = ideal, the default)")
-    p.add_argument("--ke", type=float,
-                   help="--drive cst: the controller's kE (V s/rad; default (f - kD)/(kT/ra))")
-
-
 def _row(rep: LoopReport) -> list[str]:
     def f(v: float | None, spec: str) -> str:
         return "inf" if v is None else format(v, spec)

@@ -31,9 +31,8 @@ from scipy import signal
 
 from plant_py.canopen.drive import torque_mode_f
 from rig.analysis.model import Loop, LoopController, PlantParams, Poly, _trim, build_loop
+from rig.analysis.options import CONVERSIONS
 from rig.errors import AnalysisError
-
-CONVERSIONS = ("ideal", "measured", "none")
 
 
 def kd_of(plant: PlantParams) -> float:

@@ -108,7 +108,8 @@ class PlantServer:
     def begin(self, plan: RunPlan) -> subprocess.Popen[bytes]:
         """Start serving a plan's run (the node sends its boot-up frames): the emulator's process."""
         proc = self._ensure()
-        req = {"scenario": str(plan.plant_scenario) if plan.plant_scenario is not None else None,
+        req = {"interface": plan.drive_interface,
+               "scenario": str(plan.plant_scenario) if plan.plant_scenario is not None else None,
                "mode": plan.mode, "dt": plan.dt_s, "nodes": list(plan.node_ids),
                "integrator": plan.plant_integrator, "profile": plan.plant_profile,
                "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e,

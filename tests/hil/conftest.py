@@ -14,9 +14,13 @@ from pathlib import Path
 import pytest
 
 from rig.bus.canif import bring_up_vcan
+from rig.bus.plantserver import PlantServer
 from rig.errors import InterfaceError
+from rig.score.result import ScenarioResult
 
 IFACE = os.environ.get("RIG_HIL_INTERFACE", "vcan0")
+REPO = Path(__file__).resolve().parents[2]
+_SERVERS: list[PlantServer] = []  # the session's served emulator: not a stray of the test that (re)starts it
 
 
 @pytest.fixture(scope="session")
@@ -46,10 +50,40 @@ def _our_processes() -> list[str]:
     return out
 
 
+@pytest.fixture(scope="session")
+def plant_server(vcan: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[PlantServer]:
+    """One served emulator (python -m plant_py --serve) for the session's runs, as `rig run` uses.
+
+    Each test that passes it to run_scenario saves the emulator's start-up (about 10 s in the
+    emulated VM). The served runs send the frames an emulator of their own sends
+    (test_fast_suite.py proves it); the tests about the emulator's own process do not use it.
+    """
+    with PlantServer(vcan, log=tmp_path_factory.mktemp("plant_server") / "plant_server.log") as server:
+        server.start()
+        _SERVERS.append(server)
+        try:
+            yield server
+        finally:
+            _SERVERS.remove(server)
+
+
 @pytest.fixture
 def no_strays() -> Iterator[None]:
     """Fails the test if it leaves a plant or controller process behind."""
     before = set(_our_processes())
     yield
-    left = [p for p in _our_processes() if p not in before]
+    served = {f"{s.proc.pid}:" for s in _SERVERS if s.proc is not None}
+    left = [p for p in _our_processes() if p not in before and p.split(" ", 1)[0] not in served]
     assert not left, f"stray processes left behind: {left}"
+
+
+@pytest.fixture(scope="session")
+def nominal_lockstep(vcan: str, tmp_path_factory: pytest.TempPathFactory) -> ScenarioResult:
+    """nominal_wr1 in lock-step with an emulator of its own: one run that several tests examine
+    (each run costs tens of seconds in the emulated VM). Tests must not change it."""
+    from rig.runner import run_scenario
+
+    res = run_scenario(REPO / "scenarios" / "nominal_wr1.toml", vcan, tmp_path_factory.mktemp("nominal"),
+                       mode="lockstep")
+    assert res.error is None, res.error
+    return res

@@ -16,6 +16,7 @@ import pytest
 
 from plant_py.config import load_plant_file
 from rig.analysis.step import compare_step_response
+from rig.bus.plantserver import PlantServer
 from rig.inputs import ctrlconfig
 from rig.runner import run_scenario
 
@@ -24,8 +25,9 @@ SCN = REPO / "scenarios" / "step_fine_encoder.toml"
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
-def test_lockstep_step_response_matches_closed_loop_prediction(vcan: str, tmp_path: Path) -> None:
-    res = run_scenario(SCN, vcan, tmp_path, mode="lockstep")
+def test_lockstep_step_response_matches_closed_loop_prediction(vcan: str, tmp_path: Path,
+                                                               plant_server: PlantServer) -> None:
+    res = run_scenario(SCN, vcan, tmp_path, mode="lockstep", plant_server=plant_server)
     assert res.error is None, res.error
     assert res.data is not None and res.data.cycles == res.cycles_expected
     cfg = ctrlconfig.load(REPO / "controller_c" / "config" / "fine_encoder.ini")

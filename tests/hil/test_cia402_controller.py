@@ -23,8 +23,10 @@ import pytest
 
 from protocol import gen_eds
 from rig.bus.plan import DEFAULT_CONTROLLER, plan_references
+from rig.bus.plantserver import PlantServer
 from rig.inputs import ctrlconfig
 from rig.runner import run_scenario
+from rig.score.result import ScenarioResult
 
 canopen = pytest.importorskip("canopen")
 from tests.cia402_drive import Drive402  # noqa: E402
@@ -143,10 +145,13 @@ def test_bringup_error_exits_1_before_the_first_sync(vcan: str, tmp_path: Path, 
     assert not any(cid == 0x080 for cid, _ in sniff.frames), "a SYNC went out"
 
 
-def test_cia402_voltage_lockstep_equals_rig_profile(vcan: str, tmp_path: Path, no_strays: None) -> None:
+def test_cia402_voltage_lockstep_equals_rig_profile(vcan: str, tmp_path: Path, no_strays: None,
+                                                    nominal_lockstep: ScenarioResult,
+                                                    plant_server: PlantServer) -> None:
     """Same plant, same law: positions and commands of every cycle equal the rig-profile run's."""
-    rig = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "rig", mode="lockstep")
-    co = run_scenario(SCN / "cia402_voltage_wr1.toml", vcan, tmp_path / "cia402", mode="lockstep")
+    rig = nominal_lockstep
+    co = run_scenario(SCN / "cia402_voltage_wr1.toml", vcan, tmp_path / "cia402", mode="lockstep",
+                      plant_server=plant_server)
     assert rig.error is None and co.error is None, co.error
     for r in (rig, co):  # a timed-out lock-step cycle would make the runs differ for another reason
         assert (r.controller_stats or {})["missing_feedback"] == [0, 0, 0, 0], r.controller_stats

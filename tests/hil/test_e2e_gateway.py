@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,8 +29,8 @@ K0 = 50  # row of cycle 51 (t = 1.0 s): where the fault starts
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
-def _run(name: str, vcan: str, out: Path) -> tuple[object, dict, dict, dict]:
-    res = run_scenario(FAULTS / f"{name}.toml", vcan, out, mode="lockstep")
+def _run(name: str, vcan: str, out: Path, server: PlantServer) -> tuple[object, dict, dict, dict]:
+    res = run_scenario(FAULTS / f"{name}.toml", vcan, out, mode="lockstep", plant_server=server)
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None and res.cycles_done == res.cycles_expected
@@ -41,15 +42,16 @@ def _run(name: str, vcan: str, out: Path) -> tuple[object, dict, dict, dict]:
     return res, gw, ctl, plant
 
 
-def test_corrupted_feedback_with_and_without_e2e(vcan: str, tmp_path: Path) -> None:
-    _res, gw, ctl, _plant = _run("gw_corrupt_ch2", vcan, tmp_path / "plain")
+def test_corrupted_feedback_with_and_without_e2e(vcan: str, tmp_path: Path,
+                                                 plant_server: PlantServer) -> None:
+    _res, gw, ctl, _plant = _run("gw_corrupt_ch2", vcan, tmp_path / "plain", plant_server)
     assert gw["hits"]["corrupt"] == 10, gw
     assert ctl["e2e_errors"] == [0, 0, 0, 0]
     # the corrupted values were taken as samples: some beyond the limits (rejected), the rest fed
     # to the law or stale (a flipped counter); none is missing for a CRC
     assert ctl["supervision"]["fb_rejected"][1] >= 1, ctl["supervision"]
 
-    res, gw, ctl, plant = _run("gw_corrupt_e2e_ch2", vcan, tmp_path / "e2e")
+    res, gw, ctl, plant = _run("gw_corrupt_e2e_ch2", vcan, tmp_path / "e2e", plant_server)
     hits = gw["hits"]["corrupt"]
     assert hits == 10, gw
     assert ctl["e2e_errors"] == [0, hits, 0, 0]  # every corrupted frame, before it is decoded
@@ -75,7 +77,7 @@ def test_corrupted_feedback_with_and_without_e2e(vcan: str, tmp_path: Path) -> N
             assert c.passed, c
 
 
-def test_e2e_on_without_faults_scores_like_off(vcan: str, tmp_path: Path) -> None:
+def test_e2e_on_without_faults_scores_like_off(vcan: str, tmp_path: Path, plant_server: PlantServer) -> None:
     """nominal_wr1 with E2E on both ends (served emulator, no gateway) equals the run without:
     counts, commands and scores; no E2E error on either side."""
     src = REPO / "scenarios" / "nominal_wr1.toml"
@@ -92,7 +94,7 @@ def test_e2e_on_without_faults_scores_like_off(vcan: str, tmp_path: Path) -> Non
         scn = tmp_path / name / "nominal_wr1.toml"
         scn.parent.mkdir()
         scn.write_text("\n".join(lines) + "\n" + extra)
-        res = run_scenario(scn, vcan, tmp_path / name / "runs")
+        res = run_scenario(scn, vcan, tmp_path / name / "runs", plant_server=plant_server)
         assert res.error is None, res.error
         assert res.data is not None and res.cycles_done == res.cycles_expected
         runs[name] = res

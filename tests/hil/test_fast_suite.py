@@ -43,9 +43,9 @@ def _same_run(a: object, b: object) -> None:
     assert [c.score for c in a.channels] == [c.score for c in b.channels]  # type: ignore[attr-defined]
 
 
-def test_a_served_plant_sends_what_its_own_process_sends(vcan: str, tmp_path: Path) -> None:
-    own = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "own", mode="lockstep")
-    assert own.error is None, own.error
+def test_a_served_plant_sends_what_its_own_process_sends(vcan: str, tmp_path: Path,
+                                                          nominal_lockstep: ScenarioResult) -> None:
+    own = nominal_lockstep  # an emulator of its own
     with PlantServer(vcan, log=tmp_path / "plant_server.log") as server:
         names = ("nominal_wr1.toml", "load_change.toml", "nominal_wr1.toml")
         served = [run_case(load_case(SCN / name), vcan, tmp_path / "served", mode="lockstep",
@@ -62,22 +62,23 @@ def test_a_served_plant_sends_what_its_own_process_sends(vcan: str, tmp_path: Pa
     assert served[0].plant_stats is not None and served[0].plant_stats["syncs"] == own.cycles_expected
 
 
-def test_nodes_are_heard_without_waiting_for_a_heartbeat(vcan: str, tmp_path: Path) -> None:
+def test_nodes_are_heard_without_waiting_for_a_heartbeat(vcan: str, tmp_path: Path,
+                                                         plant_server: PlantServer) -> None:
     """Pre-operational heartbeats every 20 ms: the controller's NMT start follows its start at once."""
-    with PlantServer(vcan) as server:
-        res = run_case(load_case(SCN / "nominal_wr1.toml"), vcan, tmp_path, mode="lockstep",
-                       plant_server=server)
+    res = run_case(load_case(SCN / "nominal_wr1.toml"), vcan, tmp_path, mode="lockstep",
+                   plant_server=plant_server)
     assert res.error is None, res.error
     topics = read_topics(res.out_dir / "recording.mcap")
     pre = [m for m in topics["/ch1/heartbeat"] if m["state"] == 0x7F]
     assert len(pre) >= 2, "the served node repeats its pre-operational heartbeat"
 
 
-def test_recording_after_the_run_scores_as_recording_at_once(vcan: str, tmp_path: Path) -> None:
+def test_recording_after_the_run_scores_as_recording_at_once(vcan: str, tmp_path: Path,
+                                                             plant_server: PlantServer) -> None:
     case = load_case(SCN / "fault_injection.toml")
-    at_once = run_case(case, vcan, tmp_path / "a", mode="lockstep")
+    at_once = run_case(case, vcan, tmp_path / "a", mode="lockstep", plant_server=plant_server)
     plan = plan_case(case, vcan, run_dir(tmp_path / "b", case.name), "lockstep")
-    bus = run_bus(plan, record=False)  # what the guest does in the VM: no MCAP
+    bus = run_bus(plan, record=False, plant_server=plant_server)  # what the guest does in the VM: no MCAP
     assert not (plan.out_dir / "recording.mcap").exists() and plan.canlog.stat().st_size > 0
     (plan.out_dir / BUS_JSON).write_text(json.dumps(bus_record(bus, 1.0)))
     later_bus, guest_s = bus_from_folder(plan)  # what the host does after the VM
@@ -120,12 +121,17 @@ def _same_cia402_run(a: ScenarioResult, b: ScenarioResult) -> None:
     assert sa["channels"] == sb["channels"]
 
 
-def test_the_served_plant_serves_cia402_drives_as_their_own_process(vcan: str, tmp_path: Path) -> None:
-    names = ("cia402_voltage_wr1.toml", "cia402_cst_wr1.toml", "nominal_wr1.toml")
+def test_the_served_plant_serves_cia402_drives_as_their_own_process(
+        vcan: str, tmp_path: Path, nominal_lockstep: ScenarioResult) -> None:
+    """Both cia402 drive modes served after one another and after the other profile: each run equals
+    the same scenario with an emulator of its own (nothing of an earlier run, of either profile, is
+    left behind in the served process)."""
+    names = ("cia402_voltage_wr1.toml", "cia402_cst_wr1.toml")
     own = {n: run_scenario(SCN / n, vcan, tmp_path / "own", mode="lockstep") for n in names}
+    own["nominal_wr1.toml"] = nominal_lockstep
     for n, r in own.items():
         assert r.error is None and r.passed, (n, r.error)
-    seq = ("cia402_voltage_wr1.toml", "cia402_voltage_wr1.toml", "cia402_cst_wr1.toml", "nominal_wr1.toml")
+    seq = ("nominal_wr1.toml", "cia402_cst_wr1.toml", "cia402_voltage_wr1.toml", "nominal_wr1.toml")
     with PlantServer(vcan, log=tmp_path / "plant_server.log") as server:
         served = [run_case(load_case(SCN / n), vcan, tmp_path / "served", mode="lockstep",
                            plant_server=server) for n in seq]
@@ -134,6 +140,8 @@ def test_the_served_plant_serves_cia402_drives_as_their_own_process(vcan: str, t
         assert r.error is None and r.passed, (n, r.error, r.cycles_done, [c.score for c in r.channels],
                                               r.controller_stats, r.plant_stats)
         assert "served" in (r.out_dir / "plant.log").read_text().splitlines()[0]
-        _same_cia402_run(own[n], r)  # the cia402 run before left nothing behind, of either profile
-    _same_run(own["nominal_wr1.toml"], served[3])
-    assert (served[0].plant_stats or {}).get("cia402") and "cia402" not in (served[3].plant_stats or {})
+        if n.startswith("cia402"):
+            _same_cia402_run(own[n], r)
+        else:
+            _same_run(own[n], r)
+    assert (served[1].plant_stats or {}).get("cia402") and "cia402" not in (served[3].plant_stats or {})

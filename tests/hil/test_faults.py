@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]
@@ -26,8 +27,9 @@ def _first_zero(u: np.ndarray, start: int) -> int:
 
 
 @pytest.mark.parametrize("name", ["fb_silence_ch2", "fb_drop_ch2"])
-def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_path: Path, name: str) -> None:
-    res = run_scenario(FAULTS / f"{name}.toml", vcan, tmp_path, mode="lockstep")
+def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_path: Path, name: str,
+                                                              plant_server: PlantServer) -> None:
+    res = run_scenario(FAULTS / f"{name}.toml", vcan, tmp_path, mode="lockstep", plant_server=plant_server)
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None and res.cycles_done == res.cycles_expected
@@ -48,8 +50,10 @@ def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_pat
             assert c.passed, c
 
 
-def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path) -> None:
-    res = run_scenario(FAULTS / "glitch_ch2.toml", vcan, tmp_path, mode="lockstep")
+def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path,
+                                                       plant_server: PlantServer) -> None:
+    res = run_scenario(FAULTS / "glitch_ch2.toml", vcan, tmp_path, mode="lockstep",
+                       plant_server=plant_server)
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]
@@ -44,11 +45,12 @@ def _with_patient_controller(src: Path, tmp_path: Path) -> Path:
     return out
 
 
-def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path) -> None:
+def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path,
+                                                       plant_server: PlantServer) -> None:
     direct = run_scenario(_with_patient_controller(REPO / "scenarios" / "nominal_wr1.toml", tmp_path),
-                          vcan, tmp_path / "direct")
+                          vcan, tmp_path / "direct", plant_server=plant_server)
     through = run_scenario(_with_patient_controller(FAULTS / "gw_nofault_wr1.toml", tmp_path),
-                           vcan, tmp_path / "gw")
+                           vcan, tmp_path / "gw", plant_server=plant_server)  # the drives on the far side
     assert direct.error is None and through.error is None, (direct.error, through.error)
     assert direct.data is not None and through.data is not None
     for r in (direct, through):
@@ -104,9 +106,9 @@ def _reaction(u: np.ndarray) -> int:
 
 
 @pytest.mark.parametrize("name", sorted(MATRIX))
-def test_gateway_fault(vcan: str, tmp_path: Path, name: str) -> None:
+def test_gateway_fault(vcan: str, tmp_path: Path, name: str, plant_server: PlantServer) -> None:
     exp = MATRIX[name]
-    res = run_scenario(FAULTS / f"{name}.toml", vcan, tmp_path, mode="lockstep")
+    res = run_scenario(FAULTS / f"{name}.toml", vcan, tmp_path, mode="lockstep", plant_server=plant_server)
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None and res.cycles_done == res.cycles_expected
@@ -159,10 +161,11 @@ def _everything_at_once(tmp_path: Path) -> Path:
     return p
 
 
-def test_every_fault_at_once_30s(vcan: str, tmp_path: Path) -> None:
+def test_every_fault_at_once_30s(vcan: str, tmp_path: Path, plant_server: PlantServer) -> None:
     from rig.record.mcapfile import read_topics
 
-    res = run_scenario(_everything_at_once(tmp_path), vcan, tmp_path / "runs", mode="lockstep")
+    res = run_scenario(_everything_at_once(tmp_path), vcan, tmp_path / "runs", mode="lockstep",
+                       plant_server=plant_server)
     print(res.summary())
     gw = _gateway_stats(res.out_dir)
     print("gateway:", gw, "\ncontroller:", res.controller_stats)

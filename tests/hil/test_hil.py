@@ -15,16 +15,18 @@ import numpy as np
 import pytest
 
 from rig.bus.execute import Processes
+from rig.bus.plantserver import PlantServer
 from rig.record.mcapfile import read_metadata, read_topics
 from rig.runner import run_scenario
+from rig.score.result import ScenarioResult
 
 REPO = Path(__file__).resolve().parents[2]
 SCN = REPO / "scenarios"
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
-def test_nominal_memo_case_meets_bounds_in_lockstep(vcan: str, tmp_path: Path) -> None:
-    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
+def test_nominal_memo_case_meets_bounds_in_lockstep(nominal_lockstep: ScenarioResult) -> None:
+    res = nominal_lockstep
     print(res.summary())
     assert res.error is None, res.error
     assert res.cycles_done == res.cycles_expected
@@ -48,9 +50,11 @@ def test_nominal_memo_case_meets_bounds_in_lockstep(vcan: str, tmp_path: Path) -
     assert meta["versions"]["git_commit"]
 
 
-def test_lockstep_is_repeatable_to_the_bit(vcan: str, tmp_path: Path) -> None:
-    a = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "a", mode="lockstep")
-    b = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "b", mode="lockstep")
+def test_lockstep_is_repeatable_to_the_bit(vcan: str, tmp_path: Path, nominal_lockstep: ScenarioResult,
+                                          plant_server: PlantServer) -> None:
+    a = nominal_lockstep  # its own emulator; b through the served one
+    b = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "b", mode="lockstep",
+                     plant_server=plant_server)
     assert a.error is None and b.error is None
     assert a.data is not None and b.data is not None
     assert a.data.cycles == b.data.cycles == a.cycles_expected
@@ -60,12 +64,12 @@ def test_lockstep_is_repeatable_to_the_bit(vcan: str, tmp_path: Path) -> None:
     assert np.array_equal(a.data.u_V, b.data.u_V, equal_nan=True)
 
 
-def test_lockstep_bus_run_equals_in_process_simulation(vcan: str, tmp_path: Path) -> None:
+def test_lockstep_bus_run_equals_in_process_simulation(nominal_lockstep: ScenarioResult) -> None:
     """The bus changes nothing: same counts and same commands as the one-process closed loop."""
     from rig.inputs import scenario
     from rig.sim import closedloop
 
-    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
+    res = nominal_lockstep
     assert res.error is None and res.data is not None
     assert (res.plant_stats or {}).get("plant_core") == "c"  # the emulator's C core (plant_py/core.py)
     sim = closedloop.simulate(scenario.load(SCN / "nominal_wr1.toml"), law="c", wire=True)
@@ -93,7 +97,7 @@ def test_realtime_run_completes_with_jitter_statistics(vcan: str, tmp_path: Path
 
 @pytest.mark.parametrize("victim", ["plant", "controller"])
 def test_killing_a_process_mid_run_leaves_no_stray_and_a_readable_recording(
-        vcan: str, tmp_path: Path, victim: str) -> None:
+        vcan: str, tmp_path: Path, victim: str, plant_server: PlantServer) -> None:
     killed: list[int] = []
 
     def kill_at_100(k: int, procs: Processes) -> None:  # SIGKILL to the victim once at cycle 100
@@ -102,7 +106,9 @@ def test_killing_a_process_mid_run_leaves_no_stray_and_a_readable_recording(
             proc.kill()
             killed.append(k)
 
-    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep", on_cycle=kill_at_100)
+    # The plant victim is an emulator of its own (killing the served one: test_fast_suite.py).
+    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep", on_cycle=kill_at_100,
+                       plant_server=plant_server if victim == "controller" else None)
     assert killed
     assert res.error is not None  # the run is reported as failed, not scored as a pass
     assert not res.passed
@@ -112,13 +118,15 @@ def test_killing_a_process_mid_run_leaves_no_stray_and_a_readable_recording(
     assert json.loads((res.out_dir / "summary.json").read_text())["passed"] is False
 
 
-def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, tmp_path: Path) -> None:
+def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, tmp_path: Path,
+                                                                    plant_server: PlantServer) -> None:
     """Junk on the bus during a run: counted by the controller, the run still completes."""
     from rig.progress import Progress
 
     injector = subprocess.Popen([sys.executable, "-c", _INJECTOR, vcan])
     try:
-        res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, Progress(quiet=True), mode="lockstep")
+        res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, Progress(quiet=True), mode="lockstep",
+                           plant_server=plant_server)
     finally:
         injector.kill()
         injector.wait()
@@ -157,20 +165,25 @@ def test_missing_interface_is_a_clear_error(vcan: str, tmp_path: Path) -> None:
     assert "vcan9: no such device" in c.stderr
 
 
-def test_rig_run_cli_end_to_end(vcan: str, tmp_path: Path) -> None:
+def test_rig_run_cli_end_to_end_and_a_failing_bound_exits_1(vcan: str, tmp_path: Path) -> None:
+    """One `rig run` of two scenarios (one Python start-up in the slow VM, not two): the memo case
+    passes; at 0.25 w_r1 our reconstruction misses R_wdot (docs/scoring.md) and the exit status says so."""
     r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--out", str(tmp_path),
-                        str(SCN / "nominal_wr1.toml")], capture_output=True, text=True, timeout=600)
+                        str(SCN / "nominal_wr1.toml"), str(SCN / "small_wr1.toml")],
+                       capture_output=True, text=True, timeout=900)
     print(r.stdout, r.stderr)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 1, r.stderr
     assert "PASS" in r.stdout and "memo" in r.stdout
+    assert "FAIL" in r.stdout and "R_wdot" in r.stdout
     suite = json.loads((tmp_path / "last_suite.json").read_text())
-    assert suite["passed"] and suite["n_pass"] == 1
+    assert not suite["passed"] and suite["n_pass"] == 1 and suite["n_fail"] == 1
+    assert [c["scenario"] for c in suite["cases"] if c["passed"]] == ["nominal_wr1"]
     assert "cycle" in r.stderr  # progress was shown
 
 
-def test_lockstep_throughput_is_reported(vcan: str, tmp_path: Path) -> None:
+def test_lockstep_throughput_is_reported(nominal_lockstep: ScenarioResult) -> None:
     """Not a timed assertion: prints the figure (bench/bench_lockstep.py records it)."""
-    res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
+    res = nominal_lockstep
     assert res.error is None
     print(f"\nlock-step: {res.cycles_done} cycles at {res.bus_rate_cycles_s:.0f} cycles/s = "
           f"{res.speed_x_realtime:.1f}x real time (in VM: {os.environ.get('RIG_IN_VM') == '1'})")
@@ -178,14 +191,16 @@ def test_lockstep_throughput_is_reported(vcan: str, tmp_path: Path) -> None:
 
 
 
-def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path) -> None:
+def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path,
+                                                      plant_server: PlantServer) -> None:
     """ch2 loses feedback for 0.1 s, ch3 gets an encoder glitch: counted by both sides, and the
     healthy channels still meet the bounds; the run is identical to the one-process simulation, and
     all four channels (the faulted ones too) match tests/fault_expectation.py."""
     from rig.inputs import scenario
     from rig.sim import closedloop
 
-    res = run_scenario(SCN / "fault_injection.toml", vcan, tmp_path, mode="lockstep")
+    res = run_scenario(SCN / "fault_injection.toml", vcan, tmp_path, mode="lockstep",
+                       plant_server=plant_server)
     assert res.error is None, res.error
     st, pst = res.controller_stats or {}, res.plant_stats or {}
     assert pst["fault_cycles"].get("drop_feedback", 0) >= 5
@@ -221,12 +236,13 @@ def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path)
     assert np.array_equal(res.data.w_true_rad_s[:n], exp.w[:n].astype(np.float32).astype(np.float64))
 
 
-def test_scheduled_load_changes_apply_mid_run(vcan: str, tmp_path: Path) -> None:
-    res = run_scenario(SCN / "load_change.toml", vcan, tmp_path, mode="lockstep")
+def test_scheduled_load_changes_apply_mid_run(vcan: str, tmp_path: Path, nominal_lockstep: ScenarioResult,
+                                             plant_server: PlantServer) -> None:
+    res = run_scenario(SCN / "load_change.toml", vcan, tmp_path, mode="lockstep", plant_server=plant_server)
     assert res.error is None, res.error
     assert (res.plant_stats or {})["events_applied"] == 2
     assert res.passed
-    base = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path / "base", mode="lockstep")
+    base = nominal_lockstep
     assert res.data is not None and base.data is not None
     k_evt = int(round(2.5 / 0.02))
     # identical before the change, different after it on the changed channels only
@@ -266,12 +282,3 @@ def test_ctrl_c_stops_everything_and_keeps_the_recording(vcan: str, tmp_path: Pa
     assert len(runs) == 1
     topics = read_topics(runs[0] / "recording.mcap")
     assert len(topics["/sync"]) > 0
-
-
-def test_a_failing_bound_makes_rig_run_exit_1(vcan: str, tmp_path: Path) -> None:
-    # 0.25 w_r1: our reconstruction misses R_wdot (docs/scoring.md), and the exit status says so.
-    r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--out", str(tmp_path),
-                        str(SCN / "small_wr1.toml")], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 1, r.stderr
-    assert "FAIL" in r.stdout and "R_wdot" in r.stdout
-    assert json.loads((tmp_path / "last_suite.json").read_text())["n_fail"] == 1

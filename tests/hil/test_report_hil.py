@@ -11,18 +11,18 @@ import pytest
 
 from rig.record.canlog import read_canlog
 from rig.report.replay import compare_commands, replay
-from rig.runner import run_scenario
+from rig.score.result import ScenarioResult
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
-def test_run_writes_candump_log_and_figures(vcan: str, tmp_path: Path) -> None:
+def test_run_writes_candump_log_and_figures(nominal_lockstep: ScenarioResult) -> None:
     """A real bus run's folder gets its candump log and figures. Inside the VM the runner leaves
     them to the host (rig.vmrun makes them there, natively): run_artifacts is what both call."""
     from rig.report.hooks import run_artifacts
 
-    res = run_scenario(REPO / "scenarios" / "nominal_wr1.toml", vcan, tmp_path)
+    res = nominal_lockstep
     assert res.error is None
     run_artifacts(res.out_dir)
     assert (res.out_dir / "recording.log").is_file()
@@ -30,8 +30,9 @@ def test_run_writes_candump_log_and_figures(vcan: str, tmp_path: Path) -> None:
     assert sorted(p.name for p in res.out_dir.glob("fig_ch*.png")) == [f"fig_ch{n}.png" for n in range(1, 5)]
 
 
-def test_replayed_drives_give_the_recorded_commands(vcan: str, c_build: Path, tmp_path: Path) -> None:
-    res = run_scenario(REPO / "scenarios" / "nominal_wr1.toml", vcan, tmp_path, mode="lockstep")
+def test_replayed_drives_give_the_recorded_commands(vcan: str, c_build: Path,
+                                                    nominal_lockstep: ScenarioResult) -> None:
+    res = nominal_lockstep
     assert res.error is None
     frames = read_canlog(res.out_dir / "recording.canlog")
     cycles = res.cycles_expected
