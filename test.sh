@@ -37,7 +37,8 @@ step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
 # per core of this 2-core machine; each guest's output is printed when both are done); then the
 # tests marked `realtime` run in a third guest with the machine to themselves.
 HIL_A=(tests/hil/test_gateway.py tests/hil/test_canopen.py tests/hil/test_canopen_csv.py
-       tests/hil/test_canopen_decode.py tests/hil/test_cia402_controller.py)
+       tests/hil/test_canopen_decode.py tests/hil/test_cia402_controller.py tests/hil/test_e2e_gateway.py
+       tests/hil/test_analysis_tiein.py tests/hil/test_faults.py)
 hil_vm() {  # NAME PYTEST-ARGS...: one guest running pytest (exec: call it in a subshell or with &)
   local name=$1; shift
   exec "$PY" -m rig.bus.vm --timeout-s 2400 -- "$PY" -m pytest -p no:cacheprovider --durations=15 \
@@ -60,7 +61,10 @@ hil_in_vms() {
   echo "--- guest a (status $rc_a)"; cat build/hil-a.log
   echo "--- guest b (status $rc_b)"; cat build/hil-b.log
   echo "--- guest c: the real-time tests, alone"
-  (hil_vm c tests/hil -m realtime); rc_c=$?
+  # only the files with realtime tests: collecting the others costs a minute or more in the guest
+  local rt_files
+  mapfile -t rt_files < <(grep -l "mark.realtime" tests/hil/test_*.py)
+  (hil_vm c "${rt_files[@]}" -m realtime); rc_c=$?
   [ "$rc_a" -eq 0 ] && [ "$rc_b" -eq 0 ] && [ "$rc_c" -eq 0 ]
 }
 export RIG_REQUIRE_HIL=1  # the HIL tier must not skip here: no vcan is a failure

@@ -14,6 +14,7 @@ from __future__ import annotations
 import struct
 import subprocess
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -44,21 +45,28 @@ class Sniffer:
 
         self.bus = can.Bus(interface="socketcan", channel=iface)
         self.frames: list[tuple[int, bytes]] = []
-        self.stop = False
+        self.stop_at: float | None = None  # wall time of close(): the frames up to it are kept
         self.t = threading.Thread(target=self._run, daemon=True)
         self.t.start()
 
-    def _run(self) -> None:  # until stopped and drained: in the slow VM it may lag behind the bus
+    def _run(self) -> None:
+        # Until every frame sent before close() is read (in the slow VM the reader lags behind the
+        # bus): the drives' heartbeats never let the bus go quiet, so the first frame stamped after
+        # close() ends it (socket timestamps are wall time, in bus order), or a quiet bus.
         while True:
             m = self.bus.recv(0.5)
-            if m is not None:
-                self.frames.append((m.arbitration_id, bytes(m.data)))
-            elif self.stop:
+            if m is None:
+                if self.stop_at is not None:
+                    return
+            elif self.stop_at is not None and m.timestamp > self.stop_at:
                 return
+            else:
+                self.frames.append((m.arbitration_id, bytes(m.data)))
 
     def close(self) -> None:
-        self.stop = True
+        self.stop_at = time.time()
         self.t.join(120)
+        assert not self.t.is_alive(), "the sniffer did not catch up with the bus within 120 s"
         self.bus.shutdown()
 
 

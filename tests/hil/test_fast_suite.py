@@ -44,13 +44,15 @@ def _same_run(a: object, b: object) -> None:
 
 
 def test_a_served_plant_sends_what_its_own_process_sends(vcan: str, tmp_path: Path,
-                                                          nominal_lockstep: ScenarioResult) -> None:
+                                                          nominal_lockstep: ScenarioResult,
+                                                          plant_server: PlantServer) -> None:
     own = nominal_lockstep  # an emulator of its own
-    with PlantServer(vcan, log=tmp_path / "plant_server.log") as server:
-        names = ("nominal_wr1.toml", "load_change.toml", "nominal_wr1.toml")
-        served = [run_case(load_case(SCN / name), vcan, tmp_path / "served", mode="lockstep",
-                           plant_server=server) for name in names]
-        assert server.starts == 1 and server.runs == 3
+    server = plant_server  # the session's: served runs before this test left nothing behind either
+    starts, runs = server.starts, server.runs
+    names = ("nominal_wr1.toml", "load_change.toml", "nominal_wr1.toml")
+    served = [run_case(load_case(SCN / name), vcan, tmp_path / "served", mode="lockstep",
+                       plant_server=server) for name in names]
+    assert server.starts == starts and server.runs == runs + 3
     for r in served:
         assert r.error is None, r.error
         assert r.cycles_done == r.cycles_expected
@@ -89,7 +91,8 @@ def test_recording_after_the_run_scores_as_recording_at_once(vcan: str, tmp_path
         json.loads((at_once.out_dir / "summary.json").read_text())["channels"]
 
 
-def test_killing_the_served_plant_fails_that_run_only(vcan: str, tmp_path: Path) -> None:
+def test_killing_the_served_plant_fails_that_run_only(vcan: str, tmp_path: Path,
+                                                      plant_server: PlantServer) -> None:
     killed: list[int] = []
 
     def kill_at_100(k: int, procs: Processes) -> None:
@@ -98,10 +101,11 @@ def test_killing_the_served_plant_fails_that_run_only(vcan: str, tmp_path: Path)
             killed.append(k)
 
     case = load_case(SCN / "nominal_wr1.toml")
-    with PlantServer(vcan) as server:
-        bad = run_case(case, vcan, tmp_path, mode="lockstep", on_cycle=kill_at_100, plant_server=server)
-        good = run_case(case, vcan, tmp_path, mode="lockstep", plant_server=server)
-        assert server.starts == 2
+    server = plant_server  # the session's: the tests after this one get the new emulator
+    starts = server.starts
+    bad = run_case(case, vcan, tmp_path, mode="lockstep", on_cycle=kill_at_100, plant_server=server)
+    good = run_case(case, vcan, tmp_path, mode="lockstep", plant_server=server)
+    assert server.starts == starts + 1
     assert killed and bad.error is not None and not bad.passed
     assert 100 <= bad.cycles_done < bad.cycles_expected
     assert len(read_topics(bad.out_dir / "recording.mcap")["/sync"]) >= 100

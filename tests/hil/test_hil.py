@@ -123,8 +123,11 @@ def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, t
     """Junk on the bus during a run: counted by the controller, the run still completes."""
     from rig.progress import Progress
 
-    injector = subprocess.Popen([sys.executable, "-c", _INJECTOR, vcan])
+    injector = subprocess.Popen([sys.executable, "-c", _INJECTOR, vcan], stdout=subprocess.PIPE, text=True)
     try:
+        # The run starts once junk is on the bus (a served run is over before a new Python process
+        # in the VM has even imported socket).
+        assert injector.stdout is not None and injector.stdout.readline().strip() == "sending"
         res = run_scenario(SCN / "nominal_wr1.toml", vcan, tmp_path, Progress(quiet=True), mode="lockstep",
                            plant_server=plant_server)
     finally:
@@ -137,17 +140,21 @@ def test_controller_counts_and_ignores_malformed_and_unknown_frames(vcan: str, t
     assert res.cycles_done == res.cycles_expected
 
 
-# A child that sends junk until the test kills it (at most 15 min: on a loaded machine the plant's start-up
-# in the VM alone can outlast a fixed 20 s): wrong DLC on a feedback ID, an unknown ID, a stale reference.
+# A child that sends junk until the test kills it (at most 15 min) and says so after its first round:
+# wrong DLC on a feedback ID, an unknown ID, a stale reference.
 _INJECTOR = r"""
 import socket, struct, sys, time
 s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW); s.bind((sys.argv[1],))
 fr = struct.Struct("=IB3x8s")
 t_end = time.monotonic() + 900
+first = True
 while time.monotonic() < t_end:
     for cid, data in ((0x181, b"\x01\x02"), (0x123, b"\xde\xad"), (0x682, b"\x00\x00\x00\x00\x00"),
                       (0x201, b"\x01")):
         s.send(fr.pack(cid, len(data), data.ljust(8, b"\0")))
+    if first:
+        print("sending", flush=True)
+        first = False
     time.sleep(0.01)
 """
 

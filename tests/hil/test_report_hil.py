@@ -17,17 +17,20 @@ REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
-def test_run_writes_candump_log_and_figures(nominal_lockstep: ScenarioResult) -> None:
-    """A real bus run's folder gets its candump log and figures. Inside the VM the runner leaves
-    them to the host (rig.vmrun makes them there, natively): run_artifacts is what both call."""
-    from rig.report.hooks import run_artifacts
+def test_a_bus_recording_becomes_a_candump_log_python_can_reads(nominal_lockstep: ScenarioResult,
+                                                                tmp_path: Path) -> None:
+    """A real bus run's recording, as `rig run` turns it into recording.log (candump -L), read back
+    by python-can's own reader: the same frames in the same order. (The figures come from the same
+    frames natively: tests/unit/test_report.py; in the VM `rig run` makes both on the host.)"""
+    from rig.record.logformats import write_log
+    from rig.report.data import read_frames
 
-    res = nominal_lockstep
-    assert res.error is None
-    run_artifacts(res.out_dir)
-    assert (res.out_dir / "recording.log").is_file()
-    assert can.LogReader(str(res.out_dir / "recording.log")) is not None
-    assert sorted(p.name for p in res.out_dir.glob("fig_ch*.png")) == [f"fig_ch{n}.png" for n in range(1, 5)]
+    frames, _meta, src, notes = read_frames(nominal_lockstep.out_dir)
+    assert src in ("recording.canlog", "recording.mcap") and not notes, (src, notes)
+    log = tmp_path / "recording.log"
+    assert write_log(log, frames) == len(frames) > nominal_lockstep.cycles_expected * 8
+    back = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(log))]
+    assert back == [(f[1], bytes(f[2])) for f in frames]
 
 
 def test_replayed_drives_give_the_recorded_commands(vcan: str, c_build: Path,
