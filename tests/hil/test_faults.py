@@ -39,7 +39,16 @@ def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_pat
     print(f"{name}: 0 V {reaction} cycles ({reaction * DT * 1e3:.0f} ms) after the fault")
     assert 1 <= reaction <= 3
     sup = (res.controller_stats or {})["supervision"]
-    assert sup["channel_faults"] == [0, 1, 0, 0] and sup["restarts"] == [0, 1, 0, 0]
+    faults = sup["channel_faults"]
+    assert faults[0] == faults[2] == faults[3] == 0 and sup["restarts"] == faults, sup
+    if name == "fb_silence_ch2" and faults[1] == 2:
+        # The heartbeat consumer runs on wall time (3 s, faults.ini). In the slow VM the 1 s of
+        # plant-time silence can outlast it (lock-step waits sync_timeout_s for the silent node
+        # until it is faulted), and then its timeout comes just after the restart: allowed with
+        # its count, never without.
+        assert sup["hb_timeouts"][1] >= 1, sup
+    else:
+        assert faults[1] == 1, sup
     # The restart: one more 0 V cycle that sets the count baseline, then commands from a fresh law
     # (no wound-up integral: the first one is kp (n0 (1 + ki dt)) e_w, below 1.5 V per rad/s of e_w).
     first = k0 + reaction + int(np.flatnonzero(u[k0 + reaction:] != 0.0)[0])
