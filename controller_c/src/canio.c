@@ -118,6 +118,9 @@ int canio_try_send(int fd, const char *iface, const struct can_frame *fr) {
     if (n < 0 && (errno == ENOBUFS || errno == EAGAIN)) {
         return CANIO_DROPPED;
     }
+    if (iface == NULL) {
+        return CANIO_ERROR;
+    }
     if (n >= 0) {
         fprintf(stderr, "%s: write: short write of CAN frame (%zd bytes)\n", iface, n);
     } else {

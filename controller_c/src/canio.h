@@ -44,7 +44,7 @@ enum {
 #define CANIO_SEND_WAIT_MS 5 /* poll(POLLOUT) between tries on a full TX queue */
 int canio_send(int fd, const char *iface, const struct can_frame *fr);
 /* One write, no waiting (a flood source must not stall): CANIO_SENT, CANIO_DROPPED on a full TX
- * queue (ENOBUFS/EAGAIN), or CANIO_ERROR (message printed). */
+ * queue (ENOBUFS/EAGAIN), or CANIO_ERROR (message printed, unless iface is NULL). */
 int canio_try_send(int fd, const char *iface, const struct can_frame *fr);
 /* canio_send with a time bound: a full TX queue is waited out for at most max_wait_ms. */
 int canio_send_within(int fd, const char *iface, const struct can_frame *fr, int max_wait_ms);

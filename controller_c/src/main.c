@@ -359,7 +359,8 @@ static int send_frame(ctl_t *c, uint32_t id, const uint8_t *data, int len) {
     fr.can_dlc = (uint8_t)len;
     memcpy(fr.data, data, (size_t)len);
     int64_t t_try = now_ns();
-    int rc = c->fatal ? canio_try_send(c->fd, c->opt.iface, &fr)
+    /* Once fatal the error was said; the shutdown's summary line counts what still went out. */
+    int rc = c->fatal ? canio_try_send(c->fd, NULL, &fr)
                       : canio_send_within(c->fd, c->opt.iface, &fr, TX_FULL_MAX_MS);
     if (rc != CANIO_SENT && c->st.bus_error_ns == 0) {
         c->st.bus_error_ns = t_try;

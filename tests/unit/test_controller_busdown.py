@@ -42,6 +42,7 @@ def test_write_failure_exits_1_within_60ms(c_build: Path, tmp_path: Path, monkey
     print(f"{err}: exit {rc} {reaction * 1e3:.1f} ms after the last input\n{stderr}")
     assert rc == 1
     assert message in stderr
+    assert stderr.count(": write: ") == 1, stderr  # said once, not again for each shutdown frame
     assert "actuator_controller: bus error: 0 V (shutdown) sent to 0 of 4 nodes; exit 1" in stderr
     stats = json.loads(bus.stats.read_text())
     assert stats["exit"] == "io_error"
