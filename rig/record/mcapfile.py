@@ -118,8 +118,8 @@ FOXGLOVE_LOG_SCHEMA = json.dumps({
 LOG_INFO, LOG_WARNING, LOG_ERROR = 2, 3, 4
 
 
-def log_entries(frames: Iterable[Frame],
-                metadata: dict[str, dict[str, str]]) -> list[tuple[int, int, str, str]]:
+def log_entries(frames: Iterable[Frame], metadata: dict[str, dict[str, str]],
+                emcy: list[tuple[int, int, dict[str, Any]]] | None = None) -> list[tuple[int, int, str, str]]:
     """(log time ns, level, source name, text) of what happened in a run: the scenario's scheduled
     events and faults (plant time from the first SYNC, as the emulator applies them) and every EMCY
     frame. For /log (foxglove.Log), so a Foxglove log panel shows them beside the plots."""
@@ -145,12 +145,16 @@ def log_entries(frames: Iterable[Frame],
                             f"channel(s) {list(f.channels)} for {f.duration_s:g} s"))
                 out.append((t0 + round((f.t_s + f.duration_s) * 1e9), LOG_INFO, "fault",
                             f"t = {f.t_s + f.duration_s:g} s: {f.kind} ends"))
-    for t_ns, cid, data, _tx in frames:
-        dec = decode(cid, data)
-        if dec is not None and dec[0] == "emcy":
-            code, reg = dec[2]["error_code"], dec[2]["error_register"]
-            out.append((max(t_ns, 0), LOG_ERROR, f"node {dec[1]}",
-                        f"EMCY error code 0x{code:04X}, error register 0x{reg:02X}"))
+    if emcy is None:  # (t_ns, node, fields) of the EMCY frames: write_mcap has them decoded already
+        emcy = []
+        for t_ns, cid, data, _tx in frames:
+            dec = decode(cid, data)
+            if dec is not None and dec[0] == "emcy":
+                emcy.append((t_ns, dec[1], dec[2]))
+    for t_ns, node, fields in emcy:
+        code, reg = fields["error_code"], fields["error_register"]
+        out.append((max(t_ns, 0), LOG_ERROR, f"node {node}",
+                    f"EMCY error code 0x{code:04X}, error register 0x{reg:02X}"))
     return sorted(out)
 
 
@@ -171,30 +175,33 @@ def write_mcap(path: Path, frames: Iterable[Frame],
 
         raw_props = {"id": "integer", "dlc": "integer", "data": "string", "dir": "string"}
         k = 0
+        emcy: list[tuple[int, int, dict[str, Any]]] = []
+        raw_cid = channel("/can", "CanFrame", raw_props)
         for t_ns, can_id, data, tx in frames:
             t = max(t_ns, 0)
-            cid = channel("/can", "CanFrame", raw_props)
-            w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(
-                {"id": can_id, "dlc": len(data), "data": data.hex(), "dir": "tx" if tx else "rx"}).encode())
+            # json.dumps's own output for these four fields, formatted directly (two messages per
+            # frame: this is the loop a recording's time goes to, 30-50x slower in the VM)
+            raw = (f'{{"id": {can_id}, "dlc": {len(data)}, "data": "{data.hex()}", '
+                   f'"dir": "{"tx" if tx else "rx"}"}}').encode()
+            w.add_message(raw_cid, log_time=t, publish_time=t, data=raw)
             dec = decode(can_id, data)
             if dec is None:
                 cid = channel("/malformed", "MalformedFrame", raw_props)
-                bad = {"id": can_id, "dlc": len(data), "data": data.hex(), "dir": "tx" if tx else "rx"}
-                w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(bad).encode())
+                w.add_message(cid, log_time=t, publish_time=t, data=raw)
                 continue
             kind, node, fields = dec
             if kind == "sync":
                 k += 1
-                fields["k"] = k
-            topic = f"/{kind}" if node == 0 else f"/ch{node}/{kind}"
-            props = {key: ("number" if isinstance(v, float) else "integer") for key, v in fields.items()}
+            elif kind == "emcy":
+                emcy.append((t_ns, node, fields))
             fields["k"] = k
-            props["k"] = "integer"
-            cid = channel(topic, kind.capitalize(), props)
+            topic = f"/{kind}" if node == 0 else f"/ch{node}/{kind}"
+            cid = chans.get(topic) or channel(topic, kind.capitalize(), {
+                key: ("number" if isinstance(v, float) else "integer") for key, v in fields.items()})
             w.add_message(cid, log_time=t, publish_time=t, data=json.dumps(fields).encode())
         log_sid = w.register_schema(name="foxglove.Log", encoding="jsonschema", data=FOXGLOVE_LOG_SCHEMA)
         log_cid: int | None = None
-        for t_log, level, name, text in log_entries(frames, metadata):
+        for t_log, level, name, text in log_entries(frames, metadata, emcy):
             if log_cid is None:
                 log_cid = w.register_channel(topic="/log", message_encoding="json", schema_id=log_sid)
             w.add_message(log_cid, log_time=t_log, publish_time=t_log, data=json.dumps(

@@ -139,3 +139,31 @@ def test_recording_with_the_old_reference_ids_still_reads() -> None:
     assert np.array_equal(extract_cycles(mixed, NODES).w_ref_rad_s, d_new.w_ref_rad_s)
     # without the rewrite the old frames are unknown IDs: no references at all
     assert 0x301 not in {P.frame_id("reference", n) for n in NODES} and P.classify(0x301) is None
+
+
+def test_mcap_messages_are_json_dumps_text_for_every_kind(tmp_path: Path) -> None:
+    """write_mcap formats the /can and /malformed JSON itself (speed): it must stay exactly
+    json.dumps's text, and the EMCY frames it decodes once must still become /log entries."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from rig.record.mcapfile import write_mcap
+
+    frames = [(1_000, 0x080, bytes([1]), False), (2_000, 0x181, struct.pack("<iHB", -5, 7, 1), False),
+              (3_000, 0x181, b"\x01\x02", False), (4_000, 0x123, b"\xde\xad", True),
+              (5_000, 0x081, struct.pack("<HB5x", 0x8250, 0x11), False), (6_000, 0x080, bytes([2]), False)]
+    path = tmp_path / "r.mcap"
+    write_mcap(path, frames, {})
+    by_topic: dict[str, list[bytes]] = {}
+    with open(path, "rb") as fh:
+        for _s, chan, msg in make_reader(fh).iter_messages():
+            by_topic.setdefault(chan.topic, []).append(msg.data)
+    want = [json.dumps({"id": c, "dlc": len(d), "data": d.hex(), "dir": "tx" if tx else "rx"}).encode()
+            for _t, c, d, tx in frames]
+    assert by_topic["/can"] == want
+    assert by_topic["/malformed"] == [want[2], want[3]]
+    assert [json.loads(m)["k"] for m in by_topic["/sync"]] == [1, 2]
+    logs = [json.loads(m) for m in by_topic["/log"]]
+    assert [x["message"] for x in logs] == ["EMCY error code 0x8250, error register 0x11"]
+    assert logs[0]["name"] == "node 1"
