@@ -1,13 +1,17 @@
 """The emulator's own per-cycle cost, natively, for each plant core (plant_py/core.py).
 
-    python bench/bench_node_cycle.py [--cycles 20000] [--rounds 3]
+    python bench/bench_node_cycle.py [--cycles 20000] [--rounds 3] [--profile rig|voltage|cst]
 
 No CAN needed: a PlantNode on the raw-socket transport over an AF_UNIX SOCK_SEQPACKET socketpair
 (16-byte datagrams, as a CAN_RAW socket carries them), a Python peer playing the controller: per
 cycle it sends SYNC(k), drains the eight Truth/Feedback frames, sends four commands. Times
 ``PlantNode.poll`` for the SYNC (SYNC -> the last TPDO written) and for the four commands, per core,
 the cores alternating round by round so both see the same machine load; prints the medians and
-their ratio. The VM figure (bench_lockstep.py) is what the issue's targets are about; this one
+their ratio. ``--profile voltage`` / ``cst``: the ``cia402`` profile as the C controller configures
+it (controller_c/src/cia402.c: RPDO1 = controlword 0x6040 + target 0x2010 / 0x6071, TPDO3 =
+statusword + position actual, written by SDO in pre-operational, the drive enabled, mode -1 / 10):
+per cycle SYNC(k) -> twelve TPDOs (TPDO1..3 of four nodes), then four RPDOs. The VM figure
+(bench_lockstep.py) is what the issue's targets are about; this one
 says where the emulator's time went.
 """
 
@@ -16,6 +20,7 @@ from __future__ import annotations
 import argparse
 import socket
 import statistics
+import struct
 import sys
 import time
 from pathlib import Path
@@ -27,7 +32,7 @@ if str(REPO) not in sys.path:  # this checkout's plant_py, whatever is installed
 
 from plant_py.config import PlantConfig  # noqa: E402
 from plant_py.node import PlantNode  # noqa: E402
-from protocol import NMT_START, protocol  # noqa: E402
+from protocol import NMT_START, od, protocol  # noqa: E402
 from protocol.frames import pack_frame  # noqa: E402
 
 P = protocol()
@@ -44,16 +49,63 @@ class _PairBus:
         pass
 
 
-def one_round(core: str, cycles: int) -> tuple[float, float, str]:
+def _sdo(bus: _PairBus, node: PlantNode, nd: int, index: int, sub: int, fmt: str, value: int) -> None:
+    """One expedited SDO download, answered before the next (raises on an abort)."""
+    raw = struct.pack("<" + fmt, value)
+    bus.peer.send(pack_frame(0x600 + nd, struct.pack("<BHB", 0x23 | ((4 - len(raw)) << 2), index, sub)
+                             + raw.ljust(4, b"\0")))
+    node.poll(0.0)
+    got = []
+    while True:
+        try:
+            got.append(bus.peer.recv(16))
+        except BlockingIOError:
+            break
+    if not any(f[0] == 0x80 + nd and f[1] == 0x05 and f[8] == 0x60 for f in got):
+        raise SystemExit(f"SDO 0x{index:04X}:{sub} to node {nd} refused")
+
+
+def _configure_cia402(bus: _PairBus, node: PlantNode, drive: str) -> int:
+    """What controller_c/src/cia402.c cia402_plan writes; returns the mode."""
+    mode, target, bits = (od.MODE_VOLTAGE, od.VOLTAGE_TARGET, 32) if drive == "voltage" else \
+        (od.MODE_CST, 0x6071, 16)
+    for nd in (1, 2, 3, 4):
+        _sdo(bus, node, nd, 0x1400, 1, "I", 0x80000200 + nd)
+        _sdo(bus, node, nd, 0x1600, 0, "B", 0)
+        _sdo(bus, node, nd, 0x1600, 1, "I", od.mapping(0x6040, 0, 16))
+        _sdo(bus, node, nd, 0x1600, 2, "I", od.mapping(target, 0, bits))
+        _sdo(bus, node, nd, 0x1600, 0, "B", 2)
+        _sdo(bus, node, nd, 0x1400, 1, "I", 0x200 + nd)
+        _sdo(bus, node, nd, 0x1802, 1, "I", 0x380 + nd)
+        _sdo(bus, node, nd, 0x6060, 0, "b", mode)
+        for cw in (0x06, 0x07, 0x0F):
+            _sdo(bus, node, nd, 0x6040, 0, "H", cw)
+    return mode
+
+
+def _commands(drive: str) -> list[list[bytes]]:
+    if drive == "rig":
+        return [[pack_frame(P.frame_id("command", nd), P.kinds["command"].pack(2.0 * (-1) ** (k // 25), k, 0))
+                 for nd in (1, 2, 3, 4)] for k in range(1, 241)]
+    fmt, amp = ("<Hi", 2000) if drive == "voltage" else ("<Hh", 300)
+    return [[pack_frame(0x200 + nd, struct.pack(fmt, 0x0F, amp * (-1) ** (k // 25))) for nd in (1, 2, 3, 4)]
+            for k in range(1, 241)]
+
+
+def one_round(core: str, cycles: int, drive: str = "rig") -> tuple[float, float, str]:
     """(µs per SYNC, µs per four commands, the core the node used)."""
     bus = _PairBus()
-    node = PlantNode.from_config(bus, PlantConfig(), (1, 2, 3, 4), raw=True, plant_core=core)  # type: ignore[arg-type]
+    profile = "rig" if drive == "rig" else "cia402"
+    node = PlantNode.from_config(bus, PlantConfig(), (1, 2, 3, 4), raw=True, plant_core=core,  # type: ignore[arg-type]
+                                 profile=profile)
     node.start()
+    if profile == "cia402":
+        node.poll(0.0)
+        _configure_cia402(bus, node, drive)
     bus.peer.send(pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0)))
     node.poll(0.0)
     syncs = [pack_frame(P.sync.frame_id, P.sync.pack(k)) for k in range(1, 241)]
-    cmds = [[pack_frame(P.frame_id("command", nd), P.kinds["command"].pack(2.0 * (-1) ** (k // 25), k, 0))
-             for nd in (1, 2, 3, 4)] for k in range(1, 241)]
+    cmds = _commands(drive)
     t_sync = t_cmd = 0.0
     clock = time.perf_counter
     try:
@@ -85,13 +137,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=20000)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--profile", choices=("rig", "voltage", "cst"), default="rig",
+                    help="rig, or the cia402 profile in voltage mode (-1) or CST (10)")
     ns = ap.parse_args()
     res: dict[str, list[tuple[float, float]]] = {"c": [], "python": []}
     for r in range(ns.rounds):
         for core in ("c", "python"):
-            s, c, used = one_round(core, ns.cycles)
+            s, c, used = one_round(core, ns.cycles, ns.profile)
             res[core].append((s, c))
-            print(f"round {r + 1} [{core} core, node used {used}]: SYNC -> 8 TPDOs {s:.1f} us, "
+            print(f"round {r + 1} [{ns.profile}, {core} core, node used {used}]: SYNC -> TPDOs {s:.1f} us, "
                   f"4 commands {c:.1f} us, cycle {s + c:.1f} us", flush=True)
     med = {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v))
            for k, v in res.items()}

@@ -40,7 +40,7 @@ target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
 
 # The emulator's C core (plant_py/core.py): the same exact plant, step + latch + pack + send per SYNC.
-add_library(actuator_plant SHARED src/plant_core.c src/plant_exact.c)
+add_library(actuator_plant SHARED src/plant_core.c src/plant402.c src/plant_exact.c)
 target_include_directories(actuator_plant PUBLIC src)
 target_link_libraries(actuator_plant PRIVATE actuator_codec m)
 

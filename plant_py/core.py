@@ -29,6 +29,7 @@ from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
 from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
 
 if TYPE_CHECKING:
+    from plant_py.core402 import Cia402Core
     from plant_py.node import PlantNode
 
 PLANT_CORES = ("c", "python")
@@ -109,13 +110,17 @@ def python_path_reason(node: PlantNode) -> str:
     return ""
 
 
-def select(node: PlantNode, want: str) -> CCore | None:
+def select(node: PlantNode, want: str) -> CCore | Cia402Core | None:
     """The C core for this node when asked for and possible; one line on stderr when asked for
     and not possible (a WARNING when the library is missing: the run is slower, not different)."""
     if want not in PLANT_CORES:
         raise ValueError(f"plant core: one of {', '.join(PLANT_CORES)} expected (got {want!r})")
     if want == "python":
         return None
+    if node.profile == "cia402":
+        from plant_py import core402  # the cia402 profile's own C path (controller_c/src/plant402.c)
+
+        return core402.select(node)
     reason = python_path_reason(node)
     if reason:
         print(f"plant_py: plant core: python ({reason}; the C core serves the rig profile's exact plant "

@@ -348,9 +348,8 @@ class PlantNode:
 
     def _on_sync(self, k: int) -> None:
         now = self.clock()
-        if self._core is not None:
-            self._core.on_sync(self, k, now)
-            return
+        if self._core is not None and self._core.on_sync(self, k, now) is not False:
+            return  # (the cia402 C path answers False when this SYNC needs the Python path)
         plant = self.plant
         prev = self._counter
         if prev is not None:

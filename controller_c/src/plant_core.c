@@ -94,6 +94,15 @@ static int send_frames(int fd, uint8_t *buf, int nf) {
     return nf - lost;
 }
 
+int plant_core_send(int fd, uint8_t *buf, int nf) {
+    int sent = 0;
+    for (int j = 0; j < nf; j += PLANT_CORE_MAX_FRAMES) {
+        const int m = nf - j < PLANT_CORE_MAX_FRAMES ? nf - j : PLANT_CORE_MAX_FRAMES;
+        sent += send_frames(fd, buf + (size_t)j * PLANT_CORE_FRAME, m);
+    }
+    return sent;
+}
+
 static void frame_header(uint8_t *f, uint32_t id, uint8_t len) {
     memset(f, 0, PLANT_CORE_FRAME);
     memcpy(f, &id, sizeof id); /* struct can_frame: native-order can_id, then len */

@@ -40,6 +40,10 @@ int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts
                     const uint8_t *ops, const uint8_t *cmd_missing, int k, int fd, uint8_t *out,
                     int *tx_errors);
 
+/* Send nf frames of buf (16 bytes each) on fd, PLANT_CORE_MAX_FRAMES per sendmmsg(2), ENOBUFS
+ * retried as plant_core_sync does. Returns the frames sent. */
+int plant_core_send(int fd, uint8_t *buf, int nf);
+
 /* The receive side (plant_py/core.py CCore.poll): the node's RPDO1 (Command) frames are decoded
  * here; every other frame goes back to Python in bus order. */
 #define PLANT_CORE_RX_BATCH 32

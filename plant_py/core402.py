@@ -1,0 +1,411 @@
+"""The emulator's per-SYNC work in C for the ``cia402`` profile (controller_c/src/plant402.c).
+
+While every drive is NMT operational and in operation enabled, in voltage mode (-1) or CST (10),
+with mappings whose objects the C side knows, one ctypes call per SYNC steps the exact plant
+(CST's first-order current loop sub-stepped as plant_py/driveloop.py does), packs the TPDOs by
+their mapping and sends them, runs the drive's per-SYNC protection (RPDO timeout 0x1400 sub 5 in
+plant time, over-speed, end stop) and computes each motor's next input; the RPDOs are decoded in
+C by their mapping, on the node's raw socket. The layouts come from the mapping objects: they are
+compiled (plant_py/canopen/pdo.py) into descriptors at each start of C operation.
+
+Everything else stays in Python (plant_py/canopen/drive.py, plant_py/node.py): SDO, NMT, the
+state machine's transitions, EMCY, faults, the consumer heartbeat, remapping. Control goes back to
+Python (:meth:`Cia402Core.store` copies the C state into the plant, the dictionaries, the
+protection and the statistics) before any frame that could change what C relies on (NMT, SDO,
+an RPDO whose controlword leaves operation enabled), when a drive left operation enabled between
+SYNCs, and when a protection check trips (the fault is then applied in Python, in the same order
+as drive.py's on_sync). At the next SYNC the eligibility is checked again and C is loaded again
+from the Python state. docs/hil.md, "The emulator's C core".
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import select as _select
+import struct
+import sys
+from functools import cache
+from typing import TYPE_CHECKING
+
+from plant_py import core
+from plant_py.canopen.cia402 import ENABLED
+from plant_py.canopen.pdo import Pdo
+from plant_py.model import ChannelState
+from plant_py.protection import EC_END_STOP, EC_OVERSPEED, EC_RPDO_TIMEOUT
+from protocol import FB_FAULT, HB_OPERATIONAL, SYNC_COUNTER_MAX, od
+from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
+
+if TYPE_CHECKING:
+    from plant_py.canopen.drive import Cia402Process
+    from plant_py.node import PlantNode
+
+FRAME = core.FRAME
+RX_BATCH = core.RX_BATCH
+MAX_CH = core.MAX_CH
+MAX_FRAMES = 12  # plant402.h P402_MAX_FRAMES
+MAX_SLOT = 16  # P402_MAX_SLOT
+N_D, N_I = 8, 9  # P402_N_D, P402_N_I
+_D_U, _D_TORQUE, _D_LAST = 3, 4, 6  # P402_D_* used here
+_I_CW, _I_TQ, _I_ARMED, _I_AT_STOP = 3, 4, 5, 6  # P402_I_*
+_TRIPS = {1: EC_RPDO_TIMEOUT, 2: EC_OVERSPEED, 3: EC_END_STOP}  # P402_TRIP_* -> CiA error code
+# What each sampled object carries (drive.py _sample; plant402.h P402_S_*): tests/unit/test_core402.py
+# checks this against the keys _sample writes.
+S_CONST = 0
+SOURCES = {(0x2100, 1): 1, (0x6064, 0): 1, (0x2100, 2): 2, (0x2100, 3): 3, (0x2200, 1): 4,
+           (0x2200, 2): 5, (0x606C, 0): 6, (0x6077, 0): 7}
+DRIVE_SAMPLED = {(0x6041, 0), (0x603F, 0)}  # statusword, error code: constant in operation enabled
+# Read by drive.py _motor_input / _inner_loop: an RPDO mapping them keeps the Python path.
+DRIVE_INPUTS = {(0x6060, 0), (0x6072, 0), (0x6076, 0), (od.CURRENT_LOOP, 0), (od.VELOCITY_LOOP, 1),
+                (od.VELOCITY_LOOP, 2)}
+TARGETS = ((od.VOLTAGE_TARGET, 0), (0x6071, 0))  # slots 0 and 1 of every channel
+_MODES = {od.MODE_VOLTAGE: 0, od.MODE_CST: 1}  # P402_MODE_*
+_I64 = ctypes.c_int64
+_D = ctypes.c_double
+
+
+def _kind(dtype: int) -> int:
+    """P402_K_*: 0 unsigned (and BOOLEAN), 1 signed, 2 REAL32."""
+    if dtype == od.REAL32:
+        return 2
+    return 1 if dtype in (od.INTEGER8, od.INTEGER16, od.INTEGER32) else 0
+
+
+def _size(dtype: int) -> int:
+    return od.TYPES[dtype][1] // 8
+
+
+@cache
+def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
+    P, I64P, DP, IP, UP = (ctypes.c_void_p, ctypes.POINTER(_I64), ctypes.POINTER(_D),
+                           ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_uint))
+    sig = {"plant402_size": (ctypes.c_int, []),
+           "plant402_init": (ctypes.c_int, [P, ctypes.c_int, DP, _D, _I64]),
+           "plant402_set_channel": (None, [P, ctypes.c_int, DP, I64P, I64P, ctypes.c_int]),
+           "plant402_get_channel": (None, [P, ctypes.c_int, DP, I64P, I64P, UP]),
+           "plant402_add_tpdo": (ctypes.c_int, [P, ctypes.c_int, I64P]),
+           "plant402_add_rpdo": (ctypes.c_int, [P, I64P]),
+           "plant402_get_counts": (None, [P, I64P]),
+           "plant402_sync": (ctypes.c_int, [P, ctypes.c_int, _D, _D, ctypes.c_int, ctypes.c_int, P, IP, IP,
+                                            UP]),
+           "plant402_rpdos": (ctypes.c_int, [P, P, IP, ctypes.c_int, ctypes.c_int, _D, IP, UP])}
+    for name, (res, args) in sig.items():
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = res, args
+    return lib
+
+
+def static_reason(node: PlantNode) -> str:
+    """Why this node can never use the cia402 C path ("" when it may)."""
+    if node.plant.integrator != "exact":
+        return f"integrator {node.plant.integrator}"
+    if node.plant.n_channels > MAX_CH:
+        return f"{node.plant.n_channels} channels"
+    if node._faults:
+        return "the scenario has faults"
+    if node.e2e:
+        return "E2E protection"
+    if node._events.pending:
+        return "the scenario has plant events"
+    tr = node.transport
+    if getattr(tr, "sock", None) is None or not getattr(tr, "_whole", False):
+        return f"the {tr.name} transport (the cia402 C path reads and writes the raw socket)"
+    return ""
+
+
+def select(node: PlantNode) -> Cia402Core | None:
+    """core.select for the cia402 profile (the same messages)."""
+    reason = static_reason(node)
+    if reason:
+        print(f"plant_py: plant core: python ({reason}; the C core serves the cia402 profile's exact "
+              "plant in operation enabled on a raw socket)", file=sys.stderr, flush=True)
+        return None
+    lib, why = core.load_library()
+    if lib is None or not hasattr(lib, "plant402_sync"):
+        print(f"plant_py: WARNING: C plant core unavailable, falling back to the Python path: "
+              f"{why or 'no plant402_sync in the library (rebuild build/controller_c)'}",
+              file=sys.stderr, flush=True)
+        return None
+    return Cia402Core(_bind(lib), node)
+
+
+def dynamic_reason(node: PlantNode) -> str:
+    """Why this SYNC needs the Python path ("" when C can run it from the Python state)."""
+    co = node._co402
+    assert co is not None
+    rpdo_keys: list[set[tuple[int, int]]] = [set() for _ in co.dicts]
+    for i, p in co.rx.values():
+        if p is not None:
+            for key, e in zip(p.keys, p.entries, strict=True):
+                if key in SOURCES or key in DRIVE_SAMPLED or key in DRIVE_INPUTS or \
+                        e.dtype in (od.REAL32, od.BOOLEAN):
+                    return f"RPDO of node {node.nodes[i]} maps 0x{key[0]:04X}:{key[1]}"
+                rpdo_keys[i].add(key)
+    for i, d in enumerate(co.dicts):
+        mode = int(d[(0x6060, 0)])
+        if node.nmt_state[i] != HB_OPERATIONAL or co.drives[i].state != ENABLED or co._faulted[i]:
+            return f"node {node.nodes[i]} not in operation enabled"
+        if mode not in _MODES or mode != co._mode[i]:
+            return f"node {node.nodes[i]} mode {mode}"
+        lp = co.loops.loops[i]
+        bw = int(d[(od.CURRENT_LOOP, 0)])
+        if lp.kind != ("cst" if mode == od.MODE_CST and bw else "hold") or lp.current_bw_hz != float(bw):
+            return f"node {node.nodes[i]}: the drive's loop changes at this SYNC"
+        for p in co._tpdos[i]:
+            if any(key in rpdo_keys[i] or _size(e.dtype) not in (1, 2, 4)
+                   for key, e in zip(p.keys, p.entries, strict=True)):
+                return f"TPDO{p.slot + 1} of node {node.nodes[i]}: an object the C path does not sample"
+    return ""
+
+
+def _tpdo_desc(co: Cia402Process, i: int, p: Pdo) -> list[int]:
+    """{cob, trans, slot, n, size, n x {src, kind, off, size, lo, hi, cbytes}} from the mapping."""
+    desc, off = [p.cob_id, p.trans_type, p.slot, len(p.keys), p.fmt.size], 0
+    dr, d = co.drives[i], co.dicts[i]
+    for key, e in zip(p.keys, p.entries, strict=True):
+        size, src, cbytes = _size(e.dtype), SOURCES.get(key, S_CONST), 0
+        lo, hi = od.type_range(e.dtype) or (0, 0)
+        if src == S_CONST:  # as pdo.encode packs it now (constant while C runs)
+            v = dr.statusword if key == (0x6041, 0) else dr.error_code if key == (0x603F, 0) else d[key]
+            v = float(v) if e.dtype == od.REAL32 else min(max(int(v), int(lo)), int(hi))
+            cbytes = int.from_bytes(struct.pack(od.TYPES[e.dtype][2], v), "little")
+        desc += [src, _kind(e.dtype), off, size, int(lo), int(hi), cbytes]
+        off += size
+    assert off == p.fmt.size
+    return desc
+
+
+def _rpdo_desc(i: int, p: Pdo, slots: list[tuple[int, int]]) -> list[int]:
+    """{cob, ch, n, size, cw_entry, n x {slot, kind, off, size, lo, hi}}; new keys get a slot."""
+    cw = max((j for j, key in enumerate(p.keys) if key[0] == 0x6040), default=-1)
+    desc, off = [p.cob_id, i, len(p.keys), p.fmt.size, cw], 0
+    for key, e in zip(p.keys, p.entries, strict=True):
+        if key not in slots:
+            slots.append(key)
+        lo, hi = od.type_range(e.dtype) or (0, 0)
+        desc += [slots.index(key), _kind(e.dtype), off, _size(e.dtype),
+                 int(lo if e.low is None else e.low), int(hi if e.high is None else e.high)]
+        off += _size(e.dtype)
+    return desc
+
+
+class Cia402Core:
+    """One cia402 node's C path: loaded from Python at a SYNC, stored back when Python takes over."""
+
+    name = "c"
+
+    def __init__(self, lib: ctypes.CDLL, node: PlantNode) -> None:
+        self.lib, self.node = lib, node
+        self.n = node.plant.n_channels
+        self.buf = ctypes.create_string_buffer(lib.plant402_size())
+        tr = node.transport
+        self.sock = tr.sock  # type: ignore[attr-defined]
+        self.fd = self.sock.fileno()
+        self.io = "c-write"
+        self.loaded = False
+        self.synced = False  # a SYNC ran in C since the load: the dictionary's samples are C's
+        self.last_k = 0
+        self.slots: list[list[tuple[int, int]]] = []
+        self.sampled: list[tuple[int, int]] = []  # (statusword, error code) at the load
+        self.unload_ids: set[int] = set()
+        self.out = ctypes.create_string_buffer(MAX_FRAMES * FRAME)
+        self.err = ctypes.c_int(0)
+        self.codes = (ctypes.c_int * MAX_CH)()
+        self.trips = ctypes.c_uint(0)
+        self.rx = ctypes.create_string_buffer(RX_BATCH * FRAME)
+        self.rx_view = memoryview(self.rx)
+        self.rx_lens = (ctypes.c_int * RX_BATCH)()
+        self.cw_out = (ctypes.c_int * MAX_CH)()
+        self.cw_got = ctypes.c_uint(0)
+        self._refs = (ctypes.byref(self.err), ctypes.byref(self.trips), ctypes.byref(self.cw_got))
+        self.reasons: dict[str, int] = {}  # why SYNCs took the Python path (statistics)
+        self.c_syncs = 0  # SYNCs run in C
+
+    # -- Python -> C ----------------------------------------------------------------------------
+
+    def load(self, node: PlantNode) -> None:
+        co = node._co402
+        assert co is not None
+        lib, plant, n = self.lib, node.plant, self.n
+        params = (_D * (n * len(core._PARAM_FIELDS)))(*[float(getattr(p, f)) for p in plant.params
+                                                        for f in core._PARAM_FIELDS])
+        if lib.plant402_init(self.buf, n, params, node.dt_s, co._sync_n) != 0:
+            raise ValueError(f"plant core: {n} channels")
+        st = (_D * 5)()
+        for i, s in enumerate(plant.states):
+            st[:] = [s.theta_rad, s.w_rad_s, s.accel_rad_s2, 1.0 if s.stuck else 0.0, float(s.at_stop)]
+            lib.plant_core_set_state(self.buf, i, st)
+        self.slots = [list(TARGETS) for _ in range(n)]
+        rpdos = [_rpdo_desc(i, p, self.slots[i]) for cob, (i, p) in co.rx.items()
+                 if p is not None and cob not in node.co.rx_index
+                 and cob not in (node._sync_id, node._nmt_id)]
+        self.sampled = [(dr.statusword, dr.error_code) for dr in co.drives]
+        for i in range(n):
+            self._load_channel(node, co, i)
+        for desc in rpdos:
+            if lib.plant402_add_rpdo(self.buf, (_I64 * len(desc))(*desc)) != 0:
+                raise ValueError(f"plant core: RPDO 0x{desc[0]:X} not accepted")
+        self.unload_ids = {node._nmt_id, *node.co.rx_index,
+                           *(cob for cob, (_, p) in co.rx.items() if p is not None)}
+        self.loaded, self.synced = True, False
+
+    def _load_channel(self, node: PlantNode, co: Cia402Process, i: int) -> None:
+        d, prot, lp = co.dicts[i], co.prot, co.loops.loops[i]
+        mode = int(d[(0x6060, 0)])
+        keys = self.slots[i]
+        if len(keys) > MAX_SLOT:
+            raise ValueError("plant core: too many RPDO-mapped objects")
+        dv = [lp.current_bw_hz, int(d[(0x6076, 0)]) * 1e-3, float(node.plant.params[i].counts_per_rev),
+              node.applied_V[i], lp.torque_Nm, prot.rpdo_timeout_s[i], prot._last_rpdo[i],
+              prot.overspeed_rad_s[i]]
+        iv = [_MODES[mode], 1 if lp.kind == "cst" else 0, int(d[(0x6072, 0)]), co.drives[i]._cw,
+              int(d[(0x6077, 0)]), int(prot._armed[i]), prot._at_stop[i], 0, 1]
+        vals = [int(d[key]) for key in keys]
+        self.lib.plant402_set_channel(self.buf, i, (_D * N_D)(*dv), (_I64 * N_I)(*iv),
+                                      (_I64 * len(vals))(*vals), len(vals))
+        for p in co._tpdos[i]:
+            desc = _tpdo_desc(co, i, p)
+            if self.lib.plant402_add_tpdo(self.buf, i, (_I64 * len(desc))(*desc)) != 0:
+                raise ValueError(f"plant core: TPDO 0x{p.cob_id:X} not accepted")
+
+    # -- C -> Python ----------------------------------------------------------------------------
+
+    def store(self, plant: object = None) -> None:
+        """Python takes over: the C state into the plant, dictionaries, protection and statistics."""
+        if not self.loaded:
+            return
+        node, lib = self.node, self.lib
+        co = node._co402
+        assert co is not None
+        self.loaded = False
+        st = (_D * 5)()
+        for i in range(self.n):
+            lib.plant_core_get_state(self.buf, i, st)
+            node.plant.states[i] = ChannelState(st[0], st[1], st[2], st[3] != 0.0, int(st[4]))
+        counts = node.plant.counts()
+        dv, iv, sv, written = (_D * N_D)(), (_I64 * N_I)(), (_I64 * MAX_SLOT)(), ctypes.c_uint(0)
+        for i in range(self.n):
+            lib.plant402_get_channel(self.buf, i, dv, iv, sv, ctypes.byref(written))
+            d, prot = co.dicts[i], co.prot
+            node.applied_V[i] = dv[_D_U]
+            co.loops.loops[i].torque_Nm = dv[_D_TORQUE]
+            prot._last_rpdo[i], prot._armed[i] = dv[_D_LAST], bool(iv[_I_ARMED])
+            prot._at_stop[i] = int(iv[_I_AT_STOP])
+            for s, key in enumerate(self.slots[i]):
+                if written.value >> s & 1:
+                    d.set_local(key[0], key[1], int(sv[s]))
+            if self.synced:  # what drive.py _sample and _motor_input left at the last SYNC
+                co._sample(i, d, self.last_k, counts[i])
+                d.set_local(0x2100, 2, int(d[(0x2100, 2)]) & ~FB_FAULT)  # sampled in operation enabled
+                d.set_local(0x6041, 0, self.sampled[i][0])
+                d.set_local(0x603F, 0, self.sampled[i][1])
+                d.set_local(0x6077, 0, int(iv[_I_TQ]))
+        c = (_I64 * 4)()
+        lib.plant402_get_counts(self.buf, c)
+        co._sync_n = int(c[0])
+        for name, v in zip(("tpdos", "rpdos", "rpdos_rejected"), c[1:], strict=True):
+            co.stats[name] += int(v)
+
+    # -- the cycle ------------------------------------------------------------------------------
+
+    def on_sync(self, node: PlantNode, k: int, now: float) -> bool:
+        """plant_py.node.PlantNode._on_sync for the cia402 profile in C; False: Python runs it."""
+        if not self.loaded:
+            why = dynamic_reason(node)
+            if why:
+                self.reasons[why] = self.reasons.get(why, 0) + 1
+                return False
+            self.load(node)
+        prev = node._counter
+        stats = node.stats
+        n_steps, h = 0, node.dt_s
+        if prev is not None:
+            if k == prev:
+                stats["sync_duplicates"] += 1
+                return True
+            gap = (k - prev - 1) % SYNC_COUNTER_MAX + 1
+            stats["sync_gaps"] += gap - 1
+            if node.mode == "lockstep":
+                n_steps = gap
+            else:
+                assert node._t_last_sync is not None
+                h = max(0.0, now - node._t_last_sync)
+                n_steps = 1 if h > 0.0 else 0
+        node._counter = k
+        node._t_last_sync = now
+        stats["syncs"] += 1
+        plant = node.plant
+        for _ in range(n_steps):
+            plant.t_s += h  # as Plant.step adds it, step by step
+        nf = self.lib.plant402_sync(self.buf, n_steps, h, plant.t_s, k, self.fd, self.out, self._refs[0],
+                                    self.codes, self._refs[1])
+        self.last_k, self.synced = k, True
+        self.c_syncs += 1
+        stats["frames_sent"] += nf - self.err.value
+        stats["tx_errors"] += self.err.value
+        self.err.value = 0
+        if self.trips.value:
+            self._trip(node, self.trips.value)
+        return True
+
+    def _trip(self, node: PlantNode, mask: int) -> None:
+        """A protection check tripped in C: Python applies the fault (drive.py on_sync's order)."""
+        self.store()
+        co = node._co402
+        assert co is not None
+        for i in range(self.n):
+            if mask >> i & 1:
+                co.fault(i, _TRIPS[self.codes[i]])
+                co.drives[i].tick()
+                node.applied_V[i] = co._motor_input(i, co.dicts[i])
+
+    def poll(self, node: PlantNode, timeout_s: float) -> int:
+        """plant_py.node.PlantNode.poll on the raw socket, this node's RPDOs decoded in C."""
+        if not node._started:
+            node.start()
+        node._heartbeat_if_due()
+        co = node._co402
+        assert co is not None
+        if self.loaded and any(dr.state != ENABLED for dr in co.drives):
+            self.store()  # a wall-clock fault (consumer heartbeat) between SYNCs
+        if timeout_s > 0 and not _select.select([self.fd], [], [], timeout_s)[0]:
+            return 0
+        lib, rx, lens, total = self.lib, self.rx, self.rx_lens, 0
+        while True:
+            n = lib.plant_core_recv(self.fd, rx, lens, RX_BATCH)
+            if n < 0:
+                raise OSError(-n, os.strerror(-n))
+            total += n
+            i = 0
+            while i < n:
+                j = lib.plant402_rpdos(self.buf, rx, lens, i, n, node.plant.t_s, self.cw_out,
+                                       self._refs[2]) if self.loaded else i
+                if self.cw_got.value:
+                    for ch in range(self.n):
+                        if self.cw_got.value >> ch & 1:
+                            co.drives[ch]._cw = self.cw_out[ch]
+                    self.cw_got.value = 0
+                if j < n:
+                    self._handle_other(node, j)
+                i = j + 1
+            if n < RX_BATCH:
+                break
+        if total:
+            node.stats["frames_received"] += total
+            node.last_rx = node.clock()
+        return total
+
+    def _handle_other(self, node: PlantNode, j: int) -> None:
+        """Frame j through the node (as RawSocketTransport.recv parses it), C stored back first
+        when the frame may change what C relies on."""
+        if self.rx_lens[j] != FRAME:
+            node.stats["malformed_frames"] += 1
+            return
+        can_id, dlc, data = unpack_frame(bytes(self.rx_view[j * FRAME:(j + 1) * FRAME]))
+        if not is_data_frame(can_id, dlc):
+            node.stats["malformed_frames"] += 1
+            return
+        arb = can_id & (CAN_EFF_FLAG | CAN_EFF_MASK)
+        if self.loaded and arb in self.unload_ids:
+            self.store()
+        node._handle(arb, data[:dlc])
