@@ -10,7 +10,8 @@ the cores alternating round by round so both see the same machine load; prints t
 their ratio. ``--profile voltage`` / ``cst``: the ``cia402`` profile as the C controller configures
 it (controller_c/src/cia402.c: RPDO1 = controlword 0x6040 + target 0x2010 / 0x6071, TPDO3 =
 statusword + position actual, written by SDO in pre-operational, the drive enabled, mode -1 / 10):
-per cycle SYNC(k) -> twelve TPDOs (TPDO1..3 of four nodes), then four RPDOs. The VM figure
+per cycle SYNC(k) -> twelve TPDOs (TPDO1..3 of four nodes), then the host's four references
+(which reach a cia402 node: it sets no kernel filters) and four RPDOs. The VM figure
 (bench_lockstep.py) is what the issue's targets are about; this one
 says where the emulator's time went.
 """
@@ -88,8 +89,10 @@ def _commands(drive: str) -> list[list[bytes]]:
         return [[pack_frame(P.frame_id("command", nd), P.kinds["command"].pack(2.0 * (-1) ** (k // 25), k, 0))
                  for nd in (1, 2, 3, 4)] for k in range(1, 241)]
     fmt, amp = ("<Hi", 2000) if drive == "voltage" else ("<Hh", 300)
-    return [[pack_frame(0x200 + nd, struct.pack(fmt, 0x0F, amp * (-1) ** (k // 25))) for nd in (1, 2, 3, 4)]
-            for k in range(1, 241)]
+    refs = [pack_frame(P.frame_id("reference", nd), bytes(P.kinds["reference"].length))
+            for nd in (1, 2, 3, 4)]
+    return [refs + [pack_frame(0x200 + nd, struct.pack(fmt, 0x0F, amp * (-1) ** (k // 25)))
+                    for nd in (1, 2, 3, 4)] for k in range(1, 241)]
 
 
 def one_round(core: str, cycles: int, drive: str = "rig") -> tuple[float, float, str]:
@@ -141,12 +144,13 @@ def main() -> None:
                     help="rig, or the cia402 profile in voltage mode (-1) or CST (10)")
     ns = ap.parse_args()
     res: dict[str, list[tuple[float, float]]] = {"c": [], "python": []}
+    rx = "4 commands" if ns.profile == "rig" else "4 references + 4 RPDOs"
     for r in range(ns.rounds):
         for core in ("c", "python"):
             s, c, used = one_round(core, ns.cycles, ns.profile)
             res[core].append((s, c))
             print(f"round {r + 1} [{ns.profile}, {core} core, node used {used}]: SYNC -> TPDOs {s:.1f} us, "
-                  f"4 commands {c:.1f} us, cycle {s + c:.1f} us", flush=True)
+                  f"{rx} {c:.1f} us, cycle {s + c:.1f} us", flush=True)
     med = {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v))
            for k, v in res.items()}
     for k, (s, c) in med.items():

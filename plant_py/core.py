@@ -5,8 +5,10 @@ one ctypes call per SYNC steps every channel's exact plant (controller_c/src/pla
 same port the sweep uses, bit-equal to :meth:`plant_py.model.Plant.step`), latches the encoders,
 packs Truth(k) then Feedback(k) with the DBC-generated C codec and writes the frames on the node's
 own raw socket (or hands them back for python-can's send). NMT, heartbeats, SDO, command decoding,
-the zero-order hold and the statistics stay in Python (plant_py/node.py). Anything else (faults,
-events, ``cia402``, ``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core".
+the zero-order hold and the statistics stay in Python (plant_py/node.py). The ``cia402`` profile
+has its own C path while every drive is in operation enabled (plant_py/core402.py,
+controller_c/src/plant402.c; :func:`select` hands it over). Anything else (faults, events, E2E,
+``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core".
 
 The C side owns the channel states while it runs; :meth:`CCore.store` copies them back into the
 Python plant (for SDO reads and the statistics). A plant changed from Python after the first SYNC

@@ -86,6 +86,7 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
            "plant402_add_tpdo": (ctypes.c_int, [P, ctypes.c_int, I64P]),
            "plant402_add_rpdo": (ctypes.c_int, [P, I64P]),
            "plant402_get_counts": (None, [P, I64P]),
+           "plant402_set_ignore": (None, [P, ctypes.c_char_p]),
            "plant402_sync": (ctypes.c_int, [P, ctypes.c_int, _D, _D, ctypes.c_int, ctypes.c_int, P, IP, IP,
                                             UP]),
            "plant402_rpdos": (ctypes.c_int, [P, P, IP, ctypes.c_int, ctypes.c_int, _D, IP, UP])}
@@ -208,6 +209,11 @@ class Cia402Core:
         self.slots: list[list[tuple[int, int]]] = []
         self.sampled: list[tuple[int, int]] = []  # (statusword, error code) at the load
         self.unload_ids: set[int] = set()
+        # IDs node._handle passes over without a count (other nodes' PDOs, the host's references):
+        # those are dropped in C too, less the IDs this node consumes at the load.
+        self.ignorable = frozenset(cid for cid in range(0x800)
+                                   if (kind := node.p.classify(cid)) is not None
+                                   and kind[0] not in ("command", "sync", "nmt"))
         self.out = ctypes.create_string_buffer(MAX_FRAMES * FRAME)
         self.err = ctypes.c_int(0)
         self.codes = (ctypes.c_int * MAX_CH)()
@@ -247,6 +253,11 @@ class Cia402Core:
                 raise ValueError(f"plant core: RPDO 0x{desc[0]:X} not accepted")
         self.unload_ids = {node._nmt_id, *node.co.rx_index,
                            *(cob for cob, (_, p) in co.rx.items() if p is not None)}
+        bits = bytearray(0x800 // 8)
+        for cid in self.ignorable - {node._sync_id, node._nmt_id, *node.co.rx_index, *co.rx,
+                                     *node._cmd_index}:
+            bits[cid >> 3] |= 1 << (cid & 7)
+        lib.plant402_set_ignore(self.buf, bytes(bits))
         self.loaded, self.synced = True, False
 
     def _load_channel(self, node: PlantNode, co: Cia402Process, i: int) -> None:

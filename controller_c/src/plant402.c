@@ -102,6 +102,10 @@ int plant402_add_rpdo(plant402_t *p, const int64_t *desc) {
     return 0;
 }
 
+void plant402_set_ignore(plant402_t *p, const uint8_t *bits) {
+    memcpy(p->ignore, bits, sizeof p->ignore);
+}
+
 void plant402_get_counts(const plant402_t *p, int64_t *out) {
     out[0] = p->sync_n;
     for (int c = 0; c < P402_N_COUNTS; c++) {
@@ -335,6 +339,9 @@ int plant402_rpdos(plant402_t *p, const uint8_t *buf, const int *lens, int from,
             r++;
         }
         if (r == p->nr) {
+            if (id < 0x800 && (p->ignore[id >> 3] >> (id & 7) & 1)) {
+                continue; /* as _handle: traffic this node does not consume, nothing counted */
+            }
             return j;
         }
         const p402_rpdo_t *d = &p->r[r];

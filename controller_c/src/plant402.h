@@ -104,6 +104,7 @@ typedef struct {
     p402_rpdo_t r[P402_MAX_CH * P402_MAX_RPDO];
     int64_t sync_n;
     int64_t counts[P402_N_COUNTS];
+    uint8_t ignore[0x800 / 8]; /* 11-bit IDs the node's _handle ignores without a count */
 } plant402_t;
 
 int plant402_size(void);
@@ -120,6 +121,9 @@ void plant402_get_channel(const plant402_t *p, int ch, double *d, int64_t *iv, i
  * Return 0, or -1 when the table is full or a descriptor is out of range. */
 int plant402_add_tpdo(plant402_t *p, int ch, const int64_t *desc);
 int plant402_add_rpdo(plant402_t *p, const int64_t *desc);
+/* Bit id of bits (0x800 bits): a classic data frame with that ID is traffic the node does not
+ * consume (another node's PDOs, the host's references, ...): plant402_rpdos passes over it. */
+void plant402_set_ignore(plant402_t *p, const uint8_t *bits);
 /* sync_n and the counts since the load (P402_C_*), into out[1 + P402_N_COUNTS]. */
 void plant402_get_counts(const plant402_t *p, int64_t *out);
 
@@ -137,7 +141,8 @@ int plant402_sync(plant402_t *p, int n_steps, double h, double t_s, int k, int f
  * operation enabled (bit 7 set, or bits 0-3 set). Shorter than the mapping or a value outside an
  * object's limits: counted rejected (nothing written). Else the slots are written, the RPDO
  * counted and its time (t_s) noted; a controlword that differs from the last one goes to
- * cw_out[ch] with bit ch of *cw_got. Returns the index of the first frame not owned. */
+ * cw_out[ch] with bit ch of *cw_got. A frame on an ignored ID (plant402_set_ignore) is passed
+ * over. Returns the index of the first frame not owned. */
 int plant402_rpdos(plant402_t *p, const uint8_t *buf, const int *lens, int from, int n, double t_s,
                    int *cw_out, unsigned *cw_got);
 

@@ -21,7 +21,7 @@ from plant_py.canopen.cia402 import ENABLED, FAULT
 from plant_py.config import PlantConfig
 from plant_py.node import PlantNode
 from protocol import NMT_START, od, protocol
-from protocol.frames import pack_frame
+from protocol.frames import CAN_EFF_FLAG, CAN_RTR_FLAG, pack_frame
 
 pytestmark = pytest.mark.unit
 P = protocol()
@@ -145,6 +145,9 @@ def run(plant_core: str, drive: str, cycles: int, script: Script | None = None,
             rig.clock.t += 0.02
             rig.send((P.sync.frame_id, bytes([k])))
             batch = [(P.frame_id("reference", 1), bytes(8))]  # traffic the drive does not consume
+            if step % 10 == 5:  # counted by the node: unknown IDs, another node's command, RTR
+                batch += [(rig.node._unknown_id, b"\x01"), (CAN_EFF_FLAG | 0x1234, b""),
+                          (P.frame_id("command", 9), bytes(6)), (CAN_RTR_FLAG | 0x201, b"")]
             for nd in NODES:
                 o = over.get(nd, 0x0F)
                 if isinstance(o, bytes):
@@ -176,6 +179,8 @@ def test_steady_cycle_equals_the_python_path_frame_for_frame(drive: str) -> None
     assert isinstance(core_, core402.Cia402Core)
     assert core_.c_syncs >= 140  # the C path ran the cycle (the first SYNC after NMT start loads it)
     assert got["stats"]["cia402"]["rpdos"] == 4 * 150 and got["stats"]["cia402"]["tpdos"] == 12 * 150
+    st = got["stats"]
+    assert st["unknown_ids"] == 2 * 15 and st["unknown_node_commands"] == 15 and st["malformed_frames"] == 15
     assert max(abs(s[0]) for s in got["plant"]) > 1.0  # the motors moved (rad)
 
 
