@@ -314,6 +314,7 @@ class Cia402Core:
         c = (_I64 * 4)()
         lib.plant402_get_counts(self.buf, c)
         co._sync_n = int(c[0])
+        co.stats["c_syncs"] = self.c_syncs
         for name, v in zip(("tpdos", "rpdos", "rpdos_rejected"), c[1:], strict=True):
             co.stats[name] += int(v)
 

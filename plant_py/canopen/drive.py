@@ -54,7 +54,8 @@ class Cia402Process:
         self._sync_n = 0
         self._faulted = [False] * n
         self.stats: dict[str, int] = {"tpdos": 0, "rpdos": 0, "rpdos_rejected": 0,
-                                      "rpdos_not_operational": 0, "emcy": 0}
+                                      "rpdos_not_operational": 0, "emcy": 0,
+                                      "c_syncs": 0}  # SYNCs the C path ran (plant_py/core402.py)
         self.faults: dict[str, int] = {}  # CiA error code (hex) -> times raised
         for i in range(n):
             self.reconfigure(i)

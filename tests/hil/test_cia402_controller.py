@@ -161,3 +161,6 @@ def test_cia402_voltage_lockstep_equals_rig_profile(vcan: str, tmp_path: Path, n
     assert np.array_equal(co.data.counts[:n], rig.data.counts[:n])
     assert np.array_equal(co.data.u_V[:n], rig.data.u_V[:n], equal_nan=True)
     assert co.passed and [c.score.R_w for c in co.channels] == [c.score.R_w for c in rig.channels]
+    ps = co.plant_stats or {}
+    if ps.get("plant_core") == "c":  # the cia402 C path (plant_py/core402.py) ran the cycles once enabled
+        assert ps["cia402"]["c_syncs"] >= n - 10, ps["cia402"]

@@ -111,6 +111,7 @@ def test_cia402_closed_loop_frames_equal_with_either_core(scenario: str) -> None
             got = [s.send(*batch) for s in sides]
             assert got[0] == got[1]
         stats = [s.node.get_stats() for s in sides]
+        assert stats[0]["cia402"].pop("c_syncs") == 0 and stats[1]["cia402"].pop("c_syncs") >= case.cycles - 1
         for st in stats:
             st.pop("plant_core")
             st.pop("wall_s")

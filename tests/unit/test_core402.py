@@ -108,6 +108,7 @@ class Rig:
         st = self.node.get_stats()
         for key in ("wall_s", "plant_core"):
             st.pop(key)
+        st["cia402"].pop("c_syncs")
         n = self.node
         return {"stats": st, "dicts": [dict(d.values) for d in n.co.dicts],
                 "drives": [(dr.state, dr._cw, dr.error_code, dr.transitions) for dr in n.co.drives],
