@@ -209,6 +209,7 @@ class Cia402Core:
         self.slots: list[list[tuple[int, int]]] = []
         self.sampled: list[tuple[int, int]] = []  # (statusword, error code) at the load
         self.unload_ids: set[int] = set()
+        self.watch_wall = True
         # IDs node._handle passes over without a count (other nodes' PDOs, the host's references):
         # those are dropped in C too, less the IDs this node consumes at the load.
         self.ignorable = frozenset(cid for cid in range(0x800)
@@ -258,6 +259,9 @@ class Cia402Core:
                                      *node._cmd_index}:
             bits[cid >> 3] |= 1 << (cid & 7)
         lib.plant402_set_ignore(self.buf, bytes(bits))
+        prot = co.prot
+        # only the consumer heartbeat (check_wall) can fault a drive between SYNCs while C runs
+        self.watch_wall = any(m and t for m, t in zip(prot.hb_node, prot.hb_timeout_s, strict=True))
         self.loaded, self.synced = True, False
 
     def _load_channel(self, node: PlantNode, co: Cia402Process, i: int) -> None:
@@ -378,7 +382,7 @@ class Cia402Core:
         node._heartbeat_if_due()
         co = node._co402
         assert co is not None
-        if self.loaded and any(dr.state != ENABLED for dr in co.drives):
+        if self.loaded and self.watch_wall and any(dr.state != ENABLED for dr in co.drives):
             self.store()  # a wall-clock fault (consumer heartbeat) between SYNCs
         if timeout_s > 0 and not _select.select([self.fd], [], [], timeout_s)[0]:
             return 0

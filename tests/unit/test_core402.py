@@ -277,3 +277,20 @@ def test_sampled_objects_are_those_drive_sample_writes() -> None:
         assert written | {(0x6077, 0)} == set(core402.SOURCES) | core402.DRIVE_SAMPLED
     finally:
         rig.close()
+
+
+def test_consumer_heartbeat_fault_between_syncs_hands_back() -> None:
+    """0x1016 (the master's heartbeat, wall clock) on node 2: the master's heartbeat stops, the
+    drive faults in poll between SYNCs (EC_HEARTBEAT) while C runs the cycle; C stores back."""
+    def setup(rig: Rig) -> None:
+        rig.sdo(2, 0x1016, 1, "I", 0x7F << 16 | 100)
+
+    def script(rig: Rig, step: int) -> dict[int, Any]:
+        if step < 40:
+            rig.send((0x77F, bytes([0x05])))
+        return {}
+
+    got, rig = _compare("voltage", 70, script, setup=setup)
+    assert got["stats"]["cia402"]["faults"] == {hex(0x8130): 1}
+    core_ = rig.node._core
+    assert isinstance(core_, core402.Cia402Core) and core_.c_syncs >= 40
