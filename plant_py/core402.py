@@ -230,14 +230,15 @@ class Cia402Core:
 
     # -- Python -> C ----------------------------------------------------------------------------
 
-    def load(self, node: PlantNode) -> None:
+    def load(self, node: PlantNode) -> str:
+        """Python state -> C; "" when loaded, else why not (the descriptors did not fit)."""
         co = node._co402
         assert co is not None
         lib, plant, n = self.lib, node.plant, self.n
         params = (_D * (n * len(core._PARAM_FIELDS)))(*[float(getattr(p, f)) for p in plant.params
                                                         for f in core._PARAM_FIELDS])
         if lib.plant402_init(self.buf, n, params, node.dt_s, co._sync_n) != 0:
-            raise ValueError(f"plant core: {n} channels")
+            return f"{n} channels"
         st = (_D * 5)()
         for i, s in enumerate(plant.states):
             st[:] = [s.theta_rad, s.w_rad_s, s.accel_rad_s2, 1.0 if s.stuck else 0.0, float(s.at_stop)]
@@ -248,10 +249,12 @@ class Cia402Core:
                  and cob not in (node._sync_id, node._nmt_id)]
         self.sampled = [(dr.statusword, dr.error_code) for dr in co.drives]
         for i in range(n):
-            self._load_channel(node, co, i)
+            why = self._load_channel(node, co, i)
+            if why:
+                return why
         for desc in rpdos:
             if lib.plant402_add_rpdo(self.buf, (_I64 * len(desc))(*desc)) != 0:
-                raise ValueError(f"plant core: RPDO 0x{desc[0]:X} not accepted")
+                return f"RPDO 0x{desc[0]:X}: a layout the C path does not take"
         self.unload_ids = {node._nmt_id, *node.co.rx_index,
                            *(cob for cob, (_, p) in co.rx.items() if p is not None)}
         bits = bytearray(0x800 // 8)
@@ -263,13 +266,14 @@ class Cia402Core:
         # only the consumer heartbeat (check_wall) can fault a drive between SYNCs while C runs
         self.watch_wall = any(m and t for m, t in zip(prot.hb_node, prot.hb_timeout_s, strict=True))
         self.loaded, self.synced = True, False
+        return ""
 
-    def _load_channel(self, node: PlantNode, co: Cia402Process, i: int) -> None:
+    def _load_channel(self, node: PlantNode, co: Cia402Process, i: int) -> str:
         d, prot, lp = co.dicts[i], co.prot, co.loops.loops[i]
         mode = int(d[(0x6060, 0)])
         keys = self.slots[i]
         if len(keys) > MAX_SLOT:
-            raise ValueError("plant core: too many RPDO-mapped objects")
+            return f"node {node.nodes[i]}: {len(keys) - len(TARGETS)} RPDO-mapped objects"
         dv = [lp.current_bw_hz, int(d[(0x6076, 0)]) * 1e-3, float(node.plant.params[i].counts_per_rev),
               node.applied_V[i], lp.torque_Nm, prot.rpdo_timeout_s[i], prot._last_rpdo[i],
               prot.overspeed_rad_s[i]]
@@ -281,7 +285,8 @@ class Cia402Core:
         for p in co._tpdos[i]:
             desc = _tpdo_desc(co, i, p)
             if self.lib.plant402_add_tpdo(self.buf, i, (_I64 * len(desc))(*desc)) != 0:
-                raise ValueError(f"plant core: TPDO 0x{p.cob_id:X} not accepted")
+                return f"TPDO 0x{p.cob_id:X}: a layout the C path does not take"
+        return ""
 
     # -- C -> Python ----------------------------------------------------------------------------
 
@@ -327,11 +332,10 @@ class Cia402Core:
     def on_sync(self, node: PlantNode, k: int, now: float) -> bool:
         """plant_py.node.PlantNode._on_sync for the cia402 profile in C; False: Python runs it."""
         if not self.loaded:
-            why = dynamic_reason(node)
+            why = dynamic_reason(node) or self.load(node)
             if why:
                 self.reasons[why] = self.reasons.get(why, 0) + 1
                 return False
-            self.load(node)
         prev = node._counter
         stats = node.stats
         n_steps, h = 0, node.dt_s

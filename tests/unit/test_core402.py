@@ -294,3 +294,38 @@ def test_consumer_heartbeat_fault_between_syncs_hands_back() -> None:
     assert got["stats"]["cia402"]["faults"] == {hex(0x8130): 1}
     core_ = rig.node._core
     assert isinstance(core_, core402.Cia402Core) and core_.c_syncs >= 40
+
+
+def _rpdo2(*maps: int) -> Callable[[Rig], None]:
+    def setup(rig: Rig) -> None:  # NMT pre-operational for the remap, then start again
+        rig.send((P.nmt.frame_id, bytes([0x80, 0])))
+        for nd in NODES:
+            rig.sdo(nd, 0x1601, 0, "B", 0)
+            for s, m in enumerate(maps, start=1):
+                rig.sdo(nd, 0x1601, s, "I", m)
+            rig.sdo(nd, 0x1601, 0, "B", len(maps))
+            rig.sdo(nd, 0x1401, 1, "I", 0x300 + nd)
+        rig.send((P.nmt.frame_id, P.nmt.pack(NMT_START, 0)))
+    return setup
+
+
+def test_a_second_rpdo_with_another_object_stays_in_c() -> None:
+    """RPDO2 = 0x60FF (not read in voltage mode) + 0x2010: C decodes both RPDOs; the last written
+    voltage wins, 0x60FF is stored back into the dictionary."""
+    def script(rig: Rig, step: int) -> dict[int, Any]:
+        for nd in (1, 3):
+            rig.bus.peer.send(pack_frame(0x300 + nd, struct.pack("<ii", 37 * step, 1000 + step * nd)))
+        return {}
+
+    got, rig = _compare("voltage", 60, script,
+                        setup=_rpdo2(od.mapping(0x60FF, 0, 32), od.mapping(od.VOLTAGE_TARGET, 0, 32)))
+    core_ = rig.node._core
+    assert isinstance(core_, core402.Cia402Core) and core_.c_syncs >= 55
+    assert got["dicts"][0][(0x60FF, 0)] == 37 * 60
+
+
+def test_an_rpdo_mapping_the_mode_keeps_the_python_path() -> None:
+    got, rig = _compare("voltage", 30, setup=_rpdo2(od.mapping(0x6060, 0, 8)))
+    core_ = rig.node._core
+    assert isinstance(core_, core402.Cia402Core) and core_.c_syncs == 0
+    assert any("maps 0x6060:0" in r for r in core_.reasons)
