@@ -9,6 +9,7 @@ operation enabled, a fault from the protection, NMT) and back to C."""
 from __future__ import annotations
 
 import math
+import random
 import socket
 import struct
 from collections.abc import Callable
@@ -329,3 +330,31 @@ def test_an_rpdo_mapping_the_mode_keeps_the_python_path() -> None:
     core_ = rig.node._core
     assert isinstance(core_, core402.Cia402Core) and core_.c_syncs == 0
     assert any("maps 0x6060:0" in r for r in core_.reasons)
+
+
+@pytest.mark.parametrize("drive", ["voltage", "cst"])
+def test_random_pdo_traffic_equals_the_python_path(drive: str) -> None:
+    """Random frames on the RPDO COB-IDs (any length, any bytes: rejections, controlwords that
+    leave operation enabled, targets at their limits), references and unknown IDs, seeded."""
+    rng = random.Random()
+    ids = [0x200 + nd for nd in NODES] + [P.frame_id("reference", 2), 0x7F0, 0x182, 0x281]
+
+    def script(rig: Rig, step: int) -> dict[int, Any]:
+        if step == 1:
+            rng.seed(402)  # the same traffic for both runs
+        for _ in range(rng.randrange(4)):
+            cid = rng.choice(ids)
+            data = bytes(rng.randrange(256) for _ in range(rng.randrange(9)))
+            if cid < 0x300 and len(data) >= 2 and rng.random() < 0.8:
+                data = bytes([0x0F, 0]) + data[2:]  # mostly a controlword that keeps it enabled
+            rig.bus.peer.send(pack_frame(cid, data))
+        if step % 25 == 0:  # re-enable whatever the random controlwords did
+            for nd in NODES:
+                for cw in (0x80, 0x06, 0x07, 0x0F):
+                    rig.sdo(nd, 0x6040, 0, "H", cw)
+        return {}
+
+    got, rig = _compare(drive, 150, script)
+    core_ = rig.node._core
+    assert isinstance(core_, core402.Cia402Core) and core_.c_syncs > 20
+    assert got["stats"]["cia402"]["rpdos_rejected"] > 0
