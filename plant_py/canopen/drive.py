@@ -53,6 +53,7 @@ class Cia402Process:
         self.rx: dict[int, tuple[int, Pdo | None]] = {}  # COB-ID -> (channel, RPDO or None = heartbeat)
         self._sync_n = 0
         self._faulted = [False] * n
+        self._hb_watched = False
         self.stats: dict[str, int] = {"tpdos": 0, "rpdos": 0, "rpdos_rejected": 0,
                                       "rpdos_not_operational": 0, "emcy": 0,
                                       "c_syncs": 0}  # SYNCs the C path ran (plant_py/core402.py)
@@ -75,6 +76,9 @@ class Cia402Process:
         if self.prot.hb_node[i]:
             self.rx[0x700 + self.prot.hb_node[i]] = (i, None)
         self.prot.overspeed_rad_s[i] = int(d[(0x6080, 0)]) * RPM
+        # check_wall can fault only a drive that watches a heartbeat (node and time both set)
+        prot = self.prot
+        self._hb_watched = any(m and t for m, t in zip(prot.hb_node, prot.hb_timeout_s, strict=True))
 
     # -- frames ---------------------------------------------------------------------------------
 
@@ -95,6 +99,8 @@ class Cia402Process:
             self.drives[i].controlword(int(self.dicts[i][(0x6040, 0)]))
 
     def poll(self, t_wall: float) -> None:
+        if not self._hb_watched:
+            return
         for i in range(len(self.dicts)):
             code = self.prot.check_wall(i, t_wall)
             if code is not None:
