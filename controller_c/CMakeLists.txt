@@ -89,6 +89,10 @@ target_compile_definitions(test_codec PRIVATE
   HAND_VECTORS_PATH="${REPO_ROOT}/protocol/hand_vectors.txt")
 add_test(NAME codec COMMAND test_codec)
 
+add_executable(test_plant402 tests/test_plant402.c)
+target_link_libraries(test_plant402 PRIVATE actuator_plant)
+add_test(NAME plant402 COMMAND test_plant402)
+
 add_executable(test_layout tests/test_layout.c)
 target_link_libraries(test_layout PRIVATE actuator_codec)
 add_test(NAME node_layout COMMAND test_layout)
