@@ -5,8 +5,10 @@ one ctypes call per SYNC steps every channel's exact plant (controller_c/src/pla
 same port the sweep uses, bit-equal to :meth:`plant_py.model.Plant.step`), latches the encoders,
 packs Truth(k) then Feedback(k) with the DBC-generated C codec and writes the frames on the node's
 own raw socket (or hands them back for python-can's send). NMT, heartbeats, SDO, command decoding,
-the zero-order hold and the statistics stay in Python (plant_py/node.py). Anything else (faults,
-events, ``cia402``, ``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core".
+the zero-order hold and the statistics stay in Python (plant_py/node.py). The ``cia402`` profile
+has its own C path while every drive is in operation enabled (plant_py/core402.py,
+controller_c/src/plant402.c; :func:`select` hands it over). Anything else (faults, events, E2E,
+``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core".
 
 The C side owns the channel states while it runs; :meth:`CCore.store` copies them back into the
 Python plant (for SDO reads and the statistics). A plant changed from Python after the first SYNC
@@ -29,6 +31,7 @@ from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
 from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
 
 if TYPE_CHECKING:
+    from plant_py.core402 import Cia402Core
     from plant_py.node import PlantNode
 
 PLANT_CORES = ("c", "python")
@@ -109,13 +112,17 @@ def python_path_reason(node: PlantNode) -> str:
     return ""
 
 
-def select(node: PlantNode, want: str) -> CCore | None:
+def select(node: PlantNode, want: str) -> CCore | Cia402Core | None:
     """The C core for this node when asked for and possible; one line on stderr when asked for
     and not possible (a WARNING when the library is missing: the run is slower, not different)."""
     if want not in PLANT_CORES:
         raise ValueError(f"plant core: one of {', '.join(PLANT_CORES)} expected (got {want!r})")
     if want == "python":
         return None
+    if node.profile == "cia402":
+        from plant_py import core402  # the cia402 profile's own C path (controller_c/src/plant402.c)
+
+        return core402.select(node)
     reason = python_path_reason(node)
     if reason:
         print(f"plant_py: plant core: python ({reason}; the C core serves the rig profile's exact plant "
