@@ -50,16 +50,17 @@ static void test_tables(void) {
 static void test_rpdos(void) {
     uint8_t buf[6 * PLANT_CORE_FRAME];
     int lens[6] = {16, 16, 16, 16, 16, 16};
-    const uint8_t ok[6] = {0x0F, 0, 0x18, 0xFC, 0xFF, 0xFF};    /* cw 0x0F, -1000 mV */
-    const uint8_t high[6] = {0x0F, 0, 0x50, 0xC3, 0x03, 0x00};  /* 250000 mV: rejected */
-    const uint8_t leave[6] = {0x07, 0, 0x00, 0x00, 0x00, 0x00}; /* disable operation */
+    const uint8_t ok[6] = {0x0F, 0, 0x18, 0xFC, 0xFF, 0xFF};        /* cw 0x0F, -1000 mV */
+    const uint8_t high[6] = {0x0F, 0, 0x50, 0xC3, 0x03, 0x00};      /* 250000 mV: rejected */
+    const uint8_t leave[6] = {0x07, 0, 0x00, 0x00, 0x00, 0x00};     /* disable operation */
+    const uint8_t ref[8] = {0x0F, 0, 0x18, 0xFC, 0xFF, 0xFF, 0, 0}; /* a host reference, 8 bytes */
     uint8_t ignored_bits[0x800 / 8] = {0};
     ignored_bits[0x682 >> 3] |= 1u << (0x682 & 7);
     plant402_set_ignore(&P, ignored_bits);
     frame(buf, 0x201, 6, ok);
     frame(buf + 16, 0x201, 4, ok); /* shorter than the mapping: rejected */
     frame(buf + 32, 0x201, 6, high);
-    frame(buf + 48, 0x682, 8, ok); /* ignored traffic */
+    frame(buf + 48, 0x682, 8, ref); /* ignored traffic */
     frame(buf + 64, 0x201, 6, leave);
     frame(buf + 80, 0x201, 6, ok);
     int cw[1] = {0};
