@@ -29,6 +29,13 @@ if core.load_library()[0] is None:
     pytest.skip("libactuator_plant.so not built", allow_module_level=True)
 
 
+@pytest.fixture(autouse=True)
+def _cia402_c_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The cia402 C path is opt-in (plant_py/core.py select): these tests are about it."""
+    monkeypatch.setenv("PLANT_PY_CIA402_CORE", "c")
+
+
+
 class _Side:
     def __init__(self, case: Any, plant_core: str) -> None:
         self.socket, self.peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)

@@ -30,6 +30,13 @@ if core.load_library()[0] is None:
 from tests.hil.test_canopen import SLOW, _node402, _remap  # noqa: E402
 
 
+@pytest.fixture(autouse=True)
+def _cia402_c_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The cia402 C path is opt-in (plant_py/core.py select): these tests are about it."""
+    monkeypatch.setenv("PLANT_PY_CIA402_CORE", "c")
+
+
+
 class _PairBus:
     def __init__(self) -> None:
         self.socket, self.peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
