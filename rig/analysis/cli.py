@@ -1,15 +1,4 @@
-"""`rig analyze`: frequency-domain and describing-function analysis of a controller config.
-
-    rig analyze [--config FILE.ini] [--channel N] [--scenario FILE.toml] [--J ..] [--ks ..]
-                [--kt-ra ..] [--f ..] [--Ts ..] [--Tr ..] [--compare FILE.ini ...]
-                [--sweep [--J-grid LO HI N] [--ks-grid LO HI N] [--log-J]]
-                [--step A [--step-samples N]] [--nl small-signal] [--out DIR] [--json]
-                [--drive cst [--conversion ideal|measured|none] [--current-bw-hz HZ] [--ke KE]]
-
-The plant comes from the scenario's [plant] table (the channel's values), else the memo's
-nominal plant, then the explicit overrides. Exit 0 on success (even for an unstable loop: the
-report says so), 2 on bad input.
-"""
+"""`rig analyze`: runs the analysis; its usage and options are in rig/analysis/options.py (CLI_DOC)."""
 
 from __future__ import annotations
 

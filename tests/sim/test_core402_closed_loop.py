@@ -24,15 +24,9 @@ from rig.sim.closedloop import make_law, wire_reference
 
 REPO = Path(__file__).resolve().parents[2]
 P = protocol()
-pytestmark = pytest.mark.sim
+pytestmark = [pytest.mark.sim, pytest.mark.usefixtures("cia402_c_path")]
 if core.load_library()[0] is None:
     pytest.skip("libactuator_plant.so not built", allow_module_level=True)
-
-
-@pytest.fixture(autouse=True)
-def _cia402_c_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The cia402 C path is opt-in (plant_py/core.py select): these tests are about it."""
-    monkeypatch.setenv("PLANT_PY_CIA402_CORE", "c")
 
 
 

@@ -24,17 +24,11 @@ from plant_py.node import PlantNode
 from protocol import NMT_START, od, protocol
 from protocol.frames import CAN_EFF_FLAG, CAN_RTR_FLAG, pack_frame
 
-pytestmark = pytest.mark.unit
+pytestmark = [pytest.mark.unit, pytest.mark.usefixtures("cia402_c_path")]
 P = protocol()
 NODES = (1, 2, 3, 4)
 if core.load_library()[0] is None:
     pytest.skip("libactuator_plant.so not built", allow_module_level=True)
-
-
-@pytest.fixture(autouse=True)
-def _cia402_c_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The cia402 C path is opt-in (plant_py/core.py select): these tests are about it."""
-    monkeypatch.setenv("PLANT_PY_CIA402_CORE", "c")
 
 
 

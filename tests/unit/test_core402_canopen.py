@@ -22,19 +22,12 @@ from plant_py.config import PlantConfig
 from plant_py.node import PlantNode
 from protocol.frames import pack_frame, unpack_frame
 
-pytestmark = pytest.mark.unit
+pytestmark = [pytest.mark.unit, pytest.mark.usefixtures("cia402_c_path")]
 canopen = pytest.importorskip("canopen")
 can = pytest.importorskip("can")
 if core.load_library()[0] is None:
     pytest.skip("libactuator_plant.so not built", allow_module_level=True)
 from tests.hil.test_canopen import SLOW, _node402, _remap  # noqa: E402
-
-
-@pytest.fixture(autouse=True)
-def _cia402_c_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The cia402 C path is opt-in (plant_py/core.py select): these tests are about it."""
-    monkeypatch.setenv("PLANT_PY_CIA402_CORE", "c")
-
 
 
 class _PairBus:
