@@ -43,17 +43,43 @@ from rig.runner import run_case  # noqa: E402
 _LINE = re.compile(r"T:\s*\d+.*?C:\s*(\d+)\s+Min:\s*(\d+)\s+Act:\s*(\d+)\s+Avg:\s*(\d+)\s+Max:\s*(\d+)")
 
 
+HIST_US = 30000  # cyclictest -h: 1 us buckets up to 30 ms (beyond: counted as overflows)
+_HIST = re.compile(r"^(\d{6}) (\d+)$", re.M)
+_HIST_SUM = re.compile(r"^# (Total|Min Latencies|Avg Latencies|Max Latencies|Histogram Overflows):\s*(\d+)",
+                       re.M)
+
+
 def cyclictest_cmd(prio: int, interval_us: int, seconds: float) -> list[str]:
-    return ["cyclictest", "-m", "-q", "-t1", f"-p{prio}", f"-i{interval_us}", f"-D{max(1, round(seconds))}"]
+    return ["cyclictest", "-m", "-q", "-t1", f"-p{prio}", f"-i{interval_us}", f"-D{max(1, round(seconds))}",
+            f"-h{HIST_US}"]
+
+
+def _percentile(hist: list[tuple[int, int]], overflows: int, q: float, max_us: int) -> int:
+    """The q-quantile (0..1) of a latency histogram [(us, count)]; overflows count as max_us."""
+    total = sum(n for _, n in hist) + overflows
+    need, seen = q * total, 0
+    for us, n in hist:
+        seen += n
+        if seen >= need:
+            return us
+    return max_us
 
 
 def parse_cyclictest(text: str) -> dict[str, int]:
-    """The summary line of ``cyclictest -q``: cycles, min, avg, max latency in us."""
+    """cyclictest's figures in us: cycles, min, avg, max and, with ``-h`` (its histogram), p50 and
+    p99. Without a histogram, the summary line of ``cyclictest -q`` (no p50/p99: -1)."""
+    summ = {k: int(v) for k, v in _HIST_SUM.findall(text)}
+    if "Total" in summ and "Max Latencies" in summ:
+        hist = [(int(a), int(b)) for a, b in _HIST.findall(text) if int(b)]
+        mx, over = summ["Max Latencies"], summ.get("Histogram Overflows", 0)
+        return {"cycles": summ["Total"], "min_us": summ.get("Min Latencies", -1),
+                "avg_us": summ.get("Avg Latencies", -1), "max_us": mx,
+                "p50_us": _percentile(hist, over, 0.5, mx), "p99_us": _percentile(hist, over, 0.99, mx)}
     found = list(_LINE.finditer(text))
     if not found:
         raise SystemExit(f"cyclictest printed no summary line:\n{text}")
     c, mn, _act, avg, mx = (int(x) for x in found[-1].groups())
-    return {"cycles": c, "min_us": mn, "avg_us": avg, "max_us": mx}
+    return {"cycles": c, "min_us": mn, "avg_us": avg, "max_us": mx, "p50_us": -1, "p99_us": -1}
 
 
 def _ratio(x: float | None, floor: float) -> str:
@@ -63,8 +89,10 @@ def _ratio(x: float | None, floor: float) -> str:
 def report(lat: dict[str, Any], idle: dict[str, int], loaded: dict[str, int], in_vm: bool) -> list[str]:
     """The rig's figures and their ratios to the cyclictest max (idle and side by side)."""
     target_us = 2000 if in_vm else 200
-    out = [f"cyclictest idle: avg {idle['avg_us']} us, max {idle['max_us']} us ({idle['cycles']} cycles); "
-           f"side by side: avg {loaded['avg_us']} us, max {loaded['max_us']} us ({loaded['cycles']} cycles)"]
+    out = [f"cyclictest idle: avg {idle['avg_us']} us, p50 {idle['p50_us']} us, p99 {idle['p99_us']} us, "
+           f"max {idle['max_us']} us ({idle['cycles']} cycles); side by side: avg {loaded['avg_us']} us, "
+           f"p50 {loaded['p50_us']} us, p99 {loaded['p99_us']} us, max {loaded['max_us']} us "
+           f"({loaded['cycles']} cycles)"]
     rows = [("SYNC lateness", lat.get("sync_lateness_us"))]
     rows += [("SYNC -> last feedback", lat.get("sync_to_last_feedback_us"))]
     for c in lat["channels"]:
@@ -83,6 +111,10 @@ def report(lat: dict[str, Any], idle: dict[str, int], loaded: dict[str, int], in
     out.append(f"target SYNC -> feedback p99 <= 2x cyclictest max ({2 * floor} us): "
                f"{'met' if worst <= 2 * floor else 'NOT met'} ({worst:.0f} us); "
                f"< {target_us} us ({'VM' if in_vm else 'host'}): {'met' if worst < target_us else 'NOT met'}")
+    # SYNC -> feedback holds at least one wake-up of the emulator: the floor's own p99 bounds it below
+    out.append(f"floor: one SCHED_FIFO wake-up's p99 is {idle['p99_us']} us idle, {loaded['p99_us']} us "
+               f"side by side; SYNC -> feedback p99 / floor p99 (side by side): "
+               f"{_ratio(worst, loaded['p99_us'])}")
     miss = [c["command_missing"] + c["command_late"] for c in lat["channels"]]
     out.append(f"late or missing commands per channel: {miss}; late SYNCs {lat.get('late_syncs')}")
     return out
