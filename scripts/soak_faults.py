@@ -8,16 +8,24 @@ The run is a generated scenario: w_r1 repeated on every channel for the whole ru
 real time, controller_c/config/faults.ini, and one [[bus.faults]] window per slot (--slot-s, 10 s):
 slot 0 nominal, then the kinds of SOAK_MATRIX one after another, each from 1 s into its slot, over
 and over. Nothing is gated (the faulted channels are expected to fault): the run passes when every
-cycle completed, no process failed and the gateway acted on every kind. Writes soak.json and the
-usual run folder under runs/soak_faults/; prints the figures.
+cycle completed, no process failed, the gateway acted on every kind and the recording reads back
+with every cycle. Writes soak.json and the usual run folder under runs/soak_faults/; prints the figures.
+
+Inside the VM (RIG_IN_VM=1) the guest only runs the processes and leaves the raw recording.canlog
+(an hour is ~2.3 million frames: writing the MCAP and scoring them in the emulated guest would take
+far longer than the soak); the host then finishes the run folder natively, as `rig run` does
+(rig/vmrun.py):
+
+    python scripts/soak_faults.py --finish runs/soak_faults/<run folder>
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
-import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -28,10 +36,14 @@ if str(REPO) not in sys.path:
 import numpy as np  # noqa: E402
 
 from rig.bus.canif import bring_up_vcan  # noqa: E402
-from rig.bus.execute import Processes  # noqa: E402
+from rig.bus.execute import Processes, run_bus  # noqa: E402
+from rig.bus.guest import BUS_JSON, bus_record  # noqa: E402
+from rig.bus.plan import plan_case, run_dir  # noqa: E402
 from rig.inputs import profiles  # noqa: E402
 from rig.inputs.case import load_case  # noqa: E402
-from rig.runner import run_case  # noqa: E402
+from rig.record.provenance import versions  # noqa: E402
+from rig.runner import score_run  # noqa: E402
+from rig.vmrun import bus_from_folder  # noqa: E402
 from scripts.soak_rt import rss_kb  # noqa: E402  (one /proc reader for both soaks)
 
 GW_MAX_FAULTS = 1024  # controller_c/src/gw.h
@@ -112,7 +124,11 @@ def soak_scenario(minutes: float, slot_s: float, dt_s: float, tmp: Path) -> tupl
     return out, names
 
 
-def report(res: Any, probe: RssProbe, minutes: float, names: list[str]) -> dict[str, Any]:
+SOURCE = "soak_source"  # the generated scenario and CSV, kept in the run folder for --finish
+GUEST_JSON = "soak_guest.json"  # what the guest measured (RSS), for --finish
+
+
+def report(res: Any, rss: dict[str, Any], minutes: float, names: list[str]) -> dict[str, Any]:
     gw_path = res.out_dir / "gateway_stats.json"
     gw = json.loads(gw_path.read_text()) if gw_path.is_file() else {}
     ctl, plant = res.controller_stats or {}, res.plant_stats or {}
@@ -121,32 +137,51 @@ def report(res: Any, probe: RssProbe, minutes: float, names: list[str]) -> dict[
     overruns = {"controller": ctl.get("overruns"), "plant_sync_gaps": plant.get("sync_gaps")}
     kinds_hit = dict(gw.get("hits") or {})
     return {"minutes": minutes, "cycles": res.cycles_done, "cycles_expected": res.cycles_expected,
-            "error": res.error, "fault_slots": len(names) - 1, "rss_kb_start": probe.first,
-            "rss_kb_end": probe.last, "overruns": overruns, "gateway_hits": kinds_hit,
+            "error": res.error, "fault_slots": len(names) - 1, "rss_kb_start": rss.get("first"),
+            "rss_kb_end": rss.get("last"), "overruns": overruns, "gateway_hits": kinds_hit,
             "controller": ctl, "plant": plant, "gateway": gw}
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--minutes", type=float, default=60.0)
-    ap.add_argument("--slot-s", type=float, default=10.0, help="one fault window per slot of this length")
-    ap.add_argument("--interface", default="vcan0")
-    ap.add_argument("--out", type=Path, default=REPO / "runs" / "soak_faults")
-    ns = ap.parse_args()
-    if not (ns.minutes > 0 and ns.slot_s >= 3.0):
-        ap.error("--minutes must be > 0 and --slot-s >= 3 (the longest window is 1 s from 1 s in)")
-    bring_up_vcan(ns.interface)
-    with tempfile.TemporaryDirectory() as tmp:
-        path, names = soak_scenario(ns.minutes, ns.slot_s, 0.02, Path(tmp))
-        case = load_case(path)
-        probe = RssProbe()
-        res = run_case(case, ns.interface, ns.out, on_cycle=probe)
-    soak = report(res, probe, ns.minutes, names)
-    (res.out_dir / "soak.json").write_text(json.dumps(soak, indent=2) + "\n")
+def run_soak(minutes: float, slot_s: float, interface: str, out_root: Path) -> Path:
+    """The processes' part: the run folder, its raw recording.canlog, bus.json and the RSS figures."""
+    bring_up_vcan(interface)
+    d = run_dir(out_root, "soak_faults")
+    (d / SOURCE).mkdir(parents=True)
+    path, names = soak_scenario(minutes, slot_s, 0.02, d / SOURCE)
+    case = load_case(path)
+    plan = plan_case(case, interface, d, versions=versions())
+    probe = RssProbe()
+    t0 = time.monotonic()
+    print(f"soak_faults: {minutes} min in real time, {len(names) - 1} fault windows; run folder {d}",
+          flush=True)
+    bus = run_bus(plan, on_cycle=probe, record=False)
+    (d / BUS_JSON).write_text(json.dumps(bus_record(bus, time.monotonic() - t0)) + "\n")
+    (d / GUEST_JSON).write_text(json.dumps({"minutes": minutes, "names": names, "interface": interface,
+                                            "rss": {"first": probe.first, "last": probe.last}}) + "\n")
+    return d
+
+
+def finish(d: Path) -> int:
+    """The host's part: recording.mcap from the .canlog, extraction and scoring, soak.json, the verdict."""
+    meta = json.loads((d / GUEST_JSON).read_text())
+    case = load_case(d / SOURCE / "soak_faults.toml")
+    plan = plan_case(case, meta["interface"], d, versions=versions())
+    t0 = time.monotonic()
+    bus, guest_s = bus_from_folder(plan)
+    res = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
+    names = meta["names"]
+    soak = report(res, meta["rss"], meta["minutes"], names)
+    soak["recording_cycles"] = res.data.cycles if res.data is not None else 0
+    (d / "soak.json").write_text(json.dumps(soak, indent=2) + "\n")
+    return _print(soak, res, d)
+
+
+def _print(soak: dict[str, Any], res: Any, d: Path) -> int:
     ctl, plant = soak["controller"], soak["plant"]
-    print(f"soak_faults {ns.minutes} min: {res.cycles_done}/{res.cycles_expected} cycles, "
-          f"{soak['fault_slots']} fault windows, error: {res.error}")
-    print(f"  RSS kB start {probe.first}\n  RSS kB end   {probe.last}")
+    print(f"soak_faults {soak['minutes']} min: {res.cycles_done}/{res.cycles_expected} cycles, "
+          f"{soak['fault_slots']} fault windows, error: {res.error}; recording.mcap "
+          f"{soak['recording_cycles']} cycles")
+    print(f"  RSS kB start {soak['rss_kb_start']}\n  RSS kB end   {soak['rss_kb_end']}")
     print(f"  overruns {soak['overruns']}")
     print(f"  gateway hits {soak['gateway_hits']}, queue_full {soak['gateway'].get('queue_full')}")
     for key in ("supervision", "missing_feedback", "late_feedback", "missing_reference", "stale_frames",
@@ -155,12 +190,36 @@ def main() -> int:
     for key in ("missing_commands", "stale_commands", "sync_gaps", "malformed_frames", "unknown_ids",
                 "tx_errors", "frames_sent", "frames_received"):
         print(f"  plant {key}: {plant.get(key)}")
-    print(f"  soak.json: {res.out_dir / 'soak.json'}")
+    print(f"  soak.json: {d / 'soak.json'}")
     kinds = {f.split("\n")[0].split('"')[1] for _n, f in SOAK_MATRIX[:max(0, soak["fault_slots"])]}
     every_kind = all((soak["gateway_hits"].get(k) or 0) > 0 for k in kinds)
-    ok = res.error is None and res.cycles_done == res.cycles_expected and every_kind
+    ok = (res.error is None and res.cycles_done == res.cycles_expected == soak["recording_cycles"]
+          and every_kind)
     print("PASS" if ok else "FAIL")
     return 0 if ok else 1
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--slot-s", type=float, default=10.0, help="one fault window per slot of this length")
+    ap.add_argument("--interface", default="vcan0")
+    ap.add_argument("--out", type=Path, default=REPO / "runs" / "soak_faults")
+    ap.add_argument("--finish", type=Path, metavar="RUN_DIR",
+                    help="record, score and report a run folder the VM left (on the host)")
+    ns = ap.parse_args()
+    if ns.finish is not None:
+        if not (ns.finish / GUEST_JSON).is_file():
+            ap.error(f"{ns.finish}: no {GUEST_JSON} (not a soak_faults run folder, or the run never ended)")
+        return finish(ns.finish)
+    if not (ns.minutes > 0 and ns.slot_s >= 3.0):
+        ap.error("--minutes must be > 0 and --slot-s >= 3 (the longest window is 1 s from 1 s in)")
+    d = run_soak(ns.minutes, ns.slot_s, ns.interface, ns.out)
+    if os.environ.get("RIG_IN_VM") == "1":
+        print("soak_faults: processes done; finish on the host:\n"
+              f"  python scripts/soak_faults.py --finish {d}", flush=True)
+        return 0
+    return finish(d)
 
 
 if __name__ == "__main__":

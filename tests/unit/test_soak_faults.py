@@ -55,3 +55,11 @@ def test_an_hour_fits_the_gateway(tmp_path: Path) -> None:
 def test_gw_max_faults_matches_the_c_header() -> None:
     text = (REPO / "controller_c" / "src" / "gw.h").read_text()
     assert f"#define GW_MAX_FAULTS {_soak().GW_MAX_FAULTS} " in text
+
+
+def test_finish_of_a_folder_that_is_no_soak_is_a_clear_error(tmp_path: Path) -> None:
+    import sys
+
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "soak_faults.py"), "--finish", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 2 and "not a soak_faults run folder" in r.stderr, r.stderr
