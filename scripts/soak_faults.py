@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -35,16 +33,8 @@ if str(REPO) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from rig.bus.canif import bring_up_vcan  # noqa: E402
-from rig.bus.execute import Processes, run_bus  # noqa: E402
-from rig.bus.guest import BUS_JSON, bus_record  # noqa: E402
-from rig.bus.plan import plan_case, run_dir  # noqa: E402
 from rig.inputs import profiles  # noqa: E402
-from rig.inputs.case import load_case  # noqa: E402
-from rig.record.provenance import versions  # noqa: E402
-from rig.runner import score_run  # noqa: E402
-from rig.vmrun import bus_from_folder  # noqa: E402
-from scripts.soak_rt import rss_kb  # noqa: E402  (one /proc reader for both soaks)
+from scripts import soaklib  # noqa: E402  (what both soaks share)
 
 GW_MAX_FAULTS = 1024  # controller_c/src/gw.h
 PROFILE_STEP_S = 0.05  # the CSV's sampling of w_r1 (linear interpolation between rows)
@@ -64,28 +54,6 @@ SOAK_MATRIX: tuple[tuple[str, str], ...] = (
     ("link down", 'kind = "link_down"\ncycles = 10'),
 )
 PROCS = ("controller", "plant", "gateway", "host")
-
-
-class RssProbe:
-    """on_cycle hook: RSS of every process at cycle 10 and at the latest cycle all were alive."""
-
-    def __init__(self) -> None:
-        self.first: dict[str, int | None] = {}
-        self.last: dict[str, int | None] = {}
-        self.cycle = 0
-
-    def __call__(self, k: int, procs: Processes) -> None:
-        if k <= self.cycle or (self.first and k % 50):  # every cycle until the first figures, then 1 Hz
-            return
-        self.cycle = k
-        now: dict[str, int | None] = {}
-        for name in PROCS:
-            p = getattr(procs, name)
-            now[name] = rss_kb(p.pid) if p is not None and p.poll() is None else None
-        if not self.first and k >= 10:
-            self.first = now
-        if all(v is not None for v in now.values()):
-            self.last = now
 
 
 def profile_csv(seconds: float, path: Path) -> Path:
@@ -124,10 +92,6 @@ def soak_scenario(minutes: float, slot_s: float, dt_s: float, tmp: Path) -> tupl
     return out, names
 
 
-SOURCE = "soak_source"  # the generated scenario and CSV, kept in the run folder for --finish
-GUEST_JSON = "soak_guest.json"  # what the guest measured (RSS), for --finish
-
-
 def report(res: Any, rss: dict[str, Any], minutes: float, names: list[str]) -> dict[str, Any]:
     gw_path = res.out_dir / "gateway_stats.json"
     gw = json.loads(gw_path.read_text()) if gw_path.is_file() else {}
@@ -144,33 +108,18 @@ def report(res: Any, rss: dict[str, Any], minutes: float, names: list[str]) -> d
 
 def run_soak(minutes: float, slot_s: float, interface: str, out_root: Path) -> Path:
     """The processes' part: the run folder, its raw recording.canlog, bus.json and the RSS figures."""
-    bring_up_vcan(interface)
-    d = run_dir(out_root, "soak_faults")
-    (d / SOURCE).mkdir(parents=True)
-    path, names = soak_scenario(minutes, slot_s, 0.02, d / SOURCE)
-    case = load_case(path)
-    plan = plan_case(case, interface, d, versions=versions())
-    probe = RssProbe()
-    t0 = time.monotonic()
+    d = soaklib.source_dir(out_root, "soak_faults")
+    path, names = soak_scenario(minutes, slot_s, 0.02, d / soaklib.SOURCE)
     print(f"soak_faults: {minutes} min in real time, {len(names) - 1} fault windows; run folder {d}",
           flush=True)
-    bus = run_bus(plan, on_cycle=probe, record=False)
-    (d / BUS_JSON).write_text(json.dumps(bus_record(bus, time.monotonic() - t0)) + "\n")
-    (d / GUEST_JSON).write_text(json.dumps({"minutes": minutes, "names": names, "interface": interface,
-                                            "rss": {"first": probe.first, "last": probe.last}}) + "\n")
+    soaklib.run_processes(path, interface, d, soaklib.RssProbe(PROCS), {"minutes": minutes, "names": names})
     return d
 
 
 def finish(d: Path) -> int:
     """The host's part: recording.mcap from the .canlog, extraction and scoring, soak.json, the verdict."""
-    meta = json.loads((d / GUEST_JSON).read_text())
-    case = load_case(d / SOURCE / "soak_faults.toml")
-    plan = plan_case(case, meta["interface"], d, versions=versions())
-    t0 = time.monotonic()
-    bus, guest_s = bus_from_folder(plan)
-    res = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
-    names = meta["names"]
-    soak = report(res, meta["rss"], meta["minutes"], names)
+    _case, res, meta = soaklib.finish_run(d)
+    soak = report(res, meta["rss"], meta["minutes"], meta["names"])
     soak["recording_cycles"] = res.data.cycles if res.data is not None else 0
     (d / "soak.json").write_text(json.dumps(soak, indent=2) + "\n")
     return _print(soak, res, d)
@@ -209,15 +158,15 @@ def main() -> int:
                     help="record, score and report a run folder the VM left (on the host)")
     ns = ap.parse_args()
     if ns.finish is not None:
-        if not (ns.finish / GUEST_JSON).is_file():
-            ap.error(f"{ns.finish}: no {GUEST_JSON} (not a soak_faults run folder, or the run never ended)")
+        if not soaklib.is_soak_folder(ns.finish):
+            ap.error(f"{ns.finish}: no {soaklib.GUEST_JSON} (not a soak_faults run folder, or the run "
+                     "never ended)")
         return finish(ns.finish)
     if not (ns.minutes > 0 and ns.slot_s >= 3.0):
         ap.error("--minutes must be > 0 and --slot-s >= 3 (the longest window is 1 s from 1 s in)")
     d = run_soak(ns.minutes, ns.slot_s, ns.interface, ns.out)
-    if os.environ.get("RIG_IN_VM") == "1":
-        print("soak_faults: processes done; finish on the host:\n"
-              f"  python scripts/soak_faults.py --finish {d}", flush=True)
+    if soaklib.in_vm():
+        print(soaklib.finish_hint("soak_faults", d), flush=True)
         return 0
     return finish(d)
 

@@ -2,9 +2,11 @@
 controller at start and end, and the missed commands (target: none). docs/realtime.md.
 
     python -m rig.bus.vm --timeout-s 1500 -- python scripts/soak_rt.py [--minutes 10]
+    python scripts/soak_rt.py --finish runs/soak_rt/<run folder>     # on the host, after the VM
 
 Writes the run folder under runs/soak_rt/ with latency_hist.png and soak.json beside the usual
-recording and summary; prints the figures.
+recording and summary; prints the figures. Inside the VM the guest only runs the processes; the
+host then records, scores and draws the run folder (scripts/soaklib.py says why).
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -22,42 +23,9 @@ if str(REPO) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from rig.bus.canif import bring_up_vcan  # noqa: E402
-from rig.bus.execute import Processes  # noqa: E402
-from rig.inputs.case import load_case  # noqa: E402
 from rig.record.canlog import read_canlog  # noqa: E402
-from rig.runner import run_case  # noqa: E402
 from rig.score.latency import chain_arrays, sync_lateness_ns  # noqa: E402
-
-
-def rss_kb(pid: int) -> int | None:
-    try:
-        for ln in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if ln.startswith("VmRSS:"):
-                return int(ln.split()[1])
-    except OSError:
-        return None
-    return None
-
-
-class RssProbe:
-    """on_cycle hook: RSS of plant and controller at the first cycle and at the latest one."""
-
-    def __init__(self) -> None:
-        self.first: dict[str, int | None] = {}
-        self.last: dict[str, int | None] = {}
-        self.cycle = 0
-
-    def __call__(self, k: int, procs: Processes) -> None:
-        if k <= self.cycle:
-            return
-        self.cycle = k
-        now = {name: rss_kb(p.pid) if p is not None and p.poll() is None else None
-               for name, p in (("plant", procs.plant), ("controller", procs.controller))}
-        if not self.first and k >= 10:
-            self.first = now
-        if all(v is not None for v in now.values()):
-            self.last = now
+from scripts import soaklib  # noqa: E402  (what both soaks share)
 
 
 def histograms(canlog: Path, node_ids: tuple[int, ...], dt_s: float, png: Path) -> None:
@@ -95,37 +63,53 @@ def soak_scenario(src: Path, minutes: float, tmp: Path) -> Path:
     return out
 
 
+def finish(d: Path, minutes: float) -> int:
+    """The host's part: record and score the run folder, the histograms, soak.json, the figures."""
+    case, res, meta = soaklib.finish_run(d)
+    rss = meta["rss"]
+    lat: dict[str, Any] = res.latency or {"channels": []}
+    histograms(d / "recording.canlog", case.node_ids, case.dt_s, d / "latency_hist.png")
+    missed = [c["command_missing"] + c["command_late"] for c in lat["channels"]]
+    soak = {"minutes": minutes, "cycles": res.cycles_done, "rss_kb_start": rss["first"],
+            "rss_kb_end": rss["last"], "missed_commands": missed,
+            "plant_missing_commands": (res.plant_stats or {}).get("missing_commands"),
+            "latency": lat, "passed": res.passed, "error": res.error}
+    (d / "soak.json").write_text(json.dumps(soak, indent=2) + "\n")
+    print(f"soak {minutes} min: {res.cycles_done} cycles, {'PASS' if res.passed else 'FAIL'}; "
+          f"RSS kB start {rss['first']} end {rss['last']}; missed commands per channel {missed}; plant "
+          f"missing commands {soak['plant_missing_commands']}")
+    for c in lat["channels"]:
+        print(f"  ch{c['channel']}: SYNC->feedback us {c['sync_to_feedback_us']}, SYNC->command us "
+              f"{c['sync_to_command_us']}, feedback late/missing "
+              f"{c['feedback_late']}/{c['feedback_missing']}")
+    print(f"  SYNC lateness us {lat.get('sync_lateness_us')}, late SYNCs {lat.get('late_syncs')}")
+    print(f"  histograms: {d / 'latency_hist.png'}")
+    return 0 if res.passed and not any(missed) else 1
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "realtime_wr1.toml")
     ap.add_argument("--interface", default="vcan0")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "soak_rt")
+    ap.add_argument("--finish", type=Path, metavar="RUN_DIR",
+                    help="record, score and draw a run folder the VM left (on the host)")
     ns = ap.parse_args()
-    bring_up_vcan(ns.interface)
-    with tempfile.TemporaryDirectory() as tmp:
-        case = load_case(soak_scenario(ns.scenario, ns.minutes, Path(tmp)))
-        probe = RssProbe()
-        res = run_case(case, ns.interface, ns.out, on_cycle=probe)
-    lat: dict[str, Any] = res.latency or {"channels": []}
-    histograms(res.out_dir / "recording.canlog", case.node_ids, case.dt_s, res.out_dir / "latency_hist.png")
-    missed = [c["command_missing"] + c["command_late"] for c in lat["channels"]]
-    soak = {"minutes": ns.minutes, "cycles": res.cycles_done, "rss_kb_start": probe.first,
-            "rss_kb_end": probe.last, "missed_commands": missed,
-            "plant_missing_commands": (res.plant_stats or {}).get("missing_commands"),
-            "latency": lat, "passed": res.passed, "error": res.error}
-    (res.out_dir / "soak.json").write_text(json.dumps(soak, indent=2) + "\n")
-    print(f"soak {ns.minutes} min: {res.cycles_done} cycles, {'PASS' if res.passed else 'FAIL'}; "
-          "RSS kB start "
-          f"{probe.first} end {probe.last}; missed commands per channel {missed}; plant missing commands "
-          f"{soak['plant_missing_commands']}")
-    for c in lat["channels"]:
-        print(f"  ch{c['channel']}: SYNC->feedback us {c['sync_to_feedback_us']}, SYNC->command us "
-              f"{c['sync_to_command_us']}, feedback late/missing "
-              f"{c['feedback_late']}/{c['feedback_missing']}")
-    print(f"  SYNC lateness us {lat.get('sync_lateness_us')}, late SYNCs {lat.get('late_syncs')}")
-    print(f"  histograms: {res.out_dir / 'latency_hist.png'}")
-    return 0 if res.passed and not any(missed) else 1
+    if ns.finish is not None:
+        if not soaklib.is_soak_folder(ns.finish):
+            ap.error(f"{ns.finish}: no {soaklib.GUEST_JSON} (not a soak_rt run folder, or the run "
+                     "never ended)")
+        return finish(ns.finish, json.loads((ns.finish / soaklib.GUEST_JSON).read_text())["minutes"])
+    d = soaklib.source_dir(ns.out, f"soak_{ns.scenario.stem}")
+    path = soak_scenario(ns.scenario, ns.minutes, d / soaklib.SOURCE)
+    print(f"soak_rt: {ns.minutes} min of {ns.scenario.name} in real time; run folder {d}", flush=True)
+    soaklib.run_processes(path, ns.interface, d, soaklib.RssProbe(("plant", "controller"), every=1),
+                          {"minutes": ns.minutes})
+    if soaklib.in_vm():
+        print(soaklib.finish_hint("soak_rt", d), flush=True)
+        return 0
+    return finish(d, ns.minutes)
 
 
 if __name__ == "__main__":
