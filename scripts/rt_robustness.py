@@ -55,22 +55,27 @@ def line(i: int, res: ScenarioResult) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=10)
-    ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "realtime_wr1.toml")
+    ap.add_argument("--scenario", type=Path, action="append",
+                    help="the real-time case (default scenarios/realtime_wr1.toml); given more than once, "
+                         "the scenarios alternate run by run, each --runs times (an A/B side by side)")
     ap.add_argument("--interface", default="vcan0")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "rt_robustness")
     ns = ap.parse_args()
     if shutil.which("candump") is None:
         raise SystemExit("candump not found: apt-get install can-utils")
+    paths = ns.scenario or [REPO / "scenarios" / "realtime_wr1.toml"]
     bring_up_vcan(ns.interface)
-    case = load_case(ns.scenario)
+    cases = [load_case(p) for p in paths]
     ns.out.mkdir(parents=True, exist_ok=True)
-    failed = 0
+    failed = [0] * len(cases)
     for i in range(1, ns.runs + 1):
-        res = run_with_candump(case, ns.interface, ns.out, ns.out / f"candump-{i}.log")
-        failed += not res.passed
-        print(line(i, res), flush=True)
-    print(f"{ns.runs - failed} of {ns.runs} runs passed ({ns.scenario.name}, candump listening)")
-    return 1 if failed else 0
+        for j, case in enumerate(cases):
+            res = run_with_candump(case, ns.interface, ns.out, ns.out / f"candump-{i}-{j + 1}.log")
+            failed[j] += not res.passed
+            print(line(i, res) + (f" [{paths[j].name}]" if len(cases) > 1 else ""), flush=True)
+    for p, f in zip(paths, failed, strict=True):
+        print(f"{ns.runs - f} of {ns.runs} runs passed ({p.name}, candump listening)")
+    return 1 if any(failed) else 0
 
 
 if __name__ == "__main__":
