@@ -6,13 +6,21 @@ difference of the two timestamps (the gateway's read, fault logic and write). Pr
 p99 and max. Needs vcan (natively, or in the VM: ``python -m rig.bus.vm -- python
 bench/bench_gateway.py``; figures from the VM are not native figures).
 
-    python bench/bench_gateway.py [--frames 2000] [--interface vcan0]
+``--fake``: natively on a kernel without SocketCAN, the same gateway binary with its two CAN
+sockets turned into AF_UNIX SOCK_SEQPACKET connections to this script (LD_PRELOAD of
+controller_c/tests/fakecan.c, one 16-byte struct can_frame per packet). The latency is then taken
+here, from the send on the controller side to the return of the blocking receive on the drive
+side: the gateway's wake-up, read, fault logic and write, plus this script's own wake-up; an upper
+bound of what the gateway adds (no vcan kernel path in it).
+
+    python bench/bench_gateway.py [--frames 2000] [--interface vcan0] [--fake]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import select
 import socket
 import struct
@@ -90,12 +98,64 @@ def measure(iface: str, frames: int) -> np.ndarray:
     return np.asarray(lat, dtype=np.float64) / 1e3  # µs
 
 
+def measure_fake(frames: int) -> np.ndarray:
+    """The gateway over fake CAN sockets (see the module docstring): latencies in µs."""
+    lib = BUILD_DIR / "libfakecan.so"
+    if not lib.is_file():
+        raise SystemExit(f"{lib} not built (cmake --build build/controller_c)")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / "bus.sock")
+        srv = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        srv.bind(path)
+        srv.listen(2)
+        cfg = Path(tmp) / "gw.cfg"
+        cfg.write_text("clock dt_us=20000\n")
+        env = {**os.environ, "LD_PRELOAD": str(lib), "FAKECAN_SOCKET": path,
+               "FAKECAN_IFACE": "vcan0,vcan1"}
+        gw = subprocess.Popen(gateway_cmd(BUILD_DIR / "gateway", "vcan0", cfg, Path(tmp) / "stats.json"),
+                              stdout=subprocess.PIPE, env=env)
+        conns: list[socket.socket] = []
+        try:
+            srv.settimeout(10.0)
+            conns = [srv.accept()[0], srv.accept()[0]]  # the gateway opens --ctrl first, then --drive
+            ctrl, drive = conns
+            assert gw.stdout is not None and gw.stdout.readline().strip() == b"READY"
+            drive.settimeout(2.0)
+            lat = []
+            for i in range(frames):
+                t0 = time.perf_counter_ns()
+                ctrl.send(FRAME.pack(0x123, 8, struct.pack("<Q", i)))
+                got = drive.recv(16)
+                lat.append(time.perf_counter_ns() - t0)
+                if FRAME.unpack(got)[2] != struct.pack("<Q", i):
+                    raise RuntimeError(f"frame {i}: forwarded {got!r}")
+        finally:
+            gw.terminate()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                gw.wait(5)
+            if gw.poll() is None:
+                gw.kill()
+                gw.wait()
+            if gw.stdout is not None:
+                gw.stdout.close()
+            for c in [*conns, srv]:
+                c.close()
+    return np.asarray(lat, dtype=np.float64) / 1e3  # µs
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--interface", default="vcan0")
+    ap.add_argument("--fake", action="store_true", help="no vcan: fake CAN sockets (module docstring)")
     ns = ap.parse_args()
     t0 = time.monotonic()
+    if ns.fake:
+        us = measure_fake(ns.frames)
+        print(f"gateway forwarding latency over fake CAN sockets (natively, AF_UNIX SEQPACKET), {len(us)} "
+              f"frames one at a time, send to receive: median {np.median(us):.1f} us, "
+              f"p99 {np.percentile(us, 99):.1f} us, max {us.max():.1f} us ({time.monotonic() - t0:.1f} s)")
+        return 0
     us = measure(ns.interface, ns.frames)
     print(f"gateway forwarding latency, {len(us)} frames one at a time, kernel timestamps "
           f"{ns.interface} -> {drive_side(ns.interface)}: median {np.median(us):.1f} us, "

@@ -1,8 +1,10 @@
 /* LD_PRELOAD shim for tests on kernels without SocketCAN: socket(PF_CAN) becomes an AF_UNIX
  * SOCK_SEQPACKET connection to $FAKECAN_SOCKET, where the test plays the bus (one 16-byte
  * struct can_frame per packet, so every read/write-size check in main.c still applies).
- * if_nametoindex() knows only $FAKECAN_IFACE; any other name goes to libc (-> ENODEV), which
- * exercises the "no such device" path. CAN_RAW setsockopt and AF_CAN bind succeed as no-ops;
+ * Each socket(PF_CAN) is a new connection, in order (the gateway's two interfaces are two; the
+ * server tells them apart by the order it accepts them). if_nametoindex() knows only the names in
+ * $FAKECAN_IFACE (comma-separated); any other name goes to libc (-> ENODEV), which exercises the
+ * "no such device" path. CAN_RAW setsockopt and AF_CAN bind succeed as no-ops;
  * the filter set is written to $FAKECAN_FILTERS (one hex id per line) so a test can check it.
  * Test-only: never linked into actuator_controller. */
 #include <dlfcn.h>
@@ -18,7 +20,18 @@
 #include <linux/can.h>
 #include <linux/can/raw.h>
 
-static int fake_fd = -1;
+#define MAX_FAKE 8
+static int fake_fds[MAX_FAKE];
+static int n_fake;
+
+static int is_fake(int fd) {
+    for (int i = 0; i < n_fake; i++) {
+        if (fake_fds[i] == fd) {
+            return 1;
+        }
+    }
+    return 0;
+}
 
 int socket(int domain, int type, int protocol) {
     static int (*real_socket)(int, int, int);
@@ -43,7 +56,9 @@ int socket(int domain, int type, int protocol) {
         errno = e;
         return -1;
     }
-    fake_fd = fd;
+    if (n_fake < MAX_FAKE) {
+        fake_fds[n_fake++] = fd;
+    }
     return fd;
 }
 
@@ -53,8 +68,14 @@ unsigned int if_nametoindex(const char *name) {
         *(void **)&real = dlsym(RTLD_NEXT, "if_nametoindex");
     }
     const char *fake = getenv("FAKECAN_IFACE");
-    if (fake && strcmp(name, fake) == 0) {
-        return 42;
+    size_t n = strlen(name);
+    for (unsigned idx = 42; fake && *fake; idx++) {
+        const char *end = strchr(fake, ',');
+        size_t len = end ? (size_t)(end - fake) : strlen(fake);
+        if (len == n && strncmp(fake, name, n) == 0) {
+            return idx;
+        }
+        fake = end ? end + 1 : fake + len;
     }
     return real(name);
 }
@@ -64,7 +85,7 @@ int setsockopt(int fd, int level, int optname, const void *optval, socklen_t opt
     if (real == NULL) {
         *(void **)&real = dlsym(RTLD_NEXT, "setsockopt");
     }
-    if (fd == fake_fd && level == SOL_CAN_RAW) {
+    if (is_fake(fd) && level == SOL_CAN_RAW) {
         const char *out = getenv("FAKECAN_FILTERS");
         if (optname == CAN_RAW_FILTER && out) {
             FILE *f = fopen(out, "w");
@@ -86,7 +107,7 @@ int bind(int fd, const struct sockaddr *addr, socklen_t len) {
     if (real == NULL) {
         *(void **)&real = dlsym(RTLD_NEXT, "bind");
     }
-    if (fd == fake_fd && addr->sa_family == AF_CAN) {
+    if (is_fake(fd) && addr->sa_family == AF_CAN) {
         return 0;
     }
     return real(fd, addr, len);
@@ -102,7 +123,7 @@ ssize_t write(int fd, const void *buf, size_t n) {
         *(void **)&real = dlsym(RTLD_NEXT, "write");
     }
     const char *after = getenv("FAKECAN_FAIL_AFTER");
-    if (fd == fake_fd && after && ++writes > atol(after)) {
+    if (is_fake(fd) && after && ++writes > atol(after)) {
         const char *e = getenv("FAKECAN_FAIL_ERRNO");
         errno = e && strcmp(e, "ENETDOWN") == 0 ? ENETDOWN : ENOBUFS;
         return -1;
