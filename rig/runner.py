@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 from rig.bus.execute import BusRun, OnCycle, PlantServer, run_bus
 from rig.bus.plan import RunPlan, plan_case, run_dir
@@ -18,6 +19,7 @@ from rig.progress import Progress
 from rig.record.extract import extract_cycles
 from rig.record.provenance import versions
 from rig.score.latency import chain_latency
+from rig.score.reaction import check_reaction
 from rig.score.result import ScenarioResult, score_cycles
 
 
@@ -52,7 +54,9 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
                          bounds=case.scenario.acceptance.bounds,
                          case_s=case_s_before + time.monotonic() - t0,
                          latency=chain_latency(bus.frames, plan.node_ids, case.dt_s, plan.mode,
-                                               bus.controller_stats, bus.plant_stats, e2e=plan.e2e))
+                                               bus.controller_stats, bus.plant_stats, e2e=plan.e2e),
+                         reaction=check_reaction(case, data, bus.controller_stats,
+                                                 _gateway_stats(plan.out_dir)))
     (plan.out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
     t2 = time.monotonic()
     from rig.report.hooks import after_run  # recording.log (candump) and figures
@@ -62,6 +66,15 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
     stages = {**bus.stages, "extract_score": t2 - t1, "report": time.monotonic() - t2}
     (plan.out_dir / "timing.json").write_text(json.dumps(stages, indent=1) + "\n")
     return res
+
+
+def _gateway_stats(out_dir: Path) -> dict[str, Any] | None:
+    """The gateway's statistics of a run through the bus fault injector (None: no gateway, unreadable)."""
+    try:
+        obj = json.loads((out_dir / "gateway_stats.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return obj if isinstance(obj, dict) else None
 
 
 def run_scenario(path: Path, interface: str, out_root: Path, progress: Progress | None = None,

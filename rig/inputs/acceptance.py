@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from protocol import N_CHANNELS
+from rig.inputs.reaction import Reaction
 
 
 class ScoreLike(Protocol):
@@ -59,3 +60,4 @@ class Acceptance:
     bounds: Bounds = field(default_factory=Bounds)
     channels: tuple[int, ...] = tuple(range(1, N_CHANNELS + 1))  # gated; the others are reported only
     corrupted: str = "fail"  # corrupted cycles (docs/faults.md): "fail" a gated channel, or "exclude"
+    reaction: Reaction | None = None  # a fault's expected reaction (rig.inputs.reaction); None: none

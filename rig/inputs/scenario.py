@@ -26,6 +26,7 @@ from rig.inputs.drive import DriveOptions, load_drive
 from rig.inputs.e2e import load_e2e
 from rig.inputs.memo import MEMO_RESULTS
 from rig.inputs.profiles import Profile
+from rig.inputs.reaction import load_reaction as reaction
 from rig.inputs.realtime import RealtimeOptions, load_realtime
 
 FloatArray = npt.NDArray[np.float64]
@@ -36,7 +37,7 @@ TAIL_S = 1.0  # default duration = longest profile + this (lets the response set
 _TOP_KEYS = ("name", "description", "mode", "duration_s", "controller", "memo_case", "profile", "plant",
              "acceptance", "realtime", "bus", "drive", "e2e")
 _PROFILE_KEYS = ("kind", "scale", "delay_s", "file", "column")
-_ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels", "corrupted")
+_ACCEPT_KEYS = ("R_w_max", "R_wdot_max", "delay_max_s", "channels", "corrupted", "reaction")
 
 
 @dataclass(frozen=True)
@@ -186,7 +187,7 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
         raise _err(src, "acceptance.corrupted", f"must be \"fail\" or \"exclude\" (got {corrupted!r})")
     return Scenario(name=name, description=description, path=path, mode=mode, duration_s=duration,
                     controller=controller, memo_case=memo_case, profiles=tuple(chans), plant=plant,
-                    acceptance=Acceptance(bounds, tuple(sorted(set(gated))), corrupted),
+                    acceptance=Acceptance(bounds, tuple(sorted(set(gated))), corrupted, reaction(doc, src)),
                     realtime=load_realtime(doc.get("realtime"), src),
                     bus=load_bus(doc.get("bus"), src, scenario_text(path) if "bus" in doc else ""),
                     drive=load_drive(doc.get("drive"), src, controller), e2e=load_e2e(doc, src, controller))

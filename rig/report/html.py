@@ -64,6 +64,19 @@ def _rel(target: str, base: Path) -> str:
         return Path(target).resolve().as_uri()
 
 
+def reaction_block(r: dict[str, Any] | None) -> str:
+    """The expected reaction of a fault scenario (summary.json's "reaction"): measured lines, failures."""
+    if not r:
+        return ""
+    verdict = "pass" if r.get("passed") else "FAIL"
+    at = r.get("fault_cycle")
+    items = [f"<li>{_e(x)}</li>" for x in r.get("lines") or []]
+    items += [f'<li class="viol">FAIL: {_e(x)}</li>' for x in r.get("violations") or []]
+    return (f'<p class="reaction" data-passed="{_e(bool(r.get("passed")))}"><b>reaction</b> '
+            f"(fault at cycle {_e(at)}, within {_e(r.get('within_cycles'))} cycles): {verdict}</p>"
+            f"<ul>{''.join(items)}</ul>")
+
+
 def summary_rows(cases: Sequence[dict[str, Any]], base: Path) -> list[str]:
     rows = []
     for i, case in enumerate(cases):
@@ -148,6 +161,7 @@ def write_html(
         fl = failure_lines(case)
         if fl:
             parts.append("<ul>" + "".join(f'<li class="viol">{_e(x)}</li>' for x in fl) + "</ul>")
+        parts.append(reaction_block(case.get("reaction")))
         parts.append(
             f'<p class="info">{_e(case.get("file", ""))} &mdash; run folder {_e(case.get("run_dir", ""))}</p>'
         )

@@ -56,6 +56,13 @@ def junit_tree(cases: Sequence[dict[str, Any]], name: str = "rig") -> ET.Element
         prop("cycles", f"{case.get('cycles_done')}/{case.get('cycles_expected')}")
         for k, v in (case.get("bounds") or {}).items():
             prop(f"bound.{k}", "off" if v is None else v)
+        reaction = case.get("reaction")
+        if reaction:
+            prop("reaction.passed", reaction.get("passed"))
+            prop("reaction.fault_cycle", reaction.get("fault_cycle"))
+            for ch, m in (reaction.get("reactions") or {}).items():
+                prop(f"reaction.{ch}.cycles", None if m is None else m.get("cycles"))
+                prop(f"reaction.{ch}.ms", None if m is None else m.get("ms"))
         for c in case.get("channels", []):
             p = f"ch{c['channel']}."
             prop(p + "R_w", c.get("R_w"))
@@ -86,6 +93,8 @@ def junit_tree(cases: Sequence[dict[str, Any]], name: str = "rig") -> ET.Element
             f.text = "\n".join(fails)
         out = ET.SubElement(tc, "system-out")
         out.text = f"recording: {case.get('recording', '')}"
+        if reaction:
+            out.text += "\nreaction: " + "; ".join(reaction.get("lines") or [])
     root.set("tests", str(len(cases)))
     root.set("failures", str(n_fail))
     root.set("errors", str(n_err))

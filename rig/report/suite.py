@@ -110,4 +110,5 @@ def failure_lines(case: dict[str, Any]) -> list[str]:
             out += [f"ch{c['channel']}: {v}" for v in c["violations"]]
     if not case.get("channels") and not case.get("error"):
         out.append("no channel was scored")
+    out += [f"reaction: {v}" for v in (case.get("reaction") or {}).get("violations", [])]
     return out

@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rig.score import corrupt
 from rig.score.latency import latency_lines
 from rig.score.result import ScenarioResult
+
+
+def reaction_lines(r: Any) -> list[str]:
+    """The expected reaction's lines (rig.score.reaction.ReactionResult): what was measured, what failed."""
+    at = f"fault at cycle {r.fault_cycle}" if r.fault_cycle is not None else "no fault instant"
+    out = [f"  reaction ({at}, within {r.within_cycles} cycles): {'pass' if r.passed else 'FAIL'}"]
+    out += [f"    {ln}" for ln in r.lines]
+    out += [f"    FAIL: {v}" for v in r.violations]
+    return out
 
 
 def format_table(res: ScenarioResult) -> str:
@@ -32,6 +43,8 @@ def format_table(res: ScenarioResult) -> str:
         elif c.corrupted_cycles:
             row += f"  ({corrupt.describe(c.corrupted_cycles)}: bridged, not gated)"
         lines.append(row)
+    if res.reaction is not None:
+        lines += reaction_lines(res.reaction)
     st = res.controller_stats or {}
     if "sync_period_us" in st:
         sp = st["sync_period_us"]

@@ -15,6 +15,7 @@ from rig.inputs.acceptance import Bounds
 from rig.inputs.case import Case
 from rig.inputs.memo import MEMO_RESULTS, MemoResult
 from rig.score import corrupt, metrics
+from rig.score.reaction import ReactionResult
 
 
 @dataclass
@@ -50,10 +51,16 @@ class ScenarioResult:
     dt_s: float = 0.02
     bounds: Bounds = field(default_factory=Bounds)
     latency: dict[str, Any] | None = None  # rig.score.latency.chain_latency of the run
+    reaction: ReactionResult | None = None  # the fault's expected reaction (rig.score.reaction), or None
+
+    @property
+    def reaction_ok(self) -> bool:
+        return self.reaction is None or self.reaction.passed
 
     @property
     def passed(self) -> bool:
-        return self.error is None and all(c.passed for c in self.channels) and bool(self.channels)
+        return (self.error is None and all(c.passed for c in self.channels) and bool(self.channels)
+                and self.reaction_ok)
 
     @property
     def bus_rate_cycles_s(self) -> float:
@@ -69,6 +76,12 @@ class ScenarioResult:
         return self.bus_rate_cycles_s * self.dt_s
 
     def summary(self) -> dict[str, Any]:
+        out = self._summary()
+        if self.reaction is not None:  # only scenarios with [acceptance.reaction] (rig.score.reaction)
+            out["reaction"] = self.reaction.summary()
+        return out
+
+    def _summary(self) -> dict[str, Any]:
         return {
             "scenario": self.name, "file": str(self.path), "mode": self.mode, "passed": self.passed,
             "error": self.error, "cycles_expected": self.cycles_expected, "cycles_done": self.cycles_done,

@@ -1,0 +1,234 @@
+"""A fault's expected reaction as acceptance bounds: the [acceptance.reaction] parser
+(rig.inputs.reaction: located errors, exit 2) and its check (rig.score.reaction) on synthetic
+per-cycle data, including reactions that must FAIL; the result in the text table, summary.json,
+the JUnit and the HTML report; scenarios without the table unchanged."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.errors import ConfigError
+from rig.inputs import scenario
+from rig.inputs.case import Case, load_case
+from rig.inputs.reaction import fault_instant
+from rig.score.reaction import check_reaction
+
+REPO = Path(__file__).resolve().parents[2]
+FAULTS = REPO / "scenarios" / "faults"
+HEAD = (f'name = "t"\ncontroller = "{REPO}/controller_c/config/faults.ini"\nduration_s = 3.0\n'
+        '[profile]\nkind = "wr1"\n')
+BUS = '[[bus.faults]]\nkind = "drop"\ndir = "d2c"\nids = [0x182]\ncycle = 51\ncycles = 10\n'
+
+
+def _case(tmp_path: Path, body: str, faults: str = BUS) -> Case:
+    p = tmp_path / "s.toml"
+    p.write_text(HEAD + faults + body)
+    return load_case(p)
+
+
+RT, ST = "[acceptance.reaction]\n", "[acceptance.reaction.stats]\n"
+
+
+@pytest.mark.parametrize("body, key", [
+    (RT + "smash = 1\n", "smash: unknown key"),
+    (RT + "channels = [5]\n", "channels: must be a list of channel"),
+    (RT + "channels = [0]\n", "channels:"),
+    (RT + "channels = [2, 2]\n", "channels: a channel is listed twice"),
+    (RT + "within_cycles = -1\n", "within_cycles: must be an integer >= 1"),
+    (RT + "within_cycles = 2.5\n", "within_cycles:"),
+    (RT + "fault_cycle = -3\n", "fault_cycle: must be an integer >= 1"),
+    (RT + "channels = [2]\nhealthy = [2]\n", "healthy: channel 2"),
+    (RT + "channel_faults = [0, 1]\n", "channel_faults: must be a list of 4"),
+    (RT + "restarts = [0, -1, 0, 0]\n", "restarts:"),
+    (RT + "u_max_V = 0\n", "u_max_V: must be a number > 0"),
+    (RT + "injected = 1\n", "injected: must be true or false"),
+    (ST + "bogus = { min = 1 }\n", "stats.bogus: unknown statistic"),
+    (ST + "unknown_ids = { channel = 1, max = 0 }\n",
+     "stats.unknown_ids.channel: unknown_ids is one count"),
+    (ST + "late_feedback = { channel = 9, min = 1 }\n",
+     "stats.late_feedback.channel: must be a channel number"),
+    (ST + "late_feedback = { min = -1 }\n",
+     "stats.late_feedback.min: must be an integer >= 0"),
+    (ST + "late_feedback = { min = 3, max = 1 }\n", "stats.late_feedback: min 3 > max 1"),
+    (ST + "late_feedback = { channel = 2 }\n", "stats.late_feedback: give min, max or both"),
+    (ST + "late_feedback = { chanel = 2, min = 1 }\n", "stats.late_feedback.chanel: unknown key"),
+    (ST + "late_feedback = 3\n", "stats.late_feedback: must be a table"),
+    ("[acceptance]\nreaction = 3\n", ": must be a table"),
+])
+def test_bad_reaction_tables_are_located_errors(tmp_path: Path, body: str, key: str) -> None:
+    with pytest.raises(ConfigError) as ei:
+        _case(tmp_path, body)
+    want = f"{tmp_path / 's.toml'}: acceptance.reaction" + ("" if key.startswith(":") else ".") + key
+    assert want in str(ei.value), str(ei.value)
+
+
+def test_reacting_channels_need_a_fault_instant(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"acceptance\.reaction\.fault_cycle: missing"):
+        _case(tmp_path, "[acceptance.reaction]\nchannels = [2]\n", faults="")
+    c = _case(tmp_path, "[acceptance.reaction]\nchannels = [2]\nfault_cycle = 20\n", faults="")
+    assert fault_instant(c.scenario, c.dt_s) == 20
+    assert _case(tmp_path, "[acceptance.reaction]\nhealthy = [1]\n", faults="").scenario.acceptance.reaction
+
+
+def test_bad_reaction_is_exit_2_from_rig_run(tmp_path: Path) -> None:
+    p = tmp_path / "s.toml"
+    p.write_text(HEAD + BUS + "[acceptance.reaction]\nwithin_cycles = -2\n")
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "run", str(p)], capture_output=True, text=True,
+                       cwd=REPO, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert f"{p}: acceptance.reaction.within_cycles: must be an integer >= 1" in r.stderr
+    assert "Traceback" not in r.stderr and "booting" not in r.stderr
+
+
+def test_fault_instant_from_the_windows(tmp_path: Path) -> None:
+    bus_t = '[[bus.faults]]\nkind = "drop"\nt_s = 1.5\nduration_s = 0.1\n'
+    plant = '[[plant.faults]]\nkind = "drop_feedback"\nchannel = 2\nt_s = 1.0\nduration_s = 0.2\n'
+    body = "[acceptance.reaction]\nchannels = [2]\n"
+    assert fault_instant(_case(tmp_path, body).scenario, 0.02) == 51  # cycle = 51
+    assert fault_instant(_case(tmp_path, body, bus_t).scenario, 0.02) == 76  # t 1.5 s: cycle 76
+    assert fault_instant(_case(tmp_path, body, plant + bus_t).scenario, 0.02) == 51  # the earliest
+    assert fault_instant(_case(tmp_path, body + "fault_cycle = 60\n").scenario, 0.02) == 60
+
+
+def test_shipped_fault_scenarios_carry_the_reactions() -> None:
+    exp = {"gw_drop_ch2": (2,), "gw_delay_ch2": (2,), "gw_corrupt_dlc_ch2": (2,), "fb_drop_ch2": (2,),
+           "gw_link_down": (1, 2, 3, 4), "fb_silence_ch2": (2,)}
+    for name, chans in exp.items():
+        scn = scenario.load(FAULTS / f"{name}.toml")
+        assert scn.acceptance.reaction is not None and scn.acceptance.reaction.channels == chans, name
+        assert scn.acceptance.reaction.within_cycles == 3
+        assert fault_instant(scn, 0.02) == 51
+    assert scenario.load(REPO / "scenarios" / "nominal_wr1.toml").acceptance.reaction is None
+
+
+@dataclass
+class _Data:
+    u_V: np.ndarray
+
+    @property
+    def cycles(self) -> int:
+        return int(self.u_V.shape[0])
+
+
+def _u(zero_at: dict[int, int], n: int = 150) -> np.ndarray:
+    """[n, 4] commands of 5 V; channel ch 0 V from row zero_at[ch] for 10 rows."""
+    u = np.full((n, 4), 5.0)
+    for ch, row in zero_at.items():
+        u[row:row + 10, ch - 1] = 0.0
+    return u
+
+
+def _stats(faults: list[int], **kw: object) -> dict[str, object]:
+    sup = {"channel_faults": faults, "restarts": list(faults), "faulted_cycles": [0] * 4,
+           "fb_rejected": [0] * 4, "hb_timeouts": [0] * 4}
+    base: dict[str, object] = {"supervision": sup, "late_feedback": [0, 0, 0, 0], "unknown_ids": 0,
+                               "missing_feedback": [0, 0, 0, 0], "stale_frames": 0, "malformed_frames": 0}
+    return {**base, **kw}
+
+
+GW = {"hits": {"drop": 10}}
+TABLE = RT + "channels = [2]\nwithin_cycles = 3\nhealthy = [1, 3, 4]\nchannel_faults = [0, 1, 0, 0]\n"
+
+
+def test_reaction_within_the_bound_passes(tmp_path: Path) -> None:
+    case = _case(tmp_path, TABLE)
+    res = check_reaction(case, _Data(_u({2: 50 + 3})), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and res.passed, res.violations
+    assert res.reactions == {2: 3} and res.fault_cycle == 51
+    assert "ch2: 0 V 3 cycles (60 ms) after the fault at cycle 51" in res.lines
+    assert res.summary()["reactions"] == {"ch2": {"cycles": 3, "ms": 60.0}}
+
+
+def test_reaction_4_cycles_against_a_bound_of_3_fails(tmp_path: Path) -> None:
+    case = _case(tmp_path, TABLE)
+    res = check_reaction(case, _Data(_u({2: 50 + 4})), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and not res.passed
+    assert res.violations == ("ch2: 0 V 4 cycles after the fault at cycle 51 > 3",)
+
+
+@pytest.mark.parametrize("u, stats, gw, bad", [
+    (_u({}), _stats([0, 1, 0, 0]), GW, "ch2: no 0 V command after the fault at cycle 51"),
+    (_u({2: 50}), _stats([0, 1, 0, 0]), GW, "ch2: already 0 V at the fault cycle 51"),
+    (_u({2: 52}), _stats([1, 1, 0, 0]), GW, "ch1: faulted 1 times (must not react)"),
+    (_u({2: 52}), _stats([0, 2, 0, 0]), GW, "channel_faults [0, 2, 0, 0] != [0, 1, 0, 0]"),
+    (_u({2: 52}), None, GW, "the controller's supervision statistics are missing"),
+    (_u({2: 52}), _stats([0, 1, 0, 0]), {"hits": {"drop": 0}}, "the gateway hit no frame with the fault"),
+    (_u({2: 52}), _stats([0, 1, 0, 0]), None, "the gateway's statistics are missing"),
+    (_u({2: 52})[:40], _stats([0, 1, 0, 0]), GW, "ch2: the run ended before the fault at cycle 51"),
+])
+def test_reaction_failures(tmp_path: Path, u: np.ndarray, stats: dict | None, gw: dict | None,
+                           bad: str) -> None:
+    res = check_reaction(_case(tmp_path, TABLE), _Data(u), stats, gw)
+    assert res is not None and not res.passed
+    assert any(v.startswith(bad) for v in res.violations), res.violations
+
+
+def test_command_beyond_the_limit_fails(tmp_path: Path) -> None:
+    u = _u({2: 52})
+    u[70, 3] = 47.5
+    res = check_reaction(_case(tmp_path, TABLE), _Data(u), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and res.violations == ("ch4: |u| 47.500 V beyond the limit 47 V",)
+    res = check_reaction(_case(tmp_path, TABLE + "u_max_V = 50\n"), _Data(u), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and res.passed
+
+
+def test_statistic_bounds(tmp_path: Path) -> None:
+    body = ("[acceptance.reaction]\nhealthy = [1, 2, 3, 4]\n[acceptance.reaction.stats]\n"
+            "late_feedback = { channel = 2, min = 3 }\nunknown_ids = { max = 0 }\n"
+            "missing_feedback = { max = 1 }\nfb_rejected = { channel = 2, min = 1, max = 2 }\n")
+    case = _case(tmp_path, body)
+    ok = _stats([0] * 4, late_feedback=[0, 10, 0, 0], missing_feedback=[1, 0, 1, 0])
+    ok["supervision"]["fb_rejected"] = [0, 2, 0, 0]  # type: ignore[index]
+    res = check_reaction(case, _Data(_u({})), ok, GW)
+    assert res is not None and res.passed, res.violations
+    assert "late_feedback[ch2] = 10 (bound [3, ])" in res.lines
+    assert "unknown_ids = 0 (bound [, 0])" in res.lines
+    bad = {**ok, "late_feedback": [0, 2, 0, 0], "unknown_ids": 7, "missing_feedback": [0, 0, 2, 0]}
+    res = check_reaction(case, _Data(_u({})), bad, GW)
+    assert res is not None and set(res.violations) == {
+        "late_feedback[ch2] = 2 outside [3, ]", "unknown_ids = 7 outside [, 0]",
+        "missing_feedback = [0, 0, 2, 0] outside [, 1]"}
+    res = check_reaction(case, _Data(_u({})), {k: v for k, v in ok.items() if k != "unknown_ids"}, GW)
+    assert res is not None
+    assert res.violations == ("unknown_ids: not in the controller's statistics (got None)",)
+
+
+def test_a_failed_reaction_fails_the_scenario_in_every_report(tmp_path: Path) -> None:
+    from rig.report.html import write_html
+    from rig.report.junit import junit_tree
+    from rig.report.suite import cases_from_results, failure_lines
+    from rig.score.metrics import Score
+    from rig.score.report import format_table
+    from rig.score.result import ChannelResult, ScenarioResult
+
+    case = _case(tmp_path, TABLE)
+    s = Score(R_w=0.05, R_wdot=0.2, delay_s=0.02, l=1, N=150)
+    chans = [ChannelResult(c, s, "truth", c != 2, [], None) for c in range(1, 5)]
+    res = ScenarioResult(name="t", path=case.path, out_dir=tmp_path, mode="lockstep", cycles_expected=150,
+                         cycles_done=150, wall_s=1.0, channels=chans, error=None, controller_stats=None,
+                         plant_stats=None)
+    assert res.passed and "reaction" not in res.summary()  # no table: as before
+    res = replace(res, reaction=check_reaction(case, _Data(_u({2: 54})), _stats([0, 1, 0, 0]), GW))
+    assert not res.passed
+    text = format_table(res)
+    assert ": FAIL" in text.splitlines()[0]
+    assert "ch2: 0 V 4 cycles (80 ms) after the fault at cycle 51" in text
+    assert "FAIL: ch2: 0 V 4 cycles after the fault at cycle 51 > 3" in text
+    summ = json.loads(json.dumps(res.summary()))
+    assert summ["passed"] is False and summ["reaction"]["reactions"]["ch2"] == {"cycles": 4, "ms": 80.0}
+    cases = cases_from_results([res])
+    assert "reaction: ch2: 0 V 4 cycles after the fault at cycle 51 > 3" in failure_lines(cases[0])
+    tree = junit_tree(cases)
+    assert tree.get("failures") == "1"
+    props = {p.get("name"): p.get("value") for p in tree.iter("property")}
+    assert props["reaction.ch2.cycles"] == "4" and props["reaction.passed"] == "False"
+    page = write_html(cases, tmp_path / "report.html").read_text()
+    assert 'class="reaction" data-passed="False"' in page and "after the fault at cycle 51" in page
+
