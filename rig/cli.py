@@ -96,7 +96,7 @@ def _cmd_list(_ns: argparse.Namespace) -> int:
     from rig.inputs import scenario
 
     accepted = set(acceptance_set()) if ACCEPTANCE.exists() else set()
-    for f in sorted(SCENARIOS.glob("*.toml")):
+    for f in sorted(SCENARIOS.glob("*.toml")) + sorted(SCENARIOS.glob("faults/*.toml")):
         try:
             s = scenario.load(f)
             desc = s.description

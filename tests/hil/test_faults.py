@@ -1,6 +1,8 @@
-"""Fault matrix over real vcan (docs/faults.md): each scenario of scenarios/faults/ with its
-reaction measured from the recording (fault instant to the 0 V command), the healthy channels
-inside the memo's bounds, the recording complete, no process left."""
+"""Fault matrix over real vcan (docs/faults.md): each scenario of scenarios/faults/ with the
+reaction its file expects ([acceptance.reaction]: fault instant to the 0 V command measured from
+the recording, the counters), the healthy channels inside the memo's bounds, the recording
+complete, no process left; plus what a scenario file cannot state (the restart, the glitch's
+command step)."""
 
 from __future__ import annotations
 
@@ -13,17 +15,22 @@ import pytest
 
 from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
+from rig.score.result import ScenarioResult
 
 REPO = Path(__file__).resolve().parents[2]
 FAULTS = REPO / "scenarios" / "faults"
-DT = 0.02
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
-def _first_zero(u: np.ndarray, start: int) -> int:
-    zero = np.flatnonzero(u[start:] == 0.0)
-    assert zero.size, "the channel was never commanded 0 V"
-    return int(zero[0])
+def _reaction_passed(res: ScenarioResult) -> None:
+    """The scenario's own [acceptance.reaction] (rig.inputs.reaction): the one source of the reaction
+    time bound, the channels that must and must not react and the counters."""
+    assert res.reaction is not None
+    print("\n".join(f"{res.name}: {ln}" for ln in res.reaction.lines))
+    assert res.reaction.passed, res.reaction.violations
+    for c in res.channels:
+        if c.gated:
+            assert c.passed, c
 
 
 @pytest.mark.parametrize("name", ["fb_silence_ch2", "fb_drop_ch2"])
@@ -33,14 +40,16 @@ def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_pat
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None and res.cycles_done == res.cycles_expected
-    k0 = int(round(1.0 / DT))  # cycle index of the first missing feedback (plant time 1.0 s)
+    _reaction_passed(res)  # ch2 0 V within 3 cycles of the fault, 1/3/4 not faulted
+    assert res.reaction is not None and res.reaction.fault_cycle is not None
+    k0 = res.reaction.fault_cycle - 1  # row of the fault's first cycle
+    reaction = res.reaction.reactions[2]
+    assert reaction is not None
     u = res.data.u_V[:, 1]
-    reaction = _first_zero(u, k0)
-    print(f"{name}: 0 V {reaction} cycles ({reaction * DT * 1e3:.0f} ms) after the fault")
-    assert 1 <= reaction <= 3
     sup = (res.controller_stats or {})["supervision"]
     faults = sup["channel_faults"]
-    assert faults[0] == faults[2] == faults[3] == 0 and sup["restarts"] == faults, sup
+    # what the file cannot say: a restart per fault, and a second fault only with its heartbeat cause
+    assert sup["restarts"] == faults, sup
     if name == "fb_silence_ch2" and faults[1] == 2:
         # The heartbeat consumer runs on wall time (3 s, faults.ini). In the slow VM the 1 s of
         # plant-time silence can outlast it (lock-step waits sync_timeout_s for the silent node
@@ -54,9 +63,6 @@ def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_pat
     first = k0 + reaction + int(np.flatnonzero(u[k0 + reaction:] != 0.0)[0])
     e_w = abs(res.data.w_ref_rad_s[first, 1] - res.data.w_true_rad_s[first, 1])
     assert abs(u[first]) <= 1.5 * e_w + 1.0, u[first - 2:first + 4]
-    for c in res.channels:
-        if c.gated:
-            assert c.passed, c
 
 
 def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path,
@@ -66,14 +72,11 @@ def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None
-    sup = (res.controller_stats or {})["supervision"]
-    assert sup["fb_rejected"][1] >= 1 and sup["channel_faults"] == [0, 0, 0, 0]
-    k0 = int(round(1.0 / DT))
+    _reaction_passed(res)  # fb_rejected on ch2 >= 1, no channel faulted
+    assert res.reaction is not None and res.reaction.fault_cycle is not None
+    k0 = res.reaction.fault_cycle - 1
     du = np.abs(np.diff(res.data.u_V[k0 - 2:k0 + 4, 1]))
     assert du.max() < 8.0, res.data.u_V[k0 - 2:k0 + 4, 1]  # unprotected: -13.4 V then +19.7 V
-    for c in res.channels:
-        if c.gated:
-            assert c.passed, c
 
 
 @pytest.mark.realtime

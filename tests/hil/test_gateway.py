@@ -3,16 +3,16 @@ rig_host) and vcan1 (plant) with the gateway between them (docs/faults.md).
 
 * a lock-step run through the gateway with no faults equals the same run without it, count for
   count, and scores the same to the last digit;
-* each fault kind of scenarios/faults/gw_*.toml with its expected reaction measured from the
-  recording (fault cycle -> 0 V command), the healthy channels inside the memo's bounds, the
-  recording complete, no process left;
+* each fault kind of scenarios/faults/gw_*.toml with the expected reaction its file states
+  ([acceptance.reaction]: fault cycle -> 0 V command measured from the recording, the supervision
+  counters, controller statistics, the gateway's hits), the healthy channels inside the memo's
+  bounds, the recording complete, no process left;
 * every fault at once for 30 s: neither process crashes and the recording is readable.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +23,6 @@ from rig.runner import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 FAULTS = REPO / "scenarios" / "faults"
-DT = 0.02
-K0 = 50  # row of cycle 51 (t = 1.0 s): where every gw_* fault starts
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
@@ -72,73 +70,33 @@ def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path
         assert a.score == b.score
 
 
-@dataclass(frozen=True)
-class Expect:
-    zero_within: tuple[int, ...] = ()  # channels (1-based) that must go to 0 V within 3 cycles of K0
-    faults: tuple[int, int, int, int] | None = (0, 0, 0, 0)  # supervision channel_faults, None: any
-    # a controller statistic (key, channel index or None for a scalar, lo, hi): lo <= value <= hi
-    counter: tuple[str, int | None, int, int] | None = None
-    gw_kind: str | None = None  # the gateway must have acted on frames with this fault kind
-    u_max: float = 47.0  # no command beyond the saturation limit
-    restarts: tuple[int, int, int, int] | None = None  # supervision restarts, None: not checked
+def _matrix() -> list[str]:
+    """The gateway fault scenarios whose expected reaction is in the file ([acceptance.reaction],
+    rig.inputs.reaction: one source for `rig run` and this test); gw_nofault_wr1 has its own test
+    above, gw_corrupt_e2e_ch2 tests/hil/test_e2e_gateway.py."""
+    from rig.inputs import scenario
+
+    own = ("gw_nofault_wr1", "gw_corrupt_e2e_ch2")
+    return sorted(p.stem for p in FAULTS.glob("gw_*.toml")
+                  if p.stem not in own and scenario.load(p).acceptance.reaction is not None)
 
 
-MATRIX = {
-    "gw_drop_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0), gw_kind="drop"),
-    "gw_drop_single_ch2": Expect(gw_kind="drop"),
-    "gw_drop_prob": Expect(faults=None, gw_kind="drop"),
-    # Feedback(k) arrives in cycle k + 1: late (the last cycle's counter), so ch2's is missing
-    "gw_delay_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0), counter=("late_feedback", 1, 3, 10**9),
-                           gw_kind="delay"),
-    "gw_duplicate_ch2": Expect(gw_kind="duplicate"),
-    "gw_reorder_ch2": Expect(gw_kind="reorder"),
-    "gw_corrupt_ch2": Expect(faults=None, gw_kind="corrupt"),
-    "gw_corrupt_dlc_ch2": Expect(zero_within=(2,), faults=(0, 1, 0, 0),
-                                 counter=("malformed_frames", None, 3, 10**9), gw_kind="corrupt_dlc"),
-    "gw_babble": Expect(faults=None, gw_kind="babble"),
-    # the flood never reaches the controller: its socket's CAN_RAW_FILTER drops it in the kernel
-    "gw_unknown_flood": Expect(counter=("unknown_ids", None, 0, 0), gw_kind="babble"),
-    "gw_link_down": Expect(zero_within=(1, 2, 3, 4), faults=(1, 1, 1, 1), gw_kind="link_down",
-                           restarts=(1, 1, 1, 1)),
-}
-
-
-def _reaction(u: np.ndarray) -> int:
-    zero = np.flatnonzero(u[K0:] == 0.0)
-    assert zero.size, "the channel was never commanded 0 V"
-    return int(zero[0])
-
-
-@pytest.mark.parametrize("name", sorted(MATRIX))
+@pytest.mark.parametrize("name", _matrix())
 def test_gateway_fault(vcan: str, tmp_path: Path, name: str, plant_server: PlantServer) -> None:
-    exp = MATRIX[name]
     res = run_scenario(FAULTS / f"{name}.toml", vcan, tmp_path, mode="lockstep", plant_server=plant_server)
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None and res.cycles_done == res.cycles_expected
-    gw = _gateway_stats(res.out_dir)
-    print(name, "gateway:", gw)
-    if exp.gw_kind is not None:
-        assert gw["hits"][exp.gw_kind] > 0, gw
-    stats = res.controller_stats or {}
-    sup = stats["supervision"]
-    for ch in exp.zero_within:
-        r = _reaction(res.data.u_V[:, ch - 1])
-        print(f"{name}: ch{ch} 0 V {r} cycles ({r * DT * 1e3:.0f} ms) after the fault")
-        assert 1 <= r <= 3
-    if exp.faults is not None:
-        assert tuple(sup["channel_faults"]) == exp.faults, sup
-    if exp.restarts is not None:
-        assert tuple(sup["restarts"]) == exp.restarts, sup
-    if exp.counter is not None:
-        key, ch, lo, hi = exp.counter
-        value = stats[key] if ch is None else stats[key][ch]
-        assert lo <= value <= hi, (key, stats[key])
-    u = res.data.u_V[np.isfinite(res.data.u_V)]
-    assert np.abs(u).max() <= exp.u_max
+    print(name, "gateway:", _gateway_stats(res.out_dir))
+    # the scenario's own expectations: reaction time from the recording, supervision counters,
+    # controller statistics, no command beyond the limit, the gateway hit every fault kind
+    assert res.reaction is not None
+    print("\n".join(f"{name}: {ln}" for ln in res.reaction.lines))
+    assert res.reaction.passed, res.reaction.violations
     for c in res.channels:
         if c.gated:
             assert c.passed, c
+    assert res.passed
 
 
 def _everything_at_once(tmp_path: Path) -> Path:
