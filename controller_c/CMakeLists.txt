@@ -40,7 +40,7 @@ target_include_directories(actuator_law PUBLIC src)
 target_link_libraries(actuator_law PRIVATE m)
 
 # The emulator's C core (plant_py/core.py): the same exact plant, step + latch + pack + send per SYNC.
-add_library(actuator_plant SHARED src/plant_core.c src/plant402.c src/plant_exact.c)
+add_library(actuator_plant SHARED src/plant_core.c src/plant_loop.c src/plant402.c src/plant_exact.c)
 target_include_directories(actuator_plant PUBLIC src)
 target_link_libraries(actuator_plant PRIVATE actuator_codec m)
 
@@ -92,6 +92,10 @@ add_test(NAME codec COMMAND test_codec)
 add_executable(test_plant402 tests/test_plant402.c)
 target_link_libraries(test_plant402 PRIVATE actuator_plant)
 add_test(NAME plant402 COMMAND test_plant402)
+
+add_executable(test_plant_loop tests/test_plant_loop.c)
+target_link_libraries(test_plant_loop PRIVATE actuator_plant)
+add_test(NAME plant_loop COMMAND test_plant_loop)
 
 add_executable(test_layout tests/test_layout.c)
 target_link_libraries(test_layout PRIVATE actuator_codec)

@@ -1,0 +1,190 @@
+/* plant_loop.c on its own: the SYNC counter / gap / duplicate logic, the zero-order hold, the
+ * command checks and the hand-back rules (pure part), then plant_loop_run over a socketpair (the
+ * frames against the Python path: tests/sim/test_plant_core.py). */
+#include <errno.h>
+#include <stdint.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include "check.h"
+#include "law_batch.h"
+#include "plant_loop.h"
+#include "proto_bits.h"
+
+#define SYNC_ID 0x80u
+static plant_core_t PC;
+static plant_loop_t ST;
+static uint8_t OUT[PLANT_CORE_MAX_FRAMES * PLANT_CORE_FRAME];
+
+static void frame(uint8_t *f, uint32_t id, uint8_t len, const uint8_t *data) {
+    memset(f, 0, PLANT_CORE_FRAME);
+    memcpy(f, &id, sizeof id);
+    f[4] = len;
+    memcpy(f + 8, data, len);
+}
+
+static void setup(void) {
+    const double par[2 * SIM_BATCH_N_PLANT] = {4e-3, 2.5e-2, 0.15, 1e-3, 0, 0, 0, 600, 100, 5,
+                                               4e-3, 2.5e-2, 0.15, 1e-3, 0, 0, 0, 600, 100, 5};
+    const uint32_t truth[2] = {0x401, 0x402}, fb[2] = {0x181, 0x182}, cmd[2] = {0x201, 0x202};
+    const double lims[4] = {-100, -1000, 100, 1000};
+    CHECK(plant_core_init(&PC, 2, par, 0.02, truth, fb, lims) == 0);
+    plant_core_set_cmd_ids(&PC, cmd);
+    memset(&ST, 0, sizeof ST);
+    ST.counter = -1;
+    ST.dt = 0.02;
+    ST.volt_scale = 0.001;
+    ST.lockstep = 1;
+    ST.loaded = 1;
+    ST.sync_id = SYNC_ID;
+    ST.op[0] = ST.op[1] = 1;
+}
+
+static int sync_frame(int k, double now) {
+    uint8_t f[PLANT_CORE_FRAME];
+    const uint8_t c = (uint8_t)k;
+    frame(f, SYNC_ID, 1, &c);
+    int nf = -1;
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, now, OUT, &nf) == 1);
+    return nf;
+}
+
+/* Command_Node<n>: CMD_Voltage int32 (mV, little-endian), counter, flags (6 bytes, the DBC). */
+static void command(uint32_t id, int32_t raw, uint8_t counter, uint8_t flags) {
+    uint8_t f[PLANT_CORE_FRAME], d[6];
+    const uint32_t u = (uint32_t)raw;
+    for (int b = 0; b < 4; b++) {
+        d[b] = (uint8_t)(u >> (8 * b));
+    }
+    d[4] = counter;
+    d[5] = flags;
+    frame(f, id, 6, d);
+    int nf = -1;
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0.0, OUT, &nf) == 1);
+    CHECK(nf == 0);
+}
+
+static void test_hand_back(void) {
+    setup();
+    uint8_t f[PLANT_CORE_FRAME];
+    int nf = 0;
+    const uint8_t nmt[2] = {NMT_START, 0}, zero = 0, big = 241, two[2] = {1, 2};
+    frame(f, 0x000, 2, nmt);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* NMT */
+    frame(f, SYNC_ID, 0, NULL);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* no counter */
+    frame(f, SYNC_ID, 1, &zero);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* counter 0 */
+    frame(f, SYNC_ID, 1, &big);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* counter 241 */
+    frame(f, SYNC_ID, 2, two);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* 2 bytes */
+    frame(f, SYNC_ID | 0x40000000u, 1, two);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* RTR */
+    frame(f, SYNC_ID, 1, two);
+    CHECK(plant_loop_frame(&PC, &ST, f, 8, 0, OUT, &nf) == 0); /* short datagram */
+    const uint8_t sdo[8] = {0x40, 0x00, 0x10, 0, 0, 0, 0, 0};
+    frame(f, 0x603, 8, sdo);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* SDO */
+    ST.loaded = 0;
+    frame(f, SYNC_ID, 1, two);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* first SYNC */
+    CHECK(ST.syncs == 0 && ST.counter == -1);
+}
+
+static void test_sync_logic(void) {
+    setup();
+    CHECK(sync_frame(1, 10.0) == 4); /* Truth + Feedback of two nodes, no step */
+    CHECK(ST.counter == 1 && ST.syncs == 1 && ST.missing[0] == 0 && ST.t_plant == 0.0);
+    command(0x201, 2500, 1, 0); /* 2.5 V for cycle 1 */
+    CHECK(ST.has_pending[0] && ST.pending_v[0] == 2500 * 0.001 && ST.counts[PC_COMMANDS] == 1);
+    CHECK(sync_frame(2, 10.02) == 4);
+    CHECK(ST.applied_v[0] == 2.5 && !ST.cmd_missing[0] && !ST.has_pending[0]);
+    CHECK(ST.missing[1] == 1 && ST.cmd_missing[1] && ST.applied_v[1] == 0.0);
+    CHECK(ST.t_plant == 0.02);
+    /* Feedback of node 2 at SYNC 3 carries FB_CMD_MISSING: frames 2, 3 are Feedback 1, 2 */
+    command(0x202, -1000, 2, 0);
+    command(0x201, 0, 1, 0); /* late: its SYNC is past */
+    CHECK(ST.counts[PC_STALE] == 1);
+    CHECK(sync_frame(3, 10.04) == 4);
+    CHECK(OUT[3 * PLANT_CORE_FRAME + 8 + 4] & FB_CMD_MISSING);
+    CHECK(!(OUT[2 * PLANT_CORE_FRAME + 8 + 4] & FB_CMD_MISSING));
+    CHECK(ST.applied_v[1] == -1.0 && ST.missing[0] == 1); /* channel 1 got nothing for cycle 2 */
+    CHECK(sync_frame(3, 10.06) == 0 && ST.sync_duplicates == 1 && ST.syncs == 3);
+    CHECK(sync_frame(6, 10.1) == 4 && ST.sync_gaps == 2); /* 4 and 5 lost: three steps */
+    CHECK_NEAR(ST.t_plant, 0.02 * 6 - 0.02, 1e-12);
+    CHECK(sync_frame(2, 10.12) == 4 && ST.sync_gaps == 2 + 235); /* wrap: 7..240, 1 lost */
+    command(0x202, 100, 2, CMD_SHUTDOWN);
+    CHECK(ST.pending_v[1] == 0.0);
+    const uint8_t bad[3] = {1, 2, 3};
+    uint8_t f[PLANT_CORE_FRAME];
+    int nf = 0;
+    frame(f, 0x201, 3, bad);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 1);
+    CHECK(ST.counts[PC_MALFORMED] == 1);
+}
+
+static void test_not_operational_and_realtime(void) {
+    setup();
+    ST.lockstep = 0;
+    ST.op[1] = 0;
+    CHECK(sync_frame(1, 5.0) == 2); /* only node 1 answers */
+    command(0x202, 100, 1, 0);
+    CHECK(ST.counts[PC_NOT_OPERATIONAL] == 1);
+    CHECK(sync_frame(2, 5.013) == 2);
+    CHECK(ST.t_plant == 5.013 - 5.0);
+    CHECK(ST.missing[1] == 0 && !ST.cmd_missing[1]); /* not operational: never missing */
+    const double t = ST.t_plant;
+    CHECK(sync_frame(3, 5.0) == 2); /* the clock went back: no step */
+    CHECK(ST.t_plant == t && ST.t_last_sync == 5.0);
+}
+
+static void test_run_over_socketpair(void) {
+    setup();
+    int sv[2], pipefd[2];
+    CHECK(socketpair(AF_UNIX, SOCK_SEQPACKET, 0, sv) == 0);
+    CHECK(pipe(pipefd) == 0);
+    uint8_t rx[PLANT_CORE_RX_BATCH * PLANT_CORE_FRAME], f[PLANT_CORE_FRAME];
+    int lens[PLANT_CORE_RX_BATCH];
+    const uint8_t k1 = 1, nmt[2] = {NMT_STOP, 0};
+    frame(f, SYNC_ID, 1, &k1);
+    CHECK(write(sv[1], f, sizeof f) == (ssize_t)sizeof f);
+    frame(f, 0x000, 2, nmt);
+    CHECK(write(sv[1], f, sizeof f) == (ssize_t)sizeof f);
+    CHECK(plant_loop_run(&PC, &ST, sv[0], pipefd[0], 0.0, rx, lens) == PL_FRAME);
+    CHECK(ST.hand == 1 && ST.frames_received == 2 && ST.syncs == 1 && ST.frames_sent == 4);
+    CHECK(ST.last_rx > 0.0 && ST.t_last_sync > 0.0);
+    int got = 0;
+    while (recv(sv[1], f, sizeof f, MSG_DONTWAIT) == (ssize_t)sizeof f) {
+        got++;
+    }
+    CHECK(got == 4);
+    CHECK(plant_loop_run(&PC, &ST, sv[0], pipefd[0], 0.01, rx, lens) == PL_TIMEOUT);
+    CHECK(write(pipefd[1], "x", 1) == 1);
+    CHECK(plant_loop_run(&PC, &ST, sv[0], pipefd[0], 1.0, rx, lens) == PL_EXTRA);
+    ST.idle_return = 1;
+    ST.use_fixed_now = 1;
+    ST.now_fixed = 42.0;
+    const uint8_t k2 = 2;
+    frame(f, SYNC_ID, 1, &k2);
+    CHECK(write(sv[1], f, sizeof f) == (ssize_t)sizeof f);
+    CHECK(plant_loop_run(&PC, &ST, sv[0], -1, 1.0, rx, lens) == PL_TIMEOUT);
+    CHECK(ST.syncs == 2 && ST.t_last_sync == 42.0 && ST.last_rx == 42.0);
+    close(sv[1]);
+    ST.idle_return = 0;
+    const int r = plant_loop_run(&PC, &ST, sv[0], -1, 1.0, rx, lens);
+    CHECK(r == -ECONNRESET || r == -EPIPE); /* the other end closed: an error, not a spin */
+    close(sv[0]);
+    close(pipefd[0]);
+    close(pipefd[1]);
+}
+
+int main(void) {
+    CHECK(plant_loop_size() == (int)sizeof(plant_loop_t));
+    test_hand_back();
+    test_sync_logic();
+    test_not_operational_and_realtime();
+    test_run_over_socketpair();
+    return check_report("plant_loop");
+}
