@@ -26,6 +26,7 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from plant_py import cloop
 from plant_py.model import ChannelState, Plant
 from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
 from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
@@ -184,6 +185,7 @@ class CCore:
         self.counts = (ctypes.c_int * 4)()
         self._got_ref = ctypes.byref(self.got)
         self._volt_scale = float(node._volt_scale)
+        self.loop = cloop.attach(self, node)  # the whole receive / SYNC path in C (plant_py/cloop.py)
 
     def load(self, plant: Plant) -> None:
         """Python plant state -> C."""
@@ -248,6 +250,8 @@ class CCore:
         Frames are handled in bus order: a run of commands in C, then the next other frame (SYNC,
         NMT, SDO, unknown, malformed) through the node's own _handle, then C again.
         """
+        if self.loop is not None:
+            return self.loop.poll(node, timeout_s)
         if not node._started:
             node.start()
         node._heartbeat_if_due()

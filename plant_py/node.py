@@ -235,7 +235,10 @@ class PlantNode:
                 if left <= 0:
                     break
                 wait = min(wait, left)
-            self.poll(wait)
+            if getattr(self._core, "loop", None) is not None:
+                self._core.loop.serve(self, wait)  # type: ignore[union-attr]  # the 50 Hz path in C (plant_py/cloop.py)
+            else:
+                self.poll(wait)
         return self.get_stats()
 
     def get_stats(self) -> dict[str, Any]:
@@ -250,6 +253,8 @@ class PlantNode:
                  mode=self.mode, integrator=self.plant.integrator,
                  io=self.transport.name, plant_core=self._core.name if self._core else "python",
                  nodes=list(self.nodes), nmt_state=list(self.nmt_state))
+        if getattr(self._core, "loop", None) is not None:
+            s["c_loop_syncs"] = self._core.loop.syncs  # type: ignore[union-attr]  # SYNCs the C loop ran
         return s
 
     # -- protocol -------------------------------------------------------------------------------

@@ -177,6 +177,16 @@ class Server:
                 wait = min(_POLL_S, max(0.0, node._next_hb - node.clock()))
             if idle is not None and node.clock() - node.last_rx > float(idle):
                 break
+            loop = getattr(node._core, "loop", None)
+            if loop is not None:  # the 50 Hz path in C until wait is over or a line comes (plant_py/cloop.py)
+                try:
+                    line_ready = loop.serve(node, wait, self.lines.fd)
+                except OSError as exc:  # the interface went away under us
+                    error = str(exc)
+                    break
+                if line_ready and any(b'"end"' in ln for ln in self.lines.read()):
+                    break
+                continue
             ready = select.select(fds, [], [], wait if sock is not None else 0)[0]
             if self.lines.fd in ready and any(b'"end"' in ln for ln in self.lines.read()):
                 break

@@ -97,8 +97,8 @@ int plant_loop_frame(plant_core_t *pc, plant_loop_t *st, const uint8_t *f, int l
     }
     int lens = len, counts[PC_N_COUNTS] = {0};
     double pending[PLANT_CORE_MAX_CH];
-    if (plant_core_commands(pc, f, &lens, 0, 1, st->counter, op_mask, st->volt_scale, pending,
-                            &got, counts) == 0) {
+    if (plant_core_commands(pc, f, &lens, 0, 1, st->counter, op_mask, st->volt_scale, pending, &got,
+                            counts) == 0) {
         return 0; /* not one of this node's commands */
     }
     for (int c = 0; c < PC_N_COUNTS; c++) {
@@ -149,8 +149,9 @@ int plant_loop_run(plant_core_t *pc, plant_loop_t *st, int fd, int extra_fd, dou
             const uint8_t *f = rx + (size_t)j * PLANT_CORE_FRAME;
             uint32_t id;
             memcpy(&id, f, sizeof id);
-            const double now =
-                st->use_fixed_now ? st->now_fixed : id == st->sync_id ? monotonic_s() : 0.0;
+            const double now = st->use_fixed_now   ? st->now_fixed
+                               : id == st->sync_id ? monotonic_s()
+                                                   : 0.0;
             int nf = 0;
             if (!plant_loop_frame(pc, st, f, lens[j], now, out, &nf)) {
                 st->hand = j;

@@ -1,16 +1,23 @@
-"""The emulator's C core (plant_py/core.py, controller_c/src/plant_core.c) sends the same frames as
-the Python node, byte for byte, over whole scenarios in closed loop with the controller's own law.
+"""The emulator's C core (plant_py/core.py, controller_c/src/plant_core.c) and its C loop
+(plant_py/cloop.py, controller_c/src/plant_loop.c) send the same frames as the Python node, byte
+for byte, over whole scenarios in closed loop with the controller's own law.
 
-Two PlantNodes, one per core, are fed the same bus traffic (NMT start, SYNC(k), the commands the C
-law computes from the Python node's feedback) and every frame each sends is compared with ==:
-through the raw-socket path (the C core writes on the node's socket; a SOCK_SEQPACKET socketpair
-stands in for the CAN socket) and through python-can's send (the C core hands the frames back).
+Three PlantNodes, the Python path, the C core without the C loop (``PLANT_PY_C_LOOP=0``) and the C
+core with it, are fed the same bus traffic (NMT start, SYNC(k), the commands the C law computes
+from the Python node's feedback) and every frame each sends is compared with ==: through the
+raw-socket path (the C core writes on the node's socket; a SOCK_SEQPACKET socketpair stands in
+for the CAN socket) and through python-can's send (the C core hands the frames back).
 """
 
 from __future__ import annotations
 
+import os
 import random
+import select
 import socket
+import struct
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -18,13 +25,14 @@ import pytest
 
 from plant_py import core
 from plant_py.node import PlantNode
-from protocol import NMT_START, protocol
-from protocol.frames import CAN_FRAME_SIZE, pack_frame, unpack_frame
+from protocol import NMT_START, NMT_STOP, protocol
+from protocol.frames import CAN_EFF_FLAG, CAN_FRAME_SIZE, CAN_RTR_FLAG, pack_frame, unpack_frame
 from rig.inputs.case import load_case
 from rig.sim.closedloop import make_law, wire_reference, wire_voltage
 
 REPO = Path(__file__).resolve().parents[2]
 P = protocol()
+CORES = ("python", "c", "c-loop")  # c: the C core's per-frame path (PLANT_PY_C_LOOP=0); c-loop: the C loop
 
 
 class _SockBus:
@@ -47,11 +55,28 @@ class _Side:
 
     def __init__(self, case: Any, plant_core: str, mode: str, clock: Any) -> None:
         self.bus = _SockBus()
-        self.node = PlantNode.from_config(self.bus, case.scenario.plant, case.node_ids, mode=mode,  # type: ignore[arg-type]
-                                          dt_s=case.dt_s, raw=True, clock=clock, plant_core=plant_core)
+        old = os.environ.get("PLANT_PY_C_LOOP")
+        os.environ["PLANT_PY_C_LOOP"] = "1" if plant_core == "c-loop" else "0"
+        try:
+            self.node = PlantNode.from_config(self.bus, case.scenario.plant, case.node_ids, mode=mode,  # type: ignore[arg-type]
+                                              dt_s=case.dt_s, raw=True, clock=clock,
+                                              plant_core="python" if plant_core == "python" else "c")
+        finally:
+            if old is None:
+                del os.environ["PLANT_PY_C_LOOP"]
+            else:
+                os.environ["PLANT_PY_C_LOOP"] = old
+        core_ = self.node._core
+        assert plant_core == "python" or core_ is None or (getattr(core_, "loop", None) is not None) == (
+            plant_core == "c-loop")
 
     def send(self, arb_id: int, data: bytes) -> list[bytes]:
-        self.bus.peer.send(pack_frame(arb_id, data))
+        return self.send_raw([pack_frame(arb_id, data)])
+
+    def send_raw(self, frames: list[bytes]) -> list[bytes]:
+        """Queue these datagrams, then one poll: what the node sent."""
+        for f in frames:
+            self.bus.peer.send(f)
         self.node.poll(0.0)
         out = []
         while True:
@@ -65,7 +90,7 @@ def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None) -> tu
     case = load_case(REPO / "scenarios" / scenario)
     t = [100.0]
     rng = random.Random(7)
-    sides = [_Side(case, pc, mode, lambda: t[0]) for pc in ("python", "c")]
+    sides = [_Side(case, pc, mode, lambda: t[0]) for pc in CORES]
     laws = [make_law("c", ch, case.dt_s) for ch in case.controller.channels]
     n = case.cycles if cycles is None else cycles
     frames = 0
@@ -73,12 +98,12 @@ def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None) -> tu
         for s in sides:
             s.node.start()
         boot = [s.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0)) for s in sides]
-        assert boot[0] == boot[1]
+        assert boot[0] == boot[1] == boot[2]
         for k0 in range(n):
             k = k0 % 240 + 1
             t[0] += case.dt_s * (1.0 if mode == "lockstep" else rng.uniform(0.6, 1.4))
             out = [s.send(P.sync.frame_id, P.sync.pack(k)) for s in sides]
-            assert out[0] == out[1], f"{scenario}: cycle {k0 + 1}: frames differ"
+            assert out[0] == out[1] == out[2], f"{scenario}: cycle {k0 + 1}: frames differ"
             frames += len(out[0])
             fb = {}
             for raw in out[0]:
@@ -90,23 +115,37 @@ def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None) -> tu
                 u = laws[i].step(fb.get(nd), wire_reference(float(case.w_ref_rad_s[k0, i])))
                 cmd = P.kinds["command"].pack(wire_voltage(u), k, 0)
                 got = [s.send(P.frame_id("command", nd), cmd) for s in sides]
-                assert got[0] == got[1]
-        stats = [s.node.get_stats() for s in sides]
-        for st in stats:
-            st.pop("plant_core")
-            st.pop("io")
-        assert stats[0] == stats[1]
-        assert [s.node.plant.states for s in sides][0] == sides[1].node.plant.states
+                assert got[0] == got[1] == got[2]
+        _assert_same_state(sides)
         return [s.node for s in sides], frames
     finally:
         for s in sides:
             s.bus.close()
 
 
+def _assert_same_state(sides: list[_Side]) -> None:
+    """Statistics, plant states and the node state the C loop copies back: equal on every side."""
+    stats = [s.node.get_stats() for s in sides]
+    loop = getattr(sides[-1].node._core, "loop", None)
+    if loop is not None:
+        assert stats[-1].pop("c_loop_syncs") == loop.syncs
+    for st in stats:
+        st.pop("plant_core")
+        st.pop("io")
+    assert stats[0] == stats[1] == stats[2]
+    assert sides[0].node.plant.states == sides[1].node.plant.states == sides[2].node.plant.states
+    for attr in ("_counter", "_t_last_sync", "applied_V", "_pending_V", "_cmd_missing", "nmt_state",
+                 "last_rx"):
+        vals = [getattr(s.node, attr) for s in sides]
+        assert vals[0] == vals[1] == vals[2], attr
+    assert sides[0].node.plant.t_s == sides[2].node.plant.t_s
+
+
 def test_nominal_scenario_frames_equal_byte_for_byte() -> None:
     nodes, frames = _run("nominal_wr1.toml")
     assert nodes[1]._core is not None and nodes[1]._core.io == "c-write"
     assert nodes[1].get_stats()["plant_core"] == "c"
+    assert nodes[2].get_stats()["c_loop_syncs"] == 332  # every SYNC but the first (it loads the plant)
     assert frames >= 8 * 300
 
 
@@ -122,9 +161,170 @@ def test_realtime_jittered_steps_equal() -> None:
     assert nodes[1]._core is not None
 
 
+def _irregular_batch(cyc: int, k: int, rng: random.Random, node_ids: list[int]) -> tuple[list[bytes], int]:
+    """One cycle's datagrams, queued together before one poll: SYNC(k) (with gaps, duplicates, a
+    SYNC without counter), the four commands for it, and mid-batch the frames C hands back."""
+    sync, cmd = P.sync.frame_id, P.kinds["command"]
+    if cyc % 37 == 5:
+        k = (k + rng.randint(1, 3) - 1) % 240 + 1  # lost SYNCs
+    first = pack_frame(sync, b"") if cyc % 53 == 17 else pack_frame(sync, P.sync.pack(k))  # 0x1019 = 0
+    batch = [first]
+    if cyc % 29 == 7:
+        batch.append(pack_frame(sync, P.sync.pack(k)))  # duplicate
+    cmds = [pack_frame(P.frame_id("command", nd), cmd.pack(2.5 * (-1) ** ((cyc + i) // 23), k, 0))
+            for i, nd in enumerate(node_ids)]
+    if cyc % 31 == 11:  # channel 1's command comes late: after the SYNC that follows it
+        late = cmds[0]
+        cmds[0] = pack_frame(P.sync.frame_id, P.sync.pack(k % 240 + 1))
+        cmds = cmds[1:] + [cmds[0], late]
+        k = k % 240 + 1
+    if cyc % 41 == 13:
+        cmds[2] = pack_frame(P.frame_id("command", node_ids[2]), cmd.pack(-1.0, k, 8))  # CMD_SHUTDOWN
+    nmt = {100: (NMT_STOP, node_ids[1]), 120: (NMT_START, node_ids[1]), 200: (NMT_STOP, 0),
+           210: (NMT_START, 0)}
+    if cyc in nmt:
+        cmds.insert(1, pack_frame(P.nmt.frame_id, P.nmt.pack(*nmt[cyc])))
+    if cyc in (50, 150, 250):  # SDO upload of 0x6064 position actual / 0x2200:1 velocity, mid-batch
+        idx, sub = (0x6064, 0) if cyc != 150 else (0x2200, 1)
+        upload = bytes([0x40, idx & 0xFF, idx >> 8, sub, 0, 0, 0, 0])
+        cmds.insert(2, pack_frame(0x600 + node_ids[cyc // 100], upload))
+    junk = {60: b"\x00" * 8,  # a short datagram
+            61: pack_frame(P.frame_id("command", node_ids[3]), b"\x01\x02\x03"),  # wrong DLC
+            62: pack_frame(sync, b"\x05\x06"), 63: pack_frame(sync, b"\x00"),  # malformed SYNCs
+            64: pack_frame(sync | CAN_RTR_FLAG, b""), 65: pack_frame(CAN_EFF_FLAG | 0x123456, b"\x01"),
+            66: pack_frame(0x7F0, b"\x01"), 67: struct.pack("=IB3x8s", P.frame_id("command", node_ids[0]), 9,
+                                                              bytes(8))}
+    if cyc in junk:
+        cmds.insert(rng.randint(0, len(cmds)), junk[cyc])
+    return batch + cmds, k
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_irregular_traffic_equal(mode: str) -> None:
+    """Gaps, duplicates, late commands, NMT stop/start, SDO reads and malformed frames mid-batch, a
+    SYNC without counter; real time with jittered SYNCs (one at the same instant: no step)."""
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    t = [100.0]
+    rng, jitter = random.Random(5), random.Random(9)
+    sides = [_Side(case, pc, mode, lambda: t[0]) for pc in CORES]
+    try:
+        for s in sides:
+            s.node.start()
+        boot = [s.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0)) for s in sides]
+        assert boot[0] == boot[1] == boot[2]
+        k, sent = 0, 0
+        for cyc in range(300):
+            if cyc != 77:
+                t[0] += case.dt_s * (1.0 if mode == "lockstep" else jitter.uniform(0.5, 1.5))
+            frames, k = _irregular_batch(cyc, k % 240 + 1, rng, list(case.node_ids))
+            if cyc % 53 == 17:
+                k = 1 if sides[0].node._counter is None else sides[0].node._counter % 240 + 1
+            out = [s.send_raw(frames) for s in sides]
+            assert out[0] == out[1] == out[2], f"cycle {cyc}: frames differ"
+            sent += len(out[0])
+        _assert_same_state(sides)
+        st = sides[2].node.get_stats()
+        assert st["sync_gaps"] > 0 and st["sync_duplicates"] > 0 and st["stale_commands"] > 0
+        assert st["malformed_frames"] >= 6 and st["unknown_ids"] >= 2 and st["nmt_commands"] == 5
+        assert st["commands_not_operational"] > 0 and sum(st["missing_commands"]) > 0
+        assert 0 < st["c_loop_syncs"] < st["syncs"]  # the SYNCs without counter went through Python
+        assert sent > 8 * 250
+    finally:
+        for s in sides:
+            s.bus.close()
+
+
+def _peer(sock: socket.socket, traffic: list[bytes], out: list[bytes], stop: threading.Event) -> None:
+    """The controller's end in a thread: send the traffic in order, collect what the node sends."""
+    todo = list(traffic)
+    while not (stop.is_set() and not todo):
+        select.select([sock], [sock] if todo else [], [], 0.02)
+        while todo:
+            try:
+                sock.send(todo[0])
+            except BlockingIOError:
+                break
+            todo.pop(0)
+        out.extend(_recv_all(sock))
+    out.extend(_recv_all(sock))
+
+
+def test_run_serves_queued_traffic_equal() -> None:
+    """PlantNode.run (the C loop's serve: ppoll until the deadline, back for heartbeats and the idle
+    timer) answers a queued run of traffic as the Python path's run does; the real clock."""
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    rng = random.Random(3)
+    traffic = [pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))]
+    k = 0
+    for cyc in range(120):
+        frames, k = _irregular_batch(cyc, k % 240 + 1, rng, list(case.node_ids))
+        traffic += frames
+    outs: list[list[bytes]] = []
+    stats = []
+    for pc in ("python", "c-loop"):
+        side = _Side(case, pc, "lockstep", time.monotonic)
+        got: list[bytes] = []
+        stop = threading.Event()
+        th = threading.Thread(target=_peer, args=(side.bus.peer, traffic, got, stop))
+        side.node.heartbeat_s = 100.0  # no heartbeat inside the run: the frames do not depend on timing
+        th.start()
+        try:
+            t0 = time.monotonic()
+            st = side.node.run(idle_exit_s=0.5)
+            assert 0.5 <= time.monotonic() - t0 < 10.0
+            time.sleep(0.1)
+        finally:
+            stop.set()
+            th.join()
+            side.bus.close()
+        outs.append(got)
+        for key in ("plant_core", "io", "wall_s"):
+            st.pop(key)
+        stats.append(st)
+    assert stats[1].pop("c_loop_syncs") > 100
+    assert outs[0] == outs[1] and len(outs[0]) > 8 * 100
+    assert stats[0] == stats[1]
+
+
+def test_serve_returns_for_extra_fd_deadline_and_heartbeat() -> None:
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    side = _Side(case, "c-loop", "lockstep", time.monotonic)
+    node = side.node
+    loop = node._core.loop  # type: ignore[union-attr]
+    r, w = os.pipe()
+    try:
+        node.heartbeat_s = 0.2
+        node.start()
+        t0 = time.monotonic()
+        assert loop.serve(node, 0.05, r) is False  # nothing on the bus: back at the deadline
+        assert 0.05 <= time.monotonic() - t0 < 1.0
+        os.write(w, b"x")
+        t0 = time.monotonic()
+        assert loop.serve(node, 5.0, r) is True and time.monotonic() - t0 < 1.0
+        os.read(r, 1)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:  # a 5 s wait still comes back for every heartbeat
+            assert loop.serve(node, 5.0, r) is False
+        hb = [f for f in _recv_all(side.bus.peer) if unpack_frame(f)[0] == P.frame_id("heartbeat", 1)]
+        assert len(hb) >= 3  # boot-up + at least two heartbeats in 0.5 s at 0.2 s
+    finally:
+        os.close(r)
+        os.close(w)
+        side.bus.close()
+
+
+def _recv_all(sock: socket.socket) -> list[bytes]:
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(CAN_FRAME_SIZE))
+        except BlockingIOError:
+            return out
+
+
 def test_fault_scenario_keeps_python_path_and_same_frames(capfd: pytest.CaptureFixture[str]) -> None:
     nodes, _ = _run("fault_injection.toml")
-    assert nodes[1]._core is None
+    assert nodes[1]._core is None and nodes[2]._core is None
     assert "plant core: python (the scenario has faults" in capfd.readouterr().err
 
 

@@ -1,0 +1,180 @@
+"""The emulator's whole 50 Hz path in C (controller_c/src/plant_loop.c), on top of the C core.
+
+With the C core (plant_py/core.py) on the node's raw socket, one ctypes call (the GIL released)
+waits on the socket and, in bus order, decodes the node's Command frames, handles its SYNC frames
+(the counter / gap / duplicate logic of :meth:`plant_py.core.CCore.on_sync`, the exact plant's
+steps, Truth(k) then Feedback(k) sent with one ``sendmmsg``, the zero-order-hold switch of
+:meth:`plant_py.node.PlantNode._zoh_switch`) and comes back to Python only for:
+
+* a frame it does not own: NMT, SDO, heartbeats, unknown IDs, malformed frames, a SYNC without a
+  counter or with a bad one, and the first SYNC of a run (:meth:`CCore.on_sync` loads the plant
+  into C there); Python handles it with the node's own ``_handle`` and calls C again;
+* the extra descriptor (the served emulator's request line) being readable;
+* the caller's deadline (the next heartbeat, ``idle_exit_s``, the serve loop's checks);
+* a signal (ppoll's EINTR: Python runs its handlers).
+
+The node's state the loop uses (``_counter``, ``_t_last_sync``, ``applied_V``, ``_pending_V``,
+``_cmd_missing``, the NMT states, ``plant.t_s``, ``last_rx``) is copied into C before every call
+and back after it, and the counters C kept are added to ``node.stats``: the Python path can take
+over at any frame. In real time the SYNC's time is CLOCK_MONOTONIC read in the loop (the clock of
+:func:`time.monotonic`); a node with another clock (tests) has that clock's value passed in
+instead, read once per call. docs/hil.md, "The emulator's C loop". ``PLANT_PY_C_LOOP=0`` keeps
+the C core's per-frame path (plant_py/core.py ``CCore.poll``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import time
+from typing import TYPE_CHECKING
+
+from protocol import HB_OPERATIONAL
+
+if TYPE_CHECKING:
+    from plant_py.core import CCore
+    from plant_py.node import PlantNode
+
+LOOP_ENV = "PLANT_PY_C_LOOP"  # "0": the C core without the C loop
+MAX_CH = 4
+PL_TIMEOUT, PL_FRAME, PL_EXTRA, PL_SIGNAL = 0, 1, 2, 3  # controller_c/src/plant_loop.h
+_D, _I32, _I64, _U8 = ctypes.c_double, ctypes.c_int32, ctypes.c_int64, ctypes.c_uint8
+_COUNTS = ("commands", "commands_not_operational", "stale_commands", "malformed_frames")  # PC_* order
+_STATS = ("syncs", "sync_gaps", "sync_duplicates", "frames_sent", "frames_received", "tx_errors")
+
+
+class LoopState(ctypes.Structure):
+    """controller_c/src/plant_loop.h plant_loop_t, field for field."""
+
+    _fields_ = [
+        ("applied_v", _D * MAX_CH), ("pending_v", _D * MAX_CH), ("t_last_sync", _D), ("t_plant", _D),
+        ("last_rx", _D), ("now_fixed", _D), ("dt", _D), ("volt_scale", _D),
+        ("counter", _I32), ("lockstep", _I32), ("use_fixed_now", _I32), ("loaded", _I32),
+        ("idle_return", _I32), ("sync_id", ctypes.c_uint32),
+        ("has_pending", _U8 * MAX_CH), ("cmd_missing", _U8 * MAX_CH), ("op", _U8 * MAX_CH),
+        ("pad", _U8 * MAX_CH), ("rx_pos", _I32), ("rx_n", _I32), ("hand", _I32), ("pad2", _I32),
+        ("syncs", _I64), ("sync_gaps", _I64), ("sync_duplicates", _I64), ("frames_sent", _I64),
+        ("frames_received", _I64), ("tx_errors", _I64), ("counts", _I64 * 4), ("missing", _I64 * MAX_CH),
+    ]
+
+
+def attach(core: CCore, node: PlantNode) -> CLoop | None:
+    """The C loop for this C core, or None (not on the raw socket, PLANT_PY_C_LOOP=0, an old library)."""
+    if core.fd < 0 or os.environ.get(LOOP_ENV, "1") == "0":
+        return None
+    lib = core.lib
+    try:
+        lib.plant_loop_size.restype = ctypes.c_int
+        lib.plant_loop_run.restype = ctypes.c_int
+        lib.plant_loop_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(LoopState), ctypes.c_int,
+                                       ctypes.c_int, _D, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int)]
+    except AttributeError:
+        return None
+    if lib.plant_loop_size() != ctypes.sizeof(LoopState):
+        raise ValueError(f"plant loop: plant_loop_t is {lib.plant_loop_size()} bytes, "
+                         f"plant_py/cloop.py LoopState {ctypes.sizeof(LoopState)}")
+    return CLoop(core, node)
+
+
+class CLoop:
+    """One node's C loop (see the module docstring)."""
+
+    name = "c-loop"
+
+    def __init__(self, core: CCore, node: PlantNode) -> None:
+        self.core = core
+        st = self.st = LoopState()
+        st.counter = -1
+        st.dt = node.dt_s
+        st.volt_scale = float(node._volt_scale)
+        st.lockstep = 1 if node.mode == "lockstep" else 0
+        st.sync_id = node._sync_id
+        self.fixed_clock = node.clock is not time.monotonic
+        st.use_fixed_now = 1 if self.fixed_clock else 0
+        self._st_ref = ctypes.byref(st)
+        self._run = core.lib.plant_loop_run
+        self.syncs = 0  # SYNCs handled in C (plant_stats "c_loop_syncs")
+
+    def poll(self, node: PlantNode, timeout_s: float) -> int:
+        """PlantNode.poll: wait up to timeout_s for a frame, handle every frame queued; the count."""
+        if not node._started:
+            node.start()
+        node._heartbeat_if_due()
+        return self._serve(node, timeout_s, -1, idle=True)[1]
+
+    def serve(self, node: PlantNode, timeout_s: float, extra_fd: int = -1) -> bool:
+        """Serve the bus for timeout_s, no later than the next heartbeat; True when extra_fd is
+        readable (returned at once)."""
+        if not node._started:
+            node.start()
+        node._heartbeat_if_due()
+        timeout_s = min(timeout_s, max(0.0, node._next_hb - node.clock()))
+        return self._serve(node, timeout_s, extra_fd, idle=False)[0] == PL_EXTRA
+
+    def _serve(self, node: PlantNode, timeout_s: float, extra_fd: int, idle: bool) -> tuple[int, int]:
+        """C until it returns for something other than a frame for Python: (reason, frames read)."""
+        core, st, fd = self.core, self.st, self.core.fd
+        st.idle_return = 1 if idle else 0
+        t_end = time.monotonic() + timeout_s
+        frames = 0
+        while True:
+            self._load(node)
+            r = self._run(core.buf, self._st_ref, fd, extra_fd, timeout_s, core.rx, core.rx_lens)
+            frames += self._store(node)
+            if r != PL_FRAME:
+                break
+            core._handle_other(node, st.hand)  # NMT, SDO, heartbeat, unknown, malformed, first SYNC
+            # poll: every frame queued, no more waiting; serve: the rest of the time
+            timeout_s = 0.0 if idle else max(0.0, t_end - time.monotonic())
+        if r < 0:
+            raise OSError(-r, os.strerror(-r))
+        return r, frames
+
+    def _load(self, node: PlantNode) -> None:
+        """The node's state -> C."""
+        st = self.st
+        st.counter = -1 if node._counter is None else node._counter
+        if node._t_last_sync is not None:
+            st.t_last_sync = node._t_last_sync
+        st.t_plant = node.plant.t_s
+        st.loaded = 1 if self.core.loaded else 0
+        if self.fixed_clock:
+            st.now_fixed = node.clock()
+        for i, v in enumerate(node._pending_V):
+            st.applied_v[i] = node.applied_V[i]
+            st.has_pending[i] = v is not None
+            st.pending_v[i] = 0.0 if v is None else v
+            st.cmd_missing[i] = node._cmd_missing[i]
+            st.op[i] = node.nmt_state[i] == HB_OPERATIONAL
+
+    def _store(self, node: PlantNode) -> int:
+        """C -> the node's state; the counters into node.stats. Returns the frames read."""
+        st = self.st
+        node._counter = None if st.counter < 0 else st.counter
+        if st.counter >= 0:
+            node._t_last_sync = st.t_last_sync
+        node.plant.t_s = st.t_plant
+        for i in range(len(node._pending_V)):
+            node.applied_V[i] = st.applied_v[i]
+            node._pending_V[i] = st.pending_v[i] if st.has_pending[i] else None
+            node._cmd_missing[i] = bool(st.cmd_missing[i])
+        stats = node.stats
+        frames = st.frames_received
+        if frames:
+            node.last_rx = st.last_rx
+        self.syncs += st.syncs
+        for key in _STATS:
+            v = getattr(st, key)
+            if v:
+                stats[key] += v
+                setattr(st, key, 0)
+        for c, key in enumerate(_COUNTS):
+            if st.counts[c]:
+                stats[key] += st.counts[c]
+                st.counts[c] = 0
+        missing = stats["missing_commands"]
+        for i in range(len(missing)):
+            if st.missing[i]:
+                missing[i] += st.missing[i]
+                st.missing[i] = 0
+        return frames
