@@ -1,6 +1,7 @@
 """The emulator's own per-cycle cost, natively, for each plant core (plant_py/core.py).
 
     python bench/bench_node_cycle.py [--cycles 20000] [--rounds 3] [--profile rig|voltage|cst]
+                                     [--served-cycles 5000]
 
 No CAN needed: a PlantNode on the raw-socket transport over an AF_UNIX SOCK_SEQPACKET socketpair
 (16-byte datagrams, as a CAN_RAW socket carries them), a Python peer playing the controller: per
@@ -14,11 +15,22 @@ per cycle SYNC(k) -> twelve TPDOs (TPDO1..3 of four nodes), then the host's four
 (which reach a cia402 node: it sets no kernel filters) and four RPDOs. The VM figure
 (bench_lockstep.py) is what the issue's targets are about; this one
 says where the emulator's time went.
+
+For the ``rig`` profile there is a third core, ``c-loop``: the C core with its C receive / SYNC
+loop (plant_py/cloop.py; ``c`` is then the C core's per-frame path, ``PLANT_PY_C_LOOP=0``). Called
+through ``PlantNode.poll`` as above it pays the copies in and out of every call; what it is for
+is ``PlantNode.run`` not returning to Python on the 50 Hz path, so each round also times the
+*served* cycle: the node in ``PlantNode.run`` in a forked child process, the peer in this one
+sending SYNC(k), waiting (blocking) for the four Feedback(k), then sending four commands:
+SYNC -> last Feedback as the peer sees it (p50, p99) and cycles per second.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import socket
 import statistics
 import struct
@@ -136,28 +148,125 @@ def one_round(core: str, cycles: int, drive: str = "rig") -> tuple[float, float,
     return t_sync / cycles * 1e6, t_cmd / cycles * 1e6, used
 
 
+def _served_child(sock: socket.socket, core: str) -> None:
+    """The node in PlantNode.run until the peer has been quiet for 0.5 s (forked child)."""
+    os.environ["PLANT_PY_C_LOOP"] = "1" if core == "c-loop" else "0"
+    bus = _PairBus.__new__(_PairBus)
+    bus.socket = sock
+    node = PlantNode.from_config(bus, PlantConfig(), (1, 2, 3, 4), raw=True,  # type: ignore[arg-type]
+                                 plant_core="python" if core == "python" else "c")
+    has_loop = getattr(node._core, "loop", None) is not None
+    if has_loop != (core == "c-loop") or (core != "python") != (node._core is not None):
+        os._exit(3)  # not the core asked for
+    node.run(idle_exit_s=0.5)
+    os._exit(0)
+
+
+def served_round(core: str, cycles: int, warmup: int = 200) -> tuple[float, float, float]:
+    """(p50 µs, p99 µs of SYNC -> the fourth Feedback, cycles per second) with the node in
+    PlantNode.run in a child process."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    pid = os.fork()
+    if pid == 0:
+        b.close()
+        try:
+            _served_child(a, core)
+        finally:
+            os._exit(4)
+    a.close()
+    fb_ids = {P.frame_id("feedback", nd) for nd in (1, 2, 3, 4)}
+    syncs = [pack_frame(P.sync.frame_id, P.sync.pack(k)) for k in range(1, 241)]
+    cmds = _commands("rig")
+    lat: list[float] = []
+    clock = time.perf_counter
+    b.settimeout(10.0)
+    try:
+        b.send(pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0)))
+        time.sleep(0.2)
+        t_start = 0.0
+        for i in range(warmup + cycles):
+            if i == warmup:
+                t_start = clock()
+            k = i % 240
+            t0 = clock()
+            b.send(syncs[k])
+            got = 0
+            while got < 4:
+                f = b.recv(16)
+                if struct.unpack_from("=I", f)[0] in fb_ids:
+                    got += 1
+            if i >= warmup:
+                lat.append(clock() - t0)
+            for c in cmds[k]:
+                b.send(c)
+        rate = cycles / (clock() - t_start)
+    finally:
+        b.settimeout(0.05)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:  # drain until the child has left on its idle timer
+            with contextlib.suppress(OSError):
+                b.recv(16)
+            if os.waitpid(pid, os.WNOHANG)[0] == pid:
+                break
+        else:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        b.close()
+    lat.sort()
+    return lat[len(lat) // 2] * 1e6, lat[int(len(lat) * 0.99)] * 1e6, rate
+
+
+def one_round_core(core: str, cycles: int, drive: str) -> tuple[float, float, str]:
+    """one_round for a core name of this bench (c-loop: the C core with its loop)."""
+    if drive != "rig":
+        return one_round(core, cycles, drive)
+    old = os.environ.get("PLANT_PY_C_LOOP")
+    os.environ["PLANT_PY_C_LOOP"] = "1" if core == "c-loop" else "0"
+    try:
+        s, c, used = one_round("python" if core == "python" else "c", cycles, drive)
+    finally:
+        if old is None:
+            del os.environ["PLANT_PY_C_LOOP"]
+        else:
+            os.environ["PLANT_PY_C_LOOP"] = old
+    return s, c, used + ("+loop" if core == "c-loop" else "")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=20000)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--served-cycles", type=int, default=5000,
+                    help="rig: cycles of the served measurement per core and round (0: none)")
     ap.add_argument("--profile", choices=("rig", "voltage", "cst"), default="rig",
                     help="rig, or the cia402 profile in voltage mode (-1) or CST (10)")
     ns = ap.parse_args()
-    res: dict[str, list[tuple[float, float]]] = {"c": [], "python": []}
+    cores = ("c-loop", "c", "python") if ns.profile == "rig" else ("c", "python")
+    res: dict[str, list[tuple[float, float]]] = {k: [] for k in cores}
+    served: dict[str, list[tuple[float, float, float]]] = {k: [] for k in cores}
     rx = "4 commands" if ns.profile == "rig" else "4 references + 4 RPDOs"
     for r in range(ns.rounds):
-        for core in ("c", "python"):
-            s, c, used = one_round(core, ns.cycles, ns.profile)
+        for core in cores:
+            s, c, used = one_round_core(core, ns.cycles, ns.profile)
             res[core].append((s, c))
             print(f"round {r + 1} [{ns.profile}, {core} core, node used {used}]: SYNC -> TPDOs {s:.1f} us, "
                   f"{rx} {c:.1f} us, cycle {s + c:.1f} us", flush=True)
+            if ns.profile == "rig" and ns.served_cycles > 0:
+                p50, p99, rate = served_round(core, ns.served_cycles)
+                served[core].append((p50, p99, rate))
+                print(f"round {r + 1} [served, {core}]: SYNC -> last Feedback p50 {p50:.1f} us, "
+                      f"p99 {p99:.1f} us, {rate:.0f} cycles/s", flush=True)
     med = {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v))
            for k, v in res.items()}
     for k, (s, c) in med.items():
         print(f"median, {k} core: SYNC {s:.1f} us + commands {c:.1f} us = {s + c:.1f} us per cycle")
     tot = {k: s + c for k, (s, c) in med.items()}
     print(f"ratio python / c per cycle: {tot['python'] / tot['c']:.2f}")
-
+    for k, v in served.items():
+        if v:
+            p50, p99, rate = (statistics.median(x[j] for x in v) for j in range(3))
+            print(f"median, served, {k}: SYNC -> last Feedback p50 {p50:.1f} us, p99 {p99:.1f} us, "
+                  f"{rate:.0f} cycles/s")
 
 if __name__ == "__main__":
     main()

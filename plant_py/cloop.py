@@ -124,8 +124,9 @@ class CLoop:
             if r != PL_FRAME:
                 break
             core._handle_other(node, st.hand)  # NMT, SDO, heartbeat, unknown, malformed, first SYNC
-            # poll: every frame queued, no more waiting; serve: the rest of the time
-            timeout_s = 0.0 if idle else max(0.0, t_end - time.monotonic())
+            # poll: every frame queued, no more waiting; serve: the rest of the time, no later than
+            # the next heartbeat (an SDO write of 0x1017 or an NMT reset may have moved it)
+            timeout_s = 0.0 if idle else max(0.0, min(t_end - time.monotonic(), node._next_hb - node.clock()))
         if r < 0:
             raise OSError(-r, os.strerror(-r))
         return r, frames
