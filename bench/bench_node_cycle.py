@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -148,8 +149,9 @@ def one_round(core: str, cycles: int, drive: str = "rig") -> tuple[float, float,
     return t_sync / cycles * 1e6, t_cmd / cycles * 1e6, used
 
 
-def _served_child(sock: socket.socket, core: str) -> None:
-    """The node in PlantNode.run until the peer has been quiet for 0.5 s (forked child)."""
+def _served_child(sock: socket.socket, core: str, wfd: int) -> None:
+    """The node in PlantNode.run until the peer has been quiet for 0.5 s (forked child); its
+    statistics as JSON on wfd."""
     os.environ["PLANT_PY_C_LOOP"] = "1" if core == "c-loop" else "0"
     bus = _PairBus.__new__(_PairBus)
     bus.socket = sock
@@ -158,22 +160,26 @@ def _served_child(sock: socket.socket, core: str) -> None:
     has_loop = getattr(node._core, "loop", None) is not None
     if has_loop != (core == "c-loop") or (core != "python") != (node._core is not None):
         os._exit(3)  # not the core asked for
-    node.run(idle_exit_s=0.5)
+    st = node.run(idle_exit_s=0.5)
+    os.write(wfd, json.dumps({"syncs": st["syncs"], "c_loop": st.get("c_loop")}).encode())
     os._exit(0)
 
 
-def served_round(core: str, cycles: int, warmup: int = 200) -> tuple[float, float, float]:
-    """(p50 µs, p99 µs of SYNC -> the fourth Feedback, cycles per second) with the node in
-    PlantNode.run in a child process."""
+def served_round(core: str, cycles: int, warmup: int = 200) -> tuple[float, float, float, str]:
+    """(p50 µs, p99 µs of SYNC -> the fourth Feedback, cycles per second, the returns to Python per
+    SYNC) with the node in PlantNode.run in a child process."""
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    rfd, wfd = os.pipe()
     pid = os.fork()
     if pid == 0:
         b.close()
+        os.close(rfd)
         try:
-            _served_child(a, core)
+            _served_child(a, core, wfd)
         finally:
             os._exit(4)
     a.close()
+    os.close(wfd)
     fb_ids = {P.frame_id("feedback", nd) for nd in (1, 2, 3, 4)}
     syncs = [pack_frame(P.sync.frame_id, P.sync.pack(k)) for k in range(1, 241)]
     cmds = _commands("rig")
@@ -212,8 +218,13 @@ def served_round(core: str, cycles: int, warmup: int = 200) -> tuple[float, floa
             os.kill(pid, signal.SIGKILL)
             os.waitpid(pid, 0)
         b.close()
+    with os.fdopen(rfd) as fh:
+        text = fh.read()
+    st = json.loads(text) if text else {}
+    loop = st.get("c_loop")
+    returns = f"{loop['returns'] / max(1, st['syncs']):.3f}" if loop else "every frame"
     lat.sort()
-    return lat[len(lat) // 2] * 1e6, lat[int(len(lat) * 0.99)] * 1e6, rate
+    return lat[len(lat) // 2] * 1e6, lat[int(len(lat) * 0.99)] * 1e6, rate, returns
 
 
 def one_round_core(core: str, cycles: int, drive: str) -> tuple[float, float, str]:
@@ -243,7 +254,7 @@ def main() -> None:
     ns = ap.parse_args()
     cores = ("c-loop", "c", "python") if ns.profile == "rig" else ("c", "python")
     res: dict[str, list[tuple[float, float]]] = {k: [] for k in cores}
-    served: dict[str, list[tuple[float, float, float]]] = {k: [] for k in cores}
+    served: dict[str, list[tuple[float, float, float, str]]] = {k: [] for k in cores}
     rx = "4 commands" if ns.profile == "rig" else "4 references + 4 RPDOs"
     for r in range(ns.rounds):
         for core in cores:
@@ -252,10 +263,11 @@ def main() -> None:
             print(f"round {r + 1} [{ns.profile}, {core} core, node used {used}]: SYNC -> TPDOs {s:.1f} us, "
                   f"{rx} {c:.1f} us, cycle {s + c:.1f} us", flush=True)
             if ns.profile == "rig" and ns.served_cycles > 0:
-                p50, p99, rate = served_round(core, ns.served_cycles)
-                served[core].append((p50, p99, rate))
+                p50, p99, rate, returns = served_round(core, ns.served_cycles)
+                served[core].append((p50, p99, rate, returns))
                 print(f"round {r + 1} [served, {core}]: SYNC -> last Feedback p50 {p50:.1f} us, "
-                      f"p99 {p99:.1f} us, {rate:.0f} cycles/s", flush=True)
+                      f"p99 {p99:.1f} us, {rate:.0f} cycles/s, returns to Python per SYNC: {returns}",
+                      flush=True)
     med = {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v))
            for k, v in res.items()}
     for k, (s, c) in med.items():

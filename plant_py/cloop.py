@@ -93,7 +93,8 @@ class CLoop:
         st.use_fixed_now = 1 if self.fixed_clock else 0
         self._st_ref = ctypes.byref(st)
         self._run = core.lib.plant_loop_run
-        self.syncs = 0  # SYNCs handled in C (plant_stats "c_loop_syncs")
+        self.syncs = 0  # SYNCs handled in C (plant_stats "c_loop")
+        self.returns = 0  # calls of plant_loop_run: each one a return to Python
 
     def poll(self, node: PlantNode, timeout_s: float) -> int:
         """PlantNode.poll: wait up to timeout_s for a frame, handle every frame queued; the count."""
@@ -120,6 +121,7 @@ class CLoop:
         while True:
             self._load(node)
             r = self._run(core.buf, self._st_ref, fd, extra_fd, timeout_s, core.rx, core.rx_lens)
+            self.returns += 1
             frames += self._store(node)
             if r != PL_FRAME:
                 break
@@ -130,6 +132,10 @@ class CLoop:
         if r < 0:
             raise OSError(-r, os.strerror(-r))
         return r, frames
+
+    def stats(self) -> dict[str, int]:
+        """plant_stats "c_loop": the SYNCs C handled and how often it returned to Python."""
+        return {"syncs": self.syncs, "returns": self.returns}
 
     def _load(self, node: PlantNode) -> None:
         """The node's state -> C."""

@@ -254,7 +254,7 @@ class PlantNode:
                  io=self.transport.name, plant_core=self._core.name if self._core else "python",
                  nodes=list(self.nodes), nmt_state=list(self.nmt_state))
         if getattr(self._core, "loop", None) is not None:
-            s["c_loop_syncs"] = self._core.loop.syncs  # type: ignore[union-attr]  # SYNCs the C loop ran
+            s["c_loop"] = self._core.loop.stats()  # type: ignore[union-attr]  # SYNCs in C, returns to Python
         return s
 
     # -- protocol -------------------------------------------------------------------------------

@@ -21,7 +21,9 @@ static void frame(uint8_t *f, uint32_t id, uint8_t len, const uint8_t *data) {
     memset(f, 0, PLANT_CORE_FRAME);
     memcpy(f, &id, sizeof id);
     f[4] = len;
-    memcpy(f + 8, data, len);
+    if (len > 0) {
+        memcpy(f + 8, data, len);
+    }
 }
 
 static void setup(void) {

@@ -72,6 +72,8 @@ def test_lockstep_bus_run_equals_in_process_simulation(nominal_lockstep: Scenari
     res = nominal_lockstep
     assert res.error is None and res.data is not None
     assert (res.plant_stats or {}).get("plant_core") == "c"  # the emulator's C core (plant_py/core.py)
+    ps = res.plant_stats or {}
+    assert ps.get("c_loop", {}).get("syncs") == ps["syncs"] - 1  # every SYNC but the first in the C loop
     sim = closedloop.simulate(scenario.load(SCN / "nominal_wr1.toml"), law="c", wire=True)
     n = res.data.cycles
     assert np.array_equal(res.data.counts[:n], np.asarray(sim.counts)[:n])

@@ -128,7 +128,7 @@ def _assert_same_state(sides: list[_Side]) -> None:
     stats = [s.node.get_stats() for s in sides]
     loop = getattr(sides[-1].node._core, "loop", None)
     if loop is not None:
-        assert stats[-1].pop("c_loop_syncs") == loop.syncs
+        assert stats[-1].pop("c_loop") == {"syncs": loop.syncs, "returns": loop.returns}
     for st in stats:
         st.pop("plant_core")
         st.pop("io")
@@ -145,7 +145,7 @@ def test_nominal_scenario_frames_equal_byte_for_byte() -> None:
     nodes, frames = _run("nominal_wr1.toml")
     assert nodes[1]._core is not None and nodes[1]._core.io == "c-write"
     assert nodes[1].get_stats()["plant_core"] == "c"
-    assert nodes[2].get_stats()["c_loop_syncs"] == 332  # every SYNC but the first (it loads the plant)
+    assert nodes[2].get_stats()["c_loop"]["syncs"] == 332  # every SYNC but the first (it loads the plant)
     assert frames >= 8 * 300
 
 
@@ -227,7 +227,7 @@ def test_irregular_traffic_equal(mode: str) -> None:
         assert st["sync_gaps"] > 0 and st["sync_duplicates"] > 0 and st["stale_commands"] > 0
         assert st["malformed_frames"] >= 6 and st["unknown_ids"] >= 2 and st["nmt_commands"] == 5
         assert st["commands_not_operational"] > 0 and sum(st["missing_commands"]) > 0
-        assert 0 < st["c_loop_syncs"] < st["syncs"]  # the SYNCs without counter went through Python
+        assert 0 < st["c_loop"]["syncs"] < st["syncs"]  # the SYNCs without counter went through Python
         assert sent > 8 * 250
     finally:
         for s in sides:
@@ -281,7 +281,8 @@ def test_run_serves_queued_traffic_equal() -> None:
         for key in ("plant_core", "io", "wall_s"):
             st.pop(key)
         stats.append(st)
-    assert stats[1].pop("c_loop_syncs") > 100
+    c_loop = stats[1].pop("c_loop")
+    assert c_loop["syncs"] > 100 and c_loop["returns"] < c_loop["syncs"] / 2
     assert outs[0] == outs[1] and len(outs[0]) > 8 * 100
     assert stats[0] == stats[1]
 
