@@ -25,7 +25,7 @@ import pytest
 
 from plant_py import core
 from plant_py.node import PlantNode
-from protocol import NMT_START, NMT_STOP, protocol
+from protocol import NMT_PREOP, NMT_RESET_COMM, NMT_RESET_NODE, NMT_START, NMT_STOP, protocol
 from protocol.frames import CAN_EFF_FLAG, CAN_FRAME_SIZE, CAN_RTR_FLAG, pack_frame, unpack_frame
 from rig.inputs.case import load_case
 from rig.sim.closedloop import make_law, wire_reference, wire_voltage
@@ -229,6 +229,64 @@ def test_irregular_traffic_equal(mode: str) -> None:
         assert st["commands_not_operational"] > 0 and sum(st["missing_commands"]) > 0
         assert 0 < st["c_loop"]["syncs"] < st["syncs"]  # the SYNCs without counter went through Python
         assert sent > 8 * 250
+    finally:
+        for s in sides:
+            s.bus.close()
+
+
+def _random_datagram(rng: random.Random, k: int, node_ids: list[int]) -> tuple[bytes, int]:
+    """One random datagram for a node whose next SYNC counter is k (no SDO: a download could change
+    the plant, which the C core does not see: plant_py/core.py)."""
+    sync = P.sync.frame_id
+    r = rng.random()
+    if r < 0.25:
+        k = rng.choice([k, k, k, k % 240 + 1, k - 1 or 240, rng.randint(1, 240)])
+        return pack_frame(sync, P.sync.pack(k)), k % 240 + 1
+    if r < 0.6:
+        nd = rng.choice(node_ids)
+        counter = rng.choice([k - 1 or 240, k - 1 or 240, k, rng.randint(0, 255)])
+        raw_cmd = struct.pack("<iBB", rng.randint(-20000, 20000), counter, rng.choice([0, 0, 8, 1]))  # the DBC's
+        return pack_frame(P.frame_id("command", nd), raw_cmd), k
+    if r < 0.66:
+        nmt = rng.choice([NMT_START, NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_COMM, NMT_RESET_NODE, 0x55])
+        return pack_frame(P.nmt.frame_id, P.nmt.pack(nmt, rng.choice([0, *node_ids, 99]))), k
+    if r < 0.7:
+        return pack_frame(sync, b""), k % 240 + 1  # SYNC without counter (approximately the next)
+    if r < 0.8:  # junk on a known ID: wrong lengths, bad SYNC counters
+        cid = rng.choice([sync, P.frame_id("command", rng.choice(node_ids)), P.nmt.frame_id])
+        return pack_frame(cid, bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))), k
+    if r < 0.9:  # other traffic: references, other nodes, unknown 11- and 29-bit IDs, RTR
+        cid = rng.choice([P.frame_id("reference", 1), 0x7F0, 0x181, 0x205, CAN_EFF_FLAG | 0x80,
+                          CAN_RTR_FLAG | sync, CAN_RTR_FLAG | P.frame_id("command", node_ids[0])])
+        return pack_frame(cid, bytes(rng.randint(0, 8))), k
+    n = rng.choice([0, 1, 8, 15, 17])  # a datagram that is not a struct can_frame
+    raw = struct.pack("=IB3x8s", rng.choice([sync, P.frame_id("command", node_ids[0])]), rng.randint(0, 15),
+                      bytes(8))
+    return (raw[:n] if n <= 16 else raw + b"\x00"), k
+
+
+@pytest.mark.parametrize("seed, mode", [(1, "lockstep"), (2, "realtime"), (3, "lockstep"), (4, "realtime")])
+def test_random_traffic_equal(seed: int, mode: str) -> None:
+    """Seeded random traffic in random batches: every frame, statistic and state equal on the
+    three paths."""
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    t = [50.0]
+    rng = random.Random(seed)
+    sides = [_Side(case, pc, mode, lambda: t[0]) for pc in CORES]
+    try:
+        for s in sides:
+            s.node.start()
+        k = 1
+        for _ in range(400):
+            batch = []
+            for _ in range(rng.randint(1, 8)):
+                f, k = _random_datagram(rng, k, list(case.node_ids))
+                batch.append(f)
+            t[0] += rng.choice([0.0, case.dt_s * rng.uniform(0.2, 2.0)])
+            out = [s.send_raw(batch) for s in sides]
+            assert out[0] == out[1] == out[2]
+        _assert_same_state(sides)
+        assert sides[2].node.get_stats()["c_loop"]["syncs"] > 50
     finally:
         for s in sides:
             s.bus.close()
