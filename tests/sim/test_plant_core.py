@@ -245,7 +245,8 @@ def _random_datagram(rng: random.Random, k: int, node_ids: list[int]) -> tuple[b
     if r < 0.6:
         nd = rng.choice(node_ids)
         counter = rng.choice([k - 1 or 240, k - 1 or 240, k, rng.randint(0, 255)])
-        raw_cmd = struct.pack("<iBB", rng.randint(-20000, 20000), counter, rng.choice([0, 0, 8, 1]))  # the DBC's
+        # the DBC layout: CMD_Voltage int32 mV, counter, flags (a counter outside 1..240 too)
+        raw_cmd = struct.pack("<iBB", rng.randint(-20000, 20000), counter, rng.choice([0, 0, 8, 1]))
         return pack_frame(P.frame_id("command", nd), raw_cmd), k
     if r < 0.66:
         nmt = rng.choice([NMT_START, NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_COMM, NMT_RESET_NODE, 0x55])
