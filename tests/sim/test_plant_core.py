@@ -11,6 +11,7 @@ for the CAN socket) and through python-can's send (the C core hands the frames b
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import select
@@ -344,6 +345,64 @@ def test_run_serves_queued_traffic_equal() -> None:
     assert c_loop["syncs"] > 100 and c_loop["returns"] < c_loop["syncs"] / 2
     assert outs[0] == outs[1] and len(outs[0]) > 8 * 100
     assert stats[0] == stats[1]
+
+
+def _served_run(pc: str, traffic: list[bytes], capsys: pytest.CaptureFixture[str]) -> tuple[list[bytes], Any]:
+    """plant_py/serve.py's run loop (Server._serve_run) on a socketpair node, a pipe as its request
+    line: the traffic, then {"end": true}. (frames without heartbeats, the stats reply)"""
+    from plant_py import serve
+
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    side = _Side(case, pc, "lockstep", time.monotonic)
+    side.node.heartbeat_s = serve.PREOP_HEARTBEAT_S  # as serve._open_node builds a rig node
+    r, w = os.pipe()
+    srv = serve.Server.__new__(serve.Server)
+    srv.interface, srv.plant_core, srv.bustype, srv.stopping = "pair", pc, "socketcan", False
+    srv.lines = serve._Lines(r)
+    os.set_blocking(r, False)
+    got: list[bytes] = []
+    stop = threading.Event()
+    th = threading.Thread(target=_peer, args=(side.bus.peer, traffic, got, stop))
+    run = threading.Thread(target=srv._serve_run, args=({}, side.node, "pair"))
+    try:
+        capsys.readouterr()
+        run.start()
+        th.start()
+        deadline = time.monotonic() + 20.0
+        while side.node.stats["frames_received"] < len(traffic) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.1)
+        os.write(w, b'{"end": true}\n')
+        run.join(20.0)
+        assert not run.is_alive()
+    finally:
+        stop.set()
+        th.join()
+        os.close(r)
+        os.close(w)
+        side.bus.close()
+    replies = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
+    assert replies[0] == {"started": True}
+    hb = {P.frame_id("heartbeat", nd) for nd in case.node_ids}
+    return [f for f in got if unpack_frame(f)[0] not in hb], replies[-1]["stats"]
+
+
+def test_served_loop_equal(capsys: pytest.CaptureFixture[str]) -> None:
+    """The served emulator's loop (the C loop's serve with the request line as its extra descriptor)
+    sends what the Python path's served loop sends, and ends on {"end": true}."""
+    rng = random.Random(8)
+    traffic = [pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))]
+    k = 0
+    for cyc in range(150):
+        frames, k = _irregular_batch(cyc, k % 240 + 1, rng, [1, 2, 3, 4])
+        traffic += frames
+    (fa, sa), (fb, sb) = (_served_run(pc, traffic, capsys) for pc in ("python", "c-loop"))
+    assert sb.pop("c_loop")["syncs"] > 100
+    for st in (sa, sb):
+        for key in ("plant_core", "io", "wall_s", "frames_sent"):  # (frames_sent counts heartbeats)
+            st.pop(key)
+    assert fa == fb and len(fa) > 8 * 120
+    assert sa == sb
 
 
 def test_serve_returns_for_extra_fd_deadline_and_heartbeat() -> None:
