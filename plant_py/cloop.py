@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -59,7 +60,8 @@ class LoopState(ctypes.Structure):
 
 
 def attach(core: CCore, node: PlantNode) -> CLoop | None:
-    """The C loop for this C core, or None (not on the raw socket, PLANT_PY_C_LOOP=0, an old library)."""
+    """The C loop for this C core, or None (not on the raw socket, PLANT_PY_C_LOOP=0, a library
+    without it or built from other sources: loudly)."""
     if core.fd < 0 or os.environ.get(LOOP_ENV, "1") == "0":
         return None
     lib = core.lib
@@ -69,17 +71,19 @@ def attach(core: CCore, node: PlantNode) -> CLoop | None:
         lib.plant_loop_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(LoopState), ctypes.c_int,
                                        ctypes.c_int, _D, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int)]
     except AttributeError:
+        print("plant_py: WARNING: C loop unavailable (no plant_loop_run in the library: rebuild "
+              "build/controller_c); the C core's per-frame path serves", file=sys.stderr, flush=True)
         return None
-    if lib.plant_loop_size() != ctypes.sizeof(LoopState):
-        raise ValueError(f"plant loop: plant_loop_t is {lib.plant_loop_size()} bytes, "
-                         f"plant_py/cloop.py LoopState {ctypes.sizeof(LoopState)}")
+    if lib.plant_loop_size() != ctypes.sizeof(LoopState):  # a library built from other sources
+        print(f"plant_py: WARNING: C loop unavailable (plant_loop_t is {lib.plant_loop_size()} bytes, "
+              f"plant_py/cloop.py expects {ctypes.sizeof(LoopState)}: rebuild build/controller_c); "
+              "the C core's per-frame path serves", file=sys.stderr, flush=True)
+        return None
     return CLoop(core, node)
 
 
 class CLoop:
     """One node's C loop (see the module docstring)."""
-
-    name = "c-loop"
 
     def __init__(self, core: CCore, node: PlantNode) -> None:
         self.core = core

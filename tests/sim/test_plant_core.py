@@ -498,6 +498,27 @@ def test_missing_library_is_loud(monkeypatch: pytest.MonkeyPatch, capfd: pytest.
         core.select(side.node, "fortran")
 
 
+def test_loop_layout_mismatch_falls_back_loudly(monkeypatch: pytest.MonkeyPatch,
+                                                capfd: pytest.CaptureFixture[str]) -> None:
+    """A library whose plant_loop_t differs from plant_py/cloop.py's mirror: the C core's per-frame
+    path, one WARNING line (never a silent mismatch)."""
+    from plant_py import cloop
+
+    class Short(cloop.ctypes.Structure):
+        _fields_ = [("counter", cloop.ctypes.c_int32)]
+
+    monkeypatch.setattr(cloop, "LoopState", Short)
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    side = _Side(case, "c", "lockstep", lambda: 0.0)
+    try:
+        assert side.node._core is not None and getattr(side.node._core, "loop", 1) is None
+        monkeypatch.setenv("PLANT_PY_C_LOOP", "1")
+        assert cloop.attach(side.node._core, side.node) is None  # type: ignore[arg-type]
+        assert "WARNING: C loop unavailable" in capfd.readouterr().err
+    finally:
+        side.bus.close()
+
+
 def test_cli_rejects_a_bad_plant_core() -> None:
     import os
     import subprocess
