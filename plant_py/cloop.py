@@ -59,6 +59,17 @@ class LoopState(ctypes.Structure):
     ]
 
 
+def layout(lib: ctypes.CDLL) -> tuple[int, ...]:
+    """plant_loop_t's size and field offsets as the library was built."""
+    off = (ctypes.c_int * 64)()
+    n = lib.plant_loop_layout(off, 64)
+    return (lib.plant_loop_size(), *off[:n])
+
+
+def _mirror_layout() -> tuple[int, ...]:
+    return (ctypes.sizeof(LoopState), *(getattr(LoopState, f[0]).offset for f in LoopState._fields_))
+
+
 def attach(core: CCore, node: PlantNode) -> CLoop | None:
     """The C loop for this C core, or None (not on the raw socket, PLANT_PY_C_LOOP=0, a library
     without it or built from other sources: loudly)."""
@@ -67,6 +78,8 @@ def attach(core: CCore, node: PlantNode) -> CLoop | None:
     lib = core.lib
     try:
         lib.plant_loop_size.restype = ctypes.c_int
+        lib.plant_loop_layout.restype = ctypes.c_int
+        lib.plant_loop_layout.argtypes = [ctypes.POINTER(ctypes.c_int), ctypes.c_int]
         lib.plant_loop_run.restype = ctypes.c_int
         lib.plant_loop_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(LoopState), ctypes.c_int,
                                        ctypes.c_int, _D, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int)]
@@ -74,10 +87,10 @@ def attach(core: CCore, node: PlantNode) -> CLoop | None:
         print("plant_py: WARNING: C loop unavailable (no plant_loop_run in the library: rebuild "
               "build/controller_c); the C core's per-frame path serves", file=sys.stderr, flush=True)
         return None
-    if lib.plant_loop_size() != ctypes.sizeof(LoopState):  # a library built from other sources
-        print(f"plant_py: WARNING: C loop unavailable (plant_loop_t is {lib.plant_loop_size()} bytes, "
-              f"plant_py/cloop.py expects {ctypes.sizeof(LoopState)}: rebuild build/controller_c); "
-              "the C core's per-frame path serves", file=sys.stderr, flush=True)
+    if layout(lib) != _mirror_layout():  # a library built from other sources
+        print(f"plant_py: WARNING: C loop unavailable (plant_loop_t's layout is not plant_py/cloop.py's "
+              f"LoopState: {lib.plant_loop_size()} / {ctypes.sizeof(LoopState)} bytes; rebuild "
+              "build/controller_c); the C core's per-frame path serves", file=sys.stderr, flush=True)
         return None
     return CLoop(core, node)
 

@@ -7,6 +7,7 @@
 
 #include <errno.h>
 #include <poll.h>
+#include <stddef.h>
 #include <string.h>
 #include <time.h>
 
@@ -14,6 +15,46 @@
 
 int plant_loop_size(void) {
     return (int)sizeof(plant_loop_t);
+}
+
+int plant_loop_layout(int *off, int max) {
+#define F(f) (int)offsetof(plant_loop_t, f)
+    const int o[] = {F(applied_v),
+                     F(pending_v),
+                     F(t_last_sync),
+                     F(t_plant),
+                     F(last_rx),
+                     F(now_fixed),
+                     F(dt),
+                     F(volt_scale),
+                     F(counter),
+                     F(lockstep),
+                     F(use_fixed_now),
+                     F(loaded),
+                     F(idle_return),
+                     F(sync_id),
+                     F(has_pending),
+                     F(cmd_missing),
+                     F(op),
+                     F(pad),
+                     F(rx_pos),
+                     F(rx_n),
+                     F(hand),
+                     F(pad2),
+                     F(syncs),
+                     F(sync_gaps),
+                     F(sync_duplicates),
+                     F(frames_sent),
+                     F(frames_received),
+                     F(tx_errors),
+                     F(counts),
+                     F(missing)};
+#undef F
+    const int n = (int)(sizeof o / sizeof o[0]);
+    for (int i = 0; i < n && i < max; i++) {
+        off[i] = o[i];
+    }
+    return n;
 }
 
 /* time.monotonic() as CPython computes it: nanoseconds as a double, divided by 1e9. */

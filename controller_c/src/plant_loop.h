@@ -52,6 +52,9 @@ enum {
 
 /* Bytes of one plant_loop_t (plant_py/cloop.py checks its mirror against it). */
 int plant_loop_size(void);
+/* The byte offsets of plant_loop_t's fields, in declaration order, into off (up to max); returns
+ * the number of fields (plant_py/cloop.py compares them with its ctypes mirror). */
+int plant_loop_layout(int *off, int max);
 
 /* One SYNC with counter k (1..240) at time now: the duplicate / gap logic, the steps, Truth(k)
  * then Feedback(k) into out (PLANT_CORE_MAX_FRAMES * 16 bytes), then the zero-order-hold switch.

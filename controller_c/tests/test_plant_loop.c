@@ -184,6 +184,8 @@ static void test_run_over_socketpair(void) {
 
 int main(void) {
     CHECK(plant_loop_size() == (int)sizeof(plant_loop_t));
+    int off[64];
+    CHECK(plant_loop_layout(off, 64) == 30 && off[0] == 0 && off[29] > off[28]); /* 30 fields */
     test_hand_back();
     test_sync_logic();
     test_not_operational_and_realtime();
