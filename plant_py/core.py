@@ -8,7 +8,8 @@ own raw socket (or hands them back for python-can's send). NMT, heartbeats, SDO,
 the zero-order hold and the statistics stay in Python (plant_py/node.py). The ``cia402`` profile
 has its own C path while every drive is in operation enabled (plant_py/core402.py,
 controller_c/src/plant402.c; :func:`select` hands it over). Anything else (faults, events, E2E,
-``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core".
+``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core". On the raw socket,
+:mod:`plant_py.cloop` goes further: the whole receive / SYNC loop in one C call (``CCore.loop``).
 
 The C side owns the channel states while it runs; :meth:`CCore.store` copies them back into the
 Python plant (for SDO reads and the statistics). A plant changed from Python after the first SYNC

@@ -206,7 +206,9 @@ int plant_loop_run(plant_core_t *pc, plant_loop_t *st, int fd, int extra_fd, dou
         }
         st->rx_pos = st->rx_n = 0;
         if (read_any && !st->idle_return && monotonic_s() >= t_end) {
-            return PL_TIMEOUT; /* a busy bus does not hold off the caller's deadline */
+            /* a busy bus does not hold off the caller's deadline, nor the extra descriptor */
+            struct pollfd x = {extra_fd, POLLIN, 0};
+            return extra_fd >= 0 && poll(&x, 1, 0) > 0 && x.revents ? PL_EXTRA : PL_TIMEOUT;
         }
         const int n = plant_core_recv(fd, rx, lens, PLANT_CORE_RX_BATCH);
         if (n < 0) {

@@ -165,6 +165,23 @@ static void test_run_over_socketpair(void) {
     CHECK(plant_loop_run(&PC, &ST, sv[0], pipefd[0], 0.01, rx, lens) == PL_TIMEOUT);
     CHECK(write(pipefd[1], "x", 1) == 1);
     CHECK(plant_loop_run(&PC, &ST, sv[0], pipefd[0], 1.0, rx, lens) == PL_EXTRA);
+    /* a busy bus: the deadline passes while frames are queued; the readable pipe is still seen */
+    const uint8_t cmd[6] = {0, 0, 0, 0, 1, 0};
+    for (int i = 0; i < 5; i++) {
+        frame(f, 0x201, 6, cmd);
+        CHECK(write(sv[1], f, sizeof f) == (ssize_t)sizeof f);
+    }
+    const int64_t before =
+        ST.counts[PC_COMMANDS] + ST.counts[PC_STALE] + ST.counts[PC_NOT_OPERATIONAL];
+    CHECK(plant_loop_run(&PC, &ST, sv[0], pipefd[0], 0.0, rx, lens) == PL_EXTRA);
+    CHECK(ST.counts[PC_COMMANDS] + ST.counts[PC_STALE] + ST.counts[PC_NOT_OPERATIONAL] ==
+          before + 5);
+    char c;
+    CHECK(read(pipefd[0], &c, 1) == 1);
+    for (int i = 0; i < 5; i++) {
+        CHECK(write(sv[1], f, sizeof f) == (ssize_t)sizeof f);
+    }
+    CHECK(plant_loop_run(&PC, &ST, sv[0], pipefd[0], 0.0, rx, lens) == PL_TIMEOUT);
     ST.idle_return = 1;
     ST.use_fixed_now = 1;
     ST.now_fixed = 42.0;
