@@ -31,6 +31,7 @@ import argparse
 import contextlib
 import json
 import os
+import resource
 import signal
 import socket
 import statistics
@@ -160,14 +161,18 @@ def _served_child(sock: socket.socket, core: str, wfd: int) -> None:
     has_loop = getattr(node._core, "loop", None) is not None
     if has_loop != (core == "c-loop") or (core != "python") != (node._core is not None):
         os._exit(3)  # not the core asked for
+    r0 = resource.getrusage(resource.RUSAGE_SELF)
     st = node.run(idle_exit_s=0.5)
-    os.write(wfd, json.dumps({"syncs": st["syncs"], "c_loop": st.get("c_loop")}).encode())
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = {"user_s": r1.ru_utime - r0.ru_utime, "sys_s": r1.ru_stime - r0.ru_stime}
+    os.write(wfd, json.dumps({"syncs": st["syncs"], "c_loop": st.get("c_loop"), "cpu": cpu}).encode())
     os._exit(0)
 
 
-def served_round(core: str, cycles: int, warmup: int = 200) -> tuple[float, float, float, str]:
+def served_round(core: str, cycles: int, warmup: int = 200) -> tuple[float, float, float, str, float, float]:
     """(p50 µs, p99 µs of SYNC -> the fourth Feedback, cycles per second, the returns to Python per
-    SYNC) with the node in PlantNode.run in a child process."""
+    SYNC, the node process's user and system CPU µs per SYNC over its whole run) with the node in
+    PlantNode.run in a child process."""
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     rfd, wfd = os.pipe()
     pid = os.fork()
@@ -223,8 +228,10 @@ def served_round(core: str, cycles: int, warmup: int = 200) -> tuple[float, floa
     st = json.loads(text) if text else {}
     loop = st.get("c_loop")
     returns = f"{loop['returns'] / max(1, st['syncs']):.3f}" if loop else "every frame"
+    n = max(1, st.get("syncs", 0))
+    user, sys_ = (st["cpu"][k] / n * 1e6 if st else float("nan") for k in ("user_s", "sys_s"))
     lat.sort()
-    return lat[len(lat) // 2] * 1e6, lat[int(len(lat) * 0.99)] * 1e6, rate, returns
+    return lat[len(lat) // 2] * 1e6, lat[int(len(lat) * 0.99)] * 1e6, rate, returns, user, sys_
 
 
 def one_round_core(core: str, cycles: int, drive: str) -> tuple[float, float, str]:
@@ -254,7 +261,7 @@ def main() -> None:
     ns = ap.parse_args()
     cores = ("c-loop", "c", "python") if ns.profile == "rig" else ("c", "python")
     res: dict[str, list[tuple[float, float]]] = {k: [] for k in cores}
-    served: dict[str, list[tuple[float, float, float, str]]] = {k: [] for k in cores}
+    served: dict[str, list[tuple[float, float, float, str, float, float]]] = {k: [] for k in cores}
     rx = "4 commands" if ns.profile == "rig" else "4 references + 4 RPDOs"
     for r in range(ns.rounds):
         for core in cores:
@@ -263,11 +270,12 @@ def main() -> None:
             print(f"round {r + 1} [{ns.profile}, {core} core, node used {used}]: SYNC -> TPDOs {s:.1f} us, "
                   f"{rx} {c:.1f} us, cycle {s + c:.1f} us", flush=True)
             if ns.profile == "rig" and ns.served_cycles > 0:
-                p50, p99, rate, returns = served_round(core, ns.served_cycles)
-                served[core].append((p50, p99, rate, returns))
+                res_s = served_round(core, ns.served_cycles)
+                served[core].append(res_s)
+                p50, p99, rate, returns, user, sys_ = res_s
                 print(f"round {r + 1} [served, {core}]: SYNC -> last Feedback p50 {p50:.1f} us, "
-                      f"p99 {p99:.1f} us, {rate:.0f} cycles/s, returns to Python per SYNC: {returns}",
-                      flush=True)
+                      f"p99 {p99:.1f} us, {rate:.0f} cycles/s, returns to Python per SYNC: {returns}, "
+                      f"node CPU per SYNC user {user:.1f} us + sys {sys_:.1f} us", flush=True)
     med = {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v))
            for k, v in res.items()}
     for k, (s, c) in med.items():
@@ -276,9 +284,9 @@ def main() -> None:
     print(f"ratio python / c per cycle: {tot['python'] / tot['c']:.2f}")
     for k, v in served.items():
         if v:
-            p50, p99, rate = (statistics.median(x[j] for x in v) for j in range(3))
+            p50, p99, rate, user, sys_ = (statistics.median(float(x[j]) for x in v) for j in (0, 1, 2, 4, 5))
             print(f"median, served, {k}: SYNC -> last Feedback p50 {p50:.1f} us, p99 {p99:.1f} us, "
-                  f"{rate:.0f} cycles/s")
+                  f"{rate:.0f} cycles/s, node CPU per SYNC user {user:.1f} us + sys {sys_:.1f} us")
 
 if __name__ == "__main__":
     main()
