@@ -17,15 +17,17 @@ The node's state the loop uses (``_counter``, ``_t_last_sync``, ``applied_V``, `
 ``_cmd_missing``, the NMT states, ``plant.t_s``, ``last_rx``) is copied into C before every call
 and back after it, and the counters C kept are added to ``node.stats``: the Python path can take
 over at any frame. In real time the SYNC's time is CLOCK_MONOTONIC read in the loop (the clock of
-:func:`time.monotonic`); a node with another clock (tests) has that clock's value passed in
-instead, read once per call. docs/hil.md, "The emulator's C loop". ``PLANT_PY_C_LOOP=0`` keeps
-the C core's per-frame path (plant_py/core.py ``CCore.poll``).
+:func:`time.monotonic`); a node with another clock (tests) waits in Python and has C handle what
+is queued, with that clock's value read after the wait and passed in. docs/hil.md, "The
+emulator's C loop". ``PLANT_PY_C_LOOP=0`` keeps the C core's per-frame path (plant_py/core.py
+``CCore.poll``).
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
+import select as _select
 import sys
 import time
 from typing import TYPE_CHECKING
@@ -118,6 +120,10 @@ class CLoop:
         if not node._started:
             node.start()
         node._heartbeat_if_due()
+        if self.fixed_clock and timeout_s > 0:  # wait here: the clock's value is read after the wait
+            if not _select.select([self.core.fd], [], [], timeout_s)[0]:
+                return 0
+            timeout_s = 0.0
         return self._serve(node, timeout_s, -1, idle=True)[1]
 
     def serve(self, node: PlantNode, timeout_s: float, extra_fd: int = -1) -> bool:
@@ -127,6 +133,14 @@ class CLoop:
             node.start()
         node._heartbeat_if_due()
         timeout_s = min(timeout_s, max(0.0, node._next_hb - node.clock()))
+        if self.fixed_clock:  # another clock than time.monotonic: one wake-up at a time, as poll
+            fds = [self.core.fd] + ([extra_fd] if extra_fd >= 0 else [])
+            ready = _select.select(fds, [], [], timeout_s)[0]
+            if extra_fd in ready:
+                return True
+            if ready:
+                self._serve(node, 0.0, -1, idle=True)
+            return False
         return self._serve(node, timeout_s, extra_fd, idle=False)[0] == PL_EXTRA
 
     def _serve(self, node: PlantNode, timeout_s: float, extra_fd: int, idle: bool) -> tuple[int, int]:

@@ -405,6 +405,41 @@ def test_served_loop_equal(capsys: pytest.CaptureFixture[str]) -> None:
     assert sa == sb
 
 
+def test_injected_clock_waits_in_python() -> None:
+    """A node with another clock than time.monotonic: poll(timeout) and serve wait in Python and
+    read the clock after the wait, as the Python path does (real time: the step is that clock's)."""
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    t = [10.0]
+    sides = [_Side(case, pc, "realtime", lambda: t[0]) for pc in ("python", "c-loop", "c-loop")]
+    loop = sides[2].node._core.loop  # type: ignore[union-attr]
+    try:
+        for s in sides:
+            s.node.start()
+        boot = [s.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0)) for s in sides]
+        assert boot[0] == boot[1] == boot[2]
+        for k in range(1, 120):
+            t[0] += 0.013 * (1 + k % 3)
+            outs = []
+            for i, s in enumerate(sides):
+                s.bus.peer.send(pack_frame(P.sync.frame_id, P.sync.pack(k)))
+                t0 = time.monotonic()
+                if i == 2:
+                    assert loop.serve(s.node, 5.0) is False
+                else:
+                    assert s.node.poll(5.0) == 1
+                assert time.monotonic() - t0 < 2.0  # back at the wake-up, not at the 5 s timeout
+                outs.append(_recv_all(s.bus.peer))
+            assert outs[0] == outs[1] == outs[2]
+            assert len([f for f in outs[0] if unpack_frame(f)[0] < 0x700]) == 8  # (heartbeats: that clock's)
+        for s in sides[1:]:
+            s.node.get_stats()  # the C state back into the Python plant
+            assert s.node.plant.t_s == sides[0].node.plant.t_s
+            assert s.node.plant.states == sides[0].node.plant.states
+    finally:
+        for s in sides:
+            s.bus.close()
+
+
 def test_serve_returns_for_extra_fd_deadline_and_heartbeat() -> None:
     case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
     side = _Side(case, "c-loop", "lockstep", time.monotonic)
