@@ -8,7 +8,8 @@ own raw socket (or hands them back for python-can's send). NMT, heartbeats, SDO,
 the zero-order hold and the statistics stay in Python (plant_py/node.py). The ``cia402`` profile
 has its own C path while every drive is in operation enabled (plant_py/core402.py,
 controller_c/src/plant402.c; :func:`select` hands it over). Anything else (faults, events, E2E,
-``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core".
+``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core". On the raw socket,
+:mod:`plant_py.cloop` goes further: the whole receive / SYNC loop in one C call (``CCore.loop``).
 
 The C side owns the channel states while it runs; :meth:`CCore.store` copies them back into the
 Python plant (for SDO reads and the statistics). A plant changed from Python after the first SYNC
@@ -26,6 +27,7 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from plant_py import cloop
 from plant_py.model import ChannelState, Plant
 from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
 from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
@@ -184,6 +186,7 @@ class CCore:
         self.counts = (ctypes.c_int * 4)()
         self._got_ref = ctypes.byref(self.got)
         self._volt_scale = float(node._volt_scale)
+        self.loop = cloop.attach(self, node)  # the whole receive / SYNC path in C (plant_py/cloop.py)
 
     def load(self, plant: Plant) -> None:
         """Python plant state -> C."""
@@ -248,6 +251,8 @@ class CCore:
         Frames are handled in bus order: a run of commands in C, then the next other frame (SYNC,
         NMT, SDO, unknown, malformed) through the node's own _handle, then C again.
         """
+        if self.loop is not None:
+            return self.loop.poll(node, timeout_s)
         if not node._started:
             node.start()
         node._heartbeat_if_due()
