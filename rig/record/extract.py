@@ -14,6 +14,7 @@ from protocol.e2e import check as e2e_check
 from rig.record.canlog import Frame
 from rig.record.legacy import legacy_reference_map
 
+_COUNTED = ("feedback", "command", "reference")  # the kinds that carry the SYNC counter of their cycle
 
 @dataclass
 class CycleData:
@@ -27,6 +28,7 @@ class CycleData:
     fb_missing: np.ndarray  # [K, 4] bool
     sync_t_ns: np.ndarray  # [K]
     fb_bytes: list[bytes]  # per cycle: concatenated feedback+truth+command payloads, for bit-exact checks
+    early_frames: int = 0  # frames recorded before the SYNC they answer, taken for it (see extract_cycles)
 
     @property
     def cycles(self) -> int:
@@ -61,13 +63,17 @@ class _Matcher:
         self.rows: list[_Cycle] = []
         self.fb, self.cmd, self.truth, self.ref = (p.kinds[x] for x in ("feedback", "command", "truth",
                                                                         "reference"))
-        # truth waiting for the same node's feedback: (w, a, payload, cycle it arrived in)
-        self.pending_truth: dict[int, tuple[float, float, bytes, _Cycle]] = {}
+        # truth waiting for the same node's feedback: (w, a, payload, cycle it arrived in or None)
+        self.pending_truth: dict[int, tuple[float, float, bytes, _Cycle | None]] = {}
+        # frames with a counter that no recorded SYNC has yet, since the last SYNC: (t_ns, kind, ch,
+        # payload, counter); the next SYNC takes those sent after it (docs/hil.md "The recording's order")
+        self.early: list[tuple[int, str, int, bytes, int]] = []
+        self.early_taken = 0  # how many such frames went to the SYNC they answer
 
     def settle(self, ch: int) -> None:
         """A truth frame whose feedback never came (a dropped feedback) keeps the cycle it arrived in."""
         tr = self.pending_truth.pop(ch, None)
-        if tr is not None and ch not in tr[3].w:
+        if tr is not None and tr[3] is not None and ch not in tr[3].w:
             tr[3].w[ch], tr[3].a[ch] = tr[0], tr[1]
 
     def row_for(self, counter: int) -> _Cycle | None:
@@ -84,9 +90,10 @@ class _Matcher:
         if kind == "sync":
             if len(data) == 1:
                 self.rows.append(_Cycle(t_ns, data[0]))
+                self._take_early()
             return
         ch = self.node_to_ch.get(node)
-        if ch is None or not self.rows:
+        if ch is None or not (self.rows or kind in _COUNTED or kind == "truth"):
             return
         if self.e2e and kind in PROTECTED_KINDS:
             plain = e2e_check(cid, data, self.p.kinds[kind].length)
@@ -94,18 +101,36 @@ class _Matcher:
                 return  # a wrong CRC or length: the controller or the plant counted it (e2e_errors)
             data = plain
         try:
-            self._add_kind(kind, ch, data)
+            self._add_kind(kind, ch, data, t_ns)
         except ValueError:
             return  # malformed (wrong length): the controller and plant count these
 
-    def _add_kind(self, kind: str, ch: int, data: bytes) -> None:
+    def _take_early(self) -> None:
+        """The SYNC just recorded takes the frames recorded before it that carry its counter and were
+        sent after it (kernel time stamped at send: not before the SYNC's own); the others stay
+        unmatched, as before."""
+        early, self.early = self.early, []
+        r = self.rows[-1]
+        for t_ns, kind, ch, data, ctr in early:
+            if ctr == r.counter and t_ns >= r.t_ns:
+                self.early_taken += 1
+                self._add_kind(kind, ch, data, t_ns)
+
+    def _row_or_early(self, ctr: int, t_ns: int, kind: str, ch: int, data: bytes) -> _Cycle | None:
+        """The cycle of a counter within the lookback, else None (and the frame waits for the next SYNC)."""
+        r = self.row_for(ctr)
+        if r is None:
+            self.early.append((t_ns, kind, ch, data, ctr))
+        return r
+
+    def _add_kind(self, kind: str, ch: int, data: bytes, t_ns: int = 0) -> None:
         if kind == "truth":
             w_t, a_t = self.truth.unpack(data)
             self.settle(ch)  # the previous one had no feedback after it (dropped): keep its cycle
-            self.pending_truth[ch] = (w_t, a_t, data, self.rows[-1])
+            self.pending_truth[ch] = (w_t, a_t, data, self.rows[-1] if self.rows else None)
         elif kind == "feedback":
             n_counts, _status, ctr = self.fb.unpack(data)
-            r = self.row_for(int(ctr))
+            r = self._row_or_early(int(ctr), t_ns, kind, ch, data)
             if r is None:
                 return
             r.counts[ch] = int(n_counts)
@@ -115,30 +140,32 @@ class _Matcher:
                 r.w[ch], r.a[ch] = tr[0], tr[1]
                 r.raw.append(bytes([0x28, ch]) + tr[2])
         elif kind == "command" and self.cia402:
-            self._add_cia402_command(ch, data)
+            if self.rows:
+                self._add_cia402_command(ch, data, t_ns)
         elif kind == "command":
             volts, ctr, _flags = self.cmd.unpack(data)
-            r = self.row_for(int(ctr))
+            r = self._row_or_early(int(ctr), t_ns, kind, ch, data)
             if r is not None and ch not in r.u:
                 r.u[ch] = volts
                 r.raw.append(bytes([0x20, ch]) + data)
         elif kind == "reference":
             w_r, ctr = self.ref.unpack(data)
-            r = self.row_for(int(ctr))
+            r = self._row_or_early(int(ctr), t_ns, kind, ch, data)
             if r is not None:
                 r.ref[ch] = w_r
 
 
-    def _add_cia402_command(self, ch: int, data: bytes) -> None:
+    def _add_cia402_command(self, ch: int, data: bytes, t_ns: int) -> None:
         """cia402 RPDO: controlword + 0x2010 (mV, 6 bytes; CST's 4 bytes carry a torque, not a
-        voltage: u stays NaN). No counter: the command belongs to the cycle of the last SYNC."""
-        r = self.rows[-1]
+        voltage: u stays NaN). No counter: the command belongs to the cycle of the last SYNC sent
+        before it, by kernel time (within the lookback; the last SYNC recorded when none is)."""
+        r = next((x for x in reversed(self.rows[-self.lookback:]) if x.t_ns <= t_ns), self.rows[-1])
         if len(data) == 6 and ch not in r.u:
             r.u[ch] = struct.unpack("<Hi", data)[1] * 0.001
             r.raw.append(bytes([0x20, ch]) + data)
 
 
-def _arrays(rows: list[_Cycle]) -> CycleData:
+def _arrays(rows: list[_Cycle], early_frames: int = 0) -> CycleData:
     n = len(rows)
     counts = np.zeros((n, N_CHANNELS), dtype=np.int64)
     w, a, u, wr = (np.full((n, N_CHANNELS), np.nan) for _ in range(4))
@@ -157,7 +184,7 @@ def _arrays(rows: list[_Cycle]) -> CycleData:
             u[i, c] = r.u.get(c, np.nan)
     return CycleData(counts=counts, w_true_rad_s=w, a_true_rad_s2=a, u_V=u, w_ref_rad_s=wr,
                      fb_missing=miss, sync_t_ns=np.array([r.t_ns for r in rows], dtype=np.int64),
-                     fb_bytes=[b"".join(r.raw) for r in rows])
+                     fb_bytes=[b"".join(r.raw) for r in rows], early_frames=early_frames)
 
 
 def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: int = 3,
@@ -168,7 +195,12 @@ def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: i
     the most recent cycle (within `lookback` SYNCs, so a frame that arrives late in real-time mode
     is still placed right) with that counter. Truth has no counter: it is sent just before the
     same node's Feedback and takes that Feedback's cycle; when that Feedback never comes (a
-    dropped-feedback fault), the cycle in which it arrived. A recording made before the
+    dropped-feedback fault), the cycle in which it arrived. A frame with a counter can be recorded
+    *before* the SYNC it answers (the recorder is one more socket, and Linux delivers each sender's
+    frames to it from that sender's CPU: docs/hil.md "The recording's order"): one that no SYNC
+    within the lookback has waits for the next SYNC, which takes it when it carries that counter
+    and its kernel time is not before the SYNC's (it was sent after the SYNC). A cia402 RPDO has no
+    counter: it goes to the last SYNC sent before it, by kernel time. A recording made before the
     references moved to 0x680 + node has them read from 0x300 + node (rig.record.legacy).
     ``e2e``: Command and Feedback carry the CRC byte (protocol/e2e.py); one that fails is dropped.
     """
@@ -178,4 +210,4 @@ def extract_cycles(frames: Sequence[Frame], node_ids: Sequence[int], lookback: i
         m.add(t_ns, old_refs.get(cid, cid), data)
     for ch in list(m.pending_truth):
         m.settle(ch)
-    return _arrays(m.rows)
+    return _arrays(m.rows, m.early_taken)
