@@ -31,6 +31,7 @@ from rig.score.result import ScenarioResult
 
 canopen = pytest.importorskip("canopen")
 from tests.cia402_drive import Drive402  # noqa: E402
+from tests.lockstep_diff import assert_same_runs  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 SCN = REPO / "scenarios"
@@ -170,8 +171,7 @@ def test_cia402_voltage_lockstep_equals_rig_profile(vcan: str, tmp_path: Path, n
     assert rig.data is not None and co.data is not None
     assert co.data.cycles == rig.data.cycles == rig.cycles_expected
     n = rig.data.cycles
-    assert np.array_equal(co.data.counts[:n], rig.data.counts[:n])
-    assert np.array_equal(co.data.u_V[:n], rig.data.u_V[:n], equal_nan=True)
+    assert_same_runs(rig, co, fields=("counts", "u_V"), n=n, labels=("rig profile", "cia402"))
     assert co.passed and [c.score.R_w for c in co.channels] == [c.score.R_w for c in rig.channels]
     ps = co.plant_stats or {}
     if ps.get("plant_core") == "c":  # the cia402 C path (plant_py/core402.py) ran the cycles once enabled

@@ -16,7 +16,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from rig.bus.execute import Processes, run_bus
@@ -28,6 +27,7 @@ from rig.record.mcapfile import read_topics
 from rig.runner import run_case, run_scenario, score_run
 from rig.score.result import ScenarioResult
 from rig.vmrun import bus_from_folder
+from tests.lockstep_diff import assert_same_runs
 
 REPO = Path(__file__).resolve().parents[2]
 SCN = REPO / "scenarios"
@@ -37,9 +37,7 @@ pytestmark = pytest.mark.usefixtures("no_strays")
 def _same_run(a: object, b: object) -> None:
     da, db = a.data, b.data  # type: ignore[attr-defined]
     assert da is not None and db is not None and da.cycles == db.cycles
-    diff = [k for k, (x, y) in enumerate(zip(da.fb_bytes, db.fb_bytes, strict=True)) if x != y]
-    assert not diff, f"runs differ first at cycle {diff[0] + 1}"
-    assert np.array_equal(da.u_V, db.u_V, equal_nan=True)
+    assert_same_runs(a, b, fields=("fb_bytes", "u_V"))  # type: ignore[arg-type]
     assert [c.score for c in a.channels] == [c.score for c in b.channels]  # type: ignore[attr-defined]
 
 
@@ -118,8 +116,7 @@ def _same_cia402_run(a: ScenarioResult, b: ScenarioResult) -> None:
     assert da is not None and db is not None and da.cycles == db.cycles == a.cycles_expected
     for r in (a, b):  # a timed-out lock-step cycle would make the runs differ for another reason
         assert (r.controller_stats or {})["missing_feedback"] == [0, 0, 0, 0], r.controller_stats
-    assert np.array_equal(da.counts, db.counts)
-    assert np.array_equal(da.u_V, db.u_V, equal_nan=True)
+    assert_same_runs(a, b, fields=("counts", "u_V"), labels=("own emulator", "served emulator"))
     assert [c.score for c in a.channels] == [c.score for c in b.channels]
     sa, sb = (json.loads((r.out_dir / "summary.json").read_text()) for r in (a, b))
     assert sa["channels"] == sb["channels"]

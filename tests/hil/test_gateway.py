@@ -20,6 +20,7 @@ import pytest
 
 from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
+from tests.lockstep_diff import assert_same_runs
 
 REPO = Path(__file__).resolve().parents[2]
 FAULTS = REPO / "scenarios" / "faults"
@@ -65,9 +66,7 @@ def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path
     assert st["started"] == 1 and st["rx_c2d"] > 0 and st["rx_d2c"] > 0
     assert st["rx_c2d"] == st["tx_c2d"] and st["rx_d2c"] == st["tx_d2c"], st
     assert through.cycles_done == direct.cycles_done == direct.cycles_expected
-    np.testing.assert_array_equal(through.data.counts, direct.data.counts)
-    np.testing.assert_array_equal(through.data.u_V, direct.data.u_V)
-    assert through.data.fb_bytes == direct.data.fb_bytes
+    assert_same_runs(direct, through, labels=("direct", "through the gateway"))  # counts, u_V, fb_bytes
     for a, b in zip(direct.channels, through.channels, strict=True):
         assert a.score == b.score
 

@@ -19,6 +19,7 @@ from rig.bus.plantserver import PlantServer
 from rig.record.mcapfile import read_metadata, read_topics
 from rig.runner import run_scenario
 from rig.score.result import ScenarioResult
+from tests.lockstep_diff import assert_matches, assert_same_runs
 
 REPO = Path(__file__).resolve().parents[2]
 SCN = REPO / "scenarios"
@@ -58,10 +59,8 @@ def test_lockstep_is_repeatable_to_the_bit(vcan: str, tmp_path: Path, nominal_lo
     assert a.error is None and b.error is None
     assert a.data is not None and b.data is not None
     assert a.data.cycles == b.data.cycles == a.cycles_expected
-    # Feedback, truth and command payloads of every cycle, byte for byte.
-    diff = [k for k, (x, y) in enumerate(zip(a.data.fb_bytes, b.data.fb_bytes, strict=True)) if x != y]
-    assert not diff, f"runs differ first at cycle {diff[0] + 1}"
-    assert np.array_equal(a.data.u_V, b.data.u_V, equal_nan=True)
+    # Feedback, truth and command payloads of every cycle, byte for byte (else: where, and the frames).
+    assert_same_runs(a, b, fields=("fb_bytes", "u_V"), labels=("own emulator", "served emulator"))
 
 
 def test_lockstep_bus_run_equals_in_process_simulation(nominal_lockstep: ScenarioResult) -> None:
@@ -74,7 +73,7 @@ def test_lockstep_bus_run_equals_in_process_simulation(nominal_lockstep: Scenari
     assert (res.plant_stats or {}).get("plant_core") == "c"  # the emulator's C core (plant_py/core.py)
     sim = closedloop.simulate(scenario.load(SCN / "nominal_wr1.toml"), law="c", wire=True)
     n = res.data.cycles
-    assert np.array_equal(res.data.counts[:n], np.asarray(sim.counts)[:n])
+    assert_matches(res, "counts", np.asarray(sim.counts)[:n], label="lock-step bus run")
     assert np.allclose(res.data.u_V[:n], np.asarray(sim.u_V)[:n], rtol=0, atol=0.0005 + 1e-9)
 
 

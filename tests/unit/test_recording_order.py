@@ -131,3 +131,35 @@ def test_the_diagnostics_name_the_place() -> None:
     assert text.count("<") == 4 and "controller" in text and "drive 3" in text and "rig_host" in text
     assert sender(0x080) == "controller" and sender(0x183) == "drive 3" and sender(0x681) == "rig_host"
     assert sender(0x383) == "drive 3" and sender(0x202) == "controller" and sender(0x701) == "node 1"
+
+
+def _result(tmp_path: Path, name: str, frames: list[Frame], data: object) -> object:
+    from rig.report.synth import write_canlog
+    from rig.score.result import ScenarioResult
+
+    write_canlog(tmp_path / name / "recording.canlog", frames)
+    return ScenarioResult(name=name, path=SCN, out_dir=tmp_path / name, mode="lockstep", cycles_expected=333,
+                          cycles_done=333, wall_s=0.0, channels=[], error=None, controller_stats=None,
+                          plant_stats=None, data=data)
+
+
+def test_a_failed_lockstep_comparison_names_the_cycle_and_shows_both_recordings(tmp_path: Path) -> None:
+    """tests/lockstep_diff.py, as the HIL equality tests use it: on the recording of the failure (the
+    old extraction's arrays for the reordered run), the message names cycle 144 and marks the frames."""
+    from tests.lockstep_diff import assert_same_runs, first_difference
+
+    good = list(_nominal())
+    bad = _answers_first(good, 144, ("truth", "feedback"))
+    a = _result(tmp_path, "a", good, extract_cycles(good, NODES))
+    d_bad = extract_cycles(bad, NODES)
+    d_bad.counts[143] = d_bad.counts[142]  # what the extraction made of it before the fix
+    b = _result(tmp_path, "b", bad, d_bad)
+    assert first_difference(a.data, b.data) == (143, "counts")  # type: ignore[attr-defined]
+    with pytest.raises(AssertionError) as e:
+        assert_same_runs(a, b, labels=("direct", "gateway"))  # type: ignore[arg-type]
+    msg = str(e.value)
+    print(msg)
+    assert "differ first at cycle 144 (row 143) in counts" in msg
+    assert "gateway" in msg and "recorded before the SYNC they answer: 4" in msg and "cycles [144]" in msg
+    assert msg.count("<") == 4 and "drive 4" in msg and "controller" in msg
+    assert_same_runs(a, a)  # equal runs: no error
