@@ -41,7 +41,8 @@ from rig.record.canlog import Frame, read_canlog  # noqa: E402
 from rig.record.extract import CycleData, extract_cycles  # noqa: E402
 from rig.record.order import early_frames, inversions, sender  # noqa: E402
 
-DEFAULT = [REPO / "scenarios" / "nominal_wr1.toml", REPO / "scenarios" / "faults" / "gw_nofault_wr1.toml"]
+DEFAULT = [REPO / "scenarios" / "nominal_wr1.toml", REPO / "scenarios" / "faults" / "gw_nofault_wr1.toml",
+           REPO / "scenarios" / "cia402_voltage_wr1.toml"]
 
 
 def _rows(a: CycleData, b: CycleData) -> list[int]:
