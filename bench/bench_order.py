@@ -45,14 +45,26 @@ DEFAULT = [REPO / "scenarios" / "nominal_wr1.toml", REPO / "scenarios" / "faults
            REPO / "scenarios" / "cia402_voltage_wr1.toml"]
 
 
-def _rows(a: CycleData, b: CycleData) -> list[int]:
-    """1-based cycles where counts, commands or payloads differ (a length difference: its first row)."""
+def _fields(a: CycleData, b: CycleData) -> dict[str, list[int]]:
+    """Per field, the 1-based cycles where it differs (a length difference: counts at its first row).
+    fb_bytes concatenates a cycle's payloads in recording order, so frames of two senders recorded
+    the other way round (a cia402 RPDO before the last TPDO1) differ there and nowhere else."""
     n = min(a.cycles, b.cycles)
-    bad = np.any(a.counts[:n] != b.counts[:n], axis=1) | ~np.all(
-        (a.u_V[:n] == b.u_V[:n]) | (np.isnan(a.u_V[:n]) & np.isnan(b.u_V[:n])), axis=1)
-    rows = {int(k) + 1 for k in np.flatnonzero(bad)}
-    rows |= {k + 1 for k in range(n) if a.fb_bytes[k] != b.fb_bytes[k]}
-    return sorted(rows | ({n + 1} if a.cycles != b.cycles else set()))
+    out = {"counts": [int(k) + 1 for k in np.flatnonzero(np.any(a.counts[:n] != b.counts[:n], axis=1))],
+           "u_V": [int(k) + 1 for k in np.flatnonzero(~np.all(
+               (a.u_V[:n] == b.u_V[:n]) | (np.isnan(a.u_V[:n]) & np.isnan(b.u_V[:n])), axis=1))],
+           "truth": [int(k) + 1 for k in np.flatnonzero(~np.all(
+               (a.w_true_rad_s[:n] == b.w_true_rad_s[:n])
+               | (np.isnan(a.w_true_rad_s[:n]) & np.isnan(b.w_true_rad_s[:n])), axis=1))],
+           "fb_bytes": [k + 1 for k in range(n) if a.fb_bytes[k] != b.fb_bytes[k]]}
+    if a.cycles != b.cycles:
+        out["counts"].append(n + 1)
+    return {k: v for k, v in out.items() if v}
+
+
+def _rows(a: CycleData, b: CycleData) -> list[int]:
+    """1-based cycles where counts, commands, truth or payloads differ."""
+    return sorted({k for v in _fields(a, b).values() for k in v})
 
 
 def _inversion_pairs(frames: list[Frame]) -> Counter[str]:
@@ -108,19 +120,22 @@ def main() -> None:
                 r = _one(case, ns.interface, Path(tmp), srv)
                 first = next((x for x in runs if x["scenario"] == case.name), None)
                 r["scenario"] = case.name
-                r["differs_from_first_run"] = _rows(first["data"], r["data"]) if first else []
+                by_field = _fields(first["data"], r["data"]) if first else {}
+                r["differs_from_first_run"] = {k: v[:10] for k, v in by_field.items()}
                 runs.append(r)
                 print(f"run {i + 1} {case.name}: {r['frames']} frames, recorded before their SYNC "
                       f"{r['early']} {r['early_senders']} in cycles {r['early_cycles'][:10]}; inversions "
                       f"{r['inversions']}; old extraction differs in cycles {r['old_extraction_rows'][:10]} "
                       f"(rows without truth {r['old_truth_missing']}); differs from run 1 in "
-                      f"{r['differs_from_first_run'][:10]}; controller {r['controller']}; plant {r['plant']}"
+                      f"{r['differs_from_first_run']}; controller {r['controller']}; plant {r['plant']}"
                       + (f"; ERROR {r['error']}" if r["error"] else ""), flush=True)
     n_early = sum(1 for r in runs if r["early"])
     n_old = sum(1 for r in runs if r["old_extraction_rows"])
-    n_diff = sum(1 for r in runs if r["differs_from_first_run"])
+    n_diff = sum(1 for r in runs if set(r["differs_from_first_run"]) - {"fb_bytes"})
+    n_order = sum(1 for r in runs if set(r["differs_from_first_run"]) == {"fb_bytes"})
     print(f"{len(runs)} runs: {n_early} with frames recorded before their SYNC, {n_old} that the old "
-          f"extraction would have made differ, {n_diff} that differ from their scenario's first run")
+          f"extraction would have made differ, {n_diff} whose counts, commands or truth differ from their "
+          f"scenario's first run, {n_order} whose payloads differ only in their recording order")
     if ns.json:
         ns.json.write_text(json.dumps([{k: v for k, v in r.items() if k != "data"} for r in runs], indent=1))
 
