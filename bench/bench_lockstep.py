@@ -41,7 +41,7 @@ def main() -> None:
         for i in range(ns.runs):
             for core in cores:
                 os.environ["PLANT_PY_CORE"] = core  # the emulator's --plant-core default
-                os.environ["PLANT_PY_CIA402_CORE"] = core  # and the cia402 C path (opt-in otherwise)
+                os.environ["PLANT_PY_CIA402_CORE"] = core  # and the cia402 profile the same way
                 res = run_scenario(ns.scenario, ns.interface, Path(tmp), mode="lockstep")
                 if res.error:
                     raise SystemExit(f"run {i + 1} ({core} core) failed: {res.error}")

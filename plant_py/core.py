@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from plant_py.node import PlantNode
 
 PLANT_CORES = ("c", "python")
-CIA402_CORE_ENV = "PLANT_PY_CIA402_CORE"  # "c": the cia402 profile's C path too (opt-in, see select)
+CIA402_CORE_ENV = "PLANT_PY_CIA402_CORE"  # "python": the cia402 profile on the Python path (see select)
 MAX_CH = 4
 FRAME = 16
 RX_BATCH = 32  # controller_c/src/plant_core.h PLANT_CORE_RX_BATCH
@@ -121,10 +121,12 @@ def select(node: PlantNode, want: str) -> CCore | Cia402Core | None:
     if want == "python":
         return None
     if node.profile == "cia402":
-        # The cia402 profile's own C path (controller_c/src/plant402.c) is opt-in for now: in one CI
-        # run (two loaded guests) a lock-step cia402 run on it differed from the rig-profile run in
-        # its counts; not reproduced since, cause not found (docs/hil.md). PLANT_PY_CIA402_CORE=c.
-        if os.environ.get(CIA402_CORE_ENV, "python") != "c":
+        # The cia402 profile's own C path (controller_c/src/plant402.c), with the rig profile's
+        # fall-backs. It was opt-in while lock-step cia402 runs differed under load; that was the
+        # recording's order, not the C path (docs/hil.md). PLANT_PY_CIA402_CORE=python opts out.
+        if os.environ.get(CIA402_CORE_ENV, "c") == "python":
+            print("plant_py: plant core: python for the cia402 profile (PLANT_PY_CIA402_CORE=python)",
+                  file=sys.stderr, flush=True)
             return None
         from plant_py import core402
 

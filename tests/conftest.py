@@ -49,5 +49,6 @@ def synthetic_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture
 def cia402_c_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Turn on the emulator's opt-in cia402 C path (plant_py/core.py select) for one test."""
+    """The emulator's cia402 C path (plant_py/core.py select; the default) for one test, whatever the
+    environment says."""
     monkeypatch.setenv("PLANT_PY_CIA402_CORE", "c")

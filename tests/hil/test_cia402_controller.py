@@ -154,10 +154,6 @@ def test_bringup_error_exits_1_before_the_first_sync(vcan: str, tmp_path: Path, 
     assert not any(cid == 0x080 for cid, _ in sniff.frames), "a SYNC went out"
 
 
-# Timing-sensitive although lock-step: a cia402 drive's TPDO carries no SYNC counter, so a frame
-# belongs to the cycle whose window it arrives in; two loaded guests made such runs differ (CI,
-# 2026-12-15). Marked realtime so test.sh runs it in the guest that has the machine to itself.
-@pytest.mark.realtime
 def test_cia402_voltage_lockstep_equals_rig_profile(vcan: str, tmp_path: Path, no_strays: None,
                                                     nominal_lockstep: ScenarioResult,
                                                     plant_server: PlantServer) -> None:

@@ -122,10 +122,6 @@ def _same_cia402_run(a: ScenarioResult, b: ScenarioResult) -> None:
     assert sa["channels"] == sb["channels"]
 
 
-# Timing-sensitive although lock-step: a cia402 drive's TPDO carries no SYNC counter, so a frame
-# belongs to the cycle whose window it arrives in; two loaded guests made such runs differ (CI,
-# 2026-12-15). Marked realtime so test.sh runs it in the guest that has the machine to itself.
-@pytest.mark.realtime
 def test_the_served_plant_serves_cia402_drives_as_their_own_process(
         vcan: str, tmp_path: Path, nominal_lockstep: ScenarioResult) -> None:
     """Both cia402 drive modes served after one another and after the other profile: each run equals

@@ -46,10 +46,6 @@ def _with_patient_controller(src: Path, tmp_path: Path) -> Path:
     return out
 
 
-# Timing-sensitive although lock-step: in one CI run with two loaded guests the run through the
-# gateway differed from the direct one in one cycle (144) on all four channels, 40 counts, with no
-# missing or late feedback counted; not seen alone. Runs in the realtime guest (the machine to itself).
-@pytest.mark.realtime
 def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path,
                                                        plant_server: PlantServer) -> None:
     direct = run_scenario(_with_patient_controller(REPO / "scenarios" / "nominal_wr1.toml", tmp_path),
