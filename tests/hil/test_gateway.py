@@ -20,6 +20,7 @@ import pytest
 
 from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
+from tests.lockstep_diff import assert_same_runs
 
 REPO = Path(__file__).resolve().parents[2]
 FAULTS = REPO / "scenarios" / "faults"
@@ -43,10 +44,6 @@ def _with_patient_controller(src: Path, tmp_path: Path) -> Path:
     return out
 
 
-# Timing-sensitive although lock-step: in one CI run with two loaded guests the run through the
-# gateway differed from the direct one in one cycle (144) on all four channels, 40 counts, with no
-# missing or late feedback counted; not seen alone. Runs in the realtime guest (the machine to itself).
-@pytest.mark.realtime
 def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path,
                                                        plant_server: PlantServer) -> None:
     direct = run_scenario(_with_patient_controller(REPO / "scenarios" / "nominal_wr1.toml", tmp_path),
@@ -63,9 +60,7 @@ def test_gateway_without_faults_scores_like_no_gateway(vcan: str, tmp_path: Path
     assert st["started"] == 1 and st["rx_c2d"] > 0 and st["rx_d2c"] > 0
     assert st["rx_c2d"] == st["tx_c2d"] and st["rx_d2c"] == st["tx_d2c"], st
     assert through.cycles_done == direct.cycles_done == direct.cycles_expected
-    np.testing.assert_array_equal(through.data.counts, direct.data.counts)
-    np.testing.assert_array_equal(through.data.u_V, direct.data.u_V)
-    assert through.data.fb_bytes == direct.data.fb_bytes
+    assert_same_runs(direct, through, labels=("direct", "through the gateway"))  # counts, u_V, fb_bytes
     for a, b in zip(direct.channels, through.channels, strict=True):
         assert a.score == b.score
 
