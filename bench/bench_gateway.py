@@ -63,6 +63,18 @@ def _recv_ts(s: socket.socket, timeout_s: float) -> tuple[int, int] | None:
     raise RuntimeError("no kernel timestamp on the received frame")
 
 
+def _stop(gw: subprocess.Popen[bytes]) -> None:
+    """End the gateway (SIGTERM, then SIGKILL after 5 s) and close its pipe."""
+    gw.terminate()
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        gw.wait(5)
+    if gw.poll() is None:
+        gw.kill()
+        gw.wait()
+    if gw.stdout is not None:
+        gw.stdout.close()
+
+
 def measure(iface: str, frames: int) -> np.ndarray:
     drive = drive_side(iface)
     bring_up_vcan(iface)
@@ -87,14 +99,7 @@ def measure(iface: str, frames: int) -> np.ndarray:
             for s in (tx, a, b):
                 s.close()
         finally:
-            gw.terminate()
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                gw.wait(5)
-            if gw.poll() is None:
-                gw.kill()
-                gw.wait()
-            if gw.stdout is not None:
-                gw.stdout.close()
+            _stop(gw)
     return np.asarray(lat, dtype=np.float64) / 1e3  # µs
 
 
@@ -130,14 +135,7 @@ def measure_fake(frames: int) -> np.ndarray:
                 if FRAME.unpack(got)[2] != struct.pack("<Q", i):
                     raise RuntimeError(f"frame {i}: forwarded {got!r}")
         finally:
-            gw.terminate()
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                gw.wait(5)
-            if gw.poll() is None:
-                gw.kill()
-                gw.wait()
-            if gw.stdout is not None:
-                gw.stdout.close()
+            _stop(gw)
             for c in [*conns, srv]:
                 c.close()
     return np.asarray(lat, dtype=np.float64) / 1e3  # µs

@@ -154,13 +154,10 @@ def main() -> int:
     ap.add_argument("--slot-s", type=float, default=10.0, help="one fault window per slot of this length")
     ap.add_argument("--interface", default="vcan0")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "soak_faults")
-    ap.add_argument("--finish", type=Path, metavar="RUN_DIR",
-                    help="record, score and report a run folder the VM left (on the host)")
+    soaklib.add_finish_option(ap, "report")
     ns = ap.parse_args()
     if ns.finish is not None:
-        if not soaklib.is_soak_folder(ns.finish):
-            ap.error(f"{ns.finish}: no {soaklib.GUEST_JSON} (not a soak_faults run folder, or the run "
-                     "never ended)")
+        soaklib.finish_folder(ap, ns.finish, "soak_faults")
         return finish(ns.finish)
     if not (ns.minutes > 0 and ns.slot_s >= 3.0):
         ap.error("--minutes must be > 0 and --slot-s >= 3 (the longest window is 1 s from 1 s in)")

@@ -93,14 +93,10 @@ def main() -> int:
     ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "realtime_wr1.toml")
     ap.add_argument("--interface", default="vcan0")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "soak_rt")
-    ap.add_argument("--finish", type=Path, metavar="RUN_DIR",
-                    help="record, score and draw a run folder the VM left (on the host)")
+    soaklib.add_finish_option(ap, "draw")
     ns = ap.parse_args()
     if ns.finish is not None:
-        if not soaklib.is_soak_folder(ns.finish):
-            ap.error(f"{ns.finish}: no {soaklib.GUEST_JSON} (not a soak_rt run folder, or the run "
-                     "never ended)")
-        return finish(ns.finish, json.loads((ns.finish / soaklib.GUEST_JSON).read_text())["minutes"])
+        return finish(ns.finish, soaklib.finish_folder(ap, ns.finish, "soak_rt")["minutes"])
     d = soaklib.source_dir(ns.out, f"soak_{ns.scenario.stem}")
     path = soak_scenario(ns.scenario, ns.minutes, d / soaklib.SOURCE)
     print(f"soak_rt: {ns.minutes} min of {ns.scenario.name} in real time; run folder {d}", flush=True)

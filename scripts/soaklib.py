@@ -9,6 +9,7 @@ extracts and scores the run folder natively: ``python scripts/soak_X.py --finish
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import time
@@ -98,6 +99,19 @@ def finish_run(d: Path) -> tuple[Case, ScenarioResult, dict[str, Any]]:
 
 def is_soak_folder(d: Path) -> bool:
     return (d / GUEST_JSON).is_file()
+
+
+def add_finish_option(ap: argparse.ArgumentParser, what: str) -> None:
+    ap.add_argument("--finish", type=Path, metavar="RUN_DIR",
+                    help=f"record, score and {what} a run folder the VM left (on the host)")
+
+
+def finish_folder(ap: argparse.ArgumentParser, d: Path, script: str) -> dict[str, Any]:
+    """The soak's GUEST_JSON of run folder d, or exit 2 (argparse) when d is no such run folder."""
+    if not is_soak_folder(d):
+        ap.error(f"{d}: no {GUEST_JSON} (not a {script} run folder, or the run never ended)")
+    meta: dict[str, Any] = json.loads((d / GUEST_JSON).read_text())
+    return meta
 
 
 def in_vm() -> bool:
