@@ -22,7 +22,7 @@ FAULTS = REPO / "scenarios" / "faults"
 pytestmark = pytest.mark.usefixtures("no_strays")
 
 
-def _reaction_passed(res: ScenarioResult) -> None:
+def reaction_passed(res: ScenarioResult) -> None:
     """The scenario's own [acceptance.reaction] (rig.inputs.reaction): the one source of the reaction
     time bound, the channels that must and must not react and the counters."""
     assert res.reaction is not None
@@ -40,7 +40,7 @@ def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_pat
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None and res.cycles_done == res.cycles_expected
-    _reaction_passed(res)  # ch2 0 V within 3 cycles of the fault, 1/3/4 not faulted
+    reaction_passed(res)  # ch2 0 V within 3 cycles of the fault, 1/3/4 not faulted
     assert res.reaction is not None and res.reaction.fault_cycle is not None
     k0 = res.reaction.fault_cycle - 1  # row of the fault's first cycle
     reaction = res.reaction.reactions[2]
@@ -72,7 +72,7 @@ def test_encoder_glitch_is_rejected_not_fed_to_the_law(vcan: str, tmp_path: Path
     print(res.summary())
     assert res.error is None, res.error
     assert res.data is not None
-    _reaction_passed(res)  # fb_rejected on ch2 >= 1, no channel faulted
+    reaction_passed(res)  # fb_rejected on ch2 >= 1, no channel faulted
     assert res.reaction is not None and res.reaction.fault_cycle is not None
     k0 = res.reaction.fault_cycle - 1
     du = np.abs(np.diff(res.data.u_V[k0 - 2:k0 + 4, 1]))

@@ -19,6 +19,7 @@ import pytest
 
 from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
+from tests.hil.test_faults import reaction_passed
 from tests.lockstep_diff import assert_same_runs
 
 REPO = Path(__file__).resolve().parents[2]
@@ -84,12 +85,7 @@ def test_gateway_fault(vcan: str, tmp_path: Path, name: str, plant_server: Plant
     print(name, "gateway:", _gateway_stats(res.out_dir))
     # the scenario's own expectations: reaction time from the recording, supervision counters,
     # controller statistics, no command beyond the limit, the gateway hit every fault kind
-    assert res.reaction is not None
-    print("\n".join(f"{name}: {ln}" for ln in res.reaction.lines))
-    assert res.reaction.passed, res.reaction.violations
-    for c in res.channels:
-        if c.gated:
-            assert c.passed, c
+    reaction_passed(res)
     assert res.passed
 
 

@@ -3,25 +3,15 @@ PLANT_PY_CIA402_CORE=python keeps that profile on the Python path, saying so (do
 
 from __future__ import annotations
 
-import socket
-from typing import Any
-
 import pytest
 
 from plant_py import core, core402
 from plant_py.config import PlantConfig
 from plant_py.node import PlantNode
+from tests.unit.test_core402 import _PairBus
 
 if core.load_library()[0] is None:
     pytest.skip("libactuator_plant.so not built", allow_module_level=True)
-
-
-class _PairBus:
-    def __init__(self) -> None:
-        self.socket, self.peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-
-    def set_filters(self, filters: Any) -> None:
-        pass
 
 
 def _core_of(profile: str, plant_core: str = "c") -> object:
