@@ -90,7 +90,9 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     dirs = [Path(d).resolve() for d in (rwdirs or [REPO])]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
-    cmd = [vng, "--run", str(kernel), "--disable-kvm", "--user", "root", "--cpus", str(cpus),
+    # --force-9p: vng otherwise tries virtiofsd twice (3 s of back-off each) and falls back to 9p,
+    # which is what it gets here anyway.
+    cmd = [vng, "--run", str(kernel), "--disable-kvm", "--force-9p", "--user", "root", "--cpus", str(cpus),
            "--memory", memory]
     for d in dirs:
         cmd += ["--rwdir", str(d)]
