@@ -94,6 +94,9 @@ def _print(total_s: float, out: Path, label: str) -> None:
     print(f"{label}: {n} scenarios in {total_s:.1f} s (from outside)")
     for name, v in rows:
         print(f"  {v:8.2f} s  {name}")
+    if "runs_scored_during_vm" in h:
+        print(f"  host work while the VM ran (not in the rows above): {h['runs_scored_during_vm']} runs "
+              f"recorded and scored, {h['reports_during_vm']} reported")
     if g and g.get("runs"):
         first = g["runs"][0]
         rest = g["runs"][1:]

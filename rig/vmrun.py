@@ -17,14 +17,18 @@ scored as far as it went; a run it never started is a failed result saying so.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import os
 import pickle
 import sys
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -111,6 +115,80 @@ def _artifacts(run_dir: Path) -> str | None:
     return None
 
 
+def _nice() -> None:
+    with contextlib.suppress(OSError):
+        os.nice(19)
+
+
+def _finished(plan: RunPlan) -> bool:
+    return (plan.out_dir / BUS_JSON).exists()
+
+
+class _Follower(threading.Thread):
+    """Records, scores and reports each run as soon as the guest has finished it (its bus.json is
+    there) while the VM goes on with the next ones, so that the host's share of a suite overlaps the
+    VM instead of following it (docs/hil.md). The thread and its report worker run at nice 19, so
+    the VM's vCPU threads keep the cores, and wait while the guest runs, or is about to run, a
+    real-time scenario, whose timing is measured. Once the VM has returned, whatever is left is done
+    at once, the reports on every core."""
+
+    def __init__(self, cases: list[Case], plans: list[RunPlan]) -> None:
+        super().__init__(name="rig-follower", daemon=True)
+        self.cases, self.plans = cases, plans
+        self.vm_done = threading.Event()
+        self.results: list[ScenarioResult | None] = [None] * len(plans)
+        self.during_vm = 0  # runs recorded and scored while the VM was still running
+        self.reports_during_vm = 0
+        self.error: BaseException | None = None
+        self.t_vm_done = math.nan
+        self.t_scored = math.nan
+
+    def _realtime_near(self) -> bool:
+        """The guest's current run or the one after it is real time (and the VM still runs)."""
+        cur = next((j for j, p in enumerate(self.plans) if not _finished(p)), None)
+        if cur is None or self.vm_done.is_set():
+            return False
+        return any(p.mode == "realtime" for p in self.plans[cur:cur + 2])
+
+    def _ready(self, plan: RunPlan) -> bool:
+        return _finished(plan) and not self._realtime_near()
+
+    def _wait(self, ready: Callable[[], bool]) -> None:
+        while not ready() and not self.vm_done.is_set():
+            self.vm_done.wait(0.2)
+
+    def run(self) -> None:
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        workers = max(1, min(len(self.plans), os.cpu_count() or 1))
+        try:
+            with ProcessPoolExecutor(workers, initializer=_nice) as pool:
+                pending: list[Future[str | None]] = []
+                for i, (case, plan) in enumerate(zip(self.cases, self.plans, strict=True)):
+                    self._wait(partial(self._ready, plan))
+                    if not _finished(plan) and not any(plan.out_dir.iterdir()):
+                        continue  # the VM ended before it started this one: run_suite_vm says so
+                    during = not self.vm_done.is_set()
+                    t0 = time.monotonic()
+                    bus, guest_s = bus_from_folder(plan)
+                    self.results[i] = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
+                    self.during_vm += during
+                    if during:  # one report at a time while the VM runs
+                        for f in pending:
+                            f.result()
+                        pending = []
+                        self._wait(lambda: not self._realtime_near())
+                        self.reports_during_vm += not self.vm_done.is_set()
+                    pending.append(pool.submit(_artifacts, plan.out_dir))
+                self.t_scored = time.monotonic()
+                for f in pending:
+                    msg = f.result()
+                    if msg:
+                        print(msg, file=sys.stderr)
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            self.error = exc
+
+
 def reports(run_dirs: list[Path]) -> None:
     """candump log and figures of every run folder, on every core (matplotlib dominates, docs/hil.md)."""
     workers = min(len(run_dirs), os.cpu_count() or 1)
@@ -126,27 +204,37 @@ def reports(run_dirs: list[Path]) -> None:
 
 def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | None = None,
                  quiet: bool = False, print_tables: bool = True) -> tuple[list[ScenarioResult], bool, float]:
-    """Plan on the host, run in the VM, record and score on the host: (results, interrupted, VM s)."""
+    """Plan on the host, run in the VM, record and score on the host: (results, interrupted, VM s).
+
+    The host's part of each run starts as soon as the guest has finished that run (_Follower)."""
     out_root.mkdir(parents=True, exist_ok=True)
     plans = plan_all(cases, interface, out_root, mode)
+    follower = _Follower(cases, plans)
+    follower.start()
     t_vm = time.monotonic()
-    rc, interrupted = run_in_guest(plans, interface, out_root, quiet)
-    vm_s = time.monotonic() - t_vm
+    try:
+        rc, interrupted = run_in_guest(plans, interface, out_root, quiet)
+    finally:
+        vm_s = time.monotonic() - t_vm
+        follower.vm_done.set()
+        follower.join()
+    if follower.error is not None:
+        raise follower.error
     results = []
-    for case, plan in zip(cases, plans, strict=True):
-        if not any(plan.out_dir.iterdir()):  # the guest never started it
-            plan.out_dir.rmdir()
+    for plan, res in zip(plans, follower.results, strict=True):
+        if res is None:
+            with contextlib.suppress(OSError):
+                plan.out_dir.rmdir()  # the guest never started it
             continue
-        t0 = time.monotonic()
-        bus, guest_s = bus_from_folder(plan)
-        res = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
         results.append(res)
         if print_tables:
             print(format_table(res), flush=True)
-    t_rep = time.monotonic()
-    reports([r.out_dir for r in results])
+    t_end = time.monotonic()
     (out_root / "host_timing.json").write_text(json.dumps(
-        {"vm_s": vm_s, "record_score_s": t_rep - t_vm - vm_s, "reports_s": time.monotonic() - t_rep}) + "\n")
+        {"vm_s": vm_s, "record_score_s": max(0.0, follower.t_scored - t_vm - vm_s),
+         "reports_s": t_end - max(follower.t_scored, t_vm + vm_s),
+         "runs_scored_during_vm": follower.during_vm,
+         "reports_during_vm": follower.reports_during_vm}) + "\n")
     interrupted = interrupted or rc == 130 or any(r.error and "interrupted" in r.error for r in results)
     if len(results) < len(cases) and not interrupted:
         print(f"rig: the VM (status {rc}) ran {len(results)} of {len(cases)} scenarios", file=sys.stderr)

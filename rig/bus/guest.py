@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import pickle
 import sys
 import time
@@ -70,7 +71,10 @@ def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = F
             except KeyboardInterrupt as exc:
                 rec = bus_record(None, time.monotonic() - t0, f"interrupted: {exc}", interrupted=True)
                 rc = 130
-            (plan.out_dir / BUS_JSON).write_text(json.dumps(rec) + "\n")
+            # written last and renamed into place: the host takes the run up as soon as it appears
+            tmp = plan.out_dir / (BUS_JSON + ".tmp")
+            tmp.write_text(json.dumps(rec) + "\n")
+            os.replace(tmp, plan.out_dir / BUS_JSON)
             timing["runs"].append({"name": plan.name, **rec["stages"], "case_s": rec["case_s"]})
             if rc:
                 print("rig: interrupted; processes stopped, recording kept", file=sys.stderr)

@@ -53,3 +53,61 @@ def test_an_interrupted_run_is_recorded_and_scored_as_far_as_it_went(
     assert not res.passed and "VM ended before this run finished" in (res.error or "")
     assert (res.out_dir / "recording.mcap").exists()
     assert json.loads((res.out_dir / "summary.json").read_text())["passed"] is False
+
+
+def _guest_finishes(plan: object) -> None:
+    """What the guest leaves when a run is over: its .canlog, then bus.json (renamed into place)."""
+    plan.canlog.write_bytes(b"")  # type: ignore[attr-defined]
+    (plan.out_dir / vmrun.BUS_JSON).write_text(json.dumps(  # type: ignore[attr-defined]
+        {"cycles_done": 0, "wall_s": 0.0, "error": None, "stages": {}, "case_s": 0.1}) + "\n")
+
+
+def _wait_for(path: Path, timeout_s: float) -> bool:
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if path.exists():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_finished_run_is_scored_while_the_vm_runs_the_next(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: dict[str, bool] = {}
+
+    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
+        plans = pickle.loads(Path(argv[-1]).read_bytes())["plans"]
+        _guest_finishes(plans[0])
+        # the host takes run 1 up while the guest is still on run 2
+        seen["scored_during_vm"] = _wait_for(plans[0].out_dir / "summary.json", 60.0)
+        _guest_finishes(plans[1])
+        return 0
+
+    monkeypatch.setattr(vmrun.vm, "run_in_vm", fake_vm)
+    results, interrupted, _ = vmrun.run_suite_vm(_cases(), "vcan0", tmp_path, print_tables=False)
+    assert seen["scored_during_vm"], "run 1 was not recorded and scored before the VM returned"
+    assert [r.name for r in results] == ["nominal_wr1", "ks0_wr1"] and not interrupted
+    timing = json.loads((tmp_path / "host_timing.json").read_text())
+    assert timing["runs_scored_during_vm"] == 1
+
+
+def test_the_host_keeps_off_the_cores_while_the_guest_runs_a_real_time_scenario(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cases = [load_case(REPO / "scenarios" / n) for n in ("nominal_wr1.toml", "realtime_wr1.toml")]
+    seen: dict[str, bool] = {}
+
+    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
+        plans = pickle.loads(Path(argv[-1]).read_bytes())["plans"]
+        assert plans[1].mode == "realtime"
+        _guest_finishes(plans[0])  # the guest is now on the real-time run
+        seen["scored_during_realtime"] = _wait_for(plans[0].out_dir / "summary.json", 1.5)
+        _guest_finishes(plans[1])
+        seen["scored_after"] = _wait_for(plans[0].out_dir / "summary.json", 60.0)
+        return 0
+
+    monkeypatch.setattr(vmrun.vm, "run_in_vm", fake_vm)
+    results, _, _ = vmrun.run_suite_vm(cases, "vcan0", tmp_path, print_tables=False)
+    assert not seen["scored_during_realtime"], "the host worked while the guest ran in real time"
+    assert seen["scored_after"] and len(results) == 2
