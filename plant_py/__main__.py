@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         node.last_rx = node.clock()  # mlockall may take seconds (an emulated VM): idle time starts now
         try:
-            stats = node.run(stop_event=stop, idle_exit_s=args.idle_exit_s)
+            stats = node.run(stop_event=stop, idle_exit_s=args.idle_exit_s, signal_stops=True)
         except OSError as exc:  # the interface went away under us
             print(f"{args.interface}: CAN I/O failed: {exc}", file=sys.stderr)
             stats = node.get_stats()

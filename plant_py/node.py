@@ -58,6 +58,7 @@ from protocol.frames import CAN_EFF_FLAG, CAN_SFF_MASK
 MODES = RUN_MODES
 PROFILES = ("rig", "cia402")  # rig: the DBC's private layout (today's frames); cia402: PDOs by mapping
 _POLL_S = 0.1  # longest wait before the stop event / idle timer are looked at again
+_IDLE_POLL_S = 1.0  # the same on the C loop when only signals stop the node (they end a wait)
 _NMT_NEW_STATE = {NMT_START: HB_OPERATIONAL, NMT_STOP: HB_STOPPED, NMT_PREOP: HB_PREOP,
                   NMT_RESET_NODE: HB_PREOP, NMT_RESET_COMM: HB_PREOP}
 
@@ -223,19 +224,27 @@ class PlantNode:
         self._next_hb = self.clock() + self.heartbeat_s
 
     def run(self, stop_event: threading.Event | None = None,
-            idle_exit_s: float | None = None) -> dict[str, Any]:
-        """Serve the bus until stop_event is set or nothing was received for idle_exit_s."""
+            idle_exit_s: float | None = None, signal_stops: bool = False) -> dict[str, Any]:
+        """Serve the bus until stop_event is set or nothing was received for idle_exit_s.
+
+        ``signal_stops``: only a signal handler sets stop_event. On the C loop a signal ends the wait
+        (EINTR), so the node need not look at the event every _POLL_S."""
         if not self._started:
             self.start()
         while stop_event is None or not stop_event.is_set():
             now = self.clock()
-            wait = min(_POLL_S, max(0.0, self._next_hb - now))
+            c_loop = getattr(self._core, "loop", None) is not None
+            # On the C loop only frames, heartbeats, the idle timer and signals need wake it: each
+            # return to Python pauses the 50 Hz path (milliseconds in the emulated VM, docs/hil.md).
+            # A stop event another thread sets is looked at every _POLL_S.
+            cap = _IDLE_POLL_S if c_loop and (stop_event is None or signal_stops) else _POLL_S
+            wait = min(cap, max(0.0, self._next_hb - now))
             if idle_exit_s is not None:
                 left = self.last_rx + idle_exit_s - now
                 if left <= 0:
                     break
                 wait = min(wait, left)
-            if getattr(self._core, "loop", None) is not None:
+            if c_loop:
                 self._core.loop.serve(self, wait)  # type: ignore[union-attr]  # the 50 Hz path in C (plant_py/cloop.py)
             else:
                 self.poll(wait)

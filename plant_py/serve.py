@@ -180,7 +180,11 @@ class Server:
             loop = getattr(node._core, "loop", None)
             if loop is not None:  # the 50 Hz path in C until wait is over or a line comes (plant_py/cloop.py)
                 try:
-                    line_ready = loop.serve(node, wait, self.lines.fd)
+                    # From NMT start on (rig profile) C serves until the next heartbeat: each return to
+                    # Python is a pause of the 50 Hz path, milliseconds in the emulated VM (docs/hil.md).
+                    # Signals still end the wait (EINTR), a request line at once.
+                    long = not preop and node.profile == "rig"
+                    line_ready = loop.serve(node, RUN_HEARTBEAT_S if long else wait, self.lines.fd)
                 except OSError as exc:  # the interface went away under us
                     error = str(exc)
                     break

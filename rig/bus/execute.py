@@ -50,7 +50,8 @@ if TYPE_CHECKING:  # what executing a plan does not need (inside the VM, rig.bus
     from rig.record.canlog import Frame
     from rig.record.mcapfile import Recorder
 
-_SUPERVISE_S = 0.02  # how often the harness looks at its processes during the loop
+_SUPERVISE_S = 0.02  # how often the harness looks at its processes during the loop (on_cycle hooks)
+_IDLE_S = 0.5  # without a hook: a safety net; it wakes on progress lines and process exits
 
 
 def child_env() -> dict[str, str]:
@@ -227,26 +228,51 @@ def _start_plant(plan: RunPlan, procs: Processes, prog: Progress, server: PlantS
                         booted.add(hb_ids[cid])
 
 
+def _pidfds(procs: Sequence[subprocess.Popen[bytes]]) -> list[int]:
+    """A pidfd per process (readable once it has exited), where the kernel has them."""
+    fds = []
+    for proc in procs:
+        with contextlib.suppress(OSError, AttributeError):
+            fds.append(os.pidfd_open(proc.pid))
+    return fds
+
+
 def _supervise(plan: RunPlan, procs: Processes, host: _HostOutput, prog: Progress,
                on_cycle: OnCycle | None) -> tuple[int, str | None]:
-    """Follow the loop until the controller exits or another process dies: (last cycle, error)."""
+    """Follow the loop until the controller exits or another process dies: (last cycle, error).
+
+    It sleeps until rig_host prints a progress line or a process exits (pidfds), not on a 20 ms
+    poll: each wake-up of this Python process is CPU the loop's three processes do not get, and
+    in the emulated VM that showed as stalls of the lock-step loop. An ``on_cycle`` hook is still
+    called at least every _SUPERVISE_S."""
     assert procs.controller is not None and procs.plant is not None and procs.host is not None
+    assert host.proc.stdout is not None
+    fds = _pidfds([procs.controller, procs.plant, procs.host])
+    waits = [host.proc.stdout.fileno(), *fds]
+    timeout_s = _SUPERVISE_S if on_cycle is not None or len(fds) < 3 else _IDLE_S
     k = 0
-    while True:
-        for ln in host.lines():
-            if ln.startswith("cycle "):
-                k = int(ln.split()[1])
-        if on_cycle is not None:
-            on_cycle(k, procs)
-        if procs.controller.poll() is not None:
-            return k, None
-        if procs.plant.poll() is not None:
-            return k, f"plant emulator died (status {procs.plant.returncode}) at cycle {k}"
-        if procs.host.poll() is not None:
-            return k, (f"rig_host died (status {procs.host.returncode}) at cycle {k}: "
-                       f"{_tail(plan.out_dir / 'rig_host.log')}")
-        prog.cycles(k, plan.cycles)
-        time.sleep(_SUPERVISE_S)
+    try:
+        while True:
+            for ln in host.lines():
+                if ln.startswith("cycle "):
+                    k = int(ln.split()[1])
+            if on_cycle is not None:
+                on_cycle(k, procs)
+            if procs.controller.poll() is not None:
+                return k, None
+            if procs.plant.poll() is not None:
+                return k, f"plant emulator died (status {procs.plant.returncode}) at cycle {k}"
+            if procs.host.poll() is not None:
+                return k, (f"rig_host died (status {procs.host.returncode}) at cycle {k}: "
+                           f"{_tail(plan.out_dir / 'rig_host.log')}")
+            prog.cycles(k, plan.cycles)
+            try:
+                select.select(waits, [], [], timeout_s)
+            except (OSError, ValueError):
+                time.sleep(_SUPERVISE_S)
+    finally:
+        for fd in fds:
+            os.close(fd)
 
 
 def _sync_count(rec: Recorder) -> int:

@@ -347,6 +347,40 @@ def test_run_serves_queued_traffic_equal() -> None:
     assert stats[0] == stats[1]
 
 
+def test_run_on_the_c_loop_returns_to_python_only_for_heartbeats_and_the_idle_timer() -> None:
+    """A node on the C loop that only signals stop (a process's own emulator) waits in C until its
+    next heartbeat, not every _POLL_S: each return to Python pauses the 50 Hz path (milliseconds
+    in the emulated VM). 1.2 s of SYNCs at 50 Hz real time: 9 returns here (the NMT start, the
+    first SYNC, which loads the plant, heartbeats, the idle timer), 18 when it looked every 0.1 s."""
+    case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
+    side = _Side(case, "c-loop", "realtime", time.monotonic)
+    side.node.heartbeat_s = 1.0
+    stop = threading.Event()
+
+    def paced() -> None:
+        side.bus.peer.send(pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0)))
+        t = time.monotonic()
+        for k in range(60):
+            t += 0.02
+            time.sleep(max(0.0, t - time.monotonic()))
+            side.bus.peer.send(pack_frame(P.sync.frame_id, P.sync.pack(k % 240 + 1)))
+            _recv_all(side.bus.peer)
+        while not stop.is_set():
+            _recv_all(side.bus.peer)
+            time.sleep(0.02)
+
+    th = threading.Thread(target=paced)
+    th.start()
+    try:
+        st = side.node.run(idle_exit_s=0.3)
+    finally:
+        stop.set()
+        th.join()
+        side.bus.close()
+    assert st["c_loop"]["syncs"] >= 55
+    assert st["c_loop"]["returns"] <= 12, st["c_loop"]
+
+
 def _served_run(pc: str, traffic: list[bytes], capsys: pytest.CaptureFixture[str]) -> tuple[list[bytes], Any]:
     """plant_py/serve.py's run loop (Server._serve_run) on a socketpair node, a pipe as its request
     line: the traffic, then {"end": true}. (frames without heartbeats, the stats reply)"""
