@@ -21,6 +21,7 @@ from plant_py.core import PLANT_CORES
 from plant_py.errors import PlantError
 from plant_py.model import INTEGRATORS
 from plant_py.node import MODES, PROFILES, PlantNode
+from plant_py.transport import open_bus  # imports python-can only for a python-can bus type
 from protocol import N_CHANNELS, NODE_ID_MAX
 
 
@@ -109,11 +110,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"plant_py: {exc}", file=sys.stderr)
         return 2
 
-    import can  # after argument checks: --help stays fast
-
     try:
-        bus = can.Bus(interface=args.bustype, channel=args.interface)
-    except (OSError, can.CanError, ValueError) as exc:
+        bus = open_bus(args.bustype, args.interface)
+    except (OSError, ValueError) as exc:
         what = "SocketCAN" if args.bustype == "socketcan" else args.bustype
         print(f"{args.interface}: cannot open {what} interface: {exc}; see README", file=sys.stderr)
         return 1

@@ -9,7 +9,7 @@ k-1 (zero-order hold). A missing command holds the last voltage and sets FB_CMD_
 next feedback.
 
 The node owns the protocol only; the bus is reached through a :mod:`plant_py.transport`
-(the raw socket of a SocketcanBus, or python-can's recv/send on any other bus), and events and
+(a SocketCAN raw socket, or python-can's recv/send on any other python-can bus), and events and
 faults are applied by :mod:`plant_py.faults`, the module the sim tier uses too.
 """
 
@@ -19,9 +19,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
-
-import can
+from typing import TYPE_CHECKING, Any
 
 from plant_py import core
 from plant_py import e2e as e2e_mod
@@ -55,6 +53,9 @@ from protocol import (
 )
 from protocol.frames import CAN_EFF_FLAG, CAN_SFF_MASK
 
+if TYPE_CHECKING:
+    from plant_py.transport import AnyBus
+
 MODES = RUN_MODES
 PROFILES = ("rig", "cia402")  # rig: the DBC's private layout (today's frames); cia402: PDOs by mapping
 _POLL_S = 0.1  # longest wait before the stop event / idle timer are looked at again
@@ -72,9 +73,9 @@ def _prev_counter(k: int) -> int:
 
 
 class PlantNode:
-    """Drive nodes (one per channel) around a Plant, on a python-can bus the caller owns."""
+    """Drive nodes (one per channel) around a Plant, on a bus the caller owns (plant_py.transport)."""
 
-    def __init__(self, bus: can.BusABC, plant: Plant, nodes: Sequence[int] = (1, 2, 3, 4),
+    def __init__(self, bus: AnyBus, plant: Plant, nodes: Sequence[int] = (1, 2, 3, 4),
                  mode: str = "lockstep", dt_s: float = 0.02, events: Sequence[PlantEvent] = (),
                  faults: Sequence[PlantFault] = (), heartbeat_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, raw: bool | None = None,
@@ -155,7 +156,7 @@ class PlantNode:
         self._core = core.select(self, plant_core)  # the per-SYNC path in C (plant_py/core.py), or None
 
     @classmethod
-    def from_config(cls, bus: can.BusABC, cfg: PlantConfig, nodes: Sequence[int] = (1, 2, 3, 4),
+    def from_config(cls, bus: AnyBus, cfg: PlantConfig, nodes: Sequence[int] = (1, 2, 3, 4),
                     integrator: str | None = None, **kw: Any) -> PlantNode:
         """Node for the first len(nodes) channels of a scenario's plant section."""
         if not 1 <= len(nodes) <= len(cfg.channels):

@@ -5,7 +5,8 @@ Starting Python and importing python-can, cantools and numpy costs seconds in th
 stays up and reads one JSON request a line on standard input:
 
 ``{"run": {"scenario": PATH|null, "mode": M, "dt": S, "nodes": [..], "integrator": I|null,
-"profile": "rig"|"cia402", "idle_exit_s": S|null, "stats_json": PATH|null, "log": PATH|null}}``
+"profile": "rig"|"cia402", "rt": SPEC|null, "idle_exit_s": S|null, "stats_json": PATH|null,
+"log": PATH|null}}``
     builds a fresh :class:`~plant_py.node.PlantNode` from the scenario's ``[plant]`` table on a
     fresh bus socket (nothing queued from an earlier run), sends its boot-up frames and serves the
     bus; replies ``{"started": ...}`` (or ``{"error": ..., "exit_code": 2}`` for a bad ``[plant]``
@@ -13,7 +14,13 @@ stays up and reads one JSON request a line on standard input:
     is ``--profile`` of a one-run emulator: a ``cia402`` node is built exactly as
     ``python -m plant_py --profile cia402`` builds it (its dictionary at its defaults, the CiA 402
     drives powered up in SWITCH ON DISABLED, the 1 s default heartbeat), nothing kept from
-    an earlier run.
+    an earlier run. ``rt`` is ``--rt SPEC`` of a one-run emulator (plant_py/rt.py, a real-time
+    run): applied to this process once the node is built, before its boot-up frames, exactly
+    where a one-run emulator applies it (what could not be had is said once in ``log``; what was
+    demanded and could not be had fails the run: ``{"error": ..., "exit_code": 2}`` with the
+    one-run emulator's message), and after the run the scheduling policy and priority, the
+    memory lock, the CPU affinity and the collector are put back as they were, so the next run
+    starts as before. What was obtained is in the statistics (``"rt"``), as a one-run emulator's.
 ``{"end": true}``
     ends the run: the statistics go to ``stats_json`` and, as a JSON line, to ``log`` (the same
     lines a one-run emulator prints); replies ``{"stats": {...}}``.
@@ -38,12 +45,17 @@ import signal
 import sys
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from plant_py import rt
 from plant_py.config import PlantConfig, load_plant_file
 from plant_py.errors import PlantError
 from plant_py.node import PROFILES, PlantNode
+from plant_py.transport import open_bus
 from protocol import HB_PREOP
+
+if TYPE_CHECKING:
+    from plant_py.transport import AnyBus
 
 PREOP_HEARTBEAT_S = 0.02  # heartbeat period while every node waits for NMT start
 RUN_HEARTBEAT_S = 1.0  # from NMT start on: as a one-run emulator
@@ -82,10 +94,8 @@ def _write_log(path: str | None, text: str) -> None:
 
 
 def _open_node(req: dict[str, Any], interface: str, bustype: str,
-               plant_core: str = "c") -> tuple[Any, PlantNode]:
+               plant_core: str = "c") -> tuple[AnyBus, PlantNode]:
     """(bus, node) for one run request; PlantError for a bad [plant] table or request."""
-    import can
-
     scenario = req.get("scenario")
     cfg = load_plant_file(Path(scenario)) if scenario else PlantConfig()
     nodes = tuple(int(n) for n in req.get("nodes", (1, 2, 3, 4)))
@@ -93,7 +103,7 @@ def _open_node(req: dict[str, Any], interface: str, bustype: str,
     if profile not in PROFILES:
         raise PlantError(f"profile: must be one of {', '.join(PROFILES)} (got {profile!r})", field="profile")
     extra: dict[str, Any] = {"heartbeat_s": PREOP_HEARTBEAT_S} if profile == "rig" else {"profile": profile}
-    bus = can.Bus(interface=bustype, channel=interface)
+    bus = open_bus(bustype, interface)
     try:
         node = PlantNode.from_config(bus, cfg, nodes, integrator=req.get("integrator"),
                                      mode=req.get("mode", "lockstep"), dt_s=float(req.get("dt", 0.02)),
@@ -108,13 +118,15 @@ def _open_node(req: dict[str, Any], interface: str, bustype: str,
 class Server:
     """The serve loop: requests on standard input, the bus through one PlantNode per run."""
 
-    def __init__(self, interface: str, bustype: str = "socketcan", plant_core: str = "c") -> None:
+    def __init__(self, interface: str, bustype: str = "socketcan", plant_core: str = "c",
+                 requests_fd: int | None = None) -> None:
         self.interface = interface
         self.plant_core = plant_core
         self.bustype = bustype
-        self.lines = _Lines(sys.stdin.fileno())
+        self.lines = _Lines(sys.stdin.fileno() if requests_fd is None else requests_fd)
         os.set_blocking(self.lines.fd, False)
         self.stopping = False
+        self.system = rt.SYSTEM  # the calls a real-time run makes on this process (tests: a fake)
 
     def on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.stopping = True
@@ -140,29 +152,48 @@ class Server:
             return False
         # A run may name its own interface (a gateway run: the drives are on the gateway's far side).
         iface = req.get("interface") or self.interface
+        log = req.get("log")
         try:
             if not isinstance(iface, str) or not 0 < len(iface) < 16:  # IFNAMSIZ
                 raise PlantError(f"interface: a network interface name (got {iface!r})", field="interface")
+            spec = req.get("rt") or ""
+            if not isinstance(spec, str):
+                raise PlantError(f"rt: an --rt SPEC string or null (got {spec!r})", field="rt")
+            opts = rt.parse(spec)  # bad input: refused before anything is opened, as --rt is
             bus, node = _open_node(req, iface, self.bustype, self.plant_core)
         except (PlantError, ValueError, TypeError, KeyError) as exc:
-            _write_log(req.get("log"), f"plant_py: {exc}")
+            _write_log(log, f"plant_py: {exc}")
             _reply({"error": f"plant_py: {exc}", "exit_code": 2})
             return False
         except OSError as exc:
             _reply({"error": f"{iface}: cannot open SocketCAN interface: {exc}", "exit_code": 1})
             return False
-        try:
-            self._serve_run(req, node, iface)
-        finally:
-            bus.shutdown()
-        return True
-
-    def _serve_run(self, req: dict[str, Any], node: PlantNode, iface: str) -> None:
         nodes = ",".join(map(str, node.nodes))
         io = "raw socket" if node.raw else "python-can"
         core = "C" if node._core is not None else "Python"
-        _write_log(req.get("log"), f"plant_py: nodes {nodes} on {iface} ({self.bustype}, "
+        _write_log(log, f"plant_py: nodes {nodes} on {iface} ({self.bustype}, "
                    f"{node.mode}, {node.plant.integrator}, {io} I/O, {core} plant core, served)")
+        saved = rt.save(self.system) if opts != rt.RtOptions() else None
+        rt_state = rt.RtState(asked=opts)
+        try:
+            # As a one-run emulator: after start-up (the node built), before the boot-up frames.
+            rt_state, rt_error = rt.apply(opts, say=lambda text: _write_log(log, text), host=self.system)
+            if rt_error is not None:
+                _write_log(log, rt_error)
+                _reply({"error": rt_error, "exit_code": 2})
+                return False
+            node.last_rx = node.clock()  # mlockall may take seconds (an emulated VM): idle time starts now
+            self._serve_run(req, node, iface, rt_state)
+        finally:
+            if saved is not None:  # the next run starts as this process was before this one
+                for why in rt.restore(saved, rt_state, self.system):
+                    _write_log(log, f"plant_py: real time: could not put back {why}")
+                    print(f"plant_py: real time: could not put back {why}", file=sys.stderr, flush=True)
+            bus.shutdown()
+        return True
+
+    def _serve_run(self, req: dict[str, Any], node: PlantNode, iface: str,
+                   rt_state: rt.RtState | None = None) -> None:
         node.start()
         _reply({"started": True})
         idle = req.get("idle_exit_s")
@@ -200,6 +231,8 @@ class Server:
                 error = str(exc)
                 break
         stats = node.get_stats()
+        if rt_state is not None:
+            stats["rt"] = rt_state.as_dict()
         if error is not None:
             stats["error"] = error
         text = json.dumps(stats)

@@ -1,14 +1,19 @@
 """How the emulator's node reaches the bus: one interface, two implementations.
 
-:class:`RawSocketTransport` reads and writes ``struct can_frame`` on the socket of a python-can
-``SocketcanBus`` directly: python-can's per-frame ``Bus.recv``/``Bus.send`` path managed 380
-cycles/s in the emulated VM against 2970 on the raw socket (docs/reference.md §7).
-:class:`PythonCanTransport` uses ``bus.recv``/``bus.send`` and serves any other python-can bus
-(the ``virtual`` bus of the tests). The node (plant_py.node) knows only this interface.
+:class:`RawSocketTransport` reads and writes ``struct can_frame`` on a SocketCAN raw socket
+directly: python-can's per-frame ``Bus.recv``/``Bus.send`` path managed 380 cycles/s in the
+emulated VM against 2970 on the raw socket (docs/reference.md §7). The socket is a
+:class:`RawCanBus` (opened here, as python-can's ``SocketcanBus`` opens it, without importing
+python-can: its import is ~50-90 ms natively and seconds in the emulated VM, docs/hil.md) or a
+python-can ``SocketcanBus``'s. :class:`PythonCanTransport` uses ``bus.recv``/``bus.send`` and
+serves any other python-can bus (the ``virtual`` bus of the tests). :func:`open_bus` opens
+either; python-can is imported only for a bus type that needs it. The node (plant_py.node) knows
+only the transport.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import select
 import socket
@@ -16,13 +21,12 @@ import struct
 import sys
 import time
 from collections.abc import Callable
-from typing import Any, Protocol
-
-import can
+from typing import TYPE_CHECKING, Any, Protocol
 
 from protocol.frames import (
     CAN_EFF_FLAG,
     CAN_EFF_MASK,
+    CAN_FILTER,
     CAN_FRAME_SIZE,
     is_data_frame,
     pack_frame,
@@ -30,10 +34,8 @@ from protocol.frames import (
     whole_frame_struct,
 )
 
-try:  # python-can imports it everywhere, but keep the node usable if a build lacks it
-    from can.interfaces.socketcan import SocketcanBus
-except ImportError:  # pragma: no cover
-    SocketcanBus = None  # type: ignore[assignment,misc]
+if TYPE_CHECKING:  # python-can only where a python-can bus is really used (PythonCanTransport, open_bus)
+    import can
 
 # A received frame: (11-bit ID, or 29-bit with CAN_EFF_FLAG; payload), or None when malformed
 # (a short read, a remote or error frame, dlc > 8).
@@ -57,15 +59,84 @@ class Transport(Protocol):
     def set_filters(self, filters: list[dict[str, Any]]) -> None: ...
 
 
+# linux/can/raw.h and asm-generic/socket.h: not all are in Python's socket module
+_SOL_CAN_RAW = 101
+_CAN_RAW_FILTER, _CAN_RAW_ERR_FILTER, _CAN_RAW_LOOPBACK, _CAN_RAW_RECV_OWN_MSGS = 1, 2, 3, 4
+_SO_TIMESTAMPNS = 35
+_CAN_ERR_MASK = 0x1FFFFFFF
+
+
+def pack_filters(filters: list[dict[str, Any]] | None) -> bytes:
+    """CAN_RAW_FILTER's value for python-can style filters (``can_id``, ``can_mask``, optional
+    ``extended``: match only 29-bit or only 11-bit frames), as python-can packs them; None: all."""
+    out = b""
+    for f in filters if filters is not None else [{"can_id": 0, "can_mask": 0}]:
+        can_id, mask = int(f["can_id"]), int(f["can_mask"])
+        if "extended" in f:
+            mask |= CAN_EFF_FLAG
+            if f["extended"]:
+                can_id |= CAN_EFF_FLAG
+        out += CAN_FILTER.pack(can_id, mask)
+    return out
+
+
+class RawCanBus:
+    """A SocketCAN raw socket on one interface, opened as python-can's ``SocketcanBus`` opens it
+    (local loopback on, own frames not received, error frames received, nanosecond timestamps,
+    everything let through until :meth:`set_filters`), without python-can. OSError if the
+    interface cannot be opened."""
+
+    def __init__(self, channel: str) -> None:
+        sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        try:
+            sock.setsockopt(_SOL_CAN_RAW, _CAN_RAW_LOOPBACK, 1)
+            sock.setsockopt(_SOL_CAN_RAW, _CAN_RAW_RECV_OWN_MSGS, 0)
+            sock.setsockopt(_SOL_CAN_RAW, _CAN_RAW_ERR_FILTER, _CAN_ERR_MASK)
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            sock.bind((channel,))
+            sock.setsockopt(_SOL_CAN_RAW, _CAN_RAW_FILTER, pack_filters(None))
+        except OSError:
+            sock.close()
+            raise
+        self.socket = sock
+        self.channel = channel
+
+    def set_filters(self, filters: list[dict[str, Any]] | None) -> None:
+        # As python-can: a socket that refuses the filter passes everything (the node's decoder
+        # ignores what it does not consume; the filter only saves wake-ups).
+        with contextlib.suppress(OSError):
+            self.socket.setsockopt(_SOL_CAN_RAW, _CAN_RAW_FILTER, pack_filters(filters))
+
+    def shutdown(self) -> None:
+        self.socket.close()
+
+
+if TYPE_CHECKING:
+    AnyBus = RawCanBus | can.BusABC  # what a node runs on
+
+
+def open_bus(bustype: str, channel: str) -> AnyBus:
+    """``socketcan``: a :class:`RawCanBus`; any other python-can interface through python-can
+    (imported here). OSError (python-can's own errors included) when it cannot be opened."""
+    if bustype == "socketcan":
+        return RawCanBus(channel)
+    import can
+
+    try:
+        return can.Bus(interface=bustype, channel=channel)
+    except can.CanError as exc:
+        raise OSError(str(exc)) from exc
+
+
 class RawSocketTransport:
-    """struct can_frame on the raw socket of a SocketcanBus (the 50 Hz hot path)."""
+    """struct can_frame on a SocketCAN raw socket (the 50 Hz hot path)."""
 
     kernel_filters = True
     name = "raw-socket"
 
-    def __init__(self, bus: can.BusABC) -> None:
+    def __init__(self, bus: AnyBus) -> None:
         self.bus = bus
-        self.sock: socket.socket = bus.socket  # type: ignore[attr-defined]
+        self.sock: socket.socket = bus.socket  # type: ignore[union-attr]  # a RawCanBus or a SocketcanBus
         # One struct.pack for header + DBC payload per frame; "=" is native order, so only on
         # little-endian hosts (the DBC is little-endian).
         self._whole = sys.byteorder == "little"
@@ -119,9 +190,13 @@ class PythonCanTransport:
     name = "python-can"
 
     def __init__(self, bus: can.BusABC) -> None:
+        import can  # already imported: the bus is python-can's
+
+        self._can = can
         self.bus = bus
 
     def send(self, arb_id: int, data: bytes) -> bool:
+        can = self._can
         try:
             self.bus.send(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
         except can.CanError:
@@ -147,8 +222,16 @@ class PythonCanTransport:
         pass  # the node's decoder ignores what it does not consume
 
 
-def transport_for(bus: can.BusABC, raw: bool | None = None) -> Transport:
-    """The raw-socket transport on a SocketcanBus (unless raw=False), python-can's otherwise."""
+def is_socketcan(bus: object) -> bool:
+    """A RawCanBus, or python-can's SocketcanBus (python-can is not imported to tell)."""
+    if isinstance(bus, RawCanBus):
+        return True
+    mod = sys.modules.get("can.interfaces.socketcan")  # not imported: no SocketcanBus can exist
+    return mod is not None and isinstance(bus, mod.SocketcanBus)
+
+
+def transport_for(bus: AnyBus, raw: bool | None = None) -> Transport:
+    """The raw-socket transport on a SocketCAN bus (unless raw=False), python-can's otherwise."""
     if raw is None:
-        raw = SocketcanBus is not None and isinstance(bus, SocketcanBus)
-    return RawSocketTransport(bus) if raw else PythonCanTransport(bus)
+        raw = is_socketcan(bus)
+    return RawSocketTransport(bus) if raw else PythonCanTransport(bus)  # type: ignore[arg-type]

@@ -339,8 +339,6 @@ def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle |
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError):  # not in the main thread: leave handlers alone
             old_handlers[sig] = signal.signal(sig, on_signal)
-    if plan.rt_args("plant"):
-        plant_server = None  # real time: the plant asks for its own --rt (a process of its own)
     try:
         host = _start_host(plan, procs)
         if plan.gateway_config is not None:

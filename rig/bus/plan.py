@@ -59,8 +59,13 @@ class RunPlan:
     plant_profile: str = "rig"  # the emulator's --profile (the scenario's [drive] table)
     e2e: bool = False  # the emulator's --e2e (the scenario's [e2e] table; the controller's INI says it too)
 
+    def rt_spec(self, process: str) -> str | None:
+        """The ``--rt`` value of one process in this run (real-time runs only), or None."""
+        return self.realtime.spec(process) if self.realtime is not None and self.mode == "realtime" else None
+
     def rt_args(self, process: str) -> list[str]:
-        return self.realtime.args(process) if self.realtime is not None and self.mode == "realtime" else []
+        spec = self.rt_spec(process)
+        return [] if spec is None else ["--rt", spec]
 
     @property
     def host_bin(self) -> Path:

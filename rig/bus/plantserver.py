@@ -5,7 +5,8 @@ A suite run over the bus starts the emulator once and hands it one run after ano
 once per suite instead of once per scenario (seconds each in the emulated VM, docs/hil.md). Each
 run still gets a fresh node built from its scenario's ``[plant]`` table and its ``[drive]`` profile
 (``rig`` or ``cia402``) on a fresh socket, so a run served this way sends the same frames as a run
-with its own emulator.
+with its own emulator. A real-time run's ``--rt`` options go with its request: the emulator applies
+them for that run and puts its scheduling back after it (plant_py/serve.py).
 
 If the emulator dies (a test kills it mid-run, or it crashes), the next run starts a new one.
 """
@@ -112,7 +113,7 @@ class PlantServer:
                "scenario": str(plan.plant_scenario) if plan.plant_scenario is not None else None,
                "mode": plan.mode, "dt": plan.dt_s, "nodes": list(plan.node_ids),
                "integrator": plan.plant_integrator, "profile": plan.plant_profile,
-               "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e,
+               "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e, "rt": plan.rt_spec("plant"),
                "stats_json": str(plan.out_dir / "plant_stats.json"), "log": str(plan.out_dir / "plant.log")}
         try:
             self._send({"run": req})

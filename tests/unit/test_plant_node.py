@@ -326,6 +326,48 @@ def test_run_exits_on_idle_and_stop(buses: tuple[can.BusABC, can.BusABC]) -> Non
     assert not th.is_alive()
 
 
+class _RecordingSocket:
+    """socket.socket that records the options set and the bind (no AF_CAN here)."""
+
+    def __init__(self, log: list[tuple[object, ...]], *args: object) -> None:
+        self.log = log
+        log.append(("socket", *args))
+
+    def setsockopt(self, *args: object) -> None:
+        self.log.append(("setsockopt", *args))
+
+    def bind(self, addr: object) -> None:
+        self.log.append(("bind", addr))
+
+    def close(self) -> None:
+        self.log.append(("close",))
+
+
+def test_the_raw_bus_opens_its_socket_as_python_cans_socketcan_bus(monkeypatch: pytest.MonkeyPatch) -> None:
+    """plant_py.transport.RawCanBus (the emulator's bus without python-can) makes the same calls as
+    python-can's SocketcanBus, its filters included: a node sees the same frames on either."""
+    import socket
+
+    from can.interfaces.socketcan import SocketcanBus
+
+    from plant_py.transport import RawCanBus, is_socketcan
+
+    logs: list[list[tuple[object, ...]]] = [[], []]
+    node = PlantNode(can.Bus(interface="virtual", channel=str(uuid.uuid4())), Plant([ChannelParams()] * 4))
+    got: list[object] = []
+    node.transport.set_filters = got.append  # type: ignore[method-assign]
+    node._set_kernel_filters()  # the node's filters, as it sets them on its bus
+    buses = []
+    for log in logs:
+        monkeypatch.setattr(socket, "socket", lambda *a, log=log: _RecordingSocket(log, *a))
+        bus = SocketcanBus(channel="vcan7") if log is logs[0] else RawCanBus("vcan7")
+        bus.set_filters(got[0])  # type: ignore[arg-type]
+        buses.append(bus)
+    monkeypatch.undo()
+    assert logs[0] == logs[1] and ("bind", ("vcan7",)) in logs[1] and len(logs[1]) == 8, logs
+    assert all(is_socketcan(b) for b in buses) and not is_socketcan(node.bus)
+
+
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "plant_py", *args], capture_output=True, text=True,
                           cwd=REPO, timeout=60)
