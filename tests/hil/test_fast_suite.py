@@ -7,14 +7,19 @@
 * killing the served emulator mid-run fails that run, leaves no stray, and the next run gets a
   fresh emulator;
 * the served emulator serves the cia402 profile too: two cia402 runs in a row, then a CST run and
-  a rig run, through one server, each equal the same scenario run with its own emulator.
+  a rig run, through one server, each equal the same scenario run with its own emulator;
+* it serves a real-time run with the run's --rt options (SCHED_FIFO while the run goes on, the
+  same "rt" statistics as its own process) and puts its scheduling back after it: the next
+  lock-step run equals one with an emulator of its own.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -146,3 +151,39 @@ def test_the_served_plant_serves_cia402_drives_as_their_own_process(
         else:
             _same_run(own[n], r)
     assert (served[1].plant_stats or {}).get("cia402") and "cia402" not in (served[3].plant_stats or {})
+
+
+def _sched(pid: int) -> tuple[int, int, set[int]]:
+    return os.sched_getscheduler(pid), os.sched_getparam(pid).sched_priority, os.sched_getaffinity(pid)
+
+
+def test_the_served_plant_serves_a_real_time_run_then_lockstep_as_before(
+        vcan: str, tmp_path: Path, nominal_lockstep: ScenarioResult, plant_server: PlantServer) -> None:
+    case = load_case(SCN / "realtime_wr1.toml")
+    server = plant_server
+    server.start()
+    assert server.proc is not None
+    pid, starts = server.proc.pid, server.starts
+    before = _sched(pid)
+    during: list[tuple[int, int, set[int]]] = []
+
+    def look(k: int, procs: Processes) -> None:
+        if k >= 50 and not during and procs.plant is not None:
+            during.append(_sched(procs.plant.pid))
+
+    served = run_case(case, vcan, tmp_path / "served", on_cycle=look, plant_server=server)
+    after = _sched(pid)
+    own = run_case(case, vcan, tmp_path / "own")  # an emulator of its own with --rt
+    nxt = run_case(load_case(SCN / "nominal_wr1.toml"), vcan, tmp_path / "next", mode="lockstep",
+                   plant_server=server)
+    for r in (served, own, nxt):
+        assert r.error is None and r.cycles_done == r.cycles_expected, (r.name, r.error, r.cycles_done)
+    assert server.starts == starts and server.proc.pid == pid  # one process served all three
+    rt_served: dict[str, Any] = (served.plant_stats or {})["rt"]
+    assert rt_served == (own.plant_stats or {})["rt"]  # what was applied, said as the own process says it
+    assert rt_served["asked"]["fifo"] == 80 and rt_served["asked"]["gc"] == "off"
+    if not rt_served["missing"]:  # root in the VM: SCHED_FIFO 80 while the run went on
+        assert during and during[0][:2] == (os.SCHED_FIFO, 80), during
+    assert after == before, (before, after)  # put back for the next run
+    assert "served" in (served.out_dir / "plant.log").read_text().splitlines()[0]
+    _same_run(nominal_lockstep, nxt)  # the lock-step run after it: as with an emulator of its own
