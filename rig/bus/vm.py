@@ -75,6 +75,75 @@ def guest_script(argv: list[str], interfaces: list[str], cwd: Path) -> str:
     return "\n".join(lines)
 
 
+GUEST_INIT = Path(__file__).with_name("guest_init.sh")
+BUSYBOX = Path("/bin/busybox")  # guest_init.sh's interpreter (its #! line); vng's initramfs needs one too
+INIT_ENV = "RIG_VM_INIT"  # "virtme-ng-init": boot with vng's own init (the slower, udev path)
+# A stand-in for vng's kernel command line with the characters it holds (quotes, backticks, =, /):
+# the dry run must hand it to QEMU unchanged for the real run's override to be trusted.
+_PROBE_APPEND = 'rig.probe="a b" virtme.exec=`eA==` init=/x'
+
+
+def vng_command(vng: str, kernel: Path, dirs: list[Path], cpus: int, memory: str, script: str) -> list[str]:
+    # --force-9p: vng otherwise tries virtiofsd twice (3 s of back-off each) and falls back to 9p,
+    # which is what it gets here anyway.
+    cmd = [vng, "--run", str(kernel), "--disable-kvm", "--force-9p", "--user", "root", "--cpus", str(cpus),
+           "--memory", memory]
+    for d in dirs:
+        cmd += ["--rwdir", str(d)]
+    return cmd + ["--exec", script]
+
+
+def append_override(append: str) -> str:
+    """vng option that makes QEMU boot with this kernel command line: QEMU takes the last -append.
+
+    vng pastes --qemu-opts into the shell command it runs virtme-run with, hence the quoting."""
+    return f"--qemu-opts=-append {shlex.quote(append)}"
+
+
+def qemu_appends(dry_run_out: str) -> list[str]:
+    """The -append values of the QEMU command line that `vng --dry-run` prints (its last line)."""
+    lines = dry_run_out.strip().splitlines()
+    try:
+        argv = shlex.split(lines[-1]) if lines else []
+    except ValueError:
+        return []
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "-append"]
+
+
+def rig_init_append(vng_append: str, init: Path = GUEST_INIT) -> str | None:
+    """vng's kernel command line with our init in place of its own (kept as the guest's fallback)."""
+    words = vng_append.split(" ")
+    if not words[-1].startswith("init=") or any(w.startswith("rig_stock_init=") for w in words):
+        return None
+    stock = words[-1].removeprefix("init=")
+    return " ".join([*words[:-1], f"rig_stock_init={stock}", f"init={init}"])
+
+
+def fast_boot_option(cmd: list[str]) -> tuple[str | None, str]:
+    """(the option that boots vng's guest with rig/bus/guest_init.sh, or None; why not).
+
+    One `vng --dry-run` (~0.5 s) of the same command gives vng's kernel command line and shows
+    that an -append passed through vng reaches QEMU last and intact."""
+    if os.environ.get(INIT_ENV) == "virtme-ng-init":
+        return None, f"{INIT_ENV}=virtme-ng-init"
+    if not os.access(GUEST_INIT, os.X_OK):
+        return None, f"{GUEST_INIT} is missing or not executable"
+    if not os.access(BUSYBOX, os.X_OK):
+        return None, f"no {BUSYBOX} (guest_init.sh runs under it; scripts/setup.sh installs busybox-static)"
+    try:
+        dry = subprocess.run([*cmd, "--dry-run", append_override(_PROBE_APPEND)], stdin=subprocess.DEVNULL,
+                             capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return None, f"vng --dry-run failed: {exc}"
+    appends = qemu_appends(dry.stdout)
+    if dry.returncode != 0 or len(appends) < 2 or appends[-1] != _PROBE_APPEND:
+        return None, "vng --dry-run did not show a QEMU command line ending in the -append given to it"
+    new = rig_init_append(appends[0])
+    if new is None:
+        return None, "vng's kernel command line does not end in init=..."
+    return append_override(new), ""
+
+
 def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: list[str] | None = None,
               cpus: int = 2, memory: str = "2G", timeout_s: float | None = None) -> int:
     """Boot the guest, run argv inside it with vcan up, return its exit status."""
@@ -90,16 +159,17 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     dirs = [Path(d).resolve() for d in (rwdirs or [REPO])]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
-    # --force-9p: vng otherwise tries virtiofsd twice (3 s of back-off each) and falls back to 9p,
-    # which is what it gets here anyway.
-    cmd = [vng, "--run", str(kernel), "--disable-kvm", "--force-9p", "--user", "root", "--cpus", str(cpus),
-           "--memory", memory]
-    for d in dirs:
-        cmd += ["--rwdir", str(d)]
-    cmd += ["--exec", guest_script(argv, interfaces or ["vcan0"], Path.cwd())]
-    print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation, "
-          f"~20-30 s) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
     t0 = time.monotonic()
+    print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation, "
+          f"~10 s) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
+    script = guest_script(argv, interfaces or ["vcan0"], Path.cwd())
+    cmd = vng_command(vng, kernel, dirs, cpus, memory, script)
+    # Our own PID 1 instead of virtme-ng-init, whose udev coldplug and systemd-tmpfiles take ~7 s.
+    override, why_not = fast_boot_option(cmd)
+    if override is not None:
+        cmd.append(override)
+    else:
+        print(f"[rig.bus.vm] booting with virtme-ng-init (slower): {why_not}", file=sys.stderr, flush=True)
     # vng needs a standard input (it fails without one, as under CI): give it /dev/null. Its output
     # is copied through a pipe: QEMU reopens its standard output, which would write over a log file
     # from its start instead of appending to it.
