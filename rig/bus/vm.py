@@ -113,7 +113,8 @@ def qemu_appends(dry_run_out: str) -> list[str]:
 def rig_init_append(vng_append: str, init: Path = GUEST_INIT) -> str | None:
     """vng's kernel command line with our init in place of its own (kept as the guest's fallback)."""
     words = vng_append.split(" ")
-    if not words[-1].startswith("init=") or any(w.startswith("rig_stock_init=") for w in words):
+    if (not words[-1].startswith("init=") or any(w.startswith("rig_stock_init=") for w in words)
+            or any(c.isspace() or c in "\"'" for c in str(init))):  # a kernel word cannot hold these
         return None
     stock = words[-1].removeprefix("init=")
     return " ".join([*words[:-1], f"rig_stock_init={stock}", f"init={init}"])

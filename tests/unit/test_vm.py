@@ -37,6 +37,7 @@ def test_the_override_swaps_only_the_init_and_keeps_virtme_ng_init_as_the_fallba
     assert words[:-2] == VNG_APPEND.split(" ")[:-1], "vng's other words are kept, in order"
     assert vm.rig_init_append("console=ttyS0 quiet") is None, "no init= last: not understood"
     assert vm.rig_init_append(new) is None, "already ours"
+    assert vm.rig_init_append(VNG_APPEND, Path("/my repo/guest_init.sh")) is None, "no blank in a word"
 
 
 def test_the_override_survives_vngs_shell_and_qemu_reads_it_back() -> None:
