@@ -161,8 +161,8 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation, "
-          f"~10 s) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
+    print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation) "
+          f"with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
     script = guest_script(argv, interfaces or ["vcan0"], Path.cwd())
     cmd = vng_command(vng, kernel, dirs, cpus, memory, script)
     # Our own PID 1 instead of virtme-ng-init, whose udev coldplug and systemd-tmpfiles take ~7 s.
