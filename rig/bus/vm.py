@@ -57,10 +57,13 @@ def guest_script(argv: list[str], interfaces: list[str], cwd: Path) -> str:
     """The shell script the guest runs: bring up vcan, then exec the command with the host's PATH."""
     py_bin = str(Path(sys.executable).parent)
     env = [f"export {k}={shlex.quote(os.environ[k])}" for k in _PASS_ENV if k in os.environ]
+    # busybox's ip starts in ~0.07 s in the guest, iproute2's in ~1.3 s (its libraries are read
+    # over 9p; docs/hil.md)
+    ip = f"{BUSYBOX} ip" if os.access(BUSYBOX, os.X_OK) else "ip"
     lines = [
         "set -e",
         "modprobe vcan",
-        *[f"ip link add dev {shlex.quote(i)} type vcan && ip link set up {shlex.quote(i)}"
+        *[f"{ip} link add dev {shlex.quote(i)} type vcan && {ip} link set up {shlex.quote(i)}"
           for i in interfaces],
         f"export PATH={shlex.quote(py_bin)}:$PATH",
         f"export {IN_VM_ENV}=1 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 HOME=/tmp",

@@ -119,3 +119,11 @@ def test_the_guest_init_parses_under_busybox() -> None:
     assert os.access(vm.GUEST_INIT, os.X_OK), "the kernel executes it: it must be executable (git mode 755)"
     assert vm.GUEST_INIT.read_text().startswith(f"#!{vm.BUSYBOX} sh\n")
     subprocess.run([str(vm.BUSYBOX), "sh", "-n", str(vm.GUEST_INIT)], check=True)
+
+
+def test_the_guest_script_raises_each_interface_with_busybox_ip_when_there_is_one() -> None:
+    script = vm.guest_script(["python3", "-c", "print('a b')"], ["vcan0", "vcan1"], Path("/repo"))
+    ip = f"{vm.BUSYBOX} ip" if os.access(vm.BUSYBOX, os.X_OK) else "ip"
+    for i in ("vcan0", "vcan1"):
+        assert f"{ip} link add dev {i} type vcan && {ip} link set up {i}" in script.splitlines()
+    assert "python3 -c 'print('\"'\"'a b'\"'\"')'" in script.splitlines()
