@@ -29,7 +29,7 @@ target_include_directories(actuator_codec PUBLIC ${GEN})
 target_compile_options(actuator_codec PRIVATE -Wno-error -w)
 target_link_libraries(actuator_codec PUBLIC m)
 
-add_library(law_core STATIC src/law.c src/config.c src/supervise.c src/e2e.c)
+add_library(law_core STATIC src/law.c src/config.c src/supervise.c src/e2e.c src/cycle.c)
 target_include_directories(law_core PUBLIC src)
 target_link_libraries(law_core PUBLIC m)
 
@@ -68,6 +68,10 @@ add_test(NAME law COMMAND test_law)
 add_executable(test_supervise tests/test_supervise.c)
 target_link_libraries(test_supervise PRIVATE law_core)
 add_test(NAME supervise COMMAND test_supervise)
+
+add_executable(test_cycle tests/test_cycle.c)
+target_link_libraries(test_cycle PRIVATE law_core)
+add_test(NAME cycle COMMAND test_cycle)
 
 add_executable(test_e2e tests/test_e2e.c)
 target_link_libraries(test_e2e PRIVATE law_core)

@@ -187,6 +187,7 @@ class Protocol:
                else (lambda name: _codec(self.db.get_message_by_name(name))))
         self.nmt = get("NMT")
         self.sync = get("SYNC")
+        self.step_done = get("StepDone")  # lock-step end-of-answer marker (docs/controller.md)
         self.kinds: dict[str, FrameCodec] = {}
         self.bases: dict[str, int] = {}
         for kind, prefix in PER_NODE.items():
@@ -217,11 +218,13 @@ class Protocol:
         return self.kinds[kind].scales[0]
 
     def classify(self, frame_id: int) -> tuple[str, int] | None:
-        """(kind, node) of a frame ID, ('sync', 0) / ('nmt', 0), or None if unknown."""
+        """(kind, node) of a frame ID, ('sync', 0) / ('nmt', 0) / ('step_done', 0), or None if unknown."""
         if frame_id == self.sync.frame_id:
             return ("sync", 0)
         if frame_id == self.nmt.frame_id:
             return ("nmt", 0)
+        if frame_id == self.step_done.frame_id:
+            return ("step_done", 0)
         for kind, base in self.bases.items():
             node = frame_id - base
             if 1 <= node <= NODE_ID_MAX:

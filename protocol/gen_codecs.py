@@ -18,7 +18,7 @@ from protocol import CODECS_PATH, PER_NODE, Protocol, codec_table, dbc_sha256
 def table() -> str:
     """codecs.json's text, derived from the DBC by cantools (never from the table itself)."""
     p = Protocol(use_table=False)
-    msgs = {c.name: codec_table(c) for c in (p.nmt, p.sync, *(p.kinds[k] for k in PER_NODE))}
+    msgs = {c.name: codec_table(c) for c in (p.nmt, p.sync, p.step_done, *(p.kinds[k] for k in PER_NODE))}
     return json.dumps({"dbc_sha256": dbc_sha256(), "generator": "python -m protocol.gen_codecs",
                        "messages": msgs}, indent=1) + "\n"
 

@@ -27,6 +27,8 @@ CASES: list[tuple[str, dict[str, float]]] = [
     ("Truth_Node4", {"TRUTH_Velocity": -0.0078125, "TRUTH_Acceleration": 1024.0}),
     ("Heartbeat_Node1", {"HB_State": 0}), ("Heartbeat_Node3", {"HB_State": 5}),
     ("Heartbeat_Node4", {"HB_State": 127}),
+    ("StepDone", {"SD_SyncCounter": 1, "SD_Answered": 0x0F}),
+    ("StepDone", {"SD_SyncCounter": 240, "SD_Answered": 0x0D}),
     ("EMCY_Node2", {"EMCY_ErrorCode": 0x8130, "EMCY_ErrorRegister": 0x11, "EMCY_Vendor": 0xDEADBEEF}),
 ]
 

@@ -2704,3 +2704,86 @@ bool actuator_heartbeat_node4_hb_state_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 127.0));
 }
+
+int actuator_step_done_pack(
+    uint8_t *dst_p,
+    const struct actuator_step_done_t *src_p,
+    size_t size)
+{
+    if (size < 2u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 2);
+
+    dst_p[0] |= pack_left_shift_u8(src_p->sd_sync_counter, 0u, 0xffu);
+    dst_p[1] |= pack_left_shift_u8(src_p->sd_answered, 0u, 0xffu);
+
+    return (2);
+}
+
+int actuator_step_done_unpack(
+    struct actuator_step_done_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 2u) {
+        return (-EINVAL);
+    }
+
+    dst_p->sd_sync_counter = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->sd_answered = unpack_right_shift_u8(src_p[1], 0u, 0xffu);
+
+    return (0);
+}
+
+int actuator_step_done_init(struct actuator_step_done_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct actuator_step_done_t));
+
+    return 0;
+}
+
+uint8_t actuator_step_done_sd_sync_counter_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double actuator_step_done_sd_sync_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool actuator_step_done_sd_sync_counter_is_in_range(uint8_t value)
+{
+    return ((value >= 1u) && (value <= 240u));
+}
+
+bool actuator_step_done_sd_sync_counter_is_in_phys_range(double value)
+{
+    return ((value >= 1.0) && (value <= 240.0));
+}
+
+uint8_t actuator_step_done_sd_answered_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double actuator_step_done_sd_answered_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool actuator_step_done_sd_answered_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool actuator_step_done_sd_answered_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}

@@ -71,6 +71,7 @@ extern "C" {
 #define ACTUATOR_TRUTH_NODE4_FRAME_ID (0x284u)
 #define ACTUATOR_REFERENCE_CH4_FRAME_ID (0x684u)
 #define ACTUATOR_HEARTBEAT_NODE4_FRAME_ID (0x704u)
+#define ACTUATOR_STEP_DONE_FRAME_ID (0x170u)
 
 /* Frame lengths in bytes. */
 #define ACTUATOR_NMT_LENGTH (2u)
@@ -99,6 +100,7 @@ extern "C" {
 #define ACTUATOR_TRUTH_NODE4_LENGTH (8u)
 #define ACTUATOR_REFERENCE_CH4_LENGTH (5u)
 #define ACTUATOR_HEARTBEAT_NODE4_LENGTH (1u)
+#define ACTUATOR_STEP_DONE_LENGTH (2u)
 
 /* Extended or standard frame types. */
 #define ACTUATOR_NMT_IS_EXTENDED (0)
@@ -127,6 +129,7 @@ extern "C" {
 #define ACTUATOR_TRUTH_NODE4_IS_EXTENDED (0)
 #define ACTUATOR_REFERENCE_CH4_IS_EXTENDED (0)
 #define ACTUATOR_HEARTBEAT_NODE4_IS_EXTENDED (0)
+#define ACTUATOR_STEP_DONE_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
 
@@ -179,6 +182,7 @@ extern "C" {
 #define ACTUATOR_TRUTH_NODE4_NAME "Truth_Node4"
 #define ACTUATOR_REFERENCE_CH4_NAME "Reference_Ch4"
 #define ACTUATOR_HEARTBEAT_NODE4_NAME "Heartbeat_Node4"
+#define ACTUATOR_STEP_DONE_NAME "StepDone"
 
 /* Signal Names. */
 #define ACTUATOR_NMT_NMT_COMMAND_NAME "NMT_Command"
@@ -240,6 +244,8 @@ extern "C" {
 #define ACTUATOR_REFERENCE_CH4_REF_VELOCITY_NAME "REF_Velocity"
 #define ACTUATOR_REFERENCE_CH4_REF_SYNC_COUNTER_NAME "REF_SyncCounter"
 #define ACTUATOR_HEARTBEAT_NODE4_HB_STATE_NAME "HB_State"
+#define ACTUATOR_STEP_DONE_SD_SYNC_COUNTER_NAME "SD_SyncCounter"
+#define ACTUATOR_STEP_DONE_SD_ANSWERED_NAME "SD_Answered"
 
 /**
  * Signals in message NMT.
@@ -890,6 +896,31 @@ struct actuator_heartbeat_node4_t {
      * Offset: 0
      */
     uint8_t hb_state;
+};
+
+/**
+ * Signals in message StepDone.
+ *
+ * End-of-answer marker, lock-step only: the plant emulator sends it after the last frame it sends in answer to SYNC(SD_SyncCounter), in the same send batch: the drives on this bus have answered that SYNC. The controller then stops waiting for a Feedback of that cycle that is still missing and handles it as a timeout (same counters, supervision and commands); without it the sync timeout stays the rule. Not a drive data frame (no E2E, no channel). 0x170: outside the CiA 301 pre-defined connection set (0x101..0x17F are unassigned) and every ID of this rig (docs/controller.md, End of answer). Real drives, real-time runs and an emulator started with --no-step-done do not send it.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct actuator_step_done_t {
+    /**
+     * Range: 1..240 (1..240 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t sd_sync_counter;
+
+    /**
+     * Bit i: the emulator's i-th node (in its --nodes order) sent Feedback(SD_SyncCounter) (an operational, not silenced node whose feedback was not dropped by a plant fault).
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t sd_answered;
 };
 
 /**
@@ -4213,6 +4244,123 @@ bool actuator_heartbeat_node4_hb_state_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool actuator_heartbeat_node4_hb_state_is_in_phys_range(double value);
+
+/**
+ * Pack message StepDone.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int actuator_step_done_pack(
+    uint8_t *dst_p,
+    const struct actuator_step_done_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message StepDone.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int actuator_step_done_unpack(
+    struct actuator_step_done_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from StepDone.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int actuator_step_done_init(struct actuator_step_done_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t actuator_step_done_sd_sync_counter_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double actuator_step_done_sd_sync_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool actuator_step_done_sd_sync_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool actuator_step_done_sd_sync_counter_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t actuator_step_done_sd_answered_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double actuator_step_done_sd_answered_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool actuator_step_done_sd_answered_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool actuator_step_done_sd_answered_is_in_phys_range(double value);
 
 
 #ifdef __cplusplus

@@ -25,6 +25,7 @@
 #include "canio.h"
 #include "co_link.h"
 #include "config.h"
+#include "cycle.h"
 #include "e2e.h"
 #include "law.h"
 #include "lifeline.h"
@@ -232,6 +233,10 @@ typedef struct {
     uint64_t saturated_cycles[N_CH];
     uint64_t e2e_errors[N_CH]; /* feedback with a wrong CRC or length, e2e = 1 (e2e.h) */
     uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
+    /* The lock-step end-of-answer marker (cycle.h): markers of this cycle, of another (stale), of
+     * the wrong length, and the cycles whose wait it ended with feedback missing. Its own block:
+     * every other counter is the same with and without it. */
+    uint64_t sd_frames, sd_stale, sd_malformed, sd_ended;
     const sup_chan_t *sup; /* the channels' supervision counters (docs/faults.md) */
     int64_t bus_error_ns;  /* when the first write of a failed send was tried (0: none) */
 } stats_t;
@@ -289,6 +294,10 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
     fputc(',', f);
     print_u64_array(f, "e2e_errors", st->e2e_errors);
     fprintf(f,
+            ",\"step_done\":{\"frames\":%" PRIu64 ",\"stale\":%" PRIu64 ",\"malformed\":%" PRIu64
+            ",\"ended_waits\":%" PRIu64 "}",
+            st->sd_frames, st->sd_stale, st->sd_malformed, st->sd_ended);
+    fprintf(f,
             ",\"emcy_frames\":%" PRIu64 ",\"tx_dropped\":%" PRIu64 ",\"overruns\":%" PRIu64
             ",\"exit\":\"%s\"",
             st->emcy_frames, st->tx_dropped, st->overruns, exit_reason);
@@ -301,7 +310,7 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
 /* ---------- the controller ---------- */
 
 /* What a received CAN ID is, from an 11-bit lookup table built from the config. */
-enum { ID_UNKNOWN = 0, ID_FEEDBACK, ID_REFERENCE, ID_HEARTBEAT, ID_EMCY, ID_SDO };
+enum { ID_UNKNOWN = 0, ID_FEEDBACK, ID_REFERENCE, ID_HEARTBEAT, ID_EMCY, ID_SDO, ID_STEP_DONE };
 
 typedef struct {
     options_t opt;
@@ -313,6 +322,7 @@ typedef struct {
     uint8_t counter;      /* SYNC counter of the current cycle, 0 before the first SYNC */
     uint8_t prev_counter; /* of the previous cycle */
     int computed;         /* u(k) of the current cycle has been computed and sent */
+    int step_done;        /* the end-of-answer marker of the current cycle is in (cycle.h) */
     int have[N_INPUTS][N_CH], have_prev[N_INPUTS][N_CH]; /* input of this / the last cycle seen */
     int fb_heard[N_CH], fb_heard_prev[N_CH]; /* a feedback frame of any cycle, this / last cycle */
     law_input_t in[N_CH];
@@ -443,13 +453,16 @@ static void build_id_table(ctl_t *c) {
             }
         }
     }
+    /* The emulator's end-of-answer marker: one ID for the whole bus, no channel. */
+    c->id_kind[ACTUATOR_STEP_DONE_FRAME_ID] = ID_STEP_DONE;
 }
 
 /* Open, filter and bind the raw CAN socket (non-blocking). Returns an exit code (0 = ok). */
 static int open_can(ctl_t *c) {
     /* Only the frames this controller consumes: feedback, references, heartbeats, EMCY of its
-     * nodes. The mask includes EFF and RTR so extended and remote frames never match. */
-    struct can_filter flt[5 * N_CH];
+     * nodes, the emulator's end-of-answer marker. The mask includes EFF and RTR so extended and
+     * remote frames never match. */
+    struct can_filter flt[5 * N_CH + 1];
     size_t nf = 0;
     for (uint32_t id = 0; id <= CAN_SFF_MASK; id++) {
         if (c->id_kind[id] != ID_UNKNOWN && nf < sizeof flt / sizeof flt[0]) {
@@ -569,6 +582,23 @@ static void on_emcy(ctl_t *c, int ch, const struct can_frame *fr) {
             c->cfg.chan[ch].node_id, m.emcy_error_code, m.emcy_error_register, m.emcy_vendor);
 }
 
+/* The emulator's end-of-answer marker (cycle.h): lock-step only; not a node's frame, so it does
+ * not feed the peer timeout. */
+static void on_step_done(ctl_t *c, const struct can_frame *fr) {
+    struct actuator_step_done_t m;
+    if (fr->can_dlc != ACTUATOR_STEP_DONE_LENGTH ||
+        actuator_step_done_unpack(&m, fr->data, fr->can_dlc) != 0) {
+        c->st.sd_malformed++;
+        return;
+    }
+    c->st.sd_frames++;
+    if (!cycle_step_done_is_current(c->counter, m.sd_sync_counter)) {
+        c->st.sd_stale++;
+        return;
+    }
+    c->step_done = c->opt.mode == MODE_LOCKSTEP;
+}
+
 /* Read every frame that is queued (non-blocking). Returns -1 on a fatal read error. */
 static int drain(ctl_t *c) {
     for (;;) {
@@ -609,6 +639,9 @@ static int drain(ctl_t *c) {
             on_emcy(c, ch, &fr);
             break;
         case ID_SDO: /* an SDO answer outside a transfer (co_link.c runs them) */
+            break;
+        case ID_STEP_DONE:
+            on_step_done(c, &fr);
             break;
         default:
             c->st.unknown_ids++;
@@ -665,25 +698,22 @@ static int wait_frames(ctl_t *c, int64_t deadline_ns, int extra_fd) {
     return 0;
 }
 
+/* What the current cycle still waits for (cycle.h); with_marker: lock-step, the end-of-answer
+ * marker counts. */
+static cycle_wait_t inputs_wait(const ctl_t *c, int with_marker) {
+    cycle_in_t in;
+    for (int i = 0; i < N_CH; i++) {
+        in.fb_valid[i] = c->in[i].fb_valid;
+        in.ref_valid[i] = c->in[i].ref_valid;
+        in.faulted[i] = c->sup[i].faulted != 0;
+        in.heard[i] = c->fb_heard[i] || c->fb_heard_prev[i];
+    }
+    in.step_done = with_marker && c->step_done;
+    return cycle_wait(&in);
+}
+
 static int all_inputs_in(const ctl_t *c) {
-    /* A faulted channel's feedback is not waited for (lock-step would stall every cycle on a
-     * silent node), unless every channel is faulted and this one's node is heard again (a
-     * feedback frame of any cycle, this or the last): then nothing else paces the loop, it
-     * would outrun the drives and their feedback, always of a past cycle, could never restart
-     * a channel (a link down, docs/faults.md). While nothing is heard (the link still down)
-     * nothing is waited for. */
-    int all_faulted = 1;
-    for (int i = 0; i < N_CH; i++) {
-        all_faulted &= c->sup[i].faulted != 0;
-    }
-    for (int i = 0; i < N_CH; i++) {
-        int heard = c->fb_heard[i] || c->fb_heard_prev[i];
-        if ((!c->in[i].fb_valid && (!c->sup[i].faulted || (all_faulted && heard))) ||
-            !c->in[i].ref_valid) {
-            return 0;
-        }
-    }
-    return 1;
+    return inputs_wait(c, 0) == CYCLE_COMPLETE;
 }
 
 static int peer_timed_out(const ctl_t *c, int64_t now) {
@@ -702,6 +732,7 @@ static int start_cycle(ctl_t *c, int64_t *last_sync_ns) {
         c->in[i].fb_valid = c->in[i].ref_valid = 0;
     }
     c->computed = 0;
+    c->step_done = 0;
     int64_t t = now_ns();
     if (send_sync(c, c->counter) != 0) {
         return -1;
@@ -865,7 +896,10 @@ static end_t run_lockstep(ctl_t *c) {
             return END_ERROR;
         }
         int64_t deadline = last_sync + timeout_ns;
-        while (!all_inputs_in(c) && now_ns() < deadline && !g_stop_signal) {
+        /* Until every input is in, or the marker says the drives have answered (what is missing
+         * then is handled as at the timeout), or the timeout. */
+        cycle_wait_t w;
+        while ((w = inputs_wait(c, 1)) == CYCLE_WAIT && now_ns() < deadline && !g_stop_signal) {
             if (wait_frames(c, deadline, -1) < 0) {
                 return END_ERROR;
             }
@@ -873,11 +907,14 @@ static end_t run_lockstep(ctl_t *c) {
              * within microseconds: look again for a short while before sleeping. Each sleep
              * costs the sender a wake-up, which is most of a cycle in an emulated VM. */
             int64_t spin_until = now_ns() + LOCKSTEP_SPIN_NS;
-            while (!all_inputs_in(c) && now_ns() < spin_until && !g_stop_signal) {
+            while (inputs_wait(c, 1) == CYCLE_WAIT && now_ns() < spin_until && !g_stop_signal) {
                 if (drain(c) < 0) {
                     return END_ERROR;
                 }
             }
+        }
+        if (w == CYCLE_ANSWERED) {
+            c->st.sd_ended++;
         }
         end_t end = end_cycle(c);
         if (end != END_NONE) {

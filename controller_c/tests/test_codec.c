@@ -138,6 +138,13 @@ static int run_file(const char *path) {
             CHECK(m.emcy_error_register == (uint8_t)sig(line, "EMCY_ErrorRegister"));
             CHECK(m.emcy_vendor == (uint32_t)sig(line, "EMCY_Vendor"));
             ROUNDTRIP(emcy_node1, m);
+        } else if (strcmp(name, "StepDone") == 0) {
+            struct actuator_step_done_t m;
+            CHECK(id == ACTUATOR_STEP_DONE_FRAME_ID && len == ACTUATOR_STEP_DONE_LENGTH);
+            CHECK(actuator_step_done_unpack(&m, data, (size_t)len) == 0);
+            CHECK(m.sd_sync_counter == (uint8_t)sig(line, "SD_SyncCounter"));
+            CHECK(m.sd_answered == (uint8_t)sig(line, "SD_Answered"));
+            ROUNDTRIP(step_done, m);
         } else {
             fprintf(stderr, "unknown message in vectors: %s\n", name);
             g_failures++;

@@ -242,7 +242,7 @@ def test_end_to_end_lockstep(c_build: Path, tmp_path: Path) -> None:
         s = stats[key]
         assert 0 <= s["min"] <= s["median"] <= s["p99"] <= s["max"]
     filters = {int(line.split()[0], 16) for line in bus.filters.read_text().splitlines()}
-    assert filters == {base + n for base in (0x80, 0x180, 0x680, 0x700) for n in (1, 2, 3, 4)}
+    assert filters == {base + n for base in (0x80, 0x180, 0x680, 0x700) for n in (1, 2, 3, 4)} | {0x170}
 
 
 def test_end_to_end_silent_nodes(c_build: Path, tmp_path: Path) -> None:

@@ -42,6 +42,7 @@ WIRE: dict[str, tuple[int, str, tuple[float | None, ...]]] = {
     "Truth_Node": (0x280, "<ff", (None, None)),  # velocity, acceleration: float32
     "Reference_Ch": (0x680, "<iB", (1e-4, 1)),  # velocity i32 x 1e-4 rad/s, sync counter
     "Heartbeat_Node": (0x700, "<B", (1,)),  # NMT state
+    "StepDone": (0x170, "<BB", (1, 1)),  # lock-step end of answer: SYNC counter, answered nodes (bit i)
 }
 
 
@@ -118,7 +119,7 @@ def _check_fast_codec(name: str, fid: int, data: bytes, values: dict[str, float]
     cls = p.classify(fid)
     assert cls is not None
     kind, node = cls
-    codec = p.sync if kind == "sync" else p.nmt if kind == "nmt" else p.kinds[kind]
+    codec = {"sync": p.sync, "nmt": p.nmt, "step_done": p.step_done}.get(kind) or p.kinds[kind]
     if node:
         assert p.frame_id(kind, node) == fid
     assert codec.pack(*(values[s] for s in codec.signals)) == data
