@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(plant_py/core.py); default $PLANT_PY_CORE or c")
     ap.add_argument("--e2e", action="store_true", help="E2E protection: CRC on Feedback (appended) and "
                     "Command (checked), plant_py/e2e.py")
+    ap.add_argument("--no-step-done", action="store_true", help="lock-step: do not end each SYNC's answer "
+                    "with the end-of-answer marker StepDone (0x170); the controller then waits out its "
+                    "sync timeout for a missing feedback, as a real drive makes it (docs/controller.md)")
     ap.add_argument("--stats-json", type=Path, help="also write the exit statistics to this file")
     ap.add_argument("--rt", type=_rt_spec, default=rt.RtOptions(),
                     help="real time (docs/realtime.md): fifo=N,mlock,cpu=N,gc=on|freeze|off; '!' after an "
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             node = PlantNode.from_config(bus, cfg, args.nodes, integrator=args.integrator, mode=args.mode,
                                          dt_s=args.dt, profile=args.profile, plant_core=args.plant_core,
-                                         e2e=args.e2e)
+                                         e2e=args.e2e, step_done=not args.no_step_done)
         except PlantError as exc:
             print(f"plant_py: {exc}", file=sys.stderr)
             return 2

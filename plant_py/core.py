@@ -40,6 +40,7 @@ PLANT_CORES = ("c", "python")
 CIA402_CORE_ENV = "PLANT_PY_CIA402_CORE"  # "python": the cia402 profile on the Python path (see select)
 MAX_CH = 4
 FRAME = 16
+MAX_FRAMES = 2 * MAX_CH + 1  # plant_core.h PLANT_CORE_MAX_FRAMES: Truth, Feedback, the marker
 RX_BATCH = 32  # controller_c/src/plant_core.h PLANT_CORE_RX_BATCH
 _COUNTS = ("commands", "commands_not_operational", "stale_commands", "malformed_frames")  # PC_* order
 _PARAM_FIELDS = ("J_kgm2", "ks_Nm_rad", "kt_ra_Nm_V", "f_Nms_rad", "Ts_Nm", "Tr_Nm", "load_Nm",
@@ -70,6 +71,8 @@ def _load(path: str) -> ctypes.CDLL:
     lib.plant_core_set_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
     lib.plant_core_get_state.restype = None
     lib.plant_core_get_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
+    lib.plant_core_set_step_done.restype = None
+    lib.plant_core_set_step_done.argtypes = [ctypes.c_void_p, ctypes.c_int]
     lib.plant_core_set_cmd_ids.restype = None
     lib.plant_core_set_cmd_ids.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint32)]
     lib.plant_core_recv.restype = ctypes.c_int
@@ -165,9 +168,10 @@ class CCore:
         if lib.plant_core_init(self.buf, n, params, node.dt_s, ids(*node._truth_ids), ids(*node._fb_ids),
                                lims) != 0:
             raise ValueError(f"plant core: {n} channels")
+        lib.plant_core_set_step_done(self.buf, int(node.step_done))  # lock-step's end-of-answer marker
         self.loaded = False  # the Python plant's state goes to C at the first SYNC
         self.volts = (_D * n)()
-        self.out = ctypes.create_string_buffer(2 * MAX_CH * FRAME)
+        self.out = ctypes.create_string_buffer(MAX_FRAMES * FRAME)
         self.err = ctypes.c_int(0)
         self._err_ref = ctypes.byref(self.err)
         tr = node.transport

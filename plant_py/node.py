@@ -6,7 +6,9 @@ scheduled events are applied, encoders are latched, Truth(k) and then Feedback(k
 every operational node (Truth first keeps it inside cycle k's window for every listener), and from
 this instant each channel applies the command received for cycle
 k-1 (zero-order hold). A missing command holds the last voltage and sets FB_CMD_MISSING in the
-next feedback.
+next feedback. In lock-step the answer ends with the end-of-answer marker StepDone(k) (0x170), so
+the controller need not wait out its sync timeout for a feedback that a fault withheld
+(docs/controller.md "End of answer"; ``step_done=False``: not sent).
 
 The node owns the protocol only; the bus is reached through a :mod:`plant_py.transport`
 (the raw socket of a SocketcanBus, or python-can's recv/send on any other bus), and events and
@@ -78,7 +80,7 @@ class PlantNode:
                  faults: Sequence[PlantFault] = (), heartbeat_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, raw: bool | None = None,
                  proto: Protocol | None = None, profile: str = "rig", plant_core: str = "python",
-                 e2e: bool = False) -> None:
+                 e2e: bool = False, step_done: bool = True) -> None:
         if mode not in MODES:
             raise PlantError(f"mode: must be one of {', '.join(MODES)} (got {mode!r})", field="mode")
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -114,6 +116,10 @@ class PlantNode:
         self._hb_ids = [p.frame_id("heartbeat", nd) for nd in nodes]
         self._cmd_index = {p.frame_id("command", nd): i for i, nd in enumerate(nodes)}
         self._sync_id = p.sync.frame_id
+        # Lock-step, rig profile: every SYNC's answer ends with the end-of-answer marker (the DBC's
+        # StepDone; docs/controller.md "End of answer"). Real time and cia402: never.
+        self.step_done = bool(step_done) and mode == "lockstep" and profile == "rig"
+        self._step_done_id = p.step_done.frame_id
         self._nmt_id = p.nmt.frame_id
         self._unknown_id = next(cid for cid in range(0x7FF, 0, -1) if p.classify(cid) is None)
 
@@ -398,7 +404,8 @@ class PlantNode:
         return active
 
     def _emit(self, k: int) -> None:
-        """Truth(k) then Feedback(k) for every operational node, faults applied.
+        """Truth(k) then Feedback(k) for every operational node, faults applied, then (lock-step)
+        the end-of-answer marker StepDone(k, nodes whose Feedback went out).
 
         Truth(k) goes out before Feedback(k): the controller sends SYNC(k+1) only after it has every
         Feedback(k), and the bus keeps one sender's frames in order, so every listener sees Truth(k)
@@ -416,6 +423,7 @@ class PlantNode:
                for st, r in zip(self.nmt_state, reports, strict=True)]
         (wlo, alo), (whi, ahi) = self._truth_lims
         send_truth, send_fb, count = self._send_truth, self._send_fb, self._count_sent
+        answered = 0  # bit i: node i's Feedback(k) went out (the marker's mask)
         for i, st in enumerate(states):
             if ops[i]:
                 count(send_truth(self._truth_ids[i], min(max(st.w_rad_s, wlo), whi),
@@ -442,6 +450,11 @@ class PlantNode:
             if self._cmd_missing[i]:
                 status |= FB_CMD_MISSING
             count(send_fb(self._fb_ids[i], _wrap_i32(c), status, k))
+            answered |= 1 << i
+        if self.step_done and HB_OPERATIONAL in self.nmt_state:
+            # after the last frame of the answer: the drives have answered SYNC(k) (none in
+            # operation: no answer at all, as from a real drive)
+            self._send(self._step_done_id, bytes((k, answered)))
 
     def _zoh_switch(self, k: int, prev: int | None) -> None:
         """From this SYNC on, each channel applies the command for cycle k-1 (zero-order hold)."""

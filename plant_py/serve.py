@@ -98,7 +98,8 @@ def _open_node(req: dict[str, Any], interface: str, bustype: str,
         node = PlantNode.from_config(bus, cfg, nodes, integrator=req.get("integrator"),
                                      mode=req.get("mode", "lockstep"), dt_s=float(req.get("dt", 0.02)),
                                      plant_core=str(req.get("plant_core", plant_core)),
-                                     e2e=req.get("e2e") is True, **extra)
+                                     e2e=req.get("e2e") is True, step_done=req.get("step_done") is not False,
+                                     **extra)
     except (PlantError, ValueError, TypeError):
         bus.shutdown()
         raise

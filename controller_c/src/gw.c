@@ -246,7 +246,18 @@ int gw_parse_line(gw_t *g, const char *line, char *err, size_t errlen) {
         g->n_exempt += n;
         return 0;
     }
-    return set_err(err, errlen, "directive", "must be 'fault', 'exempt' or 'clock dt_us=N'", p);
+    if (strncmp(p, "marker", 6) == 0 && (p[6] == ' ' || p[6] == '\t')) {
+        int n;
+        if (g->n_exempt >= GW_MAX_EXEMPT ||
+            parse_ids(p + 7 + strspn(p + 7, " \t"), &g->marker_id, 1, &n) != 0) {
+            return set_err(err, errlen, "marker", "must be one 11-bit ID", p + 7);
+        }
+        g->has_marker = 1;
+        g->exempt[g->n_exempt++] = g->marker_id; /* untouched by every fault that names no IDs */
+        return 0;
+    }
+    return set_err(err, errlen, "directive",
+                   "must be 'fault', 'exempt', 'marker' or 'clock dt_us=N'", p);
 }
 
 int gw_load(gw_t *g, const char *path, char *err, size_t errlen) {
@@ -425,6 +436,29 @@ void gw_process(gw_t *g, int dir, const struct can_frame *in, int64_t now_us) {
         if (copies == 0) {
             break;
         }
+    }
+    if (copies && held_by < 0 && g->has_marker && plain && id == g->marker_id) {
+        /* The end-of-answer marker says the frames before it are out: it must not pass them. */
+        int behind_any = 0;
+        for (int i = 0; i < g->n; i++) {
+            gw_fault_t *f = &g->f[i];
+            if (f->kind == GW_REORDER && f->held && f->held_dir == dir) {
+                enqueue(g, &f->held_fr, dir, due);
+                f->held = 0;
+                behind_any = 1;
+            }
+        }
+        int64_t behind = due;
+        for (size_t j = 0; j < g->nq; j++) {
+            if (g->q[j].dir == dir && g->q[j].due_us != INT64_MAX && g->q[j].due_us > behind) {
+                behind = g->q[j].due_us;
+            }
+        }
+        if (behind > due) {
+            behind_any = 1;
+            due = behind;
+        }
+        g->st.marker_behind += (uint64_t)behind_any;
     }
     if (copies && held_by >= 0) {
         gw_fault_t *f = &g->f[held_by];

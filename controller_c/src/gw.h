@@ -15,6 +15,13 @@
  * with "exempt" are never touched by a fault that names no IDs (an "all IDs" fault), so scoring
  * keeps its truth.
  *
+ * "marker ID" names the emulator's lock-step end-of-answer marker (StepDone, 0x170;
+ * docs/faults.md): exempt like Truth, and it never overtakes a frame that came before it in its
+ * direction: it is due no earlier than every frame queued before it (a delay in µs holds it too),
+ * and a frame a reorder holds goes out before it. A frame waiting for a SYNC (delay in SYNCs) stays
+ * behind: it is missing in its cycle either way, and the marker must not wait for the SYNC it makes
+ * possible.
+ *
  * Config (one directive a line, key=value tokens; '#' starts a comment; errors name FILE:LINE:
  * key): exempt 0x281 0x282 0x283 0x284 fault kind=drop dir=d2c ids=0x182 start_us=1000000
  * end_us=1200000 [prob=0.5 seed=7] [count=1] fault kind=delay dir=both delay_us=40000 ...
@@ -92,6 +99,7 @@ typedef struct {
     uint64_t rx[3], tx[3];    /* per direction (index GW_C2D, GW_D2C) */
     uint64_t hit[GW_N_KINDS]; /* frames acted on, per kind */
     uint64_t queue_full;      /* frames lost because the queue was full */
+    uint64_t marker_behind;   /* markers kept behind an earlier frame (delayed or reordered) */
 } gw_stats_t;
 
 typedef struct {
@@ -99,6 +107,8 @@ typedef struct {
     int n;
     uint32_t exempt[GW_MAX_EXEMPT];
     int n_exempt;
+    uint32_t marker_id; /* "marker": the end-of-answer marker's ID */
+    int has_marker;
     int started;   /* the first SYNC has been seen */
     int64_t t0_us; /* its time */
     int64_t

@@ -37,6 +37,10 @@ int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
     return 0;
 }
 
+void plant_core_set_step_done(plant_core_t *pc, int on) {
+    pc->step_done = on != 0;
+}
+
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st) {
     pch_t *c = &pc->ch[ch];
     c->th = st[0];
@@ -120,11 +124,13 @@ int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts
             step_exact(&pc->ch[i], h, volts[i]);
         }
     }
-    int nf = 0;
+    int nf = 0, any_op = 0;
+    unsigned answered = 0;
     for (int i = 0; i < n; i++) {
         if (!ops[i]) {
             continue;
         }
+        any_op = 1;
         const pch_t *c = &pc->ch[i];
         struct actuator_truth_node1_t t = {(float)clamp(c->w, pc->w_lo, pc->w_hi),
                                            (float)clamp(c->accel, pc->a_lo, pc->a_hi)};
@@ -153,6 +159,13 @@ int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts
         uint8_t *f = buf + (size_t)nf++ * PLANT_CORE_FRAME;
         frame_header(f, pc->fb_id[i], ACTUATOR_FEEDBACK_NODE1_LENGTH);
         actuator_feedback_node1_pack(f + 8, &fb, 8);
+        answered |= 1u << i;
+    }
+    if (pc->step_done && any_op) { /* after the last frame of the answer, in the same sendmmsg */
+        struct actuator_step_done_t m = {(uint8_t)k, (uint8_t)answered};
+        uint8_t *f = buf + (size_t)nf++ * PLANT_CORE_FRAME;
+        frame_header(f, ACTUATOR_STEP_DONE_FRAME_ID, ACTUATOR_STEP_DONE_LENGTH);
+        actuator_step_done_pack(f + 8, &m, 8);
     }
     if (fd >= 0 && nf > 0) {
         *tx_errors += nf - send_frames(fd, buf, nf);

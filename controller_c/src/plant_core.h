@@ -11,15 +11,16 @@
 #include "plant_exact.h"
 
 #define PLANT_CORE_MAX_CH 4
-#define PLANT_CORE_FRAME 16 /* sizeof(struct can_frame) */
-#define PLANT_CORE_MAX_FRAMES (2 * PLANT_CORE_MAX_CH)
+#define PLANT_CORE_FRAME 16                               /* sizeof(struct can_frame) */
+#define PLANT_CORE_MAX_FRAMES (2 * PLANT_CORE_MAX_CH + 1) /* Truth, Feedback, the marker */
 
 typedef struct {
     int n;
     pch_t ch[PLANT_CORE_MAX_CH];
     uint32_t truth_id[PLANT_CORE_MAX_CH], fb_id[PLANT_CORE_MAX_CH], cmd_id[PLANT_CORE_MAX_CH];
     double w_lo, w_hi, a_lo,
-        a_hi; /* Truth's signal ranges from the DBC (the node clamps to them) */
+        a_hi;      /* Truth's signal ranges from the DBC (the node clamps to them) */
+    int step_done; /* lock-step: the end-of-answer marker after the Feedback (docs/controller.md) */
 } plant_core_t;
 
 /* Bytes a caller allocates for one plant_core_t (ctypes does not see the struct). */
@@ -28,14 +29,18 @@ int plant_core_size(void);
  * lims = {w_lo, a_lo, w_hi, a_hi}. Returns 0, or -1 for n out of range. */
 int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
                     const uint32_t *truth_id, const uint32_t *fb_id, const double *lims);
+/* on != 0: every SYNC's answer ends with the end-of-answer marker StepDone(k, answered nodes), in
+ * the same send batch (plant_py/node.py _emit; the node asks for it in lock-step only). */
+void plant_core_set_step_done(plant_core_t *pc, int on);
 /* State of channel ch as {theta, w, accel, stuck, at_stop} (model.py ChannelState order). */
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st);
 void plant_core_get_state(const plant_core_t *pc, int ch, double *st);
 /* One SYNC with counter k: n_steps steps of h s with volts held (h > 0; n_steps 0: no step),
- * then Truth then Feedback of every channel with ops[i] != 0; cmd_missing[i] sets the
- * FB_CMD_MISSING status bit. fd >= 0: the frames are sent on fd (ENOBUFS retried as
- * plant_py/transport.py does) and *tx_errors counts the failures; fd < 0: the frames go to out
- * (PLANT_CORE_MAX_FRAMES * 16 bytes). One sendmmsg(2) per call. Returns the frames built. */
+ * then Truth then Feedback of every channel with ops[i] != 0 (then the marker when step_done is
+ * on and a channel is operational: bit i of its mask = channel i's Feedback went out);
+ * cmd_missing[i] sets the FB_CMD_MISSING status bit. fd >= 0: the frames are sent on fd (ENOBUFS
+ * retried as plant_py/transport.py does) and *tx_errors counts the failures; fd < 0: the frames go
+ * to out (PLANT_CORE_MAX_FRAMES * 16 bytes). One sendmmsg(2) per call. Returns the frames built. */
 int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts,
                     const uint8_t *ops, const uint8_t *cmd_missing, int k, int fd, uint8_t *out,
                     int *tx_errors);

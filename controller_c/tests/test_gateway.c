@@ -212,6 +212,70 @@ static void test_sync_clock(void) {
     CHECK(passed[0] && passed[1] && !passed[2] && passed[3] && passed[4]);
 }
 
+/* The end-of-answer marker ("marker 0x170"): exempt from every fault that names no IDs, behind a
+ * frame delayed in µs and a reordered (held) frame, not behind one waiting for a SYNC. */
+static void test_marker(void) {
+    gw_out_t o;
+    char err[200];
+    setup("fault kind=drop");
+    CHECK(through(GW_D2C, 0x170, 10, &o) == 0); /* no "marker": an ID like any other */
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=drop", err, sizeof err) == 0);
+    CHECK(gw_parse_line(&g, "fault kind=corrupt_dlc dlc=1", err, sizeof err) == 0);
+    CHECK(through(GW_D2C, 0x170, 10, &o) == 1 && o.fr.can_dlc == 7); /* untouched */
+    CHECK(through(GW_D2C, 0x182, 10, &o) == 0);
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=drop ids=0x170", err, sizeof err) == 0);
+    CHECK(through(GW_D2C, 0x170, 10, &o) == 0); /* but can be named */
+
+    /* behind a delay in µs: the marker comes after the delayed feedback */
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=delay ids=0x182 delay_us=40000", err, sizeof err) == 0);
+    struct can_frame fb = frame(0x182, 7, 1), fb3 = frame(0x183, 7, 2), sd = frame(0x170, 2, 3);
+    gw_process(&g, GW_D2C, &fb, 2000);
+    gw_process(&g, GW_D2C, &fb3, 2000);
+    gw_process(&g, GW_D2C, &sd, 2010);
+    CHECK(gw_pop(&g, 2010, &o) == 1 && o.fr.can_id == 0x183);
+    CHECK(gw_pop(&g, 41999, &o) == 0);
+    CHECK(gw_pop(&g, 42000, &o) == 1 && o.fr.can_id == 0x182);
+    CHECK(gw_pop(&g, 42000, &o) == 1 && o.fr.can_id == 0x170);
+    CHECK(g.st.marker_behind == 1);
+    /* the other direction's delayed frames do not hold it */
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=delay ids=0x201 dir=c2d delay_us=40000", err, sizeof err) ==
+          0);
+    struct can_frame cmd = frame(0x201, 6, 1);
+    gw_process(&g, GW_C2D, &cmd, 2000);
+    gw_process(&g, GW_D2C, &sd, 2010);
+    CHECK(gw_pop(&g, 2010, &o) == 1 && o.fr.can_id == 0x170 && g.st.marker_behind == 0);
+
+    /* a frame held by a reorder goes out before the marker */
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=reorder ids=0x184 dir=d2c count=1 hold_us=5000", err,
+                        sizeof err) == 0);
+    struct can_frame fb4 = frame(0x184, 7, 4);
+    gw_process(&g, GW_D2C, &fb4, 2000);
+    CHECK(gw_pop(&g, 2000, &o) == 0); /* held */
+    gw_process(&g, GW_D2C, &sd, 2010);
+    CHECK(gw_pop(&g, 2010, &o) == 1 && o.fr.can_id == 0x184);
+    CHECK(gw_pop(&g, 2010, &o) == 1 && o.fr.can_id == 0x170);
+    CHECK(g.st.marker_behind == 1);
+
+    /* a frame waiting for the next SYNC stays behind: the marker goes now */
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=delay ids=0x182 delay_syncs=1", err, sizeof err) == 0);
+    gw_process(&g, GW_D2C, &fb, 2000);
+    gw_process(&g, GW_D2C, &sd, 2010);
+    CHECK(gw_pop(&g, 2010, &o) == 1 && o.fr.can_id == 0x170 && g.st.marker_behind == 0);
+    struct can_frame sync = frame(GW_SYNC_ID, 1, 2);
+    gw_process(&g, GW_C2D, &sync, 3000);
+    CHECK(gw_pop(&g, 3000, &o) == 1 && o.fr.can_id == GW_SYNC_ID);
+    CHECK(gw_pop(&g, 3000, &o) == 1 && o.fr.can_id == 0x182); /* late, in the next cycle */
+
+    CHECK(gw_parse_line(&g, "marker 0x170,0x171", err, sizeof err) != 0);
+    CHECK(gw_parse_line(&g, "marker 0x800", err, sizeof err) != 0);
+}
+
 static void test_config_errors(void) {
     char err[300];
     gw_init(&g);
@@ -252,6 +316,7 @@ int main(void) {
     test_corrupt();
     test_babble();
     test_sync_clock();
+    test_marker();
     test_config_errors();
     return check_report("test_gateway");
 }

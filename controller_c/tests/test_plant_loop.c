@@ -142,6 +142,28 @@ static void test_not_operational_and_realtime(void) {
     CHECK(ST.t_plant == t && ST.t_last_sync == 5.0);
 }
 
+/* Lock-step's end-of-answer marker: last, counter k, bit i = channel i's Feedback went out; none
+ * when no channel is operational, none when it is off. */
+static void test_step_done(void) {
+    setup();
+    plant_core_set_step_done(&PC, 1);
+    CHECK(sync_frame(7, 0) == 5); /* 2 Truth, 2 Feedback, the marker */
+    uint32_t id;
+    memcpy(&id, OUT + 4 * PLANT_CORE_FRAME, sizeof id);
+    CHECK(id == 0x170u && OUT[4 * PLANT_CORE_FRAME + 4] == 2);
+    CHECK(OUT[4 * PLANT_CORE_FRAME + 8] == 7 && OUT[4 * PLANT_CORE_FRAME + 9] == 0x3);
+    ST.op[0] = 0;
+    CHECK(sync_frame(8, 0) == 3); /* node 2 only: its bit */
+    memcpy(&id, OUT + 2 * PLANT_CORE_FRAME, sizeof id);
+    CHECK(id == 0x170u && OUT[2 * PLANT_CORE_FRAME + 8] == 8 &&
+          OUT[2 * PLANT_CORE_FRAME + 9] == 0x2);
+    ST.op[1] = 0;
+    CHECK(sync_frame(9, 0) == 0); /* nobody in operation: no answer at all */
+    ST.op[0] = ST.op[1] = 1;
+    plant_core_set_step_done(&PC, 0);
+    CHECK(sync_frame(10, 0) == 4);
+}
+
 static void test_run_over_socketpair(void) {
     setup();
     int sv[2], pipefd[2];
@@ -206,6 +228,7 @@ int main(void) {
     test_hand_back();
     test_sync_logic();
     test_not_operational_and_realtime();
+    test_step_done();
     test_run_over_socketpair();
     return check_report("plant_loop");
 }

@@ -95,9 +95,10 @@ static void print_stats(FILE *f, const gw_t *g, const io_t *io) {
             "{\"rx_c2d\":%" PRIu64 ",\"rx_d2c\":%" PRIu64 ",\"tx_c2d\":%" PRIu64
             ",\"tx_d2c\":%" PRIu64 ",\"queue_full\":%" PRIu64 ",\"tx_dropped\":%" PRIu64
             ",\"tx_errors\":%" PRIu64 ",\"rx_errors\":%" PRIu64 ",\"rx_bad\":%" PRIu64
-            ",\"started\":%d,\"hits\":{",
+            ",\"started\":%d,\"marker_behind\":%" PRIu64 ",\"hits\":{",
             g->st.rx[GW_C2D], g->st.rx[GW_D2C], g->st.tx[GW_C2D], g->st.tx[GW_D2C],
-            g->st.queue_full, io->tx_dropped, io->tx_errors, io->rx_errors, io->rx_bad, g->started);
+            g->st.queue_full, io->tx_dropped, io->tx_errors, io->rx_errors, io->rx_bad, g->started,
+            g->st.marker_behind);
     for (int k = 0; k < GW_N_KINDS; k++) {
         fprintf(f, "%s\"%s\":%" PRIu64, k ? "," : "", gw_kind_name(k), g->st.hit[k]);
     }

@@ -58,6 +58,7 @@ class RunPlan:
     gateway_config: str | None = None  # the bus fault injector's config (rig.bus.gateway); None: no gateway
     plant_profile: str = "rig"  # the emulator's --profile (the scenario's [drive] table)
     e2e: bool = False  # the emulator's --e2e (the scenario's [e2e] table; the controller's INI says it too)
+    step_done: bool = True  # lock-step: the emulator's end-of-answer marker (False: --no-step-done)
 
     def rt_args(self, process: str) -> list[str]:
         return self.realtime.args(process) if self.realtime is not None and self.mode == "realtime" else []
@@ -106,6 +107,8 @@ class RunPlan:
             cmd += ["--profile", self.plant_profile]
         if self.e2e:
             cmd += ["--e2e"]
+        if not self.step_done:
+            cmd += ["--no-step-done"]
         return cmd + self.rt_args("plant")
 
     def controller_cmd(self) -> list[str]:
@@ -158,7 +161,7 @@ def gateway_config_of(case: Case) -> str | None:
     if bus is None:
         return None
     truth = tuple(protocol().frame_id("truth", n) for n in case.node_ids)
-    return bus.gateway_text(case.dt_s, truth)
+    return bus.gateway_text(case.dt_s, truth, marker=protocol().step_done.frame_id)
 
 
 def plan_references(name: str, interface: str, mode: str, dt_s: float, controller_config: Path,

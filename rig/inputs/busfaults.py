@@ -63,12 +63,15 @@ class BusFaults:
     faults: tuple[BusFault, ...] = ()
     gateway: bool = True  # run through the gateway
 
-    def gateway_text(self, dt_s: float, exempt: tuple[int, ...]) -> str:
-        """The gateway's config file (src/gw.h), times in µs from the first SYNC."""
+    def gateway_text(self, dt_s: float, exempt: tuple[int, ...], marker: int | None = None) -> str:
+        """The gateway's config file (src/gw.h), times in µs from the first SYNC. ``marker``: the
+        emulator's end-of-answer marker (exempt, and it never overtakes a frame sent before it)."""
         lines = ["# written by rig.inputs.busfaults from the scenario's [bus] table",
                  f"clock dt_us={round(dt_s * 1e6)}"]
         if exempt:
             lines.append("exempt " + ",".join(f"0x{i:03x}" for i in exempt))
+        if marker is not None:
+            lines.append(f"marker 0x{marker:03x}")
         for f in self.faults:
             start_s = (f.start - 1) * dt_s if f.start_cycles else f.start
             toks = [f"kind={f.kind}", f"dir={f.dir}", f"start_us={round(start_s * 1e6)}"]

@@ -96,6 +96,9 @@ def decode(can_id: int, data: bytes) -> tuple[str, int, dict[str, Any]] | None:
         if kind == "nmt":
             cmd, target = p.nmt.unpack_raw(data)
             return ("nmt", 0, {"command": cmd, "node": target})
+        if kind == "step_done":  # lock-step end-of-answer marker: counter, answered nodes (bit i)
+            counter, answered = p.step_done.unpack_raw(data)
+            return ("step_done", 0, {"counter": int(counter), "answered": int(answered)})
         vals = p.kinds[kind].unpack(data)
     except ProtocolError:
         return None

@@ -40,6 +40,7 @@ _KIND_SIDE = {
     "emcy": "drives",
     "reference": "host",
     "sync": "controller",
+    "step_done": "drives",  # the emulator's end-of-answer marker
     "nmt": "controller",
     "command": "controller",
 }

@@ -54,13 +54,13 @@ class _SockBus:
 class _Side:
     """One node and the controller's end of its bus."""
 
-    def __init__(self, case: Any, plant_core: str, mode: str, clock: Any) -> None:
+    def __init__(self, case: Any, plant_core: str, mode: str, clock: Any, step_done: bool = True) -> None:
         self.bus = _SockBus()
         old = os.environ.get("PLANT_PY_C_LOOP")
         os.environ["PLANT_PY_C_LOOP"] = "1" if plant_core == "c-loop" else "0"
         try:
             self.node = PlantNode.from_config(self.bus, case.scenario.plant, case.node_ids, mode=mode,  # type: ignore[arg-type]
-                                              dt_s=case.dt_s, raw=True, clock=clock,
+                                              dt_s=case.dt_s, raw=True, clock=clock, step_done=step_done,
                                               plant_core="python" if plant_core == "python" else "c")
         finally:
             if old is None:
@@ -87,11 +87,13 @@ class _Side:
                 return out
 
 
-def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None) -> tuple[list[PlantNode], int]:
+def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None,
+         step_done: bool = True) -> tuple[list[PlantNode], int]:
     case = load_case(REPO / "scenarios" / scenario)
     t = [100.0]
     rng = random.Random(7)
-    sides = [_Side(case, pc, mode, lambda: t[0]) for pc in CORES]
+    sides = [_Side(case, pc, mode, lambda: t[0], step_done) for pc in CORES]
+    marker = mode == "lockstep" and step_done
     laws = [make_law("c", ch, case.dt_s) for ch in case.controller.channels]
     n = case.cycles if cycles is None else cycles
     frames = 0
@@ -105,6 +107,13 @@ def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None) -> tu
             t[0] += case.dt_s * (1.0 if mode == "lockstep" else rng.uniform(0.6, 1.4))
             out = [s.send(P.sync.frame_id, P.sync.pack(k)) for s in sides]
             assert out[0] == out[1] == out[2], f"{scenario}: cycle {k0 + 1}: frames differ"
+            ids = [unpack_frame(raw)[0] for raw in out[0]]
+            # lock-step: the answer ends with the end-of-answer marker, every node answered
+            assert ids.count(P.step_done.frame_id) == int(marker)
+            if marker:
+                answered = sum(1 << case.node_ids.index(P.classify(c)[1]) for c in ids  # type: ignore[index]
+                               if (P.classify(c) or ("",))[0] == "feedback")
+                assert out[0][-1] == pack_frame(P.step_done.frame_id, bytes((k, answered)))
             frames += len(out[0])
             fb = {}
             for raw in out[0]:
@@ -148,6 +157,12 @@ def test_nominal_scenario_frames_equal_byte_for_byte() -> None:
     assert nodes[1].get_stats()["plant_core"] == "c"
     assert nodes[2].get_stats()["c_loop"]["syncs"] == 332  # every SYNC but the first (it loads the plant)
     assert frames >= 8 * 300
+
+
+def test_no_step_done_on_every_path() -> None:
+    """step_done=False (the emulator's --no-step-done): no marker on any path, the rest the same."""
+    nodes, frames = _run("nominal_wr1.toml", cycles=60, step_done=False)
+    assert not any(nd.step_done for nd in nodes) and 8 * 60 <= frames < 9 * 60  # (+ heartbeats)
 
 
 @pytest.mark.parametrize("scenario", ["j2e-3_wr2.toml", "ks0_wr1.toml", "mixed_channels.toml"])
@@ -509,8 +524,10 @@ def test_python_can_send_path_equal() -> None:
         send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
         for k in range(1, 60):
             got = send(P.sync.frame_id, P.sync.pack(k))[0]
-            # both nodes answer on the same channel: each Truth/Feedback frame twice, same bytes
-            assert len(got) == 16 and all(got.count(f) == 2 for f in got)
+            # both nodes answer on the same channel: each Truth/Feedback frame twice, same bytes, and
+            # each answer ends with the end-of-answer marker
+            assert len(got) == 18 and all(got.count(f) == 2 for f in got)
+            assert got[8] == got[17] == (P.step_done.frame_id, bytes((k, 0x0F)))
             for i, nd_id in enumerate(case.node_ids):
                 volt = 1.5 * (i + 1) * (-1) ** (k // 20)
                 send(P.frame_id("command", nd_id), P.kinds["command"].pack(volt, k, 0))

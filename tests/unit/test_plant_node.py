@@ -125,7 +125,9 @@ def test_boot_nmt_heartbeat(buses: tuple[can.BusABC, can.BusABC]) -> None:
     ctl.nmt(NMT_START)
     msgs = ctl.sync(3)
     kinds = [P.classify(m.arbitration_id) for m in msgs]
-    assert kinds == [("truth", n) for n in (1, 2, 3, 4)] + [("feedback", n) for n in (1, 2, 3, 4)]
+    assert kinds == [("truth", n) for n in (1, 2, 3, 4)] + [("feedback", n) for n in (1, 2, 3, 4)] + [
+        ("step_done", 0)]  # lock-step: the end-of-answer marker last
+    assert bytes(msgs[-1].data) == bytes((3, 0x0F))
     clock.t += 1.0
     node.poll(0.0)
     assert {bytes(m.data) for m in ctl.drain()} == {bytes([HB_OPERATIONAL])}
@@ -255,7 +257,9 @@ def test_faults(buses: tuple[can.BusABC, can.BusABC]) -> None:
     for k, (msgs, fb) in seen.items():
         t = t_of[k]
         if 0.2 - 1e-9 <= t < 0.22 - 1e-9:
-            assert msgs == []  # silence: nothing at all
+            # silence: nothing but the end-of-answer marker, which says no node answered
+            assert [(m.arbitration_id, bytes(m.data)) for m in msgs] == [
+                (P.step_done.frame_id, bytes((k, 0)))]
             continue
         in_window = 0.1 - 1e-9 <= t < 0.14 - 1e-9
         assert (1 in fb) == (not in_window)
@@ -395,7 +399,7 @@ def test_raw_socket_path_same_logic() -> None:
         node.poll(0.1)
         got = recv_all()
         assert [P.classify(cid) for cid, _ in got] == [("truth", n) for n in (1, 2, 3, 4)] + [
-            ("feedback", n) for n in (1, 2, 3, 4)]
+            ("feedback", n) for n in (1, 2, 3, 4)] + [("step_done", 0)]
         send(P.frame_id("command", 1), P.kinds["command"].pack(7.5, 1, 0))
         send(P.frame_id("command", 1) | 0x40000000, b"")  # RTR
         send(0x7F0, b"\x00")

@@ -92,4 +92,4 @@ def test_no_state_leaks_from_one_served_run_to_the_next() -> None:
     assert again[1] == alone[1]  # every TPDO byte of every cycle
     assert any(abs(P.kinds["truth"].fmt.unpack(c[0x281])[0]) > 1 for c in again[1])  # motors moved
     assert rig_after[0] == rig_alone[0] and rig_after[1] == rig_alone[1]
-    assert len(rig_alone[1][5]) == 8  # Truth and Feedback of 4 nodes per cycle
+    assert len(rig_alone[1][5]) == 9  # Truth and Feedback of 4 nodes per cycle, the end-of-answer marker
