@@ -116,10 +116,7 @@ class PlantNode:
         self._hb_ids = [p.frame_id("heartbeat", nd) for nd in nodes]
         self._cmd_index = {p.frame_id("command", nd): i for i, nd in enumerate(nodes)}
         self._sync_id = p.sync.frame_id
-        # Lock-step, rig profile: every SYNC's answer ends with the end-of-answer marker (the DBC's
-        # StepDone; docs/controller.md "End of answer"). Real time and cia402: never.
-        self.step_done = bool(step_done) and mode == "lockstep" and profile == "rig"
-        self._step_done_id = p.step_done.frame_id
+        self.step_done = bool(step_done) and mode == "lockstep" and profile == "rig"  # see _emit
         self._nmt_id = p.nmt.frame_id
         self._unknown_id = next(cid for cid in range(0x7FF, 0, -1) if p.classify(cid) is None)
 
@@ -404,8 +401,9 @@ class PlantNode:
         return active
 
     def _emit(self, k: int) -> None:
-        """Truth(k) then Feedback(k) for every operational node, faults applied, then (lock-step)
-        the end-of-answer marker StepDone(k, nodes whose Feedback went out).
+        """Truth(k) then Feedback(k) for every operational node, faults applied, then (lock-step,
+        rig profile; never in real time or cia402) the end-of-answer marker StepDone(k, nodes whose
+        Feedback went out; docs/controller.md "End of answer").
 
         Truth(k) goes out before Feedback(k): the controller sends SYNC(k+1) only after it has every
         Feedback(k), and the bus keeps one sender's frames in order, so every listener sees Truth(k)
@@ -454,7 +452,7 @@ class PlantNode:
         if self.step_done and HB_OPERATIONAL in self.nmt_state:
             # after the last frame of the answer: the drives have answered SYNC(k) (none in
             # operation: no answer at all, as from a real drive)
-            self._send(self._step_done_id, bytes((k, answered)))
+            self._send(self.p.step_done.frame_id, bytes((k, answered)))
 
     def _zoh_switch(self, k: int, prev: int | None) -> None:
         """From this SYNC on, each channel applies the command for cycle k-1 (zero-order hold)."""

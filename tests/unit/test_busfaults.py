@@ -58,7 +58,7 @@ def test_translation(tmp_path: Path) -> None:
     text = gateway_config_of(case)
     assert text is not None
     lines = [ln for ln in text.splitlines() if not ln.startswith("#")]
-    assert lines == ["clock dt_us=20000", "exempt 0x281,0x282,0x283,0x284",
+    assert lines == ["clock dt_us=20000", "exempt 0x281,0x282,0x283,0x284", "marker 0x170",
                      "fault kind=drop dir=d2c start_us=1000000 end_us=1200000 ids=0x182 count=3",
                      "fault kind=delay dir=both start_us=1500000 end_us=2000000 delay_syncs=2"]
 

@@ -100,7 +100,9 @@ def _run(node: PlantNode, m: Master, n: int) -> list[dict[int, bytes]]:
 def test_voltage_mode_equals_the_rig_profile_frame_for_frame(pair: tuple) -> None:
     rig, m, _ = make(pair, "rig")
     m.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
-    want = _run(rig, m, 120)
+    rig_frames = _run(rig, m, 120)
+    assert all(P.step_done.frame_id in c for c in rig_frames)  # the rig profile's end-of-answer marker
+    want = [{i: d for i, d in c.items() if i != P.step_done.frame_id} for c in rig_frames]  # cia402: none
     ch = f"d402-{uuid.uuid4().hex}"
     pair2 = (can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch))
     try:
