@@ -1,12 +1,15 @@
 """Lock-step end-to-end throughput over the bus: C controller + plant emulator + harness.
 
     python bench/bench_lockstep.py [--runs 3] [--scenario scenarios/nominal_wr1.toml] [--cores c,python]
+                                   [--step-done on,off]
 
 Needs a CAN-capable kernel; on this project's machines run it inside the VM:
     python -m rig.bus.vm -- python bench/bench_lockstep.py
 Prints cycles/s and the factor over real time (50 Hz) for each run and each plant core
 (``--plant-core`` of the emulator, plant_py/core.py; the runs alternate between the cores so both
-see the same machine load), the median per core and, with two cores, their ratio.
+see the same machine load), the median per core and, with two cores, their ratio. ``--step-done
+on,off``: each core with and without the emulator's lock-step end-of-answer marker, alternating
+(docs/controller.md "End of answer"), with the loop time (first to last SYNC) of each run.
 """
 
 from __future__ import annotations
@@ -32,25 +35,38 @@ def main() -> None:
     ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "nominal_wr1.toml")
     ap.add_argument("--interface", default="vcan0")
     ap.add_argument("--cores", default="c,python", help="plant cores to compare, comma-separated (c, python)")
+    ap.add_argument("--step-done", default="on",
+                    help="the emulator's end-of-answer marker: on, off or on,off (alternating)")
     ns = ap.parse_args()
-    cores = [c.strip() for c in ns.cores.split(",") if c.strip()]
+    marks = [m.strip() for m in ns.step_done.split(",") if m.strip()]
+    if not marks or set(marks) - {"on", "off"}:
+        raise SystemExit(f"--step-done: on, off or on,off (got {ns.step_done!r})")
+    cores = [f"{c.strip()}" + ("" if marks == ["on"] else f"/{m}") for c in ns.cores.split(",") if c.strip()
+             for m in marks]
     bring_up_vcan(ns.interface)
     rates: dict[str, list[float]] = {c: [] for c in cores}
     where = "VM (QEMU TCG)" if os.environ.get("RIG_IN_VM") == "1" else "native"
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(ns.runs):
-            for core in cores:
+            for label in cores:
+                core, _, mark = label.partition("/")
                 os.environ["PLANT_PY_CORE"] = core  # the emulator's --plant-core default
                 os.environ["PLANT_PY_CIA402_CORE"] = core  # and the cia402 profile the same way
-                res = run_scenario(ns.scenario, ns.interface, Path(tmp), mode="lockstep")
+                res = run_scenario(ns.scenario, ns.interface, Path(tmp), mode="lockstep",
+                                   step_done=mark != "off")
                 if res.error:
                     raise SystemExit(f"run {i + 1} ({core} core) failed: {res.error}")
                 st = res.controller_stats or {}
                 sp = st.get("sync_period_us", {})
                 got = (res.plant_stats or {}).get("plant_core", "?")
                 rate = res.bus_rate_cycles_s
-                rates[core].append(rate)
-                print(f"run {i + 1} [{core} core, emulator reports {got}]: {res.cycles_done} cycles at "
+                rates[label].append(rate)
+                loop_s = (float(res.data.sync_t_ns[-1] - res.data.sync_t_ns[0]) / 1e9
+                          if res.data is not None and res.data.cycles else float("nan"))
+                ended = st.get("step_done", {}).get("ended_waits")
+                print(f"run {i + 1} [{label} core, emulator reports {got}]: loop {loop_s:.2f} s, waits ended "
+                      f"by the marker {ended}, missing feedback {st.get('missing_feedback')}", flush=True)
+                print(f"run {i + 1} [{label} core, emulator reports {got}]: {res.cycles_done} cycles at "
                       f"{rate:.0f} cycles/s (first to last SYNC) = {res.speed_x_realtime:.1f}x real time; "
                       f"loop (controller run) {res.wall_s:.2f} s, whole case {res.case_s:.2f} s; "
                       f"SYNC period us median {sp.get('median')} p99 {sp.get('p99')}", flush=True)

@@ -44,7 +44,7 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
         from rig.vmrun import run_suite_vm
 
         results, interrupted, _vm_s = run_suite_vm(cases, ns.interface, out_root, ns.mode, ns.quiet,
-                                                   not ns.json)
+                                                   not ns.json, step_done=not ns.no_step_done)
         return _finish_suite(ns, results, len(cases), out_root, interrupted)
 
     from rig.bus.plantserver import PlantServer
@@ -63,7 +63,8 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
     with PlantServer(ns.interface, log=out_root / "plant_server.log") as server:
         for i, case in enumerate(cases, 1):
             prog.case(i, len(cases), case.path.stem)
-            res = run_case(case, ns.interface, out_root, prog, mode=ns.mode, plant_server=server)
+            res = run_case(case, ns.interface, out_root, prog, mode=ns.mode, plant_server=server,
+                           step_done=not ns.no_step_done)
             results.append(res)
             if not ns.json:
                 print(format_table(res), flush=True)
@@ -134,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON summary instead of tables")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     r.add_argument("--junit", help="also write JUnit XML here (one testcase per scenario)")
+    r.add_argument("--no-step-done", action="store_true", help="lock-step: the emulator without its "
+                   "end-of-answer marker, so a missing feedback costs the sync timeout (docs/controller.md)")
     r.add_argument("--no-vm", action="store_true", help="fail instead of using the VM when the kernel "
                    "has no SocketCAN")
     sub.add_parser("list", help="list scenarios")

@@ -25,10 +25,12 @@ from rig.score.result import ScenarioResult, score_cycles
 
 def run_case(case: Case, interface: str, out_root: Path, progress: Progress | None = None,
              mode: str | None = None, on_cycle: OnCycle | None = None,
-             plant_server: PlantServer | None = None) -> ScenarioResult:
-    """Run a loaded case over the bus, score it and write summary.json in its run folder."""
+             plant_server: PlantServer | None = None, step_done: bool = True) -> ScenarioResult:
+    """Run a loaded case over the bus, score it and write summary.json in its run folder
+    (``step_done=False``: the emulator without its lock-step end-of-answer marker)."""
     t0 = time.monotonic()
-    plan = plan_case(case, interface, run_dir(out_root, case.name), mode, versions=versions())
+    plan = plan_case(case, interface, run_dir(out_root, case.name), mode, versions=versions(),
+                     step_done=step_done)
     bus = run_bus(plan, progress, on_cycle, plant_server=plant_server)
     return score_run(case, plan, bus, t0)
 
@@ -79,6 +81,6 @@ def _gateway_stats(out_dir: Path) -> dict[str, Any] | None:
 
 def run_scenario(path: Path, interface: str, out_root: Path, progress: Progress | None = None,
                  mode: str | None = None, on_cycle: OnCycle | None = None,
-                 plant_server: PlantServer | None = None) -> ScenarioResult:
+                 plant_server: PlantServer | None = None, step_done: bool = True) -> ScenarioResult:
     """load_case + run_case: one scenario file."""
-    return run_case(load_case(path), interface, out_root, progress, mode, on_cycle, plant_server)
+    return run_case(load_case(path), interface, out_root, progress, mode, on_cycle, plant_server, step_done)

@@ -42,14 +42,15 @@ from rig.score.result import ScenarioResult
 MANIFEST = ".vm_plans.pkl"
 
 
-def plan_all(cases: list[Case], interface: str, out_root: Path, mode: str | None) -> list[RunPlan]:
+def plan_all(cases: list[Case], interface: str, out_root: Path, mode: str | None,
+             step_done: bool = True) -> list[RunPlan]:
     """The plans of every case, their run folders created (so names stay distinct)."""
     vers = versions()
     plans = []
     for case in cases:
         d = run_dir(out_root, case.name)
         d.mkdir(parents=True)
-        plans.append(plan_case(case, interface, d, mode, versions=vers))
+        plans.append(plan_case(case, interface, d, mode, versions=vers, step_done=step_done))
     return plans
 
 
@@ -125,10 +126,11 @@ def reports(run_dirs: list[Path]) -> None:
 
 
 def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | None = None,
-                 quiet: bool = False, print_tables: bool = True) -> tuple[list[ScenarioResult], bool, float]:
+                 quiet: bool = False, print_tables: bool = True,
+                 step_done: bool = True) -> tuple[list[ScenarioResult], bool, float]:
     """Plan on the host, run in the VM, record and score on the host: (results, interrupted, VM s)."""
     out_root.mkdir(parents=True, exist_ok=True)
-    plans = plan_all(cases, interface, out_root, mode)
+    plans = plan_all(cases, interface, out_root, mode, step_done)
     t_vm = time.monotonic()
     rc, interrupted = run_in_guest(plans, interface, out_root, quiet)
     vm_s = time.monotonic() - t_vm

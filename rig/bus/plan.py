@@ -133,8 +133,10 @@ def run_dir(out_root: Path, name: str, stamp: str | None = None) -> Path:
 
 
 def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None,
-              controller_bin: Path = DEFAULT_CONTROLLER, versions: dict[str, str] | None = None) -> RunPlan:
-    """The plan of a loaded case; ``mode`` overrides the scenario's; ``versions`` go into the metadata."""
+              controller_bin: Path = DEFAULT_CONTROLLER, versions: dict[str, str] | None = None,
+              step_done: bool = True) -> RunPlan:
+    """The plan of a loaded case; ``mode`` overrides the scenario's; ``versions`` go into the metadata;
+    ``step_done=False``: the emulator without its lock-step end-of-answer marker (--no-step-done)."""
     run_mode = mode or case.scenario.mode
     if run_mode not in RUN_MODES:
         raise ConfigError(f"mode: must be one of {', '.join(RUN_MODES)} (got {run_mode!r})")
@@ -150,7 +152,7 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
                    out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta,
                    realtime=case.scenario.realtime or DEFAULT_REALTIME,
                    gateway_config=gateway_config_of(case),
-                   plant_profile=case.scenario.drive.profile, e2e=case.scenario.e2e)
+                   plant_profile=case.scenario.drive.profile, e2e=case.scenario.e2e, step_done=step_done)
 
 
 def gateway_config_of(case: Case) -> str | None:
