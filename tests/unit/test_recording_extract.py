@@ -84,6 +84,26 @@ def test_malformed_and_unknown_frames_are_ignored() -> None:
     assert d.cycles == 3 and not d.fb_missing.any()
 
 
+def test_end_of_answer_marker_is_named_and_changes_no_cycle(tmp_path: Path) -> None:
+    """StepDone (0x170) after each cycle's feedback: the same arrays as without it, not an unknown
+    ID, and its own topic in the MCAP with the counter and the answered nodes."""
+    from rig.record.logformats import unknown_ids
+    from rig.record.mcapfile import decode, write_mcap
+
+    plain = _bus(6)
+    marked = list(plain)
+    for i in reversed([i for i, f in enumerate(plain) if f[1] == P.frame_id("feedback", 4)]):
+        marked.insert(i + 1, (plain[i][0] + 1, P.step_done.frame_id, bytes((plain[i][2][-1], 0x0F)), False))
+    a, b = extract_cycles(plain, NODES), extract_cycles(marked, NODES)
+    assert b.cycles == a.cycles == 6 and b.fb_bytes == a.fb_bytes and (b.counts == a.counts).all()
+    assert unknown_ids(marked) == {}
+    assert decode(P.step_done.frame_id, bytes((7, 0x0D))) == ("step_done", 0, {"counter": 7, "answered": 13})
+    assert decode(P.step_done.frame_id, b"\x07") is None  # wrong length: malformed
+    write_mcap(tmp_path / "recording.mcap", marked, {"run": {"scenario": "x"}})
+    topics = read_topics(tmp_path / "recording.mcap")
+    assert len(topics["/step_done"]) == 6
+
+
 def test_mcap_round_trip_and_canlog_recovery(tmp_path: Path) -> None:
     frames = _bus(20)
     rec = Recorder(tmp_path / "recording.mcap", metadata={"run": {"scenario": "x"}},
