@@ -233,10 +233,11 @@ typedef struct {
     uint64_t saturated_cycles[N_CH];
     uint64_t e2e_errors[N_CH]; /* feedback with a wrong CRC or length, e2e = 1 (e2e.h) */
     uint64_t stale_frames, malformed_frames, unknown_ids, emcy_frames, tx_dropped, overruns;
-    /* The lock-step end-of-answer marker (cycle.h): markers of this cycle, of another (stale), of
-     * the wrong length, and the cycles whose wait it ended with feedback missing. Its own block:
-     * every other counter is the same with and without it. */
-    uint64_t sd_frames, sd_stale, sd_malformed, sd_ended;
+    /* The lock-step end-of-answer marker (cycle.h): markers seen; of the last cycle (late: that
+     * cycle completed before its marker was read, the usual case), of no recent cycle (stale), of
+     * the wrong length; the cycles whose wait it ended with feedback missing. Its own block: every
+     * other counter is the same with and without it. */
+    uint64_t sd_frames, sd_late, sd_stale, sd_malformed, sd_ended;
     const sup_chan_t *sup; /* the channels' supervision counters (docs/faults.md) */
     int64_t bus_error_ns;  /* when the first write of a failed send was tried (0: none) */
 } stats_t;
@@ -294,9 +295,9 @@ static void stats_json(FILE *f, stats_t *st, const char *mode, const char *exit_
     fputc(',', f);
     print_u64_array(f, "e2e_errors", st->e2e_errors);
     fprintf(f,
-            ",\"step_done\":{\"frames\":%" PRIu64 ",\"stale\":%" PRIu64 ",\"malformed\":%" PRIu64
-            ",\"ended_waits\":%" PRIu64 "}",
-            st->sd_frames, st->sd_stale, st->sd_malformed, st->sd_ended);
+            ",\"step_done\":{\"frames\":%" PRIu64 ",\"late\":%" PRIu64 ",\"stale\":%" PRIu64
+            ",\"malformed\":%" PRIu64 ",\"ended_waits\":%" PRIu64 "}",
+            st->sd_frames, st->sd_late, st->sd_stale, st->sd_malformed, st->sd_ended);
     fprintf(f,
             ",\"emcy_frames\":%" PRIu64 ",\"tx_dropped\":%" PRIu64 ",\"overruns\":%" PRIu64
             ",\"exit\":\"%s\"",
@@ -593,7 +594,11 @@ static void on_step_done(ctl_t *c, const struct can_frame *fr) {
     }
     c->st.sd_frames++;
     if (!cycle_step_done_is_current(c->counter, m.sd_sync_counter)) {
-        c->st.sd_stale++;
+        if (cycle_step_done_is_current(c->prev_counter, m.sd_sync_counter)) {
+            c->st.sd_late++;
+        } else {
+            c->st.sd_stale++;
+        }
         return;
     }
     c->step_done = c->opt.mode == MODE_LOCKSTEP;

@@ -81,8 +81,11 @@ def test_marker_on_and_off_give_the_same_run(vcan: str, tmp_path: Path, name: st
     assert_same_runs(on, off, labels=("with the marker", "without"))  # counts, u_V, truth+fb+cmd bytes
     assert _same(on.controller_stats) == _same(off.controller_stats)
     sd_on, sd_off = on.controller_stats["step_done"], off.controller_stats["step_done"]  # type: ignore[index]
-    assert sd_off == {"frames": 0, "stale": 0, "malformed": 0, "ended_waits": 0}
-    assert sd_on["frames"] == on.cycles_done and sd_on["stale"] == sd_on["malformed"] == 0
+    assert sd_off == {"frames": 0, "late": 0, "stale": 0, "malformed": 0, "ended_waits": 0}
+    # every cycle's marker is read (the last one maybe not: the controller exits), most of them late
+    # (their cycle completed first, all its frames in); none of another cycle, none malformed
+    assert on.cycles_done - 1 <= sd_on["frames"] <= on.cycles_done
+    assert sd_on["stale"] == sd_on["malformed"] == 0
     # channel 2's feedback missing for fb_missing_max_cycles + 1 = 4 cycles before the fault: each
     # of those waits ended at the marker instead of the timeout
     assert sd_on["ended_waits"] == 4

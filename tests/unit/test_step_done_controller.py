@@ -50,7 +50,7 @@ def _run(c_build: Path, tmp_path: Path, marker: str) -> tuple[list[tuple[int, by
         if marker == "on":
             bus.send(STEP_DONE_ID, bytes([k, answered]))
         elif marker == "bad":
-            bus.send(STEP_DONE_ID, bytes([k - 1 if k > 1 else 240, answered]))  # the last cycle's
+            bus.send(STEP_DONE_ID, bytes([(k + 100) % 240 + 1, answered]))  # of no recent cycle
             bus.send(STEP_DONE_ID, bytes([k]))  # one byte short
     wall_s = time.monotonic() - t0
     rc, _out, err = bus.finish()
@@ -72,8 +72,10 @@ def test_marker_ends_the_wait_with_the_same_decisions(c_build: Path, tmp_path: P
     assert on["supervision"]["channel_faults"] == [0, 1, 0, 0]
     assert on["supervision"]["restarts"] == [0, 1, 0, 0]
     # cycles 5..8 wait for channel 2 (the 4th faults it), 9..12 do not (faulted)
-    assert on["step_done"] == {"frames": N_CYCLES, "stale": 0, "malformed": 0, "ended_waits": 4}
-    assert off["step_done"] == {"frames": 0, "stale": 0, "malformed": 0, "ended_waits": 0}
+    sd = on["step_done"]  # a marker read after its cycle completed without it is late (harmless)
+    assert sd["frames"] == N_CYCLES and sd["late"] <= N_CYCLES - 4 and sd["ended_waits"] == 4
+    assert sd["stale"] == sd["malformed"] == 0
+    assert off["step_done"] == {"frames": 0, "late": 0, "stale": 0, "malformed": 0, "ended_waits": 0}
     assert off_s >= 4 * TIMEOUT_S
     assert on_s < off_s - 3 * TIMEOUT_S
     assert on["sync_period_us"]["max"] < 1e6 * TIMEOUT_S < off["sync_period_us"]["max"]
@@ -81,7 +83,7 @@ def test_marker_ends_the_wait_with_the_same_decisions(c_build: Path, tmp_path: P
 
 def test_stale_or_short_marker_ends_nothing(c_build: Path, tmp_path: Path) -> None:
     bad_cmds, bad, bad_s = _run(c_build, tmp_path / "bad", "bad")
-    assert bad["step_done"] == {"frames": N_CYCLES, "stale": N_CYCLES, "malformed": N_CYCLES,
+    assert bad["step_done"] == {"frames": N_CYCLES, "late": 0, "stale": N_CYCLES, "malformed": N_CYCLES,
                                 "ended_waits": 0}
     assert bad["missing_feedback"] == [0, len(LOST), 0, 0]
     assert (bad["stale_frames"], bad["malformed_frames"], bad["unknown_ids"]) == (0, 0, 0)
