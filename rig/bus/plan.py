@@ -58,6 +58,7 @@ class RunPlan:
     gateway_config: str | None = None  # the bus fault injector's config (rig.bus.gateway); None: no gateway
     plant_profile: str = "rig"  # the emulator's --profile (the scenario's [drive] table)
     e2e: bool = False  # the emulator's --e2e (the scenario's [e2e] table; the controller's INI says it too)
+    step_done: bool = True  # lock-step: the emulator's end-of-answer marker (False: --no-step-done)
 
     def rt_spec(self, process: str) -> str | None:
         """The ``--rt`` value of one process in this run (real-time runs only), or None."""
@@ -111,6 +112,8 @@ class RunPlan:
             cmd += ["--profile", self.plant_profile]
         if self.e2e:
             cmd += ["--e2e"]
+        if not self.step_done:
+            cmd += ["--no-step-done"]
         return cmd + self.rt_args("plant")
 
     def controller_cmd(self) -> list[str]:
@@ -135,8 +138,10 @@ def run_dir(out_root: Path, name: str, stamp: str | None = None) -> Path:
 
 
 def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None,
-              controller_bin: Path = DEFAULT_CONTROLLER, versions: dict[str, str] | None = None) -> RunPlan:
-    """The plan of a loaded case; ``mode`` overrides the scenario's; ``versions`` go into the metadata."""
+              controller_bin: Path = DEFAULT_CONTROLLER, versions: dict[str, str] | None = None,
+              step_done: bool = True) -> RunPlan:
+    """The plan of a loaded case; ``mode`` overrides the scenario's; ``versions`` go into the metadata;
+    ``step_done=False``: the emulator without its lock-step end-of-answer marker (--no-step-done)."""
     run_mode = mode or case.scenario.mode
     if run_mode not in RUN_MODES:
         raise ConfigError(f"mode: must be one of {', '.join(RUN_MODES)} (got {run_mode!r})")
@@ -152,7 +157,7 @@ def plan_case(case: Case, interface: str, out_dir: Path, mode: str | None = None
                    out_dir=out_dir, plant_scenario=case.path, controller_bin=controller_bin, metadata=meta,
                    realtime=case.scenario.realtime or DEFAULT_REALTIME,
                    gateway_config=gateway_config_of(case),
-                   plant_profile=case.scenario.drive.profile, e2e=case.scenario.e2e)
+                   plant_profile=case.scenario.drive.profile, e2e=case.scenario.e2e, step_done=step_done)
 
 
 def gateway_config_of(case: Case) -> str | None:
@@ -163,7 +168,7 @@ def gateway_config_of(case: Case) -> str | None:
     if bus is None:
         return None
     truth = tuple(protocol().frame_id("truth", n) for n in case.node_ids)
-    return bus.gateway_text(case.dt_s, truth)
+    return bus.gateway_text(case.dt_s, truth, marker=protocol().step_done.frame_id)
 
 
 def plan_references(name: str, interface: str, mode: str, dt_s: float, controller_config: Path,

@@ -113,7 +113,8 @@ class PlantServer:
                "scenario": str(plan.plant_scenario) if plan.plant_scenario is not None else None,
                "mode": plan.mode, "dt": plan.dt_s, "nodes": list(plan.node_ids),
                "integrator": plan.plant_integrator, "profile": plan.plant_profile,
-               "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e, "rt": plan.rt_spec("plant"),
+                "idle_exit_s": PLANT_IDLE_EXIT_S, "e2e": plan.e2e, "rt": plan.rt_spec("plant"),
+                "step_done": plan.step_done,
                "stats_json": str(plan.out_dir / "plant_stats.json"), "log": str(plan.out_dir / "plant.log")}
         try:
             self._send({"run": req})
