@@ -73,7 +73,9 @@ def test_marker_ends_the_wait_with_the_same_decisions(c_build: Path, tmp_path: P
     assert on["supervision"]["restarts"] == [0, 1, 0, 0]
     # cycles 5..8 wait for channel 2 (the 4th faults it), 9..12 do not (faulted)
     sd = on["step_done"]  # a marker read after its cycle completed without it is late (harmless)
-    assert sd["frames"] == N_CYCLES and sd["late"] <= N_CYCLES - 4 and sd["ended_waits"] == 4
+    # the last cycle's marker may still be unread when the controller exits after its commands
+    assert N_CYCLES - 1 <= sd["frames"] <= N_CYCLES, sd
+    assert sd["late"] <= N_CYCLES - 4 and sd["ended_waits"] == 4, sd
     assert sd["stale"] == sd["malformed"] == 0
     assert off["step_done"] == {"frames": 0, "late": 0, "stale": 0, "malformed": 0, "ended_waits": 0}
     assert off_s >= 4 * TIMEOUT_S
