@@ -82,11 +82,16 @@ def _print(total_s: float, out: Path, label: str) -> None:
                      g["uptime_at_start_s"]))
         rows.append(("guest imports (rig.bus.execute, plant server client)", g["imports_s"]))
     for key, name in STAGES:
-        if key in tot and not (key in ("mcap_host", "extract_score", "report") and "record_score_s" in h):
+        host_rows = "record_score_s" in h or "host_after_vm_s" in h  # the host's stages are in those rows
+        if key in tot and not (key in ("mcap_host", "extract_score", "report") and host_rows):
             rows.append((f"{name} [sum over {n} runs]", tot[key]))
     if h:
-        rows.append(("host after the VM: MCAP, extraction, scoring, tables", h["record_score_s"]))
-        rows.append(("host: candump logs and figures (process pool)", h["reports_s"]))
+        if "host_after_vm_s" in h:
+            rows.append(("host after the VM: MCAP, extraction, scoring, candump logs, figures (every core)",
+                         h["host_after_vm_s"]))
+        else:  # run folders of an older rig
+            rows.append(("host after the VM: MCAP, extraction, scoring, tables", h["record_score_s"]))
+            rows.append(("host: candump logs and figures (process pool)", h["reports_s"]))
         if g:
             rows.append(("QEMU/vng outside the guest kernel", h["vm_s"] - g["uptime_at_end_s"]))
     rest = total_s - sum(v for _, v in rows)

@@ -97,7 +97,7 @@ def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bo
         pickle.dump({"interface": interface, "plans": light, "quiet": quiet}, fh)
     rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
     try:
-        return vm.run_in_vm([sys.executable, "-m", "rig.bus.guest", str(manifest)], rwdirs=rw,
+        return vm.run_in_vm([sys.executable, "-m", "rig.bus.guest", str(manifest), interface], rwdirs=rw,
                             interfaces=[interface]), False
     except KeyboardInterrupt:
         return 130, True
@@ -125,6 +125,16 @@ def _finished(plan: RunPlan) -> bool:
     return (plan.out_dir / BUS_JSON).exists()
 
 
+def overlap_host_work() -> bool:
+    """Whether the host works on finished runs while the VM runs (RIG_VM_OVERLAP=1/0 decides;
+    by default only with cores to spare beside the guest's two vCPUs and QEMU's own thread). On
+    this 2-core machine it made the suite slower: the VM lost more than the host saved (docs/hil.md)."""
+    env = os.environ.get("RIG_VM_OVERLAP")
+    if env in ("0", "1"):
+        return env == "1"
+    return (os.cpu_count() or 1) >= 4
+
+
 class _Follower(threading.Thread):
     """Records, scores and reports each run as soon as the guest has finished it (its bus.json is
     there) while the VM goes on with the next ones, so that the host's share of a suite overlaps the
@@ -143,6 +153,7 @@ class _Follower(threading.Thread):
         self.error: BaseException | None = None
         self.t_vm_done = math.nan
         self.t_scored = math.nan
+        self.overlap = overlap_host_work()
 
     def _realtime_near(self) -> bool:
         """The guest's current run or the one after it is real time (and the VM still runs)."""
@@ -152,7 +163,7 @@ class _Follower(threading.Thread):
         return any(p.mode == "realtime" for p in self.plans[cur:cur + 2])
 
     def _ready(self, plan: RunPlan) -> bool:
-        return _finished(plan) and not self._realtime_near()
+        return self.overlap and _finished(plan) and not self._realtime_near()
 
     def _wait(self, ready: Callable[[], bool]) -> None:
         while not ready() and not self.vm_done.is_set():
@@ -165,29 +176,48 @@ class _Follower(threading.Thread):
         try:
             with ProcessPoolExecutor(workers, initializer=_nice) as pool:
                 pending: list[Future[str | None]] = []
-                for i, (case, plan) in enumerate(zip(self.cases, self.plans, strict=True)):
-                    self._wait(partial(self._ready, plan))
-                    if not _finished(plan) and not any(plan.out_dir.iterdir()):
-                        continue  # the VM ended before it started this one: run_suite_vm says so
-                    during = not self.vm_done.is_set()
+                i = 0
+                while i < len(self.plans):  # while the VM runs: one run at a time, one report at a time
+                    self._wait(partial(self._ready, self.plans[i]))
+                    if self.vm_done.is_set():
+                        break
                     t0 = time.monotonic()
-                    bus, guest_s = bus_from_folder(plan)
-                    self.results[i] = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
-                    self.during_vm += during
-                    if during:  # one report at a time while the VM runs
-                        for f in pending:
-                            f.result()
-                        pending = []
-                        self._wait(lambda: not self._realtime_near())
-                        self.reports_during_vm += not self.vm_done.is_set()
-                    pending.append(pool.submit(_artifacts, plan.out_dir))
+                    bus, guest_s = bus_from_folder(self.plans[i])
+                    self.results[i] = score_run(self.cases[i], self.plans[i], bus, t0,
+                                                case_s_before=guest_s, report=False)
+                    self.during_vm += 1
+                    for f in pending:
+                        f.result()
+                    self._wait(lambda: not self._realtime_near())
+                    self.reports_during_vm += not self.vm_done.is_set()
+                    pending = [pool.submit(_artifacts, self.plans[i].out_dir)]
+                    i += 1
+                # the VM has returned: the rest on every core, recording and scoring included
+                rest = {j: pool.submit(_host_run, self.cases[j], self.plans[j])
+                        for j in range(i, len(self.plans)) if _started(self.plans[j])}
+                msgs = [f.result() for f in pending]
+                for j, fut in rest.items():
+                    self.results[j], msg = fut.result()
+                    msgs.append(msg)
                 self.t_scored = time.monotonic()
-                for f in pending:
-                    msg = f.result()
+                for msg in msgs:
                     if msg:
                         print(msg, file=sys.stderr)
         except BaseException as exc:  # noqa: BLE001 - handed to the main thread
             self.error = exc
+
+
+def _started(plan: RunPlan) -> bool:
+    return _finished(plan) or any(plan.out_dir.iterdir())
+
+
+def _host_run(case: Case, plan: RunPlan) -> tuple[ScenarioResult, str | None]:
+    """A finished (or interrupted) run's host part, in a worker: MCAP, extraction, scoring,
+    summary.json, then its candump log and figures."""
+    t0 = time.monotonic()
+    bus, guest_s = bus_from_folder(plan)
+    res = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
+    return res, _artifacts(plan.out_dir)
 
 
 def reports(run_dirs: list[Path]) -> None:
@@ -232,9 +262,9 @@ def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | 
         if print_tables:
             print(format_table(res), flush=True)
     t_end = time.monotonic()
+    # after the VM: recording, scoring and reports of the runs left, together on every core
     (out_root / "host_timing.json").write_text(json.dumps(
-        {"vm_s": vm_s, "record_score_s": max(0.0, follower.t_scored - t_vm - vm_s),
-         "reports_s": t_end - max(follower.t_scored, t_vm + vm_s),
+        {"vm_s": vm_s, "host_after_vm_s": max(0.0, t_end - t_vm - vm_s),
          "runs_scored_during_vm": follower.during_vm,
          "reports_during_vm": follower.reports_during_vm}) + "\n")
     interrupted = interrupted or rc == 130 or any(r.error and "interrupted" in r.error for r in results)

@@ -35,6 +35,19 @@ def _uptime_s() -> float:
 
 _UPTIME_AT_START = _uptime_s()  # guest boot + the interpreter's own start-up, before the imports
 
+
+def _early_server(argv: list[str]) -> Any:
+    """``MANIFEST INTERFACE``: start the served emulator now, before this process's imports (both
+    are seconds of Python start-up in the guest; on two vCPUs they overlap)."""
+    if len(argv) != 2 or __name__ != "__main__":
+        return None
+    from rig.bus.plantspawn import spawn
+
+    return spawn(argv[1], Path(argv[0]).parent / "plant_server.log")
+
+
+_EARLY = _early_server(sys.argv[1:])
+
 from rig.bus.execute import BusRun, run_bus  # noqa: E402
 from rig.bus.plan import RunPlan  # noqa: E402
 from rig.bus.plantserver import PlantServer  # noqa: E402
@@ -54,13 +67,18 @@ def bus_record(bus: BusRun | None, case_s: float, error: str | None = None,
             "stages": bus.stages, "case_s": case_s}
 
 
-def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = False) -> int:
-    """Run every plan in order; bus.json in each run folder. 0, or 130 when interrupted."""
+def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = False,
+            early: Any = None) -> int:
+    """Run every plan in order; bus.json in each run folder. 0, or 130 when interrupted.
+
+    ``early``: the served emulator already started (``_early_server``) on ``interface``."""
     prog = Progress(quiet=quiet)
     timing: dict[str, Any] = {"uptime_at_start_s": _UPTIME_AT_START,
                               "imports_s": _uptime_s() - _UPTIME_AT_START, "runs": []}
     rc = 0
     with PlantServer(interface, log=log_dir / "plant_server.log") as server:
+        if early is not None:
+            server.adopt(*early)
         server.start()
         for i, plan in enumerate(plans, 1):
             prog.case(i, len(plans), plan.name)
@@ -87,14 +105,15 @@ def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = F
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
-    if len(args) != 1:
-        print("usage: python -m rig.bus.guest MANIFEST", file=sys.stderr)
+    if len(args) not in (1, 2):
+        print("usage: python -m rig.bus.guest MANIFEST [INTERFACE]", file=sys.stderr)
         return 2
     manifest = Path(args[0])
     with open(manifest, "rb") as fh:
         job = pickle.load(fh)
+    early = _EARLY if argv is None and args[1:] == [job["interface"]] else None
     try:
-        return execute(job["interface"], job["plans"], manifest.parent, bool(job.get("quiet")))
+        return execute(job["interface"], job["plans"], manifest.parent, bool(job.get("quiet")), early)
     except KeyboardInterrupt:
         return 130
 

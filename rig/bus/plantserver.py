@@ -18,16 +18,15 @@ import json
 import os
 import select
 import subprocess
-import sys
 import time
 from pathlib import Path
 from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any
 
-from rig.bus.execute import _stop, child_env
+from rig.bus.execute import _stop
 from rig.bus.plan import PLANT_IDLE_EXIT_S
+from rig.bus.plantspawn import spawn
 from rig.errors import ConfigError, ProcessError
-from rig.paths import REPO
 
 if TYPE_CHECKING:
     from rig.bus.plan import RunPlan
@@ -62,19 +61,18 @@ class PlantServer:
         if self.proc is not None and self.proc.poll() is None:
             return self.proc
         self.close()
-        if self.log is not None:
-            self.log.parent.mkdir(parents=True, exist_ok=True)
-            self._log_fh = open(self.log, "ab")  # noqa: SIM115 (closed by close)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "plant_py", "--serve", "--interface", self.interface],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=self._log_fh if self._log_fh is not None else subprocess.DEVNULL,
-            cwd=REPO, env=child_env())
+        self.adopt(*spawn(self.interface, self.log))
+        assert self.proc is not None
+        return self.proc
+
+    def adopt(self, proc: subprocess.Popen[bytes], log_fh: IO[bytes] | None) -> None:
+        """Serve with an emulator already started by rig.bus.plantspawn.spawn (the VM's executor
+        starts it before its own imports)."""
+        self.proc, self._log_fh = proc, log_fh
         assert self.proc.stdout is not None
         os.set_blocking(self.proc.stdout.fileno(), False)
         self._buf = b""
         self.starts += 1
-        return self.proc
 
     def _send(self, obj: dict[str, Any]) -> None:
         assert self.proc is not None and self.proc.stdin is not None

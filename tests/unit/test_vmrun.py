@@ -25,7 +25,7 @@ def test_the_guest_gets_light_plans_and_runs_it_never_started_are_not_results(
     seen: dict[str, object] = {}
 
     def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
-        job = pickle.loads(Path(argv[-1]).read_bytes())
+        job = pickle.loads(Path(argv[3]).read_bytes())
         seen.update(job)
         return 1  # the guest failed before running anything
 
@@ -42,7 +42,7 @@ def test_the_guest_gets_light_plans_and_runs_it_never_started_are_not_results(
 def test_an_interrupted_run_is_recorded_and_scored_as_far_as_it_went(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
-        plan = pickle.loads(Path(argv[-1]).read_bytes())["plans"][0]
+        plan = pickle.loads(Path(argv[3]).read_bytes())["plans"][0]
         plan.canlog.write_bytes(b"")  # the run had started: rig_host created its log
         raise KeyboardInterrupt
 
@@ -75,10 +75,11 @@ def _wait_for(path: Path, timeout_s: float) -> bool:
 
 def test_a_finished_run_is_scored_while_the_vm_runs_the_next(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("RIG_VM_OVERLAP", "1")
     seen: dict[str, bool] = {}
 
     def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
-        plans = pickle.loads(Path(argv[-1]).read_bytes())["plans"]
+        plans = pickle.loads(Path(argv[3]).read_bytes())["plans"]
         _guest_finishes(plans[0])
         # the host takes run 1 up while the guest is still on run 2
         seen["scored_during_vm"] = _wait_for(plans[0].out_dir / "summary.json", 60.0)
@@ -95,11 +96,12 @@ def test_a_finished_run_is_scored_while_the_vm_runs_the_next(
 
 def test_the_host_keeps_off_the_cores_while_the_guest_runs_a_real_time_scenario(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("RIG_VM_OVERLAP", "1")
     cases = [load_case(REPO / "scenarios" / n) for n in ("nominal_wr1.toml", "realtime_wr1.toml")]
     seen: dict[str, bool] = {}
 
     def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
-        plans = pickle.loads(Path(argv[-1]).read_bytes())["plans"]
+        plans = pickle.loads(Path(argv[3]).read_bytes())["plans"]
         assert plans[1].mode == "realtime"
         _guest_finishes(plans[0])  # the guest is now on the real-time run
         seen["scored_during_realtime"] = _wait_for(plans[0].out_dir / "summary.json", 1.5)
@@ -111,3 +113,25 @@ def test_the_host_keeps_off_the_cores_while_the_guest_runs_a_real_time_scenario(
     results, _, _ = vmrun.run_suite_vm(cases, "vcan0", tmp_path, print_tables=False)
     assert not seen["scored_during_realtime"], "the host worked while the guest ran in real time"
     assert seen["scored_after"] and len(results) == 2
+
+
+def test_without_spare_cores_the_host_waits_for_the_vm_then_uses_every_core(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("RIG_VM_OVERLAP", raising=False)
+    monkeypatch.setattr(vmrun.os, "cpu_count", lambda: 2)
+    assert not vmrun.overlap_host_work()
+    seen: dict[str, bool] = {}
+
+    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
+        plans = pickle.loads(Path(argv[3]).read_bytes())["plans"]
+        assert argv[4] == "vcan0"  # the executor starts the served emulator on it before its imports
+        _guest_finishes(plans[0])
+        seen["scored_during_vm"] = _wait_for(plans[0].out_dir / "summary.json", 1.0)
+        _guest_finishes(plans[1])
+        return 0
+
+    monkeypatch.setattr(vmrun.vm, "run_in_vm", fake_vm)
+    results, _, _ = vmrun.run_suite_vm(_cases(), "vcan0", tmp_path, print_tables=False)
+    assert not seen["scored_during_vm"] and [r.name for r in results] == ["nominal_wr1", "ks0_wr1"]
+    assert all((r.out_dir / "summary.json").exists() for r in results)
+    assert json.loads((tmp_path / "host_timing.json").read_text())["runs_scored_during_vm"] == 0

@@ -1,0 +1,30 @@
+"""Start ``python -m plant_py --serve`` (the suite's long-lived emulator, rig.bus.plantserver).
+
+Kept apart and light (standard library only) so that the VM's executor (rig.bus.guest) can start
+the emulator in its very first lines: the emulator's Python start-up, seconds in the emulated
+guest, then overlaps the executor's own imports instead of following them.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import IO
+
+_REPO = Path(__file__).resolve().parents[2]
+
+
+def spawn(interface: str, log: Path | None) -> tuple[subprocess.Popen[bytes], IO[bytes] | None]:
+    """The emulator's process (pipes for requests and replies; stderr to ``log``) and the log file."""
+    fh: IO[bytes] | None = None
+    if log is not None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(log, "ab")  # noqa: SIM115 (closed by PlantServer.close)
+    # RIG_PARENT_PID: the child arms PR_SET_PDEATHSIG itself (rig.bus.execute.child_env)
+    proc = subprocess.Popen([sys.executable, "-m", "plant_py", "--serve", "--interface", interface],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=fh if fh is not None else subprocess.DEVNULL, cwd=_REPO,
+                            env={**os.environ, "RIG_PARENT_PID": str(os.getpid())})
+    return proc, fh
