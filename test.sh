@@ -37,7 +37,8 @@ step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
 # per core of this 2-core machine; each guest's output is printed when both are done); then the
 # tests marked `realtime` run in a third guest with the machine to themselves.
 HIL_A=(tests/hil/test_gateway.py tests/hil/test_canopen.py tests/hil/test_canopen_csv.py
-       tests/hil/test_canopen_decode.py tests/hil/test_cia402_controller.py)
+       tests/hil/test_canopen_decode.py tests/hil/test_cia402_controller.py
+       tests/hil/test_step_done.py)
 hil_vm() {  # NAME PYTEST-ARGS...: one guest running pytest (exec: call it in a subshell or with &)
   local name=$1; shift
   exec "$PY" -m rig.bus.vm --timeout-s 2400 -- "$PY" -m pytest -p no:cacheprovider --durations=15 \
