@@ -141,7 +141,7 @@ class _Follower(threading.Thread):
     VM instead of following it (docs/hil.md). The thread and its report worker run at nice 19, so
     the VM's vCPU threads keep the cores, and wait while the guest runs, or is about to run, a
     real-time scenario, whose timing is measured. Once the VM has returned, whatever is left is done
-    at once, the reports on every core."""
+    at once on every core, recording and scoring included."""
 
     def __init__(self, cases: list[Case], plans: list[RunPlan]) -> None:
         super().__init__(name="rig-follower", daemon=True)
@@ -151,8 +151,6 @@ class _Follower(threading.Thread):
         self.during_vm = 0  # runs recorded and scored while the VM was still running
         self.reports_during_vm = 0
         self.error: BaseException | None = None
-        self.t_vm_done = math.nan
-        self.t_scored = math.nan
         self.overlap = overlap_host_work()
 
     def _realtime_near(self) -> bool:
@@ -181,10 +179,7 @@ class _Follower(threading.Thread):
                     self._wait(partial(self._ready, self.plans[i]))
                     if self.vm_done.is_set():
                         break
-                    t0 = time.monotonic()
-                    bus, guest_s = bus_from_folder(self.plans[i])
-                    self.results[i] = score_run(self.cases[i], self.plans[i], bus, t0,
-                                                case_s_before=guest_s, report=False)
+                    self.results[i] = _record_and_score(self.cases[i], self.plans[i])
                     self.during_vm += 1
                     for f in pending:
                         f.result()
@@ -199,7 +194,6 @@ class _Follower(threading.Thread):
                 for j, fut in rest.items():
                     self.results[j], msg = fut.result()
                     msgs.append(msg)
-                self.t_scored = time.monotonic()
                 for msg in msgs:
                     if msg:
                         print(msg, file=sys.stderr)
@@ -211,26 +205,16 @@ def _started(plan: RunPlan) -> bool:
     return _finished(plan) or any(plan.out_dir.iterdir())
 
 
-def _host_run(case: Case, plan: RunPlan) -> tuple[ScenarioResult, str | None]:
-    """A finished (or interrupted) run's host part, in a worker: MCAP, extraction, scoring,
-    summary.json, then its candump log and figures."""
+def _record_and_score(case: Case, plan: RunPlan) -> ScenarioResult:
+    """A finished (or interrupted) run's MCAP, extraction, scoring and summary.json."""
     t0 = time.monotonic()
     bus, guest_s = bus_from_folder(plan)
-    res = score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
-    return res, _artifacts(plan.out_dir)
+    return score_run(case, plan, bus, t0, case_s_before=guest_s, report=False)
 
 
-def reports(run_dirs: list[Path]) -> None:
-    """candump log and figures of every run folder, on every core (matplotlib dominates, docs/hil.md)."""
-    workers = min(len(run_dirs), os.cpu_count() or 1)
-    if workers <= 1:
-        msgs = [_artifacts(d) for d in run_dirs]
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            msgs = list(pool.map(_artifacts, run_dirs))
-    for m in msgs:
-        if m:
-            print(m, file=sys.stderr)
+def _host_run(case: Case, plan: RunPlan) -> tuple[ScenarioResult, str | None]:
+    """A run's whole host part, in a worker: recorded and scored, then its candump log and figures."""
+    return _record_and_score(case, plan), _artifacts(plan.out_dir)
 
 
 def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | None = None,

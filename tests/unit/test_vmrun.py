@@ -73,20 +73,27 @@ def _wait_for(path: Path, timeout_s: float) -> bool:
     return False
 
 
-def test_a_finished_run_is_scored_while_the_vm_runs_the_next(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("RIG_VM_OVERLAP", "1")
+def _two_runs_vm(monkeypatch: pytest.MonkeyPatch, wait_s: float) -> dict[str, bool]:
+    """A fake VM that finishes run 1, waits up to wait_s for the host to score it, then finishes
+    run 2; seen["scored_during_vm"] says whether the host did."""
     seen: dict[str, bool] = {}
 
     def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
         plans = pickle.loads(Path(argv[3]).read_bytes())["plans"]
+        assert argv[4] == "vcan0"  # the executor starts the served emulator on it before its imports
         _guest_finishes(plans[0])
-        # the host takes run 1 up while the guest is still on run 2
-        seen["scored_during_vm"] = _wait_for(plans[0].out_dir / "summary.json", 60.0)
+        seen["scored_during_vm"] = _wait_for(plans[0].out_dir / "summary.json", wait_s)
         _guest_finishes(plans[1])
         return 0
 
     monkeypatch.setattr(vmrun.vm, "run_in_vm", fake_vm)
+    return seen
+
+
+def test_a_finished_run_is_scored_while_the_vm_runs_the_next(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("RIG_VM_OVERLAP", "1")
+    seen = _two_runs_vm(monkeypatch, 60.0)  # the host takes run 1 up while the guest is on run 2
     results, interrupted, _ = vmrun.run_suite_vm(_cases(), "vcan0", tmp_path, print_tables=False)
     assert seen["scored_during_vm"], "run 1 was not recorded and scored before the VM returned"
     assert [r.name for r in results] == ["nominal_wr1", "ks0_wr1"] and not interrupted
@@ -120,17 +127,7 @@ def test_without_spare_cores_the_host_waits_for_the_vm_then_uses_every_core(
     monkeypatch.delenv("RIG_VM_OVERLAP", raising=False)
     monkeypatch.setattr(vmrun.os, "cpu_count", lambda: 2)
     assert not vmrun.overlap_host_work()
-    seen: dict[str, bool] = {}
-
-    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
-        plans = pickle.loads(Path(argv[3]).read_bytes())["plans"]
-        assert argv[4] == "vcan0"  # the executor starts the served emulator on it before its imports
-        _guest_finishes(plans[0])
-        seen["scored_during_vm"] = _wait_for(plans[0].out_dir / "summary.json", 1.0)
-        _guest_finishes(plans[1])
-        return 0
-
-    monkeypatch.setattr(vmrun.vm, "run_in_vm", fake_vm)
+    seen = _two_runs_vm(monkeypatch, 1.0)
     results, _, _ = vmrun.run_suite_vm(_cases(), "vcan0", tmp_path, print_tables=False)
     assert not seen["scored_during_vm"] and [r.name for r in results] == ["nominal_wr1", "ks0_wr1"]
     assert all((r.out_dir / "summary.json").exists() for r in results)
