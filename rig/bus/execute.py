@@ -41,6 +41,7 @@ from protocol.frames import (
 )
 from rig.bus.canif import check_interface
 from rig.bus.gateway import start_gateway
+from rig.bus.plantspawn import child_env
 from rig.errors import ProcessError, RigError
 from rig.paths import BUILD_HINT, REPO
 from rig.progress import Progress
@@ -52,14 +53,6 @@ if TYPE_CHECKING:  # what executing a plan does not need (inside the VM, rig.bus
 
 _SUPERVISE_S = 0.02  # how often the harness looks at its processes during the loop (on_cycle hooks)
 _IDLE_S = 0.5  # without a hook: a safety net; it wakes on progress lines and process exits
-
-
-def child_env() -> dict[str, str]:
-    """The environment of every child: RIG_PARENT_PID makes it arm PR_SET_PDEATHSIG itself at start
-    (controller_c/src/lifeline.h, plant_py/lifeline.py), so it gets SIGTERM if the harness dies
-    (even by SIGKILL): no strays. Not a preexec_fn, which would make subprocess fork instead of
-    vfork (~0.1 s per start in the emulated VM, docs/hil.md)."""
-    return {**os.environ, "RIG_PARENT_PID": str(os.getpid())}
 
 
 @dataclass

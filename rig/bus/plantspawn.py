@@ -13,7 +13,15 @@ import sys
 from pathlib import Path
 from typing import IO
 
-_REPO = Path(__file__).resolve().parents[2]
+from rig.paths import REPO
+
+
+def child_env() -> dict[str, str]:
+    """The environment of every child: RIG_PARENT_PID makes it arm PR_SET_PDEATHSIG itself at start
+    (controller_c/src/lifeline.h, plant_py/lifeline.py), so it gets SIGTERM if the harness dies
+    (even by SIGKILL): no strays. Not a preexec_fn, which would make subprocess fork instead of
+    vfork (~0.1 s per start in the emulated VM, docs/hil.md)."""
+    return {**os.environ, "RIG_PARENT_PID": str(os.getpid())}
 
 
 def spawn(interface: str, log: Path | None) -> tuple[subprocess.Popen[bytes], IO[bytes] | None]:
@@ -22,9 +30,8 @@ def spawn(interface: str, log: Path | None) -> tuple[subprocess.Popen[bytes], IO
     if log is not None:
         log.parent.mkdir(parents=True, exist_ok=True)
         fh = open(log, "ab")  # noqa: SIM115 (closed by PlantServer.close)
-    # RIG_PARENT_PID: the child arms PR_SET_PDEATHSIG itself (rig.bus.execute.child_env)
     proc = subprocess.Popen([sys.executable, "-m", "plant_py", "--serve", "--interface", interface],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=fh if fh is not None else subprocess.DEVNULL, cwd=_REPO,
-                            env={**os.environ, "RIG_PARENT_PID": str(os.getpid())})
+                            stderr=fh if fh is not None else subprocess.DEVNULL, cwd=REPO,
+                            env=child_env())
     return proc, fh
