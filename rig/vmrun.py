@@ -23,6 +23,7 @@ import json
 import math
 import os
 import pickle
+import re
 import sys
 import threading
 import time
@@ -36,6 +37,7 @@ from rig.bus import vm
 from rig.bus.execute import BusRun, _last_json_line, record_run
 from rig.bus.guest import BUS_JSON
 from rig.bus.plan import RunPlan, plan_case, run_dir
+from rig.errors import ConfigError, RigError
 from rig.inputs.case import Case
 from rig.paths import REPO
 from rig.record.provenance import versions
@@ -46,15 +48,70 @@ from rig.score.result import ScenarioResult
 MANIFEST = ".vm_plans.pkl"
 
 
+DEFAULT_LANES = 2  # the guest's two vCPUs: two lock-step loops side by side (docs/hil.md, "Lanes")
+
+
+def lane_count() -> int:
+    """How many lanes the guest runs lock-step plans in: RIG_VM_LANES, else DEFAULT_LANES."""
+    env = os.environ.get("RIG_VM_LANES")
+    if env is None or env == "":
+        return DEFAULT_LANES
+    try:
+        n = int(env)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 8:
+        raise ConfigError(f"RIG_VM_LANES: an integer from 1 to 8 expected (got {env!r})")
+    return n
+
+
+def lane_interfaces(interface: str, lanes: int) -> list[str]:
+    """vcanN, vcanN+2, ...: one per lane; each lane's gateway takes the odd one above it (its
+    drive side). An interface not named vcanN runs one lane."""
+    m = re.fullmatch(r"vcan(\d+)", interface)
+    if m is None or lanes <= 1:
+        return [interface]
+    return [f"vcan{int(m.group(1)) + 2 * i}" for i in range(lanes)]
+
+
+def _cost_s(plan: RunPlan) -> float:
+    """A rough guess of a lock-step plan's seconds in the guest, to balance the lanes (docs/hil.md:
+    ~0.5 s per run of start and stop, ~2 ms per cycle, more through the gateway or for cia402)."""
+    per_cycle = 0.002 * (2.3 if plan.plant_profile == "cia402" else 1.0)
+    return 0.5 + plan.cycles * per_cycle * (1.5 if plan.gateway_config is not None else 1.0)
+
+
+def assign_lanes(plans: list[RunPlan], lanes: int) -> list[int]:
+    """Each plan's lane: in order, to the lane with the least work so far; real-time plans lane 0
+    (the guest runs them alone after the lanes, rig.bus.guest)."""
+    load = [0.0] * max(1, lanes)
+    out = []
+    for plan in plans:
+        if plan.mode == "realtime":
+            out.append(0)
+            continue
+        lane = min(range(len(load)), key=lambda i: (load[i], i))
+        load[lane] += _cost_s(plan)
+        out.append(lane)
+    return out
+
+
 def plan_all(cases: list[Case], interface: str, out_root: Path, mode: str | None,
-             step_done: bool = True) -> list[RunPlan]:
-    """The plans of every case, their run folders created (so names stay distinct)."""
+             step_done: bool = True, lanes: int = 1) -> list[RunPlan]:
+    """The plans of every case, their run folders created (so names stay distinct); with lanes > 1
+    the lock-step plans are spread over the lanes' interfaces (lane_interfaces)."""
     vers = versions()
     plans = []
     for case in cases:
         d = run_dir(out_root, case.name)
         d.mkdir(parents=True)
         plans.append(plan_case(case, interface, d, mode, versions=vers, step_done=step_done))
+    ifaces = lane_interfaces(interface, lanes)
+    if len(ifaces) > 1:
+        for i, lane in enumerate(assign_lanes(plans, len(ifaces))):
+            if lane:
+                plans[i] = plan_case(cases[i], ifaces[lane], plans[i].out_dir, mode, versions=vers,
+                                     step_done=step_done)
     return plans
 
 
@@ -88,6 +145,20 @@ def bus_from_folder(plan: RunPlan) -> tuple[BusRun, float]:
     return bus, float(rec_json.get("case_s") or 0.0)
 
 
+def guest_interfaces(plans: list[RunPlan], interface: str) -> tuple[list[str], list[str]]:
+    """(the lanes' interfaces, in order; every interface the guest creates at boot: those and their
+    gateways' drive sides, so that no run pays for creating one)."""
+    lanes = [interface]
+    for p in plans:
+        if p.interface not in lanes:
+            lanes.append(p.interface)
+    made = list(lanes)
+    for p in plans:
+        if p.gateway_config is not None and p.drive_interface not in made:
+            made.append(p.drive_interface)
+    return lanes, made
+
+
 def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool) -> tuple[int, bool]:
     """Boot the VM once and execute every plan there: (guest status, interrupted on the host)."""
     manifest = out_root / MANIFEST
@@ -96,9 +167,10 @@ def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bo
         light = [dataclasses.replace(p, ref_lsb=p.refs_bytes()) for p in plans]
         pickle.dump({"interface": interface, "plans": light, "quiet": quiet}, fh)
     rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
+    lanes, made = guest_interfaces(plans, interface)
     try:
-        return vm.run_in_vm([sys.executable, "-m", "rig.bus.guest", str(manifest), interface], rwdirs=rw,
-                            interfaces=[interface]), False
+        return vm.run_in_vm([sys.executable, "-m", "rig.bus.guest", str(manifest), *lanes], rwdirs=rw,
+                            interfaces=made), False
     except KeyboardInterrupt:
         return 130, True
     finally:
@@ -106,7 +178,6 @@ def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bo
 
 
 def _artifacts(run_dir: Path) -> str | None:
-    from rig.errors import RigError
     from rig.report.hooks import run_artifacts
 
     try:
@@ -224,7 +295,7 @@ def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | 
 
     The host's part of each run starts as soon as the guest has finished that run (_Follower)."""
     out_root.mkdir(parents=True, exist_ok=True)
-    plans = plan_all(cases, interface, out_root, mode, step_done)
+    plans = plan_all(cases, interface, out_root, mode, step_done, lanes=lane_count())
     follower = _Follower(cases, plans)
     follower.start()
     t_vm = time.monotonic()

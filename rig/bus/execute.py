@@ -23,6 +23,7 @@ import select
 import signal
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -194,7 +195,8 @@ def _start_host(plan: RunPlan, procs: Processes) -> _HostOutput:
     return _HostOutput(procs.host)
 
 
-def _start_plant(plan: RunPlan, procs: Processes, prog: Progress, server: PlantServer | None = None) -> None:
+def _start_plant(plan: RunPlan, procs: Processes, prog: Progress, server: PlantServer | None = None,
+                 stop: threading.Event | None = None) -> None:
     """Start the emulator and wait until every node has sent its boot-up frame."""
     p = protocol()
     hb_ids = {p.frame_id("heartbeat", n): n for n in plan.node_ids}
@@ -206,6 +208,8 @@ def _start_plant(plan: RunPlan, procs: Processes, prog: Progress, server: PlantS
         booted: set[int] = set()
         deadline = time.monotonic() + plan.boot_timeout_s
         while len(booted) < len(plan.node_ids):
+            if stop is not None and stop.is_set():
+                raise _Interrupted("stop requested")
             if plant.poll() is not None:
                 raise ProcessError(f"plant emulator exited with status {plant.returncode} before boot-up:\n"
                                    + _tail(plan.out_dir / "plant.log"))
@@ -231,13 +235,14 @@ def _pidfds(procs: Sequence[subprocess.Popen[bytes]]) -> list[int]:
 
 
 def _supervise(plan: RunPlan, procs: Processes, host: _HostOutput, prog: Progress,
-               on_cycle: OnCycle | None) -> tuple[int, str | None]:
+               on_cycle: OnCycle | None, stop: threading.Event | None = None) -> tuple[int, str | None]:
     """Follow the loop until the controller exits or another process dies: (last cycle, error).
 
     It sleeps until rig_host prints a progress line or a process exits (pidfds), not on a 20 ms
     poll: each wake-up of this Python process is CPU the loop's three processes do not get, and
     in the emulated VM that showed as stalls of the lock-step loop. An ``on_cycle`` hook is still
-    called at least every _SUPERVISE_S."""
+    called at least every _SUPERVISE_S. ``stop`` set (another lane was interrupted, rig.bus.guest)
+    ends the run as Ctrl-C does, within _IDLE_S."""
     assert procs.controller is not None and procs.plant is not None and procs.host is not None
     assert host.proc.stdout is not None
     fds = _pidfds([procs.controller, procs.plant, procs.host])
@@ -251,6 +256,8 @@ def _supervise(plan: RunPlan, procs: Processes, host: _HostOutput, prog: Progres
                     k = int(ln.split()[1])
             if on_cycle is not None:
                 on_cycle(k, procs)
+            if stop is not None and stop.is_set():
+                raise _Interrupted("stop requested")
             if procs.controller.poll() is not None:
                 return k, None
             if procs.plant.poll() is not None:
@@ -305,12 +312,15 @@ def record_run(plan: RunPlan, k: int, wall_s: float,
 
 
 def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle | None = None,
-            plant_server: PlantServer | None = None, record: bool = True) -> BusRun:
+            plant_server: PlantServer | None = None, record: bool = True,
+            stop: threading.Event | None = None) -> BusRun:
     """Run one plan over the bus. Never leaves a process behind; always writes the MCAP.
 
     ``on_cycle(k, processes)`` is called while the loop runs (tests use it to kill a process).
     ``plant_server``: a long-lived emulator to serve this run instead of a new process.
     ``record=False`` leaves the raw .canlog for :func:`record_run` (the host does it after the VM).
+    ``stop``: an event that, once set, interrupts the run as Ctrl-C does (lanes in one guest: a
+    signal reaches the main thread only).
     """
     prog = progress or Progress(quiet=True)
     out = plan.out_dir
@@ -339,12 +349,12 @@ def run_bus(plan: RunPlan, progress: Progress | None = None, on_cycle: OnCycle |
                                           plan.gateway_config, out,
                                           lambda cmd, log, so: _start(cmd, log, procs, so))
         st["rig_host_start"] = time.monotonic() - t0
-        _start_plant(plan, procs, prog, plant_server)
+        _start_plant(plan, procs, prog, plant_server, stop)
         st["plant_boot"] = time.monotonic() - t0 - st["rig_host_start"]
         prog.say(f"plant up; starting controller ({plan.mode}, {plan.cycles} cycles)")
         procs.controller = _start(plan.controller_cmd(), out / "controller.log", procs)
         t_start = time.monotonic()
-        k, error = _supervise(plan, procs, host, prog, on_cycle)
+        k, error = _supervise(plan, procs, host, prog, on_cycle, stop)
     except _Interrupted as exc:
         interrupted = True
         error = f"interrupted by {exc}"

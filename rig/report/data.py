@@ -128,23 +128,47 @@ def read_mcap(path: Path) -> tuple[list[Frame], dict[str, dict[str, str]], bool]
     return frames, meta, complete
 
 
+def read_mcap_metadata(path: Path) -> tuple[dict[str, dict[str, str]], bool]:
+    """(metadata, complete) of an MCAP from its summary's metadata index, without decoding the
+    messages; a file without a footer or that index gets read_mcap's whole read."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            if summary is not None and summary.metadata_indexes:
+                return {m.name: dict(m.metadata) for m in reader.iter_metadata()}, True
+    except Exception:  # noqa: BLE001, S110 - damaged or truncated: the whole read below says how
+        pass
+    _frames, meta, complete = read_mcap(path)
+    return meta, complete
+
+
 def read_frames(run_dir: Path) -> tuple[list[Frame], dict[str, dict[str, str]], str, list[str]]:
-    """(frames, metadata, source, notes) of a run folder; RunFolderError when it has no recording."""
+    """(frames, metadata, source, notes) of a run folder; RunFolderError when it has no recording.
+
+    The frames come from the raw recording.canlog where there is one (exact order and timestamps),
+    else recording.log, else the MCAP; the metadata always from the MCAP."""
     if not run_dir.is_dir():
         raise RunFolderError(f"{run_dir}: no such run folder")
     notes: list[str] = []
     meta: dict[str, dict[str, str]] = {}
     mcap_path = run_dir / "recording.mcap"
     mcap_frames: list[Frame] = []
+    canlog = run_dir / "recording.canlog"
+    has_canlog = canlog.is_file() and canlog.stat().st_size >= 24
     if mcap_path.is_file():
         try:
-            mcap_frames, meta, complete = read_mcap(mcap_path)
+            if has_canlog:  # the frames come from the canlog: only the metadata is needed
+                meta, complete = read_mcap_metadata(mcap_path)
+            else:
+                mcap_frames, meta, complete = read_mcap(mcap_path)
             if not complete:
                 notes.append(f"{mcap_path.name} is truncated")
         except RunFolderError as exc:
             notes.append(str(exc))
-    canlog = run_dir / "recording.canlog"
-    if canlog.is_file() and canlog.stat().st_size >= 24:
+    if has_canlog:
         return read_canlog(canlog, _tx_ids()), meta, "recording.canlog", notes
     cand = run_dir / "recording.log"
     if cand.is_file():

@@ -14,7 +14,7 @@ from rig.cli import main as rig_main
 from rig.record.canlog import read_canlog
 from rig.record.logformats import FORMATS, LogFormatError, read_log, write_log
 from rig.record.mcapfile import read_topics
-from rig.report.data import RunFolderError, load_run, read_frames
+from rig.report.data import RunFolderError, load_run, read_frames, read_mcap, read_mcap_metadata
 from rig.report.figures import write_figures
 from rig.report.suite import cases_from_suite_json
 
@@ -69,6 +69,21 @@ def test_truncated_mcap_gives_frames_up_to_its_end(synthetic_runs: dict[str, Pat
     assert source == "recording.mcap" and len(frames) > 0 and any("truncated" in n for n in notes)
     rd = load_run(d, REPO / "scenarios" / "nominal_wr1.toml")
     assert rd.partial
+
+
+def test_metadata_from_the_index_equals_the_whole_read(synthetic_runs: dict[str, Path], tmp_path: Path) -> None:
+    """Beside a .canlog the report reads only the MCAP's metadata (its summary index): the same
+    metadata as decoding the whole file; a truncated file falls back to the whole read."""
+    src = synthetic_runs["nominal_wr1"] / "recording.mcap"
+    _frames, meta, complete = read_mcap(src)
+    assert complete and meta["run"]["scenario"] == "nominal_wr1"
+    assert read_mcap_metadata(src) == (meta, True)
+    cut = tmp_path / "cut.mcap"
+    raw = src.read_bytes()
+    cut.write_bytes(raw[: len(raw) // 2])
+    assert read_mcap_metadata(cut) == (read_mcap(cut)[1], False)
+    frames, meta2, source, notes = read_frames(synthetic_runs["nominal_wr1"])
+    assert source == "recording.canlog" and meta2 == meta and not notes and frames
 
 
 @pytest.mark.parametrize("content", [None, b"", b"not an mcap at all"])
