@@ -173,6 +173,9 @@ def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bo
                             interfaces=made), False
     except KeyboardInterrupt:
         return 130, True
+    except vm.Terminated:  # SIGTERM: the guest is stopped; what it finished is still scored
+        print("rig: terminated (SIGTERM); the guest was stopped", file=sys.stderr)
+        return 143, True
     finally:
         manifest.unlink(missing_ok=True)
 

@@ -24,6 +24,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from rig.errors import RigError
@@ -148,6 +149,29 @@ def fast_boot_option(cmd: list[str]) -> tuple[str | None, str]:
     return append_override(new), ""
 
 
+class Terminated(Exception):
+    """SIGTERM arrived during run_in_vm: raised after its cleanup has stopped the guest."""
+
+
+def _terminated(_signum: int, _frame: object) -> None:
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_unwinds() -> Iterator[None]:
+    """SIGTERM raises Terminated while the guest runs (in the main thread, where a handler can be
+    set), so that the cleanup runs and no QEMU is left behind; the old handler after."""
+    try:
+        old = signal.signal(signal.SIGTERM, _terminated)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 PRECOMPILED = ("rig", "plant_py", "protocol", "tests", "bench", "scripts")  # the project's Python
 
 
@@ -206,7 +230,7 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     # from its start instead of appending to it.
     deadline = None if timeout_s is None else t0 + timeout_s
     out = sys.stdout.buffer
-    with open(os.devnull, "rb") as devnull:
+    with open(os.devnull, "rb") as devnull, _sigterm_unwinds():
         # Own process group: a timeout or Ctrl-C ends vng *and* its QEMU child.
         proc = subprocess.Popen(cmd, stdin=devnull, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 start_new_session=True)
@@ -252,23 +276,14 @@ def main(args: list[str] | None = None) -> int:
     argv = ns.command[1:] if ns.command[:1] == ["--"] else ns.command
     if not argv:
         ap.error("no command given (use: python -m rig.bus.vm -- COMMAND ...)")
-    signal.signal(signal.SIGTERM, _terminated)  # run_in_vm's cleanup must run: no QEMU left behind
     try:
         return run_in_vm(argv, ns.rwdir, ns.interface, ns.cpus, ns.memory, ns.timeout_s)
     except RigError as exc:
         print(f"rig.bus.vm: {exc}", file=sys.stderr)
         return 1
-    except _Terminated:
+    except Terminated:
         print("rig.bus.vm: terminated (SIGTERM); the guest was stopped", file=sys.stderr)
         return 143
-
-
-class _Terminated(Exception):
-    """SIGTERM arrived: unwinds through run_in_vm's finally, which kills the guest's process group."""
-
-
-def _terminated(_signum: int, _frame: object) -> None:
-    raise _Terminated()
 
 
 if __name__ == "__main__":

@@ -6,8 +6,10 @@ from __future__ import annotations
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -127,3 +129,55 @@ def test_the_guest_script_raises_each_interface_with_busybox_ip_when_there_is_on
     for i in ("vcan0", "vcan1"):
         assert f"{ip} link add dev {i} type vcan && {ip} link set up {i}" in script.splitlines()
     assert "python3 -c 'print('\"'\"'a b'\"'\"')'" in script.splitlines()
+
+
+_TERM_CHILD = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from rig.bus import vm
+pidfile = sys.argv[2]
+qemu = ("import subprocess, sys, time; p = subprocess.Popen(['sleep', '60']); "
+        "open(sys.argv[1], 'w').write(str(p.pid)); print('up', flush=True); time.sleep(60)")
+vm.find_guest_kernel = lambda: Path("/boot/vmlinuz-fake")
+vm.precompile = lambda *a, **k: 0
+vm.shutil.which = lambda name: "/bin/true"
+vm.vng_command = lambda *a, **k: [sys.executable, "-c", qemu, pidfile]
+vm.fast_boot_option = lambda cmd: (None, "test")
+try:
+    vm.run_in_vm(["true"], rwdirs=[Path(pidfile).parent])
+except vm.Terminated:
+    sys.exit(143)
+sys.exit(0)
+"""
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state in ("Z", "X")  # a zombie nobody reaps here is not running
+
+
+def test_sigterm_to_the_caller_stops_the_guest(tmp_path: Path) -> None:
+    """`rig run` on this kernel terminated with SIGTERM (a CI timeout, kill): run_in_vm's cleanup
+    kills vng and QEMU's process group and raises Terminated, instead of dying and leaving them."""
+    pidfile = tmp_path / "qemu.pid"
+    child = subprocess.Popen([sys.executable, "-c", _TERM_CHILD, str(Path(vm.__file__).parents[2]),
+                              str(pidfile)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == b"up"
+        qemu_pid = int(pidfile.read_text())
+        child.send_signal(signal.SIGTERM)
+        assert child.wait(20) == 143
+        for _ in range(100):
+            if _gone(qemu_pid):
+                break
+            time.sleep(0.05)
+        assert _gone(qemu_pid), "the guest's process group was left running"
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
