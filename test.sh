@@ -38,7 +38,7 @@ step "$PY" -m pytest -m "unit or sim" -p no:cacheprovider
 # tests marked `realtime` run in a third guest with the machine to themselves.
 HIL_A=(tests/hil/test_gateway.py tests/hil/test_canopen.py tests/hil/test_canopen_csv.py
        tests/hil/test_canopen_decode.py tests/hil/test_cia402_controller.py
-       tests/hil/test_step_done.py)
+       tests/hil/test_step_done.py tests/hil/test_lanes.py)
 hil_vm() {  # NAME PYTEST-ARGS...: one guest running pytest (exec: call it in a subshell or with &)
   local name=$1; shift
   exec "$PY" -m rig.bus.vm --timeout-s 2400 -- "$PY" -m pytest -p no:cacheprovider --durations=15 \

@@ -81,10 +81,19 @@ def _print(total_s: float, out: Path, label: str) -> None:
         rows.append(("VM boot + guest Python start-up (guest uptime at the executor's start)",
                      g["uptime_at_start_s"]))
         rows.append(("guest imports (rig.bus.execute, plant server client)", g["imports_s"]))
+    lanes = int(g.get("lanes") or 1)
+    stage_rows = []
     for key, name in STAGES:
         host_rows = "record_score_s" in h or "host_after_vm_s" in h  # the host's stages are in those rows
         if key in tot and not (key in ("mcap_host", "extract_score", "report") and host_rows):
-            rows.append((f"{name} [sum over {n} runs]", tot[key]))
+            stage_rows.append((f"{name} [sum over {n} runs]", tot[key]))
+    if lanes > 1 and g.get("runs"):  # the runs' stages overlap: the guest's wall time in two rows
+        solo = [r for r in g["runs"] if r.get("name") in _realtime_names(out)]
+        t_solo = min((r["t_start_s"] for r in solo), default=g["wall_s"])
+        rows.append((f"guest: the lock-step runs in {lanes} lanes side by side (wall)", t_solo))
+        rows.append(("guest: the real-time runs alone after them (wall)", g["wall_s"] - t_solo))
+    else:
+        rows += stage_rows
     if h:
         if "host_after_vm_s" in h:
             rows.append(("host after the VM: MCAP, extraction, scoring, candump logs, figures (every core)",
@@ -99,6 +108,10 @@ def _print(total_s: float, out: Path, label: str) -> None:
     print(f"{label}: {n} scenarios in {total_s:.1f} s (from outside)")
     for name, v in rows:
         print(f"  {v:8.2f} s  {name}")
+    if lanes > 1:
+        print(f"  the runs' own stages, summed over the runs of all {lanes} lanes (they overlap):")
+        for name, v in stage_rows:
+            print(f"    {v:8.2f} s  {name}")
     if "runs_scored_during_vm" in h:
         print(f"  host work while the VM ran (not in the rows above): {h['runs_scored_during_vm']} runs "
               f"recorded and scored, {h['reports_during_vm']} reported")
@@ -117,13 +130,31 @@ def _print(total_s: float, out: Path, label: str) -> None:
           "(VM boot included)")
 
 
+def _realtime_names(out: Path) -> set[str]:
+    names = set()
+    for d in out.iterdir():
+        with _suppress():
+            summ = json.loads((d / "summary.json").read_text())
+            if summ.get("mode") == "realtime":
+                names.add(summ.get("name") or summ.get("scenario"))
+    return names
+
+
+def _suppress() -> Any:
+    import contextlib
+
+    return contextlib.suppress(OSError, ValueError, AttributeError)
+
+
 def _per_run(g: dict[str, Any]) -> None:
     """One line per run in the guest: its start-up stages (the cia402 ones included)."""
     print(f"  per run in the guest (served emulator started {g.get('plant_server_starts', '?')} time(s)):")
-    print(f"    {'scenario':24s} {'rig_host':>8s} {'plant':>8s} {'loop':>8s} {'stop':>8s} {'whole':>8s}")
+    print(f"    {'scenario':24s} {'lane':>4s} {'start':>7s} {'rig_host':>8s} {'plant':>8s} {'loop':>8s} "
+          f"{'stop':>8s} {'whole':>8s}")
     keys = ("rig_host_start", "plant_boot", "loop", "stop", "case_s")
-    for r in g["runs"]:
-        print(f"    {r.get('name', '?'):24s} " + " ".join(f"{float(r.get(k, 0.0)):8.2f}" for k in keys))
+    for r in sorted(g["runs"], key=lambda r: float(r.get("t_start_s", 0.0))):
+        print(f"    {r.get('name', '?'):24s} {r.get('lane', 0):>4} {float(r.get('t_start_s', 0.0)):7.2f} "
+              + " ".join(f"{float(r.get(k, 0.0)):8.2f}" for k in keys))
 
 
 def main() -> None:

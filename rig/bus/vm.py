@@ -172,32 +172,6 @@ def _sigterm_unwinds() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-PRECOMPILED = ("rig", "plant_py", "protocol", "tests", "bench", "scripts")  # the project's Python
-
-
-def precompile(root: Path = REPO, packages: tuple[str, ...] = PRECOMPILED) -> int:
-    """Write the project's bytecode (``__pycache__``, git-ignored) on the host before the boot: the
-    guest then reads each module's .pyc instead of compiling its source, at ~40x the native cost
-    (docs/hil.md, "Bytecode"); the guest itself writes none (PYTHONDONTWRITEBYTECODE). Only
-    modules whose .pyc is missing or stale are compiled. Returns how many files failed (a syntax
-    error is then reported by the import that needs the file, as without this)."""
-    import compileall
-    import io
-
-    failed = 0
-    for name in packages:
-        d = root / name
-        if not d.is_dir():
-            continue
-        with contextlib.redirect_stdout(io.StringIO()):
-            try:
-                ok = compileall.compile_dir(str(d), quiet=2, workers=1)
-            except OSError:
-                ok = False
-        failed += not ok
-    return failed
-
-
 def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: list[str] | None = None,
               cpus: int = 2, memory: str = "2G", timeout_s: float | None = None) -> int:
     """Boot the guest, run argv inside it with vcan up, return its exit status."""
@@ -210,7 +184,6 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     if shutil.which("qemu-system-x86_64") is None:
         raise RigError("qemu-system-x86_64 is not installed: run scripts/setup.sh")
     kernel = find_guest_kernel()
-    precompile()
     dirs = [Path(d).resolve() for d in (rwdirs or [REPO])]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)

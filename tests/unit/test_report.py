@@ -71,7 +71,8 @@ def test_truncated_mcap_gives_frames_up_to_its_end(synthetic_runs: dict[str, Pat
     assert rd.partial
 
 
-def test_metadata_from_the_index_equals_the_whole_read(synthetic_runs: dict[str, Path], tmp_path: Path) -> None:
+def test_metadata_from_the_index_equals_the_whole_read(synthetic_runs: dict[str, Path],
+                                                        tmp_path: Path) -> None:
     """Beside a .canlog the report reads only the MCAP's metadata (its summary index): the same
     metadata as decoding the whole file; a truncated file falls back to the whole read."""
     src = synthetic_runs["nominal_wr1"] / "recording.mcap"

@@ -140,7 +140,6 @@ pidfile = sys.argv[2]
 qemu = ("import subprocess, sys, time; p = subprocess.Popen(['sleep', '60']); "
         "open(sys.argv[1], 'w').write(str(p.pid)); print('up', flush=True); time.sleep(60)")
 vm.find_guest_kernel = lambda: Path("/boot/vmlinuz-fake")
-vm.precompile = lambda *a, **k: 0
 vm.shutil.which = lambda name: "/bin/true"
 vm.vng_command = lambda *a, **k: [sys.executable, "-c", qemu, pidfile]
 vm.fast_boot_option = lambda cmd: (None, "test")

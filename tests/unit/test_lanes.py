@@ -1,0 +1,130 @@
+"""Lanes without a bus: how rig.vmrun spreads a suite's plans over interfaces and what the guest's
+executor (rig.bus.guest.execute) does with them: lanes side by side, real-time runs alone after,
+an interrupted lane stopping the others (docs/hil.md "Lanes"). Over vcan: tests/hil/test_lanes.py."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rig import vmrun
+from rig.bus import guest
+from rig.bus.execute import BusRun
+from rig.bus.plan import RunPlan
+from rig.errors import ConfigError
+
+pytestmark = pytest.mark.unit
+
+
+def _plan(tmp: Path, name: str, iface: str = "vcan0", mode: str = "lockstep", cycles: int = 150,
+          gateway: bool = False) -> RunPlan:
+    d = tmp / name
+    d.mkdir(parents=True, exist_ok=True)
+    return RunPlan(name=name, interface=iface, mode=mode, dt_s=0.02, cycles=cycles,
+                   controller_config=Path("c.ini"), node_ids=(1, 2, 3, 4), ref_lsb=b"", out_dir=d,
+                   gateway_config="x" if gateway else None)
+
+
+def test_lane_interfaces_and_count(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert vmrun.lane_interfaces("vcan0", 3) == ["vcan0", "vcan2", "vcan4"]
+    assert vmrun.lane_interfaces("vcan1", 2) == ["vcan1", "vcan3"]
+    assert vmrun.lane_interfaces("vcan0", 1) == ["vcan0"]
+    assert vmrun.lane_interfaces("can0", 2) == ["can0"], "not a vcanN: one lane"
+    monkeypatch.delenv("RIG_VM_LANES", raising=False)
+    assert vmrun.lane_count() == vmrun.DEFAULT_LANES
+    monkeypatch.setenv("RIG_VM_LANES", "3")
+    assert vmrun.lane_count() == 3
+    for bad in ("0", "9", "two"):
+        monkeypatch.setenv("RIG_VM_LANES", bad)
+        with pytest.raises(ConfigError, match="RIG_VM_LANES"):
+            vmrun.lane_count()
+
+
+def test_plans_are_balanced_over_the_lanes_and_real_time_stays_on_lane_0(tmp_path: Path) -> None:
+    plans = [_plan(tmp_path, "long", cycles=1000), _plan(tmp_path, "a"), _plan(tmp_path, "b"),
+             _plan(tmp_path, "rt", mode="realtime"), _plan(tmp_path, "c"),
+             _plan(tmp_path, "gw", gateway=True)]
+    lanes = vmrun.assign_lanes(plans, 2)
+    assert lanes == [0, 1, 1, 0, 1, 1]  # the long one alone on lane 0; real time on lane 0
+    plans = [dataclasses.replace(p, interface=["vcan0", "vcan2"][ln])
+             for p, ln in zip(plans, lanes, strict=True)]
+    used, made = vmrun.guest_interfaces(plans, "vcan0")
+    assert used == ["vcan0", "vcan2"] and made == ["vcan0", "vcan2", "vcan3"]  # vcan3: gw's drive side
+
+
+class _FakeServer:
+    """PlantServer's interface, without a process."""
+
+    instances: list[_FakeServer] = []
+
+    def __init__(self, interface: str, log: Path | None = None) -> None:
+        self.interface, self.starts, self.proc = interface, 0, None
+        _FakeServer.instances.append(self)
+
+    def start(self) -> None:
+        self.starts += 1
+
+    def adopt(self, proc: Any, fh: Any) -> None:
+        self.starts += 1
+
+    def close(self) -> None:
+        pass
+
+
+def _fake_run_bus(log: list[tuple[str, str, float, float]], hang: str | None = None):  # noqa: ANN202
+    def run_bus(plan: RunPlan, prog: Any = None, plant_server: Any = None, record: bool = True,
+                stop: threading.Event | None = None) -> BusRun:
+        t0 = time.monotonic()
+        if plan.name == hang:  # stands for Ctrl-C in this lane
+            raise KeyboardInterrupt("interrupted by SIGINT")
+        end = t0 + 0.15
+        while time.monotonic() < end:
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt("stop requested")
+            time.sleep(0.01)
+        log.append((plan.name, plant_server.interface, t0, time.monotonic()))
+        return BusRun(plan=plan, frames=[], mcap_path=plan.out_dir / "recording.mcap",
+                      cycles_done=plan.cycles, wall_s=0.15, controller_rc=0, plant_rc=0,
+                      controller_stats=None, plant_stats=None, error=None, stages={"loop": 0.15})
+    return run_bus
+
+
+def test_lanes_overlap_and_real_time_runs_alone_after_them(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    log: list[tuple[str, str, float, float]] = []
+    monkeypatch.setattr(guest, "run_bus", _fake_run_bus(log))
+    monkeypatch.setattr(guest, "PlantServer", _FakeServer)
+    plans = [_plan(tmp_path, "a0"), _plan(tmp_path, "b0", "vcan2"), _plan(tmp_path, "rt", mode="realtime"),
+             _plan(tmp_path, "a1"), _plan(tmp_path, "b1", "vcan2")]
+    assert guest.lanes_of(plans) == ([[0, 3], [1, 4]], [2])
+    assert guest.execute("vcan0", plans, tmp_path, quiet=True) == 0
+    when = {name: (iface, t0, t1) for name, iface, t0, t1 in log}
+    assert when["a0"][0] == when["a1"][0] == when["rt"][0] == "vcan0" and when["b0"][0] == "vcan2"
+    assert when["b0"][1] < when["a0"][2] and when["a0"][1] < when["b0"][2], "the lanes overlap"
+    assert when["rt"][1] >= max(when[n][2] for n in ("a0", "a1", "b0", "b1")), "real time after the lanes"
+    for p in plans:
+        assert json.loads((p.out_dir / guest.BUS_JSON).read_text())["error"] is None
+    timing = json.loads((tmp_path / "guest_timing.json").read_text())
+    assert timing["lanes"] == 2 and [r["name"] for r in timing["runs"]] == [p.name for p in plans]
+
+
+def test_an_interrupted_lane_stops_the_other_and_real_time_does_not_start(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    log: list[tuple[str, str, float, float]] = []
+    monkeypatch.setattr(guest, "run_bus", _fake_run_bus(log, hang="b0"))
+    monkeypatch.setattr(guest, "PlantServer", _FakeServer)
+    plans = [_plan(tmp_path, "a0"), _plan(tmp_path, "b0", "vcan2"), _plan(tmp_path, "a1"),
+             _plan(tmp_path, "a2"), _plan(tmp_path, "rt", mode="realtime")]
+    assert guest.execute("vcan0", plans, tmp_path, quiet=True) == 130
+    b0 = json.loads((plans[1].out_dir / guest.BUS_JSON).read_text())
+    assert b0["interrupted"] and "interrupted" in b0["error"]
+    a0 = json.loads((plans[0].out_dir / guest.BUS_JSON).read_text())
+    assert a0["interrupted"], "lane 0's current run was stopped too"
+    for p in (plans[2], plans[3], plans[4]):  # lane 0's next runs and the real-time one never started
+        assert not (p.out_dir / guest.BUS_JSON).exists(), p.name
