@@ -128,10 +128,26 @@ def test_every_fault_at_once_30s(vcan: str, tmp_path: Path, plant_server: PlantS
     assert sum(len(v) for v in topics.values()) > 1500 * 8
 
 
+def _set_link(iface: str, up: bool) -> None:
+    """`ip link set IFACE up/down` as one ioctl (SIOCSIFFLAGS): microseconds, where starting
+    iproute2's `ip` took 1.3 s and more in a loaded guest, long enough for a lock-step run to end
+    before the link went down (seen in CI)."""
+    import fcntl
+    import socket
+    import struct
+
+    siocgifflags, siocsifflags, iff_up = 0x8913, 0x8914, 0x1
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        ifr = fcntl.ioctl(s, siocgifflags, struct.pack("16sH22x", iface.encode(), 0))
+        flags = struct.unpack("16sH22x", ifr)[1]
+        flags = flags | iff_up if up else flags & ~iff_up
+        fcntl.ioctl(s, siocsifflags, struct.pack("16sH22x", iface.encode(), flags))
+
+
 def test_interface_down_controller_exits_1_within_60ms(vcan: str, tmp_path: Path) -> None:
-    """`ip link set vcan0 down` mid-run: the controller sees ENETDOWN (poll error or write), says
-    so, tries 0 V, exits 1; the time from the link going down to its exit is measured here."""
-    import subprocess
+    """The link goes down mid-run (SIOCSIFFLAGS, as `ip link set vcan0 down`): the controller sees
+    ENETDOWN (poll error or write), says so, tries 0 V, exits 1; the time from the link going down
+    to its exit is measured here."""
     import time
 
     seen: dict[str, float] = {}
@@ -141,7 +157,7 @@ def test_interface_down_controller_exits_1_within_60ms(vcan: str, tmp_path: Path
         if k < 60 or "down" in seen or ctrl is None:
             return
         t0 = time.monotonic()
-        subprocess.run(["ip", "link", "set", vcan, "down"], check=True)
+        _set_link(vcan, up=False)
         seen["down"] = time.monotonic()
         try:
             ctrl.wait(5.0)
@@ -152,13 +168,12 @@ def test_interface_down_controller_exits_1_within_60ms(vcan: str, tmp_path: Path
     try:
         res = run_scenario(REPO / "scenarios" / "nominal_wr1.toml", vcan, tmp_path, on_cycle=on_cycle)
     finally:
-        subprocess.run(["ip", "link", "set", vcan, "up"], check=True)
+        _set_link(vcan, up=True)
     log = (res.out_dir / "controller.log").read_text()
     reaction = seen["exit"] - seen["down"]
-    # `ip` returns after the kernel took the link down; under a loaded VM it alone can take longer
-    # than the reaction, so the figure is from its return (an upper bound would add ip_s)
+    # the ioctl returns after the kernel took the link down, so the figure is from its return
     own = (res.controller_stats or {}).get("bus_error_to_exit_ms")
-    print(f"link down -> controller exit: {reaction * 1e3:.1f} ms after `ip` returned (ip: "
+    print(f"link down -> controller exit: {reaction * 1e3:.1f} ms after the ioctl returned (ioctl: "
           f"{seen['ip_s'] * 1e3:.1f} ms); controller: {own} ms from the error to its exit\n{log}")
     assert "down" in seen
     assert f"{vcan}: " in log and "bus error: 0 V (shutdown)" in log, log
