@@ -159,12 +159,6 @@ def guest_interfaces(plans: list[RunPlan], interface: str) -> tuple[list[str], l
     return lanes, made
 
 
-def guest_python() -> list[str]:
-    """The executor's interpreter in the guest: ``python -S`` (no site processing, seconds there;
-    rig.bus.plantspawn) unless RIG_VM_SITE=1."""
-    return [sys.executable] if os.environ.get("RIG_VM_SITE") == "1" else [sys.executable, "-S"]
-
-
 def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool) -> tuple[int, bool]:
     """Boot the VM once and execute every plan there: (guest status, interrupted on the host)."""
     manifest = out_root / MANIFEST
@@ -175,11 +169,8 @@ def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bo
     rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
     lanes, made = guest_interfaces(plans, interface)
     try:
-        py = guest_python()
-        # -S: no editable-install finder either, so the repository goes on the path explicitly
-        env = {"PYTHONPATH": str(REPO)} if "-S" in py else None
-        return vm.run_in_vm([*py, "-m", "rig.bus.guest", str(manifest), *lanes], rwdirs=rw,
-                            interfaces=made, env=env), False
+        return vm.run_in_vm([sys.executable, "-m", "rig.bus.guest", str(manifest), *lanes], rwdirs=rw,
+                            interfaces=made), False
     except KeyboardInterrupt:
         return 130, True
     except vm.Terminated:  # SIGTERM: the guest is stopped; what it finished is still scored

@@ -43,10 +43,6 @@ def _uptime_s() -> float:
 
 _UPTIME_AT_START = _uptime_s()  # guest boot + the interpreter's own start-up, before the imports
 
-from rig.bus.plantspawn import add_site_packages  # noqa: E402 (light: the standard library only)
-
-add_site_packages()  # started with -S (rig.vmrun): site-packages without its .pth files
-
 
 def _early_servers(argv: list[str]) -> dict[str, Any]:
     """``MANIFEST INTERFACE...``: start the served emulator of each lane now, before this process's

@@ -54,12 +54,10 @@ def find_guest_kernel() -> Path:
                    "scripts/setup.sh does it)")
 
 
-def guest_script(argv: list[str], interfaces: list[str], cwd: Path,
-                 env_extra: dict[str, str] | None = None) -> str:
+def guest_script(argv: list[str], interfaces: list[str], cwd: Path) -> str:
     """The shell script the guest runs: bring up vcan, then exec the command with the host's PATH."""
     py_bin = str(Path(sys.executable).parent)
     env = [f"export {k}={shlex.quote(os.environ[k])}" for k in _PASS_ENV if k in os.environ]
-    env += [f"export {k}={shlex.quote(v)}" for k, v in (env_extra or {}).items()]
     # busybox's ip starts in ~0.07 s in the guest, iproute2's in ~1.3 s (its libraries are read
     # over 9p; docs/hil.md)
     ip = f"{BUSYBOX} ip" if os.access(BUSYBOX, os.X_OK) else "ip"
@@ -175,8 +173,7 @@ def _sigterm_unwinds() -> Iterator[None]:
 
 
 def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: list[str] | None = None,
-              cpus: int = 2, memory: str = "2G", timeout_s: float | None = None,
-              env: dict[str, str] | None = None) -> int:
+              cpus: int = 2, memory: str = "2G", timeout_s: float | None = None) -> int:
     """Boot the guest, run argv inside it with vcan up, return its exit status."""
     vng = shutil.which("vng")
     if vng is None:
@@ -193,7 +190,7 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     t0 = time.monotonic()
     print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation) "
           f"with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
-    script = guest_script(argv, interfaces or ["vcan0"], Path.cwd(), env)
+    script = guest_script(argv, interfaces or ["vcan0"], Path.cwd())
     cmd = vng_command(vng, kernel, dirs, cpus, memory, script)
     # Our own PID 1 instead of virtme-ng-init, whose udev coldplug and systemd-tmpfiles take ~7 s.
     override, why_not = fast_boot_option(cmd)

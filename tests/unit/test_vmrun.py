@@ -24,8 +24,8 @@ def test_the_guest_gets_light_plans_and_runs_it_never_started_are_not_results(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     seen: dict[str, object] = {}
 
-    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str], **kw: object) -> int:
-        job = pickle.loads(Path(argv[argv.index("rig.bus.guest") + 1]).read_bytes())
+    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
+        job = pickle.loads(Path(argv[3]).read_bytes())
         seen.update(job)
         return 1  # the guest failed before running anything
 
@@ -41,8 +41,8 @@ def test_the_guest_gets_light_plans_and_runs_it_never_started_are_not_results(
 
 def test_an_interrupted_run_is_recorded_and_scored_as_far_as_it_went(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str], **kw: object) -> int:
-        plan = pickle.loads(Path(argv[argv.index("rig.bus.guest") + 1]).read_bytes())["plans"][0]
+    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
+        plan = pickle.loads(Path(argv[3]).read_bytes())["plans"][0]
         plan.canlog.write_bytes(b"")  # the run had started: rig_host created its log
         raise KeyboardInterrupt
 
@@ -78,10 +78,9 @@ def _two_runs_vm(monkeypatch: pytest.MonkeyPatch, wait_s: float) -> dict[str, bo
     run 2; seen["scored_during_vm"] says whether the host did."""
     seen: dict[str, bool] = {}
 
-    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str], **kw: object) -> int:
-        plans = pickle.loads(Path(argv[argv.index("rig.bus.guest") + 1]).read_bytes())["plans"]
-        # the executor starts the served emulator on it before its imports
-        assert argv[argv.index("rig.bus.guest") + 2] == "vcan0"
+    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
+        plans = pickle.loads(Path(argv[3]).read_bytes())["plans"]
+        assert argv[4] == "vcan0"  # the executor starts the served emulator on it before its imports
         _guest_finishes(plans[0])
         seen["scored_during_vm"] = _wait_for(plans[0].out_dir / "summary.json", wait_s)
         _guest_finishes(plans[1])
@@ -108,8 +107,8 @@ def test_the_host_keeps_off_the_cores_while_the_guest_runs_a_real_time_scenario(
     cases = [load_case(REPO / "scenarios" / n) for n in ("nominal_wr1.toml", "realtime_wr1.toml")]
     seen: dict[str, bool] = {}
 
-    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str], **kw: object) -> int:
-        plans = pickle.loads(Path(argv[argv.index("rig.bus.guest") + 1]).read_bytes())["plans"]
+    def fake_vm(argv: list[str], rwdirs: list[Path], interfaces: list[str]) -> int:
+        plans = pickle.loads(Path(argv[3]).read_bytes())["plans"]
         assert plans[1].mode == "realtime"
         _guest_finishes(plans[0])  # the guest is now on the real-time run
         seen["scored_during_realtime"] = _wait_for(plans[0].out_dir / "summary.json", 1.5)
