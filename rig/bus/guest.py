@@ -111,6 +111,17 @@ class _Lane:
         if lanes > 1:
             self.prog.tty = False  # two lanes' progress lines: no carriage-return updates
         self.rc = 0
+        self.error: Exception | None = None
+
+    def run_guarded(self, plans: list[RunPlan], indices: list[int], total: int, timing: dict[str, Any],
+                    stop: threading.Event, pin: bool) -> None:
+        """:meth:`run` in a lane's thread: an exception of its own stops every lane and is raised
+        again by the main thread (execute)."""
+        try:
+            self.run(plans, indices, total, timing, stop, pin)
+        except Exception as exc:  # noqa: BLE001 - handed to the main thread
+            self.error = exc
+            stop.set()
 
     def run(self, plans: list[RunPlan], indices: list[int], total: int, timing: dict[str, Any],
             stop: threading.Event | None = None, pin: bool = False) -> None:
@@ -183,8 +194,8 @@ def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = F
         elif work:
             stop = threading.Event()
             pin = os.environ.get("RIG_VM_PIN") == "1"
-            threads = [threading.Thread(target=ln.run, args=(plans, ix, len(plans), timing, stop, pin),
-                                        name=f"lane{ln.n}", daemon=True) for ln, ix in work]
+            threads = [threading.Thread(target=ln.run_guarded, name=f"lane{ln.n}", daemon=True,
+                                        args=(plans, ix, len(plans), timing, stop, pin)) for ln, ix in work]
             for th in threads:
                 th.start()
             try:
@@ -196,6 +207,9 @@ def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = F
                 for th in threads:
                     th.join()
                 rc = 130
+        for ln in lanes:
+            if ln.error is not None:  # a lane's own failure (not a run's): the others were stopped
+                raise ln.error
         rc = rc or max(ln.rc for ln in lanes)
         if solo and not rc:  # real time alone: nothing else runs while its timing is measured
             solo_lane = by_iface.get(plans[solo[0]].interface, lanes[0])

@@ -77,12 +77,15 @@ class _FakeServer:
         pass
 
 
-def _fake_run_bus(log: list[tuple[str, str, float, float]], hang: str | None = None):  # noqa: ANN202
+def _fake_run_bus(log: list[tuple[str, str, float, float]], hang: str | None = None,  # noqa: ANN202
+                  broken: str | None = None):
     def run_bus(plan: RunPlan, prog: Any = None, plant_server: Any = None, record: bool = True,
                 stop: threading.Event | None = None) -> BusRun:
         t0 = time.monotonic()
         if plan.name == hang:  # stands for Ctrl-C in this lane
             raise KeyboardInterrupt("interrupted by SIGINT")
+        if plan.name == broken:  # the lane's own code fails (not a run's error)
+            raise RuntimeError("lane broke")
         end = t0 + 0.15
         while time.monotonic() < end:
             if stop is not None and stop.is_set():
@@ -128,3 +131,15 @@ def test_an_interrupted_lane_stops_the_other_and_real_time_does_not_start(
     assert a0["interrupted"], "lane 0's current run was stopped too"
     for p in (plans[2], plans[3], plans[4]):  # lane 0's next runs and the real-time one never started
         assert not (p.out_dir / guest.BUS_JSON).exists(), p.name
+
+
+def test_a_lane_that_breaks_stops_the_other_and_the_error_reaches_the_caller(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    log: list[tuple[str, str, float, float]] = []
+    monkeypatch.setattr(guest, "run_bus", _fake_run_bus(log, broken="b0"))
+    monkeypatch.setattr(guest, "PlantServer", _FakeServer)
+    plans = [_plan(tmp_path, "a0"), _plan(tmp_path, "b0", "vcan2"), _plan(tmp_path, "a1")]
+    with pytest.raises(RuntimeError, match="lane broke"):
+        guest.execute("vcan0", plans, tmp_path, quiet=True)
+    assert json.loads((plans[0].out_dir / guest.BUS_JSON).read_text())["interrupted"]
+    assert not (plans[2].out_dir / guest.BUS_JSON).exists()
