@@ -88,7 +88,7 @@ def _print(total_s: float, out: Path, label: str) -> None:
         if key in tot and not (key in ("mcap_host", "extract_score", "report") and host_rows):
             stage_rows.append((f"{name} [sum over {n} runs]", tot[key]))
     if lanes > 1 and g.get("runs"):  # the runs' stages overlap: the guest's wall time in two rows
-        solo = [r for r in g["runs"] if r.get("name") in _realtime_names(out)]
+        solo = [r for r in g["runs"] if r.get("mode") == "realtime"]
         t_solo = min((r["t_start_s"] for r in solo), default=g["wall_s"])
         rows.append((f"guest: the lock-step runs in {lanes} lanes side by side (wall)", t_solo))
         rows.append(("guest: the real-time runs alone after them (wall)", g["wall_s"] - t_solo))
@@ -128,22 +128,6 @@ def _print(total_s: float, out: Path, label: str) -> None:
     over = total_s - loop
     print(f"  overhead beyond the control loops: {over:.1f} s = {over / max(n, 1):.2f} s per scenario "
           "(VM boot included)")
-
-
-def _realtime_names(out: Path) -> set[str]:
-    names = set()
-    for d in out.iterdir():
-        with _suppress():
-            summ = json.loads((d / "summary.json").read_text())
-            if summ.get("mode") == "realtime":
-                names.add(summ.get("name") or summ.get("scenario"))
-    return names
-
-
-def _suppress() -> Any:
-    import contextlib
-
-    return contextlib.suppress(OSError, ValueError, AttributeError)
 
 
 def _per_run(g: dict[str, Any]) -> None:

@@ -105,7 +105,7 @@ class _Lane:
     """One interface's plans, run in order with that interface's served emulator."""
 
     def __init__(self, n: int, interface: str, log_dir: Path, quiet: bool, lanes: int) -> None:
-        self.n, self.interface, self.lanes = n, interface, lanes
+        self.n, self.interface = n, interface
         self.server = PlantServer(interface, log=log_dir / _server_log(n))
         self.prog = Progress(quiet=quiet)
         if lanes > 1:
@@ -146,7 +146,7 @@ class _Lane:
             tmp.write_text(json.dumps(rec) + "\n")
             os.replace(tmp, plan.out_dir / BUS_JSON)
             timing["runs"][i] = {"name": plan.name, **rec["stages"], "case_s": rec["case_s"],
-                                 "lane": self.n, "t_start_s": t0 - timing["t0"],
+                                 "lane": self.n, "mode": plan.mode, "t_start_s": t0 - timing["t0"],
                                  "t_end_s": time.monotonic() - timing["t0"]}
             if self.rc:
                 if stop is not None:
@@ -168,9 +168,7 @@ def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = F
     ``early``: served emulators already started (``_early_servers``), by interface."""
     early = early or {}
     lane_idx, solo = lanes_of(plans)
-    ifaces = [plans[ix[0]].interface for ix in lane_idx] or [interface]
-    if interface not in ifaces:
-        ifaces.insert(0, interface)
+    ifaces = [plans[ix[0]].interface for ix in lane_idx] or [interface]  # real time only: one lane
     t0 = time.monotonic()
     timing: dict[str, Any] = {"uptime_at_start_s": _UPTIME_AT_START,
                               "imports_s": _uptime_s() - _UPTIME_AT_START, "t0": t0,
