@@ -125,6 +125,9 @@ def _print(total_s: float, out: Path, label: str) -> None:
     if g and g.get("runs"):
         _per_run(g)
     loop = tot.get("sync_span", 0.0)
+    if lanes > 1:  # the loops overlap: the sum over runs is not time the suite spent on them
+        print("  overhead beyond the control loops: not a sum with lanes (see the guest rows above)")
+        return
     over = total_s - loop
     print(f"  overhead beyond the control loops: {over:.1f} s = {over / max(n, 1):.2f} s per scenario "
           "(VM boot included)")
