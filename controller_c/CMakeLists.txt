@@ -58,6 +58,7 @@ add_executable(actuator_controller src/main.c src/co_link.c)
 target_link_libraries(actuator_controller PRIVATE law_core co_core canio actuator_codec)
 
 add_executable(bench_controller bench/bench_controller.c)
+add_executable(clock_probe bench/clock_probe.c) # bench/bench_guest_clock.py
 target_link_libraries(bench_controller PRIVATE law_core)
 
 enable_testing()

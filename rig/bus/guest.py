@@ -41,6 +41,14 @@ def _uptime_s() -> float:
         return math.nan
 
 
+def guest_clocksource() -> str:
+    """The kernel's clocksource (tsc or hpet in the guest: rig.bus.vm.clock_words)."""
+    try:
+        return Path("/sys/devices/system/clocksource/clocksource0/current_clocksource").read_text().strip()
+    except OSError:
+        return "unknown"
+
+
 _UPTIME_AT_START = _uptime_s()  # guest boot + the interpreter's own start-up, before the imports
 
 
@@ -223,6 +231,7 @@ def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = F
     timing["plant_server_starts"] = sum(ln.server.starts for ln in lanes)
     timing["wall_s"] = time.monotonic() - t0
     timing["uptime_at_end_s"] = _uptime_s()
+    timing["clocksource"] = guest_clocksource()
     del timing["t0"]
     (log_dir / "guest_timing.json").write_text(json.dumps(timing, indent=1) + "\n")
     return rc

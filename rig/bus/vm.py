@@ -27,7 +27,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from rig.errors import RigError
+from rig.errors import ConfigError, RigError
 from rig.paths import REPO
 
 IN_VM_ENV = "RIG_IN_VM"
@@ -114,17 +114,50 @@ def qemu_appends(dry_run_out: str) -> list[str]:
     return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "-append"]
 
 
-def rig_init_append(vng_append: str, init: Path = GUEST_INIT) -> str | None:
-    """vng's kernel command line with our init in place of its own (kept as the guest's fallback)."""
+CLOCK_ENV = "RIG_VM_CLOCKSOURCE"  # auto (default) | tsc | kernel
+TSC_WORDS = ("clocksource=tsc", "tsc=reliable")
+
+
+def clock_words(cpuinfo: str | None = None) -> list[str]:
+    """Kernel words for the guest's clocksource (docs/hil.md "The guest's clock").
+
+    Under TCG the Debian kernel picks the HPET, and every clock read (clock_gettime, each frame's
+    receive timestamp, every timer) is then an emulated MMIO access under QEMU's global lock:
+    ~2.3 µs against ~0.1 µs for the TSC, which TCG derives from the host's. The guest's TSC is as
+    steady as the host's, so with a constant, non-stop host TSC (``auto``, the default) the guest
+    is told to use it; ``kernel`` leaves the kernel's own choice, ``tsc`` forces it."""
+    env = os.environ.get(CLOCK_ENV, "auto") or "auto"
+    if env == "kernel":
+        return []
+    if env == "tsc":
+        return list(TSC_WORDS)
+    if env != "auto":
+        raise ConfigError(f"{CLOCK_ENV}: auto, tsc or kernel expected (got {env!r})")
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return []
+    flags = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.partition(":")[2].split())
+            break
+    return list(TSC_WORDS) if {"constant_tsc", "nonstop_tsc"} <= flags else []
+
+
+def rig_init_append(vng_append: str, init: Path = GUEST_INIT, extra: list[str] | None = None) -> str | None:
+    """vng's kernel command line with our init in place of its own (kept as the guest's fallback),
+    and the extra kernel words (clock_words) before it."""
     words = vng_append.split(" ")
     if (not words[-1].startswith("init=") or any(w.startswith("rig_stock_init=") for w in words)
             or any(c.isspace() or c in "\"'" for c in str(init))):  # a kernel word cannot hold these
         return None
     stock = words[-1].removeprefix("init=")
-    return " ".join([*words[:-1], f"rig_stock_init={stock}", f"init={init}"])
+    return " ".join([*words[:-1], *(extra or []), f"rig_stock_init={stock}", f"init={init}"])
 
 
-def fast_boot_option(cmd: list[str]) -> tuple[str | None, str]:
+def fast_boot_option(cmd: list[str], extra: list[str] | None = None) -> tuple[str | None, str]:
     """(the option that boots vng's guest with rig/bus/guest_init.sh, or None; why not).
 
     One `vng --dry-run` (~0.5 s) of the same command gives vng's kernel command line and shows
@@ -143,7 +176,7 @@ def fast_boot_option(cmd: list[str]) -> tuple[str | None, str]:
     appends = qemu_appends(dry.stdout)
     if dry.returncode != 0 or len(appends) < 2 or appends[-1] != _PROBE_APPEND:
         return None, "vng --dry-run did not show a QEMU command line ending in the -append given to it"
-    new = rig_init_append(appends[0])
+    new = rig_init_append(appends[0], extra=extra)
     if new is None:
         return None, "vng's kernel command line does not end in init=..."
     return append_override(new), ""
@@ -187,13 +220,14 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     dirs = [Path(d).resolve() for d in (rwdirs or [REPO])]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
+    kernel_words = clock_words()  # a bad RIG_VM_CLOCKSOURCE: an error before the boot
     t0 = time.monotonic()
     print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} under QEMU (software emulation) "
           f"with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
     script = guest_script(argv, interfaces or ["vcan0"], Path.cwd())
     cmd = vng_command(vng, kernel, dirs, cpus, memory, script)
     # Our own PID 1 instead of virtme-ng-init, whose udev coldplug and systemd-tmpfiles take ~7 s.
-    override, why_not = fast_boot_option(cmd)
+    override, why_not = fast_boot_option(cmd, kernel_words)
     if override is not None:
         cmd.append(override)
     else:

@@ -290,3 +290,17 @@ def test_ctrl_c_stops_everything_and_keeps_the_recording(vcan: str, tmp_path: Pa
     assert len(runs) == 1
     topics = read_topics(runs[0] / "recording.mcap")
     assert len(topics["/sync"]) > 0
+
+
+def test_the_guest_runs_on_the_clocksource_its_command_line_asks_for() -> None:
+    """rig.bus.vm asks for the TSC where the host's is steady (clock_words): the kernel must have
+    taken it, not fallen back to the HPET, whose every read is an emulated device access."""
+    from rig.bus.guest import guest_clocksource
+
+    if os.environ.get("RIG_IN_VM") != "1":
+        pytest.skip("NOT RUN: only inside the rig's VM (a native host's clock is its own)")
+    cmdline = Path("/proc/cmdline").read_text().split()
+    if "clocksource=tsc" not in cmdline:
+        asked = " ".join(w for w in cmdline if "clock" in w)
+        pytest.skip(f"NOT RUN: this boot did not ask for the TSC ({asked})")
+    assert guest_clocksource() == "tsc", "the kernel refused the TSC it was asked for"

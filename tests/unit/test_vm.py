@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from rig.bus import vm
-from rig.errors import RigError
+from rig.errors import ConfigError, RigError
 
 pytestmark = pytest.mark.unit
 
@@ -53,6 +53,46 @@ def test_the_override_survives_vngs_shell_and_qemu_reads_it_back() -> None:
     assert vm.qemu_appends(line) == [VNG_APPEND, value]
     assert vm.qemu_appends("usage: vng ...\n") == []
     assert vm.qemu_appends("qemu -append 'unbalanced") == []
+
+
+CPUINFO = "processor\t: 0\nflags\t\t: fpu tsc {flags} rdtscp\nbogomips\t: 4890.82\n"
+
+
+def test_the_guest_uses_the_tsc_only_where_the_hosts_tsc_is_constant_and_non_stop(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(vm.CLOCK_ENV, raising=False)
+    steady = CPUINFO.format(flags="constant_tsc nonstop_tsc")
+    assert vm.clock_words(steady) == ["clocksource=tsc", "tsc=reliable"]
+    assert vm.clock_words(CPUINFO.format(flags="constant_tsc")) == [], "a TSC that stops in deep sleep"
+    assert vm.clock_words(CPUINFO.format(flags="")) == []
+    assert vm.clock_words("") == [], "no flags line: the kernel's own choice"
+    monkeypatch.setenv(vm.CLOCK_ENV, "kernel")
+    assert vm.clock_words(steady) == []
+    monkeypatch.setenv(vm.CLOCK_ENV, "tsc")
+    assert vm.clock_words(CPUINFO.format(flags="")) == ["clocksource=tsc", "tsc=reliable"]
+    monkeypatch.setenv(vm.CLOCK_ENV, "")
+    assert vm.clock_words(steady) == ["clocksource=tsc", "tsc=reliable"], "empty: the default"
+    monkeypatch.setenv(vm.CLOCK_ENV, "hpet!")
+    with pytest.raises(ConfigError, match="RIG_VM_CLOCKSOURCE: auto, tsc or kernel expected"):
+        vm.clock_words(steady)
+
+
+def test_the_clock_words_go_before_our_init_and_a_bad_setting_stops_before_the_boot(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    new = vm.rig_init_append(VNG_APPEND, Path("/repo/rig/bus/guest_init.sh"), extra=list(vm.TSC_WORDS))
+    assert new is not None
+    words = new.split(" ")
+    assert words[-4:] == ["clocksource=tsc", "tsc=reliable", f"rig_stock_init={STOCK}",
+                          "init=/repo/rig/bus/guest_init.sh"]
+    assert words[:-4] == VNG_APPEND.split(" ")[:-1]
+    monkeypatch.setenv(vm.CLOCK_ENV, "sometimes")
+    monkeypatch.setattr(vm, "find_guest_kernel", lambda: Path("/boot/vmlinuz-fake"))
+    monkeypatch.setattr(vm.shutil, "which", lambda name: "/bin/true")
+    started: list[object] = []
+    monkeypatch.setattr(vm.subprocess, "Popen", lambda *a, **k: started.append(a))
+    with pytest.raises(ConfigError, match="RIG_VM_CLOCKSOURCE"):
+        vm.run_in_vm(["true"])
+    assert started == [], "nothing was started"
 
 
 def _fake_vng(tmp_path: Path, qemu_opts: str) -> str:
@@ -142,7 +182,7 @@ qemu = ("import subprocess, sys, time; p = subprocess.Popen(['sleep', '60']); "
 vm.find_guest_kernel = lambda: Path("/boot/vmlinuz-fake")
 vm.shutil.which = lambda name: "/bin/true"
 vm.vng_command = lambda *a, **k: [sys.executable, "-c", qemu, pidfile]
-vm.fast_boot_option = lambda cmd: (None, "test")
+vm.fast_boot_option = lambda cmd, extra=None: (None, "test")
 try:
     vm.run_in_vm(["true"], rwdirs=[Path(pidfile).parent])
 except vm.Terminated:
