@@ -32,6 +32,8 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
     # Bad input fails here, at once, before any VM boots or process starts: every case is loaded
     # (scenario, controller config, profiles, references within the bus range).
     cases = load_suite([Path(s) for s in ns.scenarios] or acceptance_set())
+    if ns.lanes is not None and not 1 <= ns.lanes <= 8:
+        raise ConfigError(f"--lanes: an integer from 1 to 8 expected (got {ns.lanes})")
     if not canif.kernel_has_can() and not vm.in_vm():
         if not ns.interface.startswith("vcan"):
             raise ConfigError(f"{ns.interface}: this kernel has no SocketCAN, so a real CAN interface cannot "
@@ -44,7 +46,17 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
         from rig.vmrun import run_suite_vm
 
         results, interrupted, _vm_s = run_suite_vm(cases, ns.interface, out_root, ns.mode, ns.quiet,
-                                                   not ns.json, step_done=not ns.no_step_done)
+                                                   not ns.json, step_done=not ns.no_step_done, lanes=ns.lanes)
+        return _finish_suite(ns, results, len(cases), out_root, interrupted)
+    if ns.lanes is not None and ns.lanes > 1:
+        if not ns.interface.startswith("vcan"):
+            raise ConfigError(f"--lanes {ns.lanes}: lanes need vcan interfaces (vcan0, vcan2, ...), "
+                              f"not {ns.interface}")
+        from rig.vmrun import run_suite_vm
+
+        # the lock-step cases side by side on vcanN, vcanN+2, ... (the VM's executor, run here)
+        results, interrupted, _s = run_suite_vm(cases, ns.interface, out_root, ns.mode, ns.quiet, not ns.json,
+                                                step_done=not ns.no_step_done, lanes=ns.lanes, local=True)
         return _finish_suite(ns, results, len(cases), out_root, interrupted)
 
     from rig.bus.plantserver import PlantServer
@@ -137,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--junit", help="also write JUnit XML here (one testcase per scenario)")
     r.add_argument("--no-step-done", action="store_true", help="lock-step: the emulator without its "
                    "end-of-answer marker, so a missing feedback costs the sync timeout (docs/controller.md)")
+    r.add_argument("--lanes", type=int, metavar="N", help="run the lock-step scenarios N at a time, on "
+                   "vcan0, vcan2, ... (1-8; default: 1 natively, 2 in the VM or RIG_VM_LANES); real-time "
+                   "ones run alone after them (docs/hil.md \"Lanes\")")
     r.add_argument("--no-vm", action="store_true", help="fail instead of using the VM when the kernel "
                    "has no SocketCAN")
     sub.add_parser("list", help="list scenarios")

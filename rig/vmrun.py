@@ -24,6 +24,8 @@ import math
 import os
 import pickle
 import re
+import signal
+import subprocess
 import sys
 import threading
 import time
@@ -51,8 +53,13 @@ MANIFEST = ".vm_plans.pkl"
 DEFAULT_LANES = 2  # the guest's two vCPUs: two lock-step loops side by side (docs/hil.md, "Lanes")
 
 
-def lane_count() -> int:
-    """How many lanes the guest runs lock-step plans in: RIG_VM_LANES, else DEFAULT_LANES."""
+def lane_count(given: int | None = None) -> int:
+    """How many lanes the guest runs lock-step plans in: ``given`` (``rig run --lanes``), else
+    RIG_VM_LANES, else DEFAULT_LANES."""
+    if given is not None:
+        if not 1 <= given <= 8:
+            raise ConfigError(f"--lanes: an integer from 1 to 8 expected (got {given})")
+        return given
     env = os.environ.get("RIG_VM_LANES")
     if env is None or env == "":
         return DEFAULT_LANES
@@ -159,13 +166,50 @@ def guest_interfaces(plans: list[RunPlan], interface: str) -> tuple[list[str], l
     return lanes, made
 
 
-def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool) -> tuple[int, bool]:
-    """Boot the VM once and execute every plan there: (guest status, interrupted on the host)."""
+def _write_manifest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool) -> Path:
     manifest = out_root / MANIFEST
     with open(manifest, "wb") as fh:
         # references already packed: the guest then imports neither numpy nor the inputs
         light = [dataclasses.replace(p, ref_lsb=p.refs_bytes()) for p in plans]
         pickle.dump({"interface": interface, "plans": light, "quiet": quiet}, fh)
+    return manifest
+
+
+def run_local(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool) -> tuple[int, bool]:
+    """Execute every plan on this kernel's own vcan, in lanes: rig.bus.guest as a child process,
+    exactly as in the VM (`rig run --lanes N` on a host with SocketCAN). (status, interrupted)."""
+    from rig.bus import canif
+
+    lanes, made = guest_interfaces(plans, interface)
+    for iface in made:
+        canif.bring_up_vcan(iface)
+    manifest = _write_manifest(plans, interface, out_root, quiet)
+    try:
+        with vm._sigterm_unwinds():
+            # Same process group: Ctrl-C at the terminal reaches the executor too, which stops
+            # every lane's run and keeps the recordings (rig.bus.guest.execute).
+            proc = subprocess.Popen([sys.executable, "-m", "rig.bus.guest", str(manifest), *lanes],
+                                    stdin=subprocess.DEVNULL)
+            try:
+                return proc.wait(), False
+            except (KeyboardInterrupt, vm.Terminated) as exc:
+                if isinstance(exc, vm.Terminated):
+                    print("rig: terminated (SIGTERM); stopping the runs", file=sys.stderr)
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(60)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+                return (143 if isinstance(exc, vm.Terminated) else 130), True
+    finally:
+        manifest.unlink(missing_ok=True)
+
+
+def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool) -> tuple[int, bool]:
+    """Boot the VM once and execute every plan there: (guest status, interrupted on the host)."""
+    manifest = _write_manifest(plans, interface, out_root, quiet)
     rw = [REPO] + ([out_root] if not out_root.is_relative_to(REPO) else [])
     lanes, made = guest_interfaces(plans, interface)
     try:
@@ -292,18 +336,19 @@ def _host_run(case: Case, plan: RunPlan) -> tuple[ScenarioResult, str | None]:
 
 
 def run_suite_vm(cases: list[Case], interface: str, out_root: Path, mode: str | None = None,
-                 quiet: bool = False, print_tables: bool = True,
-                 step_done: bool = True) -> tuple[list[ScenarioResult], bool, float]:
+                 quiet: bool = False, print_tables: bool = True, step_done: bool = True,
+                 lanes: int | None = None, local: bool = False) -> tuple[list[ScenarioResult], bool, float]:
     """Plan on the host, run in the VM, record and score on the host: (results, interrupted, VM s).
 
-    The host's part of each run starts as soon as the guest has finished that run (_Follower)."""
+    The host's part of each run starts as soon as the guest has finished that run (_Follower).
+    ``local``: no VM; the same executor runs on this kernel's own vcan (run_local)."""
     out_root.mkdir(parents=True, exist_ok=True)
-    plans = plan_all(cases, interface, out_root, mode, step_done, lanes=lane_count())
+    plans = plan_all(cases, interface, out_root, mode, step_done, lanes=lane_count(lanes))
     follower = _Follower(cases, plans)
     follower.start()
     t_vm = time.monotonic()
     try:
-        rc, interrupted = run_in_guest(plans, interface, out_root, quiet)
+        rc, interrupted = (run_local if local else run_in_guest)(plans, interface, out_root, quiet)
     finally:
         vm_s = time.monotonic() - t_vm
         follower.vm_done.set()

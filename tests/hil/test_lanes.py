@@ -12,6 +12,9 @@ lane of its own (a thread and a served emulator each) side by side. Here, over r
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -79,3 +82,32 @@ def test_two_lanes_run_side_by_side_and_each_run_equals_the_run_alone(
     _same(in_lanes[3], alone["nominal_wr1"], ("lane 1", "alone"))
     _same(in_lanes[1], alone["faults/gw_drop_ch2"], ("lane 1, gateway", "alone"))
     assert in_lanes[1].reaction is not None and in_lanes[1].reaction.passed
+
+
+def test_rig_run_with_lanes_on_this_kernels_own_vcan(vcan: str, tmp_path: Path) -> None:
+    """`rig run --lanes 2` where the kernel has SocketCAN (here: inside the guest) runs the VM's
+    executor locally: the lock-step cases side by side on vcan8 and vcan10 (gateways on vcan9 and
+    vcan11); the same folder, reports and verdicts as ever, and the same scores for the same
+    scenario in either lane."""
+    out = tmp_path / "suite"
+    names = ["nominal_wr1", "nominal_wr1", "faults/gw_drop_single_ch2"]
+    cmd = [sys.executable, "-m", "rig.cli", "run", "--lanes", "2", "--interface", "vcan8", "--quiet",
+           "--out", str(out), *[str(SCN / f"{n}.toml") for n in names]]
+    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "3 passed, 0 failed" in p.stdout
+    suite = json.loads((out / "last_suite.json").read_text())
+    assert suite["passed"] and len(suite["cases"]) == 3
+    timing = json.loads((out / "guest_timing.json").read_text())
+    assert timing["lanes"] == 2 and len(timing["runs"]) == 3, timing
+    assert {r["lane"] for r in timing["runs"]} == {0, 1}, timing["runs"]
+    by_lane = {r["lane"]: r for r in timing["runs"] if r["name"] == "nominal_wr1"}
+    assert set(by_lane) == {0, 1}, "the two nominal_wr1 runs went to different lanes"
+    a, b = (c for c in suite["cases"] if c["scenario"] == "nominal_wr1")
+    assert [ch["R_w"] for ch in a["channels"]] == [ch["R_w"] for ch in b["channels"]]
+    assert [ch["R_wdot"] for ch in a["channels"]] == [ch["R_wdot"] for ch in b["channels"]]
+    for case in suite["cases"]:
+        d = Path(case["recording"]).parent
+        assert (d / "recording.mcap").exists() and (d / "fig_ch1.png").exists(), d
+    # report.html: made natively, not inside the VM (rig.report.hooks.after_suite)
+    assert (out / "report.html").exists() != (os.environ.get("RIG_IN_VM") == "1")

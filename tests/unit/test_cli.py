@@ -102,3 +102,11 @@ def test_real_interface_on_a_kernel_without_socketcan_is_exit_2() -> None:
     assert r.returncode == 2, r.stderr
     assert "can0" in r.stderr and "host with SocketCAN" in r.stderr
     assert "booting" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_lanes_out_of_range_is_exit_2_before_any_vm() -> None:
+    for n in ("0", "9"):
+        p = rig("run", "--lanes", n, "scenarios/nominal_wr1.toml")
+        assert p.returncode == 2, p.stderr
+        assert f"--lanes: an integer from 1 to 8 expected (got {n})" in p.stderr
+        assert "booting" not in p.stderr

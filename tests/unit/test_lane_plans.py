@@ -44,6 +44,11 @@ def test_lane_interfaces_and_count(monkeypatch: pytest.MonkeyPatch) -> None:
         monkeypatch.setenv("RIG_VM_LANES", bad)
         with pytest.raises(ConfigError, match="RIG_VM_LANES"):
             vmrun.lane_count()
+    monkeypatch.setenv("RIG_VM_LANES", "3")
+    assert vmrun.lane_count(1) == 1 and vmrun.lane_count(8) == 8, "--lanes wins over RIG_VM_LANES"
+    for given in (0, 9):
+        with pytest.raises(ConfigError, match="--lanes"):
+            vmrun.lane_count(given)
 
 
 def test_plans_are_balanced_over_the_lanes_and_real_time_stays_on_lane_0(tmp_path: Path) -> None:
@@ -143,3 +148,52 @@ def test_a_lane_that_breaks_stops_the_other_and_the_error_reaches_the_caller(
         guest.execute("vcan0", plans, tmp_path, quiet=True)
     assert json.loads((plans[0].out_dir / guest.BUS_JSON).read_text())["interrupted"]
     assert not (plans[2].out_dir / guest.BUS_JSON).exists()
+
+
+_LOCAL_CHILD = """
+import subprocess, sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from rig import vmrun
+marker = Path(sys.argv[2])
+# the executor stand-in: says it is up, then exits 130 on SIGINT after writing the marker
+fake = ("import signal, sys, time\\n"
+        "def on_int(*_):\\n"
+        "    open(sys.argv[1], 'w').write('SIGINT')\\n"
+        "    sys.exit(130)\\n"
+        "signal.signal(signal.SIGINT, on_int)\\n"
+        "print('up', flush=True)\\n"
+        "time.sleep(60)\\n")
+real_popen = subprocess.Popen
+vmrun.subprocess.Popen = lambda cmd, **kw: real_popen([sys.executable, "-c", fake, str(marker)], **kw)
+vmrun.guest_interfaces = lambda plans, iface: (["vcan0"], [])
+vmrun._write_manifest = lambda plans, iface, out, quiet: out / "manifest"
+rc, interrupted = vmrun.run_local([], "vcan0", marker.parent, True)
+print(f"rc={rc} interrupted={interrupted}", flush=True)
+"""
+
+
+def test_sigterm_to_a_local_lanes_run_is_passed_on_to_the_executor_as_sigint(tmp_path: Path) -> None:
+    """`rig run --lanes N` on a host with vcan: SIGTERM to rig run must not leave the executor (and
+    the controller, emulator and rig_host under it) running; it gets SIGINT, stops its runs and
+    keeps the recordings, and run_local reports (143, interrupted)."""
+    import signal
+    import subprocess
+    import sys
+
+    marker = tmp_path / "got"
+    repo = Path(vmrun.__file__).resolve().parents[1]
+    child = subprocess.Popen([sys.executable, "-c", _LOCAL_CHILD, str(repo), str(marker)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "up"
+        child.send_signal(signal.SIGTERM)
+        out, err = child.communicate(timeout=30)
+        assert "rc=143 interrupted=True" in out, (out, err)
+        assert marker.read_text() == "SIGINT", "the executor was not told to stop"
+        assert "terminated (SIGTERM); stopping the runs" in err
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
