@@ -227,6 +227,8 @@ def run_in_guest(plans: list[RunPlan], interface: str, out_root: Path, quiet: bo
 def _artifacts(run_dir: Path) -> str | None:
     from rig.report.hooks import run_artifacts
 
+    if vm.in_vm():  # `rig run --lanes N` inside the guest: no figures there, as for one run (hooks)
+        return None
     try:
         run_artifacts(run_dir)
     except (RigError, OSError, ValueError) as exc:

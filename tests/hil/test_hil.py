@@ -268,7 +268,9 @@ def test_ctrl_c_stops_everything_and_keeps_the_recording(vcan: str, tmp_path: Pa
            str(SCN / "nominal_wr1.toml")]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
+        # Only to send Ctrl-C mid-run: generous, since in a starved guest (two VMs on two cores) the
+        # CLI's and the emulator's Python start-ups alone took the whole of an earlier 120 s.
+        deadline = time.monotonic() + 300
         seen = ""
         assert p.stderr is not None
         while time.monotonic() < deadline:
@@ -277,7 +279,7 @@ def test_ctrl_c_stops_everything_and_keeps_the_recording(vcan: str, tmp_path: Pa
             if "cycle " in line and "cycle 0/" not in line:
                 break
         else:
-            pytest.fail(f"no progress within 120 s: {seen}")
+            pytest.fail(f"no progress within 300 s: {seen}")
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=120)
     finally:

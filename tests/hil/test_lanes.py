@@ -106,8 +106,10 @@ def test_rig_run_with_lanes_on_this_kernels_own_vcan(vcan: str, tmp_path: Path) 
     a, b = (c for c in suite["cases"] if c["scenario"] == "nominal_wr1")
     assert [ch["R_w"] for ch in a["channels"]] == [ch["R_w"] for ch in b["channels"]]
     assert [ch["R_wdot"] for ch in a["channels"]] == [ch["R_wdot"] for ch in b["channels"]]
+    # figures and report.html: made natively, not inside the VM (rig.report.hooks)
+    in_vm = os.environ.get("RIG_IN_VM") == "1"
     for case in suite["cases"]:
         d = Path(case["recording"]).parent
-        assert (d / "recording.mcap").exists() and (d / "fig_ch1.png").exists(), d
-    # report.html: made natively, not inside the VM (rig.report.hooks.after_suite)
-    assert (out / "report.html").exists() != (os.environ.get("RIG_IN_VM") == "1")
+        assert (d / "recording.mcap").exists() and (d / "summary.json").exists(), d
+        assert (d / "fig_ch1.png").exists() != in_vm, d
+    assert (out / "report.html").exists() != in_vm
