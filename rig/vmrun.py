@@ -195,8 +195,12 @@ def run_local(plans: list[RunPlan], interface: str, out_root: Path, quiet: bool)
             except (KeyboardInterrupt, vm.Terminated) as exc:
                 if isinstance(exc, vm.Terminated):
                     print("rig: terminated (SIGTERM); stopping the runs", file=sys.stderr)
-                with contextlib.suppress(ProcessLookupError):
-                    proc.send_signal(signal.SIGINT)
+                else:  # Ctrl-C at a terminal reached the executor as well: no second SIGINT
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        proc.wait(5)
+                if proc.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        proc.send_signal(signal.SIGINT)
                 try:
                     proc.wait(60)
                 except subprocess.TimeoutExpired:

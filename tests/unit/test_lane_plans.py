@@ -173,10 +173,13 @@ print(f"rc={rc} interrupted={interrupted}", flush=True)
 """
 
 
-def test_sigterm_to_a_local_lanes_run_is_passed_on_to_the_executor_as_sigint(tmp_path: Path) -> None:
-    """`rig run --lanes N` on a host with vcan: SIGTERM to rig run must not leave the executor (and
-    the controller, emulator and rig_host under it) running; it gets SIGINT, stops its runs and
-    keeps the recordings, and run_local reports (143, interrupted)."""
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signal_to_a_local_lanes_run_is_passed_on_to_the_executor_as_sigint(
+        tmp_path: Path, sig: str) -> None:
+    """`rig run --lanes N` on a host with vcan: SIGTERM (or a SIGINT sent to rig run alone, not
+    from the terminal) must not leave the executor (and the controller, emulator and rig_host under
+    it) running; it gets SIGINT, stops its runs and keeps the recordings, and run_local reports
+    (143 or 130, interrupted)."""
     import signal
     import subprocess
     import sys
@@ -188,11 +191,11 @@ def test_sigterm_to_a_local_lanes_run_is_passed_on_to_the_executor_as_sigint(tmp
     try:
         assert child.stdout is not None
         assert child.stdout.readline().strip() == "up"
-        child.send_signal(signal.SIGTERM)
+        child.send_signal(getattr(signal, sig))
         out, err = child.communicate(timeout=30)
-        assert "rc=143 interrupted=True" in out, (out, err)
+        assert f"rc={143 if sig == 'SIGTERM' else 130} interrupted=True" in out, (out, err)
         assert marker.read_text() == "SIGINT", "the executor was not told to stop"
-        assert "terminated (SIGTERM); stopping the runs" in err
+        assert ("terminated (SIGTERM); stopping the runs" in err) == (sig == "SIGTERM")
     finally:
         if child.poll() is None:
             child.kill()
