@@ -32,8 +32,10 @@ def _cmd_run(ns: argparse.Namespace, argv: list[str]) -> int:
     # Bad input fails here, at once, before any VM boots or process starts: every case is loaded
     # (scenario, controller config, profiles, references within the bus range).
     cases = load_suite([Path(s) for s in ns.scenarios] or acceptance_set())
-    if ns.lanes is not None and not 1 <= ns.lanes <= 8:
-        raise ConfigError(f"--lanes: an integer from 1 to 8 expected (got {ns.lanes})")
+    if ns.lanes is not None:  # a bad --lanes: the same error as ever, before anything starts
+        from rig.vmrun import lane_count
+
+        lane_count(ns.lanes)
     if not canif.kernel_has_can() and not vm.in_vm():
         if not ns.interface.startswith("vcan"):
             raise ConfigError(f"{ns.interface}: this kernel has no SocketCAN, so a real CAN interface cannot "

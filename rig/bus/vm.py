@@ -123,9 +123,10 @@ def clock_words(cpuinfo: str | None = None) -> list[str]:
 
     Under TCG the Debian kernel picks the HPET, and every clock read (clock_gettime, each frame's
     receive timestamp, every timer) is then an emulated MMIO access under QEMU's global lock:
-    ~2.3 µs against ~0.1 µs for the TSC, which TCG derives from the host's. The guest's TSC is as
-    steady as the host's, so with a constant, non-stop host TSC (``auto``, the default) the guest
-    is told to use it; ``kernel`` leaves the kernel's own choice, ``tsc`` forces it."""
+    ~1.2 µs against ~0.1 µs for the TSC (bench/bench_guest_clock.py), which TCG derives from the
+    host's. The guest's TSC is as steady as the host's, so with a constant, non-stop host TSC
+    (``auto``, the default) the guest is told to use it; ``kernel`` leaves the kernel's own
+    choice, ``tsc`` forces it."""
     env = os.environ.get(CLOCK_ENV, "auto") or "auto"
     if env == "kernel":
         return []
