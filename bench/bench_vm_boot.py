@@ -1,11 +1,15 @@
-"""VM boot cost, vng's own init against rig/bus/guest_init.sh, alternating in one sitting.
+"""VM boot cost of two ways to boot, alternating in one sitting.
 
-    python bench/bench_vm_boot.py [--runs 3] [COMMAND ...]   (default command: true)
+    python bench/bench_vm_boot.py [--runs 3] [--compare kernel|init] [COMMAND ...]   (default: true)
+
+``--compare kernel`` (default): the kernel's unpacked ELF image through QEMU's PVH entry (the rig's
+default, rig.bus.vm.boot_image) against the bzImage as installed (RIG_VM_KERNEL=bzimage).
+``--compare init``: vng's own init against rig/bus/guest_init.sh (RIG_VM_INIT=virtme-ng-init).
 
 Each run is ``python -m rig.bus.vm -- COMMAND`` with every output line time-stamped on the host:
 from run_in_vm's start (its "no SocketCAN" line) to the guest's first line (for ``true``, the
 guest script's "guest command exited" line) and to the process's exit (vng returns after QEMU
-exits). The old boot is the same code with RIG_VM_INIT=virtme-ng-init. Runs one VM at a time.
+exits). Runs one VM at a time.
 """
 
 from __future__ import annotations
@@ -23,11 +27,15 @@ REPO = Path(__file__).resolve().parents[1]
 _HOST_LINES = ("[rig.bus.vm] booting with", "[rig.bus.vm] guest finished")  # not the guest's
 
 
-def one_run(command: list[str], stock_init: bool) -> dict[str, float | int | None]:
+VARIANTS = {"kernel": {"bzImage": {"RIG_VM_KERNEL": "bzimage"}, "ELF (PVH)": {"RIG_VM_KERNEL": "auto"}},
+            "init": {"virtme-ng-init": {"RIG_VM_INIT": "virtme-ng-init"}, "guest_init.sh": {}}}
+
+
+def one_run(command: list[str], extra_env: dict[str, str]) -> dict[str, float | int | None]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("RIG_VM_INIT", None)
-    if stock_init:
-        env["RIG_VM_INIT"] = "virtme-ng-init"
+    env.pop("RIG_VM_KERNEL", None)
+    env.update(extra_env)
     p = subprocess.Popen([sys.executable, "-m", "rig.bus.vm", "--", *command], cwd=REPO, env=env,
                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     assert p.stdout is not None
@@ -51,16 +59,19 @@ def one_run(command: list[str], stock_init: bool) -> dict[str, float | int | Non
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=3, help="runs of each boot, alternating (default 3)")
+    ap.add_argument("--compare", choices=sorted(VARIANTS), default="kernel",
+                    help="what differs (default: kernel)")
     ap.add_argument("command", nargs=argparse.REMAINDER)
     ns = ap.parse_args()
     command = (ns.command[1:] if ns.command[:1] == ["--"] else ns.command) or ["true"]
-    results: dict[str, list[dict[str, float | int | None]]] = {"virtme-ng-init": [], "guest_init.sh": []}
+    variants = VARIANTS[ns.compare]
+    results: dict[str, list[dict[str, float | int | None]]] = {name: [] for name in variants}
     for i in range(ns.runs):
-        for name in results:
-            r = one_run(command, stock_init=name == "virtme-ng-init")
+        for name, env in variants.items():
+            r = one_run(command, env)
             results[name].append(r)
-            print(json.dumps({"run": i + 1, "init": name, **r}), flush=True)
-    print(f"{'init':16} {'first line s (median, runs)':40} exit s (median, runs)")
+            print(json.dumps({"run": i + 1, ns.compare: name, **r}), flush=True)
+    print(f"{ns.compare:16} {'first line s (median, runs)':40} exit s (median, runs)")
     for name, rs in results.items():
         firsts = [r["first_line_s"] for r in rs if r["first_line_s"] is not None]
         exits = [r["exit_s"] for r in rs if r["exit_s"] is not None]

@@ -49,6 +49,15 @@ def guest_clocksource() -> str:
         return "unknown"
 
 
+def guest_boot_version() -> str:
+    """boot_params' protocol version as the guest kernel reports it (0x020c after QEMU booted its ELF
+    image through the PVH entry: rig.bus.vm.boot_image; the bzImage's own version otherwise)."""
+    try:
+        return Path("/sys/kernel/boot_params/version").read_text().strip()
+    except OSError:
+        return "unknown"
+
+
 _UPTIME_AT_START = _uptime_s()  # guest boot + the interpreter's own start-up, before the imports
 
 
@@ -232,6 +241,7 @@ def execute(interface: str, plans: list[RunPlan], log_dir: Path, quiet: bool = F
     timing["wall_s"] = time.monotonic() - t0
     timing["uptime_at_end_s"] = _uptime_s()
     timing["clocksource"] = guest_clocksource()
+    timing["boot_params_version"] = guest_boot_version()
     del timing["t0"]
     (log_dir / "guest_timing.json").write_text(json.dumps(timing, indent=1) + "\n")
     return rc

@@ -306,3 +306,24 @@ def test_the_guest_runs_on_the_clocksource_its_command_line_asks_for() -> None:
         asked = " ".join(w for w in cmdline if "clock" in w)
         pytest.skip(f"NOT RUN: this boot did not ask for the TSC ({asked})")
     assert guest_clocksource() == "tsc", "the kernel refused the TSC it was asked for"
+
+
+def test_the_guest_kernel_was_booted_the_way_its_command_line_says() -> None:
+    """rig.bus.vm boots the kernel's unpacked ELF image through QEMU's PVH entry (boot_image); the
+    kernel's own PVH code then writes boot protocol 2.12 into boot_params, while a bzImage loaded by
+    QEMU keeps its header's version (2.15 for Debian's 6.1). So the version tells which path ran."""
+    from rig.bus import vm
+    from rig.bus.guest import guest_boot_version
+
+    if os.environ.get("RIG_IN_VM") != "1":
+        pytest.skip("NOT RUN: only inside the rig's VM")
+    words = [w for w in Path("/proc/cmdline").read_text().split() if w.startswith("rig_kernel=")]
+    if not words:
+        pytest.skip("NOT RUN: this boot did not go through rig/bus/guest_init.sh's command line")
+    version = int(guest_boot_version(), 16)
+    if words[-1] == "rig_kernel=elf":
+        assert version == vm.PVH_BOOT_VERSION, f"booted as {version:#06x}, not through the PVH entry"
+    else:
+        assert words[-1] == "rig_kernel=bzimage", words
+        bz = Path(f"/boot/vmlinuz-{os.uname().release}")
+        assert version == vm.bzimage_version(bz.read_bytes()) != vm.PVH_BOOT_VERSION
