@@ -32,6 +32,7 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
+from plant_py.config import TIME_TOL_S
 from protocol import HB_OPERATIONAL
 
 if TYPE_CHECKING:
@@ -40,6 +41,7 @@ if TYPE_CHECKING:
 
 LOOP_ENV = "PLANT_PY_C_LOOP"  # "0": the C core without the C loop
 MAX_CH = 4
+MAX_WIN = 16  # PLANT_LOOP_MAX_WIN
 PL_TIMEOUT, PL_FRAME, PL_EXTRA, PL_SIGNAL = 0, 1, 2, 3  # controller_c/src/plant_loop.h
 _D, _I32, _I64, _U8 = ctypes.c_double, ctypes.c_int32, ctypes.c_int64, ctypes.c_uint8
 _COUNTS = ("commands", "commands_not_operational", "stale_commands", "malformed_frames")  # PC_* order
@@ -58,6 +60,8 @@ class LoopState(ctypes.Structure):
         ("pad", _U8 * MAX_CH), ("rx_pos", _I32), ("rx_n", _I32), ("hand", _I32), ("pad2", _I32),
         ("syncs", _I64), ("sync_gaps", _I64), ("sync_duplicates", _I64), ("frames_sent", _I64),
         ("frames_received", _I64), ("tx_errors", _I64), ("counts", _I64 * 4), ("missing", _I64 * MAX_CH),
+        ("py_lo", _D * MAX_WIN), ("py_hi", _D * MAX_WIN), ("py_event_t", _D), ("py_n", _I32),
+        ("py_event", _I32), ("op_synced", _U8 * MAX_CH),
     ]
 
 
@@ -108,6 +112,15 @@ class CLoop:
         st.volt_scale = float(node._volt_scale)
         st.lockstep = 1 if node.mode == "lockstep" else 0
         st.sync_id = node._sync_id
+        # the scenario's fault windows (PlantFault.active: lo <= t < hi, the same doubles); a SYNC
+        # that ends in one, or reaches the next event, goes back to Python (plant_loop_python_needed)
+        faults = node._faults.faults
+        assert len(faults) <= MAX_WIN, "plant_py/core.py python_path_reason keeps more on the Python path"
+        for w, f in enumerate(faults):
+            st.py_lo[w] = f.t_s - TIME_TOL_S
+            st.py_hi[w] = f.t_s + f.duration_s - TIME_TOL_S
+        st.py_n = len(faults)
+        self._faults = node._faults if faults else None
         self.fixed_clock = node.clock is not time.monotonic
         st.use_fixed_now = 1 if self.fixed_clock else 0
         self._st_ref = ctypes.byref(st)
@@ -176,6 +189,9 @@ class CLoop:
             st.t_last_sync = node._t_last_sync
         st.t_plant = node.plant.t_s
         st.loaded = 1 if self.core.loaded else 0
+        ev = node._events
+        st.py_event = 1 if ev.pending else 0
+        st.py_event_t = ev.events[ev._next].t_s if ev.pending else 0.0
         if self.fixed_clock:
             st.now_fixed = node.clock()
         for i, v in enumerate(node._pending_V):
@@ -215,4 +231,8 @@ class CLoop:
             if st.missing[i]:
                 missing[i] += st.missing[i]
                 st.missing[i] = 0
+            if st.op_synced[i]:  # a SYNC C answered ended this node's freeze (FaultInjector.report)
+                if self._faults is not None:
+                    self._faults._frozen[i] = None
+                st.op_synced[i] = 0
         return frames

@@ -1,25 +1,28 @@
 """The emulator's per-SYNC work in C (controller_c/src/plant_core.c), called from the node.
 
-For the ``rig`` profile with the exact integrator and a scenario without plant events or faults,
-one ctypes call per SYNC steps every channel's exact plant (controller_c/src/plant_exact.c, the
-same port the sweep uses, bit-equal to :meth:`plant_py.model.Plant.step`), latches the encoders,
+For the ``rig`` profile with the exact integrator, one ctypes call per SYNC steps every channel's
+exact plant (controller_c/src/plant_exact.c, the same port the sweep uses, bit-equal to
+:meth:`plant_py.model.Plant.step`), latches the encoders,
 packs Truth(k) then Feedback(k) with the DBC-generated C codec and writes the frames on the node's
 own raw socket (or hands them back for python-can's send). NMT, heartbeats, SDO, command decoding,
 the zero-order hold and the statistics stay in Python (plant_py/node.py). The ``cia402`` profile
 has its own C path while every drive is in operation enabled (plant_py/core402.py,
-controller_c/src/plant402.c; :func:`select` hands it over). Anything else (faults, events, E2E,
-``rk4``) keeps the Python path. docs/hil.md, "The emulator's C core". On the raw socket,
-:mod:`plant_py.cloop` goes further: the whole receive / SYNC loop in one C call (``CCore.loop``).
+controller_c/src/plant402.c; :func:`select` hands it over). A scenario's plant faults and events
+are Python's: a SYNC they touch (:func:`python_needed`) takes the node's Python path, with the
+state C had, and the C core answers the SYNCs between them. E2E and ``rk4`` keep the Python path.
+docs/hil.md, "The emulator's C core". On the raw socket, :mod:`plant_py.cloop` goes further: the
+whole receive / SYNC loop in one C call (``CCore.loop``).
 
 The C side owns the channel states while it runs; :meth:`CCore.store` copies them back into the
 Python plant (for SDO reads and the statistics). A plant changed from Python after the first SYNC
-(``set_state``, ``set_params``) is not seen by the C core: only scenario events do that, and they
-keep the Python path.
+(``set_state``, ``set_params``) is not seen by the C core until it loads the plant again (after
+a SYNC answered in Python): only scenario events do that, and their SYNC is answered in Python.
 """
 
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import select as _select
 import sys
@@ -28,6 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from plant_py import cloop
+from plant_py.config import TIME_TOL_S
 from plant_py.model import ChannelState, Plant
 from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
 from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
@@ -39,6 +43,7 @@ if TYPE_CHECKING:
 PLANT_CORES = ("c", "python")
 CIA402_CORE_ENV = "PLANT_PY_CIA402_CORE"  # "python": the cia402 profile on the Python path (see select)
 MAX_CH = 4
+MAX_FAULT_WINDOWS = 16  # controller_c/src/plant_loop.h PLANT_LOOP_MAX_WIN
 FRAME = 16
 MAX_FRAMES = 2 * MAX_CH + 1  # plant_core.h PLANT_CORE_MAX_FRAMES: Truth, Feedback, the marker
 RX_BATCH = 32  # controller_c/src/plant_core.h PLANT_CORE_RX_BATCH
@@ -70,6 +75,8 @@ def _load(path: str) -> ctypes.CDLL:
     lib.plant_core_set_state.restype = None
     lib.plant_core_set_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
     lib.plant_core_get_state.restype = None
+    lib.plant_core_set_params.restype = None
+    lib.plant_core_set_params.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D), _D]
     lib.plant_core_get_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
     lib.plant_core_set_step_done.restype = None
     lib.plant_core_set_step_done.argtypes = [ctypes.c_void_p, ctypes.c_int]
@@ -109,13 +116,28 @@ def python_path_reason(node: PlantNode) -> str:
         return f"integrator {node.plant.integrator}"
     if node.plant.n_channels > MAX_CH:
         return f"{node.plant.n_channels} channels"
-    if node._faults:
-        return "the scenario has faults"
+    if len(node._faults.faults) > MAX_FAULT_WINDOWS:
+        return f"more than {MAX_FAULT_WINDOWS} faults"
     if node.e2e:
         return "E2E protection"
-    if node._events.pending:
-        return "the scenario has plant events"
     return ""
+
+
+def python_needed(node: PlantNode, n_steps: int, h: float) -> bool:
+    """A SYNC of n_steps steps of h s from now must take the Python path: a scheduled event is due
+    within its steps, or a fault is active at its plant time (the times Python's path computes,
+    step by step). The C loop decides the same in C (controller_c/src/plant_loop.c
+    plant_loop_python_needed): between faults and events the C core runs a faulted scenario too."""
+    ev = node._events
+    t_ev = ev.events[ev._next].t_s if ev.pending else math.inf
+    t = node.plant.t_s
+    if n_steps == 0 and t_ev <= t + TIME_TOL_S:
+        return True
+    for _ in range(n_steps):
+        t += h
+        if t_ev <= t + TIME_TOL_S:
+            return True
+    return any(f.active(t) for f in node._faults.faults)
 
 
 def select(node: PlantNode, want: str) -> CCore | Cia402Core | None:
@@ -192,11 +214,18 @@ class CCore:
         self.counts = (ctypes.c_int * 4)()
         self._got_ref = ctypes.byref(self.got)
         self._volt_scale = float(node._volt_scale)
+        self._dt_s = node.dt_s
+        # faults or events: C answers the SYNCs between them, Python the ones they touch
+        self._hybrid = bool(node._faults) or node._events.pending
         self.loop = cloop.attach(self, node)  # the whole receive / SYNC path in C (plant_py/cloop.py)
 
     def load(self, plant: Plant) -> None:
-        """Python plant state -> C."""
+        """Python plant parameters (a scenario event may have changed them) and state -> C."""
         st = (_D * 5)()
+        dt = self._dt_s
+        for i, p in enumerate(plant.params):
+            self.lib.plant_core_set_params(self.buf, i, (_D * len(_PARAM_FIELDS))(
+                *[float(getattr(p, f)) for f in _PARAM_FIELDS]), dt)
         for i, s in enumerate(plant.states):
             st[:] = [s.theta_rad, s.w_rad_s, s.accel_rad_s2, 1.0 if s.stuck else 0.0, float(s.at_stop)]
             self.lib.plant_core_set_state(self.buf, i, st)
@@ -210,26 +239,35 @@ class CCore:
             self.lib.plant_core_get_state(self.buf, i, st)
             plant.states[i] = ChannelState(st[0], st[1], st[2], st[3] != 0.0, int(st[4]))
 
-    def on_sync(self, node: PlantNode, k: int, now: float) -> None:
-        """plant_py.node.PlantNode._on_sync without faults and events, the physics and TPDOs in C."""
-        if not self.loaded:
-            self.load(node.plant)
-            self.loaded = True
+    def on_sync(self, node: PlantNode, k: int, now: float) -> bool:
+        """plant_py.node.PlantNode._on_sync, the physics and TPDOs in C; False (nothing done) when
+        this SYNC meets a fault or an event (python_needed): the node's Python path answers it,
+        with the plant state C had, and the next SYNC C answers loads the plant again."""
         prev = node._counter
         stats = node.stats
-        n_steps, h = 0, node.dt_s
+        n_steps, h, gap = 0, node.dt_s, 0
         if prev is not None:
             if k == prev:
                 stats["sync_duplicates"] += 1
-                return
+                return True
             gap = (k - prev - 1) % SYNC_COUNTER_MAX + 1
-            stats["sync_gaps"] += gap - 1
             if node.mode == "lockstep":
                 n_steps = gap  # dt per SYNC, one plant step each
             else:
                 assert node._t_last_sync is not None
                 h = max(0.0, now - node._t_last_sync)
                 n_steps = 1 if h > 0.0 else 0  # Plant.step(0, ...) does nothing
+        if self._hybrid and python_needed(node, n_steps, h):
+            self.store(node.plant)
+            self.loaded = False
+            return False
+        if not self.loaded:
+            self.load(node.plant)
+            self.loaded = True
+        if gap:
+            stats["sync_gaps"] += gap - 1
+        if self._hybrid:
+            node._faults.end_freezes(node.nmt_state)
         node._counter = k
         node._t_last_sync = now
         stats["syncs"] += 1
@@ -250,6 +288,7 @@ class CCore:
                 f = raw[j * FRAME:(j + 1) * FRAME]
                 node._send(int.from_bytes(f[:4], sys.byteorder), f[8:8 + f[4]])
         node._zoh_switch(k, prev)
+        return True
 
     def poll(self, node: PlantNode, timeout_s: float) -> int:
         """plant_py.node.PlantNode.poll on the raw socket, the node's commands decoded in C.

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 from plant_py.config import TIME_TOL_S, PlantEvent, PlantFault
 from plant_py.model import Plant
+from protocol import HB_OPERATIONAL
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,13 @@ class FaultInjector:
         """Channel index i sends nothing at t_s (boot-up and heartbeats included)."""
         ch = i + 1
         return any(f.kind == "silence" and ch in f.channels and f.active(t_s) for f in self.faults)
+
+    def end_freezes(self, nmt_state: Sequence[int]) -> None:
+        """A cycle without any active fault, answered elsewhere (the C core between faults): what
+        :meth:`report` would have done for every operational node, i.e. end its freeze."""
+        for i, st in enumerate(nmt_state):
+            if st == HB_OPERATIONAL:
+                self._frozen[i] = None
 
     def report(self, i: int, true_counts: int, active: Sequence[PlantFault]) -> ChannelReport:
         """What channel index i reports this cycle, given its active faults; updates freeze state."""

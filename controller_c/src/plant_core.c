@@ -41,6 +41,13 @@ void plant_core_set_step_done(plant_core_t *pc, int on) {
     pc->step_done = on != 0;
 }
 
+void plant_core_set_params(plant_core_t *pc, int ch, const double *params, double dt) {
+    double st[5];
+    plant_core_get_state(pc, ch, st);
+    pch_init(&pc->ch[ch], params, dt); /* (clears the state) */
+    plant_core_set_state(pc, ch, st);
+}
+
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st) {
     pch_t *c = &pc->ch[ch];
     c->th = st[0];

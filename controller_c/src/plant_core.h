@@ -32,6 +32,9 @@ int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
 /* on != 0: every SYNC's answer ends with the end-of-answer marker StepDone(k, answered nodes), in
  * the same send batch (plant_py/node.py _emit; the node asks for it in lock-step only). */
 void plant_core_set_step_done(plant_core_t *pc, int on);
+/* Channel ch's parameters [SIM_BATCH_N_PLANT] (a scenario event changed them in Python); its
+ * state is kept. */
+void plant_core_set_params(plant_core_t *pc, int ch, const double *params, double dt);
 /* State of channel ch as {theta, w, accel, stuck, at_stop} (model.py ChannelState order). */
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st);
 void plant_core_get_state(const plant_core_t *pc, int ch, double *st);

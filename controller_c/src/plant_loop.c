@@ -48,7 +48,13 @@ int plant_loop_layout(int *off, int max) {
                      F(frames_received),
                      F(tx_errors),
                      F(counts),
-                     F(missing)};
+                     F(missing),
+                     F(py_lo),
+                     F(py_hi),
+                     F(py_event_t),
+                     F(py_n),
+                     F(py_event),
+                     F(op_synced)};
 #undef F
     const int n = (int)(sizeof o / sizeof o[0]);
     for (int i = 0; i < n && i < max; i++) {
@@ -84,25 +90,66 @@ static void zoh_switch(plant_loop_t *st, int n, int k, int prev) {
     }
 }
 
+/* SYNC(k)'s steps (plant_py/core.py CCore.on_sync): -1 for a duplicate, else the number of steps
+ * and their length into *n_steps and *h. */
+static int sync_steps(const plant_loop_t *st, int k, double now, int *n_steps, double *h) {
+    const int prev = st->counter;
+    *n_steps = 0;
+    *h = st->dt;
+    if (prev < 0) {
+        return 0;
+    }
+    if (k == prev) {
+        return -1;
+    }
+    const int m = (int)SYNC_COUNTER_MAX;
+    const int gap = ((k - prev - 1) % m + m) % m + 1; /* Python's (k - prev - 1) % m + 1 */
+    if (st->lockstep) {
+        *n_steps = gap; /* dt per SYNC, one plant step each */
+    } else {
+        const double d = now - st->t_last_sync;
+        *h = d > 0.0 ? d : 0.0; /* max(0.0, d) */
+        *n_steps = *h > 0.0 ? 1 : 0;
+    }
+    return gap;
+}
+
+int plant_loop_python_needed(const plant_loop_t *st, int k, double now) {
+    int n_steps;
+    double h;
+    if (sync_steps(st, k, now, &n_steps, &h) < 0) {
+        return 0;
+    }
+    double t = st->t_plant;
+    if (st->py_event && n_steps == 0 && st->py_event_t <= t + PLANT_LOOP_TIME_TOL) {
+        return 1; /* no step: Python applies what is due now (the first SYNC; h == 0 in real time)
+                   */
+    }
+    for (int s = 0; s < n_steps; s++) {
+        t += h; /* as Plant.step adds it */
+        if (st->py_event && st->py_event_t <= t + PLANT_LOOP_TIME_TOL) {
+            return 1;
+        }
+    }
+    for (int w = 0; w < st->py_n && w < PLANT_LOOP_MAX_WIN; w++) {
+        if (st->py_lo[w] <= t && t < st->py_hi[w]) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
 int plant_loop_on_sync(plant_core_t *pc, plant_loop_t *st, int k, double now, uint8_t *out) {
     const int prev = st->counter;
-    int n_steps = 0;
-    double h = st->dt;
-    if (prev >= 0) {
-        if (k == prev) {
-            st->sync_duplicates++;
-            return 0;
-        }
-        const int m = (int)SYNC_COUNTER_MAX;
-        const int gap = ((k - prev - 1) % m + m) % m + 1; /* Python's (k - prev - 1) % m + 1 */
+    int n_steps;
+    double h;
+    const int gap = sync_steps(st, k, now, &n_steps, &h);
+    if (gap < 0) {
+        st->sync_duplicates++;
+        return 0;
+    }
+    if (gap > 0) {
         st->sync_gaps += gap - 1;
-        if (st->lockstep) {
-            n_steps = gap; /* dt per SYNC, one plant step each */
-        } else {
-            const double d = now - st->t_last_sync;
-            h = d > 0.0 ? d : 0.0; /* max(0.0, d) */
-            n_steps = h > 0.0 ? 1 : 0;
-        }
     }
     st->counter = k;
     st->t_last_sync = now;
@@ -112,6 +159,9 @@ int plant_loop_on_sync(plant_core_t *pc, plant_loop_t *st, int k, double now, ui
                                    out, &unused);
     for (int s = 0; s < n_steps; s++) {
         st->t_plant += h; /* as Plant.step adds it, step by step */
+    }
+    for (int i = 0; i < pc->n && i < PLANT_CORE_MAX_CH; i++) {
+        st->op_synced[i] |= st->op[i] != 0; /* Python's path would have ended a freeze here */
     }
     zoh_switch(st, pc->n, k, prev);
     return nf;
@@ -126,8 +176,10 @@ int plant_loop_frame(plant_core_t *pc, plant_loop_t *st, const uint8_t *f, int l
     uint32_t id;
     memcpy(&id, f, sizeof id);
     if (id == st->sync_id) { /* a classic data frame (no flag bits) with the SYNC's ID */
-        if (!st->loaded || f[4] != 1 || f[8] < 1 || f[8] > SYNC_COUNTER_MAX) {
-            return 0; /* the first SYNC, one without counter or a malformed one: Python's */
+        if (!st->loaded || f[4] != 1 || f[8] < 1 || f[8] > SYNC_COUNTER_MAX ||
+            plant_loop_python_needed(st, f[8], now)) {
+            return 0; /* the first SYNC, one without counter, a malformed one, a fault's or an
+                       * event's: Python's */
         }
         *nf = plant_loop_on_sync(pc, st, f[8], now, out);
         return 1;

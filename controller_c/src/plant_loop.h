@@ -13,6 +13,9 @@
 
 #include "plant_core.h"
 
+#define PLANT_LOOP_MAX_WIN 16    /* fault windows C can leave to Python (more: the Python path) */
+#define PLANT_LOOP_TIME_TOL 1e-9 /* plant_py/config.py TIME_TOL_S */
+
 /* The node's state while C runs it; plant_py/cloop.py mirrors this struct (ctypes.Structure, same
  * order) and copies the node's fields in before and back after every call. */
 typedef struct {
@@ -40,6 +43,15 @@ typedef struct {
     int64_t syncs, sync_gaps, sync_duplicates, frames_sent, frames_received, tx_errors;
     int64_t counts[PC_N_COUNTS]; /* commands, not operational, stale, malformed (PC_* order) */
     int64_t missing[PLANT_CORE_MAX_CH];
+    /* Plant times C leaves to Python, which applies faults and events (plant_py/faults.py): a SYNC
+     * whose steps reach the next pending event (py_event && py_event_t <= t + PLANT_LOOP_TIME_TOL)
+     * or end in a fault window (py_lo[w] <= t < py_hi[w]: PlantFault.active) goes back to Python.
+     * All zero: nothing is left to Python. */
+    double py_lo[PLANT_LOOP_MAX_WIN], py_hi[PLANT_LOOP_MAX_WIN];
+    double py_event_t;                    /* the next pending event's t_s (when py_event) */
+    int32_t py_n;                         /* fault windows in use */
+    int32_t py_event;                     /* 1: an event is pending */
+    uint8_t op_synced[PLANT_CORE_MAX_CH]; /* operational at a SYNC C answered (a freeze's end) */
 } plant_loop_t;
 
 /* Why plant_loop_run returned. */
@@ -55,6 +67,11 @@ int plant_loop_size(void);
 /* The byte offsets of plant_loop_t's fields, in declaration order, into off (up to max); returns
  * the number of fields (plant_py/cloop.py compares them with its ctypes mirror). */
 int plant_loop_layout(int *off, int max);
+
+/* 1 when SYNC(k) at time now must go to Python: its steps reach the next pending event or end
+ * in a fault window (with the plant times Python's path would compute, step by step); 0 for a
+ * duplicate (nothing happens) and a SYNC without faults or events in its way. No I/O. */
+int plant_loop_python_needed(const plant_loop_t *st, int k, double now);
 
 /* One SYNC with counter k (1..240) at time now: the duplicate / gap logic, the steps, Truth(k)
  * then Feedback(k) into out (PLANT_CORE_MAX_FRAMES * 16 bytes), then the zero-order-hold switch.

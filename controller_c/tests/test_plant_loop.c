@@ -221,10 +221,67 @@ static void test_run_over_socketpair(void) {
     close(pipefd[1]);
 }
 
+/* Faults and events: the SYNCs they touch go back to Python, with the plant times Python's path
+ * computes (the same test in Python: tests/sim/test_plant_core.py, scenario for scenario). */
+static void test_python_needed(void) {
+    setup();
+    uint8_t f[PLANT_CORE_FRAME];
+    int nf = 0;
+    CHECK(sync_frame(1, 0) >= 4); /* t = 0 */
+    ST.py_n = 1;
+    ST.py_lo[0] = 0.06 - 1e-9; /* a fault from t = 0.06 for 0.04 s (PlantFault.active) */
+    ST.py_hi[0] = 0.06 + 0.04 - 1e-9;
+    CHECK(!plant_loop_python_needed(&ST, 2, 0)); /* t = 0.02 */
+    CHECK(sync_frame(2, 0) >= 4);
+    CHECK(!plant_loop_python_needed(&ST, 3, 0)); /* 0.04 */
+    CHECK(plant_loop_python_needed(&ST, 4, 0));  /* 0.06: in the window */
+    CHECK(plant_loop_python_needed(&ST, 5, 0));  /* a gap of 2 ending at 0.08 */
+    CHECK(!plant_loop_python_needed(&ST, 2, 0)); /* a duplicate: nothing happens, C counts it */
+    const uint8_t four = 4;
+    frame(f, SYNC_ID, 1, &four);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* Python's */
+    CHECK(ST.counter == 2 && ST.syncs == 2);
+    ST.t_plant =
+        0.1; /* Python answered 3 SYNCs: t = 0.1 (a float sum in Python: the window's end) */
+    ST.counter = 5;
+    CHECK(!plant_loop_python_needed(&ST, 6, 0));  /* 0.12: after the window */
+    CHECK(!plant_loop_python_needed(&ST, 10, 0)); /* a gap of 5 ending at 0.2 */
+    ST.py_event = 1;
+    ST.py_event_t = 0.16; /* an event inside that gap: Python, which applies it after its step */
+    CHECK(plant_loop_python_needed(&ST, 10, 0));
+    CHECK(!plant_loop_python_needed(&ST, 7, 0)); /* 0.14 */
+    CHECK(plant_loop_python_needed(&ST, 8, 0));  /* 0.16 (+ the tolerance) */
+    ST.py_event = 0;
+    CHECK(!plant_loop_python_needed(&ST, 10, 0));
+    ST.counter = -1; /* the first SYNC: no step, an event at the plant's time is due now */
+    ST.py_event = 1;
+    ST.py_event_t = ST.t_plant;
+    CHECK(plant_loop_python_needed(&ST, 1, 0));
+    ST.py_event_t = ST.t_plant + 0.001;
+    CHECK(!plant_loop_python_needed(&ST, 1, 0));
+    /* real time: one step of now - t_last_sync */
+    ST.lockstep = 0;
+    ST.counter = 1;
+    ST.t_last_sync = 50.0;
+    ST.py_event = 0;
+    ST.py_lo[0] = ST.t_plant + 0.05;
+    ST.py_hi[0] = ST.t_plant + 0.07;
+    CHECK(!plant_loop_python_needed(&ST, 2, 50.03));
+    CHECK(plant_loop_python_needed(&ST, 2, 50.06));
+    CHECK(!plant_loop_python_needed(&ST, 2, 50.08));
+    CHECK(!plant_loop_python_needed(&ST, 2, 49.0)); /* h = 0: no step, no event */
+    /* a SYNC C answers marks its operational channels (their freeze ends, FaultInjector.report) */
+    setup();
+    ST.op[1] = 0;
+    CHECK(sync_frame(1, 0) >= 2);
+    CHECK(ST.op_synced[0] == 1 && ST.op_synced[1] == 0);
+}
+
 int main(void) {
     CHECK(plant_loop_size() == (int)sizeof(plant_loop_t));
     int off[64];
-    CHECK(plant_loop_layout(off, 64) == 30 && off[0] == 0 && off[29] > off[28]); /* 30 fields */
+    CHECK(plant_loop_layout(off, 64) == 36 && off[0] == 0 && off[35] > off[34]); /* 36 fields */
+    test_python_needed();
     test_hand_back();
     test_sync_logic();
     test_not_operational_and_realtime();

@@ -213,6 +213,8 @@ def test_faults_over_the_bus_are_counted_and_isolated(vcan: str, tmp_path: Path,
     st, pst = res.controller_stats or {}, res.plant_stats or {}
     assert pst["fault_cycles"].get("drop_feedback", 0) >= 5
     assert pst["fault_cycles"].get("encoder_glitch", 0) >= 1
+    # the emulator's C loop answered the SYNCs between the faults, its Python path the faulted ones
+    assert pst.get("plant_core") == "c" and 0 < pst["c_loop"]["syncs"] < pst["syncs"] - 5, pst.get("c_loop")
     assert res.passed  # ch1 and ch4 gated
     assert all(c.source == "truth" for c in res.channels)  # truth kept through the dropped feedback
     assert res.data is not None
@@ -248,7 +250,9 @@ def test_scheduled_load_changes_apply_mid_run(vcan: str, tmp_path: Path, nominal
                                              plant_server: PlantServer) -> None:
     res = run_scenario(SCN / "load_change.toml", vcan, tmp_path, mode="lockstep", plant_server=plant_server)
     assert res.error is None, res.error
-    assert (res.plant_stats or {})["events_applied"] == 2
+    pst = res.plant_stats or {}
+    assert pst["events_applied"] == 2
+    assert pst.get("plant_core") == "c" and 0 < pst["c_loop"]["syncs"] < pst["syncs"], pst.get("c_loop")
     assert res.passed
     base = nominal_lockstep
     assert res.data is not None and base.data is not None

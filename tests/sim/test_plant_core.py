@@ -87,9 +87,9 @@ class _Side:
                 return out
 
 
-def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None,
+def _run(scenario: str | Path, mode: str = "lockstep", cycles: int | None = None,
          step_done: bool = True) -> tuple[list[PlantNode], int]:
-    case = load_case(REPO / "scenarios" / scenario)
+    case = load_case(REPO / "scenarios" / scenario)  # (an absolute path stays itself)
     t = [100.0]
     rng = random.Random(7)
     sides = [_Side(case, pc, mode, lambda: t[0], step_done) for pc in CORES]
@@ -111,16 +111,19 @@ def _run(scenario: str, mode: str = "lockstep", cycles: int | None = None,
             # lock-step: the answer ends with the end-of-answer marker, every node answered
             assert ids.count(P.step_done.frame_id) == int(marker)
             if marker:
-                answered = sum(1 << case.node_ids.index(P.classify(c)[1]) for c in ids  # type: ignore[index]
-                               if (P.classify(c) or ("",))[0] == "feedback")
+                answered = 0  # (a malformed_frames fault's junk frame on a feedback ID is no answer)
+                for raw in out[0]:
+                    cid, dlc, _ = unpack_frame(raw)
+                    if (P.classify(cid) or ("",))[0] == "feedback" and dlc == P.kinds["feedback"].fmt.size:
+                        answered |= 1 << case.node_ids.index(P.classify(cid)[1])  # type: ignore[index]
                 assert out[0][-1] == pack_frame(P.step_done.frame_id, bytes((k, answered)))
             frames += len(out[0])
             fb = {}
             for raw in out[0]:
                 cid, dlc, data = unpack_frame(raw)
                 kind = P.classify(cid)
-                if kind is not None and kind[0] == "feedback":
-                    fb[kind[1]] = P.kinds["feedback"].fmt.unpack(data[:dlc])[0]
+                if kind is not None and kind[0] == "feedback" and dlc == P.kinds["feedback"].fmt.size:
+                    fb[kind[1]] = P.kinds["feedback"].fmt.unpack(data[:dlc])[0]  # (not the junk frame)
             for i, nd in enumerate(case.node_ids):
                 u = laws[i].step(fb.get(nd), wire_reference(float(case.w_ref_rad_s[k0, i])))
                 cmd = P.kinds["command"].pack(wire_voltage(u), k, 0)
@@ -525,10 +528,111 @@ def _recv_all(sock: socket.socket) -> list[bytes]:
             return out
 
 
-def test_fault_scenario_keeps_python_path_and_same_frames(capfd: pytest.CaptureFixture[str]) -> None:
-    nodes, _ = _run("fault_injection.toml")
+# Every fault kind and event, one after another and overlapping, at t = 0 and inside the run: the
+# SYNCs they touch are answered in Python, the ones between them in C (plant_py/core.py
+# python_needed, controller_c/src/plant_loop.c plant_loop_python_needed).
+_ALL_FAULTS = """
+[[plant.events]]
+t_s = 0.0
+channel = 3
+set = { load_Nm = 1.0 }  # above static friction: it moves in the first step
+
+[[plant.events]]
+t_s = 1.3
+channel = 1
+set = { load_Nm = 0.2, J_kgm2 = 5e-3 }
+
+[[plant.faults]]
+kind = "freeze_encoder"
+channel = 1
+t_s = 0.04
+duration_s = 0.1
+
+[[plant.faults]]
+kind = "freeze_encoder"
+channel = 1
+t_s = 0.5
+duration_s = 0.2
+
+[[plant.faults]]
+kind = "encoder_glitch"
+channel = 1
+t_s = 0.6
+duration_s = 0.3
+counts = -40
+
+[[plant.faults]]
+kind = "malformed_frames"
+channel = 4
+t_s = 2.0
+duration_s = 0.06
+
+[[plant.faults]]
+kind = "silence"
+channel = 2
+t_s = 3.0
+duration_s = 0.5
+
+[[plant.faults]]
+kind = "drop_feedback"
+channel = 3
+t_s = 4.0
+duration_s = 0.1
+"""
+
+
+@pytest.mark.parametrize("scenario", ["fault_injection.toml", "load_change.toml", "faults/fb_drop_ch2.toml",
+                                      "faults/fb_silence_ch2.toml", "faults/glitch_ch2.toml", "all_faults"])
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_fault_and_event_scenarios_run_in_c_between_them_and_send_the_same_frames(
+        scenario: str, mode: str, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    path: str | Path = scenario
+    if scenario == "all_faults":
+        text = (REPO / "scenarios" / "nominal_wr1.toml").read_text()
+        path = tmp_path / "all_faults.toml"
+        path.write_text(text.replace("[acceptance]", _ALL_FAULTS + "\n[acceptance]", 1).replace(
+            'controller = "../', f'controller = "{REPO}/'))
+    nodes, _ = _run(path, mode=mode)
+    assert "plant core: python" not in capfd.readouterr().err
+    py, c, c_loop = nodes
+    assert py._core is None and c._core is not None and c_loop._core is not None
+    st = py.get_stats()
+    assert st["faults_active"] + st["events_applied"] > 0, "the scenario's faults and events happened"
+    assert c_loop._core.loop is not None
+    loop_syncs = c_loop._core.loop.syncs
+    assert 0 < loop_syncs < st["syncs"] - 1, "C answered the SYNCs between the faults, Python the others"
+
+
+def test_a_sync_the_c_loop_answered_ends_a_freeze_as_python_would(tmp_path: Path) -> None:
+    """FaultInjector.report ends a channel's freeze at every fault-free cycle it is operational in;
+    for the cycles C answered, the loop says which channels were (op_synced) and _store ends them."""
+    text = (REPO / "scenarios" / "faults" / "fb_drop_ch2.toml").read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(text.replace('controller = "../../', f'controller = "{REPO}/'))
+    side = _Side(load_case(path), "c-loop", "lockstep", lambda: 0.0)
+    try:
+        loop = side.node._core.loop  # type: ignore[union-attr]
+        assert loop is not None
+        side.node._faults._frozen = [5, 6, 7, 8]
+        loop.st.op_synced[0] = loop.st.op_synced[2] = 1
+        loop._store(side.node)
+        assert side.node._faults._frozen == [None, 6, None, 8]
+        assert list(loop.st.op_synced) == [0, 0, 0, 0]
+    finally:
+        side.bus.close()
+
+
+def test_more_fault_windows_than_c_holds_keep_the_python_path(tmp_path: Path,
+                                                              capfd: pytest.CaptureFixture[str]) -> None:
+    text = (REPO / "scenarios" / "nominal_wr1.toml").read_text().replace('controller = "../',
+                                                                          f'controller = "{REPO}/')
+    many = "".join(f"\n[[plant.faults]]\nkind = \"drop_feedback\"\nchannel = 2\nt_s = {0.2 * i:.1f}\n"
+                   f"duration_s = 0.02\n" for i in range(1, core.MAX_FAULT_WINDOWS + 2))
+    path = tmp_path / "many.toml"
+    path.write_text(text.replace("[acceptance]", many + "\n[acceptance]", 1))
+    nodes, _ = _run(path, cycles=60)
     assert nodes[1]._core is None and nodes[2]._core is None
-    assert "plant core: python (the scenario has faults" in capfd.readouterr().err
+    assert f"plant core: python (more than {core.MAX_FAULT_WINDOWS} faults" in capfd.readouterr().err
 
 
 def test_python_can_send_path_equal() -> None:
