@@ -5,6 +5,9 @@
 ``--compare kernel`` (default): the kernel's unpacked ELF image through QEMU's PVH entry (the rig's
 default, rig.bus.vm.boot_image) against the bzImage as installed (RIG_VM_KERNEL=bzimage).
 ``--compare init``: vng's own init against rig/bus/guest_init.sh (RIG_VM_INIT=virtme-ng-init).
+``--compare cache``: Python's folders and /usr over the root's uncached 9p (RIG_VM_CACHE=off)
+against their read-only, cached mounts (the default); give a command that starts programs, e.g.
+``-- sh -c 'for i in 1 2 3; do python3 -c pass; done; echo done'``.
 
 Each run is ``python -m rig.bus.vm -- COMMAND`` with every output line time-stamped on the host:
 from run_in_vm's start (its "no SocketCAN" line) to the guest's first line (for ``true``, the
@@ -28,6 +31,7 @@ _HOST_LINES = ("[rig.bus.vm] booting with", "[rig.bus.vm] guest finished")  # no
 
 
 VARIANTS = {"kernel": {"bzImage": {"RIG_VM_KERNEL": "bzimage"}, "ELF (PVH)": {"RIG_VM_KERNEL": "auto"}},
+            "cache": {"no cache": {"RIG_VM_CACHE": "off"}, "ro + cache": {"RIG_VM_CACHE": "on"}},
             "init": {"virtme-ng-init": {"RIG_VM_INIT": "virtme-ng-init"}, "guest_init.sh": {}}}
 
 
@@ -35,6 +39,7 @@ def one_run(command: list[str], extra_env: dict[str, str]) -> dict[str, float | 
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("RIG_VM_INIT", None)
     env.pop("RIG_VM_KERNEL", None)
+    env.pop("RIG_VM_CACHE", None)
     env.update(extra_env)
     p = subprocess.Popen([sys.executable, "-m", "rig.bus.vm", "--", *command], cwd=REPO, env=env,
                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

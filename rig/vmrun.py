@@ -81,25 +81,40 @@ def lane_interfaces(interface: str, lanes: int) -> list[str]:
     return [f"vcan{int(m.group(1)) + 2 * i}" for i in range(lanes)]
 
 
-def _cost_s(plan: RunPlan) -> float:
-    """A rough guess of a lock-step plan's seconds in the guest, to balance the lanes (docs/hil.md:
-    ~0.5 s per run of start and stop, ~2 ms per cycle, more through the gateway or for cia402)."""
-    per_cycle = 0.002 * (2.3 if plan.plant_profile == "cia402" else 1.0)
-    return 0.5 + plan.cycles * per_cycle * (1.5 if plan.gateway_config is not None else 1.0)
+def _cost_s(plan: RunPlan, measured: dict[str, float] | None = None) -> float:
+    """A lock-step plan's seconds in the guest, to balance the lanes: what the same scenario took in
+    the last suite of this output folder (``measured``, from its guest_timing.json), else a guess
+    (docs/hil.md "Lanes": ~0.5 s of start and stop, ~2 ms per cycle; cia402 ~4x, the gateway
+    ~1.3x, E2E (the emulator's Python path) ~2.5x)."""
+    if measured and plan.name in measured:
+        return measured[plan.name]
+    per_cycle = 0.002 * (4.0 if plan.plant_profile == "cia402" else 1.0)
+    per_cycle *= (1.3 if plan.gateway_config is not None else 1.0) * (2.5 if plan.e2e else 1.0)
+    return 0.5 + plan.cycles * per_cycle
 
 
-def assign_lanes(plans: list[RunPlan], lanes: int) -> list[int]:
-    """Each plan's lane: in order, to the lane with the least work so far; real-time plans lane 0
-    (the guest runs them alone after the lanes, rig.bus.guest)."""
+def measured_costs(out_root: Path) -> dict[str, float]:
+    """Each scenario's seconds in the guest in the last suite run into out_root (its
+    guest_timing.json; {} when there is none or it does not parse)."""
+    try:
+        runs = json.loads((out_root / "guest_timing.json").read_text()).get("runs") or []
+        return {str(r["name"]): float(r["case_s"]) for r in runs
+                if isinstance(r, dict) and "name" in r and math.isfinite(float(r.get("case_s", math.nan)))}
+    except (OSError, ValueError, TypeError, AttributeError, KeyError):
+        return {}
+
+
+def assign_lanes(plans: list[RunPlan], lanes: int, measured: dict[str, float] | None = None) -> list[int]:
+    """Each plan's lane: longest first, to the lane with the least work so far (so the lanes end
+    together; each lane still runs its plans in the suite's order); real-time plans lane 0 (the
+    guest runs them alone after the lanes, rig.bus.guest)."""
     load = [0.0] * max(1, lanes)
-    out = []
-    for plan in plans:
-        if plan.mode == "realtime":
-            out.append(0)
-            continue
-        lane = min(range(len(load)), key=lambda i: (load[i], i))
-        load[lane] += _cost_s(plan)
-        out.append(lane)
+    out = [0] * len(plans)
+    costs = [_cost_s(p, measured) for p in plans]
+    for i in sorted((i for i, p in enumerate(plans) if p.mode != "realtime"), key=lambda i: (-costs[i], i)):
+        lane = min(range(len(load)), key=lambda j: (load[j], j))
+        load[lane] += costs[i]
+        out[i] = lane
     return out
 
 
@@ -108,6 +123,7 @@ def plan_all(cases: list[Case], interface: str, out_root: Path, mode: str | None
     """The plans of every case, their run folders created (so names stay distinct); with lanes > 1
     the lock-step plans are spread over the lanes' interfaces (lane_interfaces)."""
     vers = versions()
+    measured = measured_costs(out_root)  # (before this suite's runs replace it)
     plans = []
     for case in cases:
         d = run_dir(out_root, case.name)
@@ -115,7 +131,7 @@ def plan_all(cases: list[Case], interface: str, out_root: Path, mode: str | None
         plans.append(plan_case(case, interface, d, mode, versions=vers, step_done=step_done))
     ifaces = lane_interfaces(interface, lanes)
     if len(ifaces) > 1:
-        for i, lane in enumerate(assign_lanes(plans, len(ifaces))):
+        for i, lane in enumerate(assign_lanes(plans, len(ifaces), measured)):
             if lane:
                 plans[i] = plan_case(cases[i], ifaces[lane], plans[i].out_dir, mode, versions=vers,
                                      step_done=step_done)

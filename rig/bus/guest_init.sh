@@ -51,13 +51,17 @@ esac
 enc=${cmdline#*virtme.exec=\`}
 echo "${enc%%\`*}" | base64 -d > $SCRIPT || stock "cannot decode the virtme.exec= script"
 
-# vng's --rwdir folders, as virtme-ng-init mounts them (a path under /tmp is created in its tmpfs).
+# vng's --rwdir and --rodir folders, as virtme-ng-init mounts them (a path under /tmp is created in
+# its tmpfs), in vng's order: the --rwdir ones first.
 errors=""
 i=0
 while eval "dir=\${virtme_initmount$i-}" && [ -n "$dir" ]; do
     eval "fstype=\${virtme_initmount${i}_fstype:-9p} access=\${virtme_initmount${i}_access:-rw}"
     case $fstype in
-    9p) opts=version=9p2000.L,trans=virtio,access=any,msize=524288 ;;
+    9p) opts=version=9p2000.L,trans=virtio,access=any,msize=524288
+        # vng's --rodir folders (rig.bus.vm.cached_dirs: Python, /usr): read-only, so the page
+        # cache may keep what was read (the root's 9p mount has no cache: every start reads again)
+        [ "$access" != ro ] || opts="$opts,ro,cache=loose" ;;
     *) opts=$access ;;
     esac
     dir=/${dir#/}

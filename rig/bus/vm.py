@@ -33,7 +33,7 @@ from rig.paths import REPO
 IN_VM_ENV = "RIG_IN_VM"
 # Variables worth carrying into the guest (the guest starts with a bare environment).
 _PASS_ENV = ("CI", "ACTUATOR_BUILD_DIR", "ACTUATOR_LAW_LIB", "RIG_REQUIRE_HIL", "PYTEST_ADDOPTS",
-             "RIG_VM_PIN", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "TERM")
+             "RIG_VM_PIN", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "TERM", "RIG_VM_CACHE")
 
 
 def in_vm() -> bool:
@@ -212,14 +212,45 @@ INIT_ENV = "RIG_VM_INIT"  # "virtme-ng-init": boot with vng's own init (the slow
 _PROBE_APPEND = 'rig.probe="a b" virtme.exec=`eA==` init=/x'
 
 
-def vng_command(vng: str, kernel: Path, dirs: list[Path], cpus: int, memory: str, script: str) -> list[str]:
+def vng_command(vng: str, kernel: Path, dirs: list[Path], cpus: int, memory: str, script: str,
+                rodirs: list[Path] | None = None) -> list[str]:
     # --force-9p: vng otherwise tries virtiofsd twice (3 s of back-off each) and falls back to 9p,
     # which is what it gets here anyway.
     cmd = [vng, "--run", str(kernel), "--disable-kvm", "--force-9p", "--user", "root", "--cpus", str(cpus),
            "--memory", memory]
     for d in dirs:
         cmd += ["--rwdir", str(d)]
+    for d in rodirs or []:
+        cmd += ["--rodir", str(d)]  # (vng numbers them after the --rwdir folders)
     return cmd + ["--exec", script]
+
+
+CACHE_ENV = "RIG_VM_CACHE"  # on (default) | off
+
+
+def cached_dirs(rwdirs: list[Path]) -> list[Path]:
+    """Host folders the guest mounts again, read-only and with 9p's page cache (guest_init.sh:
+    ``cache=loose`` for vng's --rodir folders): Python's installation and /usr, which a run reads
+    and never writes. The host's root reaches the guest over 9p without any cache, so every
+    Python start and every program start read its files from the host again: ~3.5 s for
+    ``python3 -c pass`` against ~1.2 s from the cache (docs/hil.md "The guest's files"). A folder
+    that holds one of the writable ``rwdirs`` is left out (vng mounts those first: it would hide
+    them). RIG_VM_CACHE=off: none."""
+    env = os.environ.get(CACHE_ENV, "on") or "on"
+    if env not in ("on", "off"):
+        raise ConfigError(f"{CACHE_ENV}: on or off expected (got {env!r})")
+    if env == "off":
+        return []
+    rw = [d.resolve() for d in rwdirs]
+    out: list[Path] = []
+    for d in (Path("/usr"), Path(sys.base_prefix), Path(sys.prefix)):
+        d = d.resolve()
+        if d == Path("/") or not d.is_dir() or any(d == o or o in d.parents for o in out):
+            continue  # the root itself, gone, or inside one already there
+        if any(r == d or d in r.parents for r in rw):
+            continue
+        out.append(d)
+    return out
 
 
 def append_override(append: str) -> str:
@@ -346,7 +377,8 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     dirs = [Path(d).resolve() for d in (rwdirs or [REPO])]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
-    kernel_words = clock_words()  # a bad RIG_VM_CLOCKSOURCE or RIG_VM_KERNEL: an error before the boot
+    kernel_words = clock_words()  # bad settings (RIG_VM_CLOCKSOURCE, _CACHE, _KERNEL): errors before the boot
+    rodirs = cached_dirs(dirs)
     t0 = time.monotonic()
     image, why_compressed = boot_image(kernel)
     kernel_words.append(f"rig_kernel={'bzimage' if why_compressed else 'elf'}")  # for the guest's tests
@@ -354,7 +386,7 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} ({how}) under QEMU (software "
           f"emulation) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
     script = guest_script(argv, interfaces or ["vcan0"], Path.cwd())
-    cmd = vng_command(vng, image, dirs, cpus, memory, script)
+    cmd = vng_command(vng, image, dirs, cpus, memory, script, rodirs=rodirs)
     # Our own PID 1 instead of virtme-ng-init, whose udev coldplug and systemd-tmpfiles take ~7 s.
     override, why_not = fast_boot_option(cmd, kernel_words)
     if override is not None:

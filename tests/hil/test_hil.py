@@ -312,6 +312,29 @@ def test_the_guest_runs_on_the_clocksource_its_command_line_asks_for() -> None:
     assert guest_clocksource() == "tsc", "the kernel refused the TSC it was asked for"
 
 
+def test_pythons_folders_are_mounted_read_only_with_the_page_cache() -> None:
+    """rig.bus.vm.cached_dirs hands Python's installation and /usr to vng as --rodir folders, and
+    rig/bus/guest_init.sh mounts them read-only with cache=loose (the root has no cache)."""
+    import sys
+
+    if os.environ.get("RIG_IN_VM") != "1":
+        pytest.skip("NOT RUN: only inside the rig's VM")
+    if os.environ.get("RIG_VM_CACHE") == "off":
+        pytest.skip("NOT RUN: RIG_VM_CACHE=off")
+    words = dict(w.split("=", 1) for w in Path("/proc/cmdline").read_text().split() if "=" in w)
+    if "rig_kernel" not in words:
+        pytest.skip("NOT RUN: this boot did not go through rig/bus/guest_init.sh's command line")
+    ro = ["/" + v for k, v in words.items() if k.startswith("virtme_initmount") and k[16:].isdigit()
+          and words.get(f"{k}_access") == "ro"]
+    assert "/usr" in ro, ro
+    lines = Path("/proc/mounts").read_text().splitlines()
+    mounts = {f[1]: f[3].split(",") for f in (ln.split() for ln in lines)}
+    for d in ro:
+        assert d in mounts and "ro" in mounts[d] and "loose" in mounts[d], (d, mounts.get(d))
+    prefix = Path(sys.prefix).resolve()
+    assert any(Path(d) == prefix or Path(d) in prefix.parents for d in ro), (prefix, ro)
+
+
 def test_the_guest_kernel_was_booted_the_way_its_command_line_says() -> None:
     """rig.bus.vm boots the kernel's unpacked ELF image through QEMU's PVH entry (boot_image); the
     kernel's own PVH code then writes boot protocol 2.12 into boot_params, while a bzImage loaded by

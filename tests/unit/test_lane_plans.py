@@ -57,6 +57,17 @@ def test_plans_are_balanced_over_the_lanes_and_real_time_stays_on_lane_0(tmp_pat
              _plan(tmp_path, "gw", gateway=True)]
     lanes = vmrun.assign_lanes(plans, 2)
     assert lanes == [0, 1, 1, 0, 1, 1]  # the long one alone on lane 0; real time on lane 0
+    # longest first: a long plan last in the suite does not end one lane late
+    tail = [_plan(tmp_path, n) for n in "abcd"] + [_plan(tmp_path, "long2", cycles=600)]
+    assert vmrun.assign_lanes(tail, 2) == [1, 1, 1, 0, 0]  # 2.5 s and 2.4 s (in order: 3.3 and 1.6)
+    # the last suite's own figures win over the guess (guest_timing.json of the output folder)
+    (tmp_path / "guest_timing.json").write_text(json.dumps({"runs": [
+        {"name": "a", "case_s": 9.0}, {"name": "long2", "case_s": 0.1}, {"name": "b"}, "junk"]}))
+    measured = vmrun.measured_costs(tmp_path)
+    assert measured == {"a": 9.0, "long2": 0.1}
+    assert vmrun.assign_lanes(tail, 2, measured) == [0, 1, 1, 1, 1]
+    (tmp_path / "guest_timing.json").write_text("{not json")
+    assert vmrun.measured_costs(tmp_path) == {} and vmrun.measured_costs(tmp_path / "none") == {}
     plans = [dataclasses.replace(p, interface=["vcan0", "vcan2"][ln])
              for p, ln in zip(plans, lanes, strict=True)]
     used, made = vmrun.guest_interfaces(plans, "vcan0")

@@ -220,3 +220,27 @@ def test_sigterm_to_the_caller_stops_the_guest(tmp_path: Path) -> None:
         if child.poll() is None:
             child.kill()
             child.wait()
+
+
+def test_the_cached_folders_are_pythons_and_usr_and_never_hide_a_writable_one(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(vm.CACHE_ENV, raising=False)
+    prefix = Path(sys.prefix).resolve()
+    got = vm.cached_dirs([tmp_path])
+    assert Path("/usr") in got and (prefix in got or any(p in prefix.parents for p in got))
+    assert len(got) == len(set(got)) and Path("/") not in got
+    assert Path("/usr") not in vm.cached_dirs([Path("/usr/lib/somewhere")]), "it would hide the rwdir"
+    assert prefix not in vm.cached_dirs([prefix])
+    cmd = vm.vng_command("vng", Path("/boot/k"), [tmp_path], 2, "2G", "true", rodirs=got)
+    assert cmd[cmd.index("--rwdir") + 1] == str(tmp_path)
+    assert [cmd[i + 1] for i, a in enumerate(cmd) if a == "--rodir"] == [str(p) for p in got]
+    monkeypatch.setenv(vm.CACHE_ENV, "off")
+    assert vm.cached_dirs([tmp_path]) == []
+    monkeypatch.setenv(vm.CACHE_ENV, "sometimes")
+    with pytest.raises(ConfigError, match=vm.CACHE_ENV):
+        vm.cached_dirs([tmp_path])
+
+
+def test_the_guest_init_mounts_read_only_folders_with_the_page_cache() -> None:
+    text = vm.GUEST_INIT.read_text()
+    assert '[ "$access" != ro ] || opts="$opts,ro,cache=loose"' in text
