@@ -542,43 +542,12 @@ t_s = 1.3
 channel = 1
 set = { load_Nm = 0.2, J_kgm2 = 5e-3 }
 
-[[plant.faults]]
-kind = "freeze_encoder"
-channel = 1
-t_s = 0.04
-duration_s = 0.1
-
-[[plant.faults]]
-kind = "freeze_encoder"
-channel = 1
-t_s = 0.5
-duration_s = 0.2
-
-[[plant.faults]]
-kind = "encoder_glitch"
-channel = 1
-t_s = 0.6
-duration_s = 0.3
-counts = -40
-
-[[plant.faults]]
-kind = "malformed_frames"
-channel = 4
-t_s = 2.0
-duration_s = 0.06
-
-[[plant.faults]]
-kind = "silence"
-channel = 2
-t_s = 3.0
-duration_s = 0.5
-
-[[plant.faults]]
-kind = "drop_feedback"
-channel = 3
-t_s = 4.0
-duration_s = 0.1
 """
+_FAULT_ROWS = (("freeze_encoder", 1, 0.04, 0.1, ""), ("freeze_encoder", 1, 0.5, 0.2, ""),
+               ("encoder_glitch", 1, 0.6, 0.3, "counts = -40\n"), ("malformed_frames", 4, 2.0, 0.06, ""),
+               ("silence", 2, 3.0, 0.5, ""), ("drop_feedback", 3, 4.0, 0.1, ""))
+_ALL_FAULTS += "".join(f'\n[[plant.faults]]\nkind = "{kind}"\nchannel = {ch}\nt_s = {t}\n'
+                       f'duration_s = {d}\n{extra}' for kind, ch, t, d, extra in _FAULT_ROWS)
 
 
 @pytest.mark.parametrize("scenario", ["fault_injection.toml", "load_change.toml", "faults/fb_drop_ch2.toml",
