@@ -76,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(docs/real-drives.md)")
     ap.add_argument("--plant-core", choices=PLANT_CORES, default=os.environ.get("PLANT_PY_CORE", "c"),
                     help="c: the per-SYNC physics and Truth/Feedback frames in C (the rig profile's exact "
-                         "plant without faults or events, else python); python: all in Python "
+                         "plant; the SYNCs a fault or event touches in Python; E2E and rk4: python); "
+                         "python: all in Python "
                          "(plant_py/core.py); default $PLANT_PY_CORE or c")
     ap.add_argument("--e2e", action="store_true", help="E2E protection: CRC on Feedback (appended) and "
                     "Command (checked), plant_py/e2e.py")

@@ -161,7 +161,7 @@ def select(node: PlantNode, want: str) -> CCore | Cia402Core | None:
     reason = python_path_reason(node)
     if reason:
         print(f"plant_py: plant core: python ({reason}; the C core serves the rig profile's exact plant "
-              "without faults or events)", file=sys.stderr, flush=True)
+              "without E2E, with at most 16 faults)", file=sys.stderr, flush=True)
         return None
     lib, why = load_library()
     if lib is None:
