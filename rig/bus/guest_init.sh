@@ -71,6 +71,17 @@ while eval "dir=\${virtme_initmount$i-}" && [ -n "$dir" ]; do
     i=$((i + 1))
 done
 
+# The repository's source folders, read-only and cached, over the writable repository
+# (rig.bus.vm.source_binds: rig_src_binds=SRC:REPO:sub,sub,...; SRC is one of the mounts above).
+if [ -n "${rig_src_binds-}" ]; then
+    src=${rig_src_binds%%:*}
+    rest=${rig_src_binds#*:}
+    repo=${rest%%:*}
+    for sub in $(echo "${rest#*:}" | tr , ' '); do
+        mount --bind "$src/$sub" "$repo/$sub" || errors="$errors cannot bind $src/$sub on $repo/$sub;"
+    done
+fi
+
 # The script's I/O: the virtio-serial ports vng adds, named in sysfs (udev would make these
 # links). Virtio ports take one opener each: /dev/stdout and /dev/stderr get ports of their own.
 n=0

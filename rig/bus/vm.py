@@ -213,26 +213,32 @@ _PROBE_APPEND = 'rig.probe="a b" virtme.exec=`eA==` init=/x'
 
 
 def vng_command(vng: str, kernel: Path, dirs: list[Path], cpus: int, memory: str, script: str,
-                rodirs: list[Path] | None = None) -> list[str]:
+                rodirs: list[Path | str] | None = None) -> list[str]:
     # --force-9p: vng otherwise tries virtiofsd twice (3 s of back-off each) and falls back to 9p,
     # which is what it gets here anyway.
     cmd = [vng, "--run", str(kernel), "--disable-kvm", "--force-9p", "--user", "root", "--cpus", str(cpus),
            "--memory", memory]
     for d in dirs:
         cmd += ["--rwdir", str(d)]
-    for d in rodirs or []:
-        cmd += ["--rodir", str(d)]  # (vng numbers them after the --rwdir folders)
+    for ro in rodirs or []:
+        cmd += ["--rodir", str(ro)]  # (vng numbers them after the --rwdir folders)
     return cmd + ["--exec", script]
 
 
 CACHE_ENV = "RIG_VM_CACHE"  # on (default) | off
+# The repository's folders a run or a test only reads in the guest (Python's imports, scenarios,
+# controller configurations, the C sources cmake may look at); the guest writes elsewhere. One more
+# 9p mount each would pass the kernel's limit of 32 init environment words (vng's are 3 a mount).
+CACHED_REPO_DIRS = ("rig", "plant_py", "protocol", "tests", "scenarios", "profiles", "controller_c")
+SRC_MOUNT = "/run/rig-src"  # the repository again, read-only and cached; its CACHED_REPO_DIRS are bound
 
 
 def cached_dirs(rwdirs: list[Path]) -> list[Path]:
     """Host folders the guest mounts again, read-only and with 9p's page cache (guest_init.sh:
     ``cache=loose`` for vng's --rodir folders): Python's installation and /usr, which a run reads
-    and never writes. The host's root reaches the guest over 9p without any cache, so every
-    Python start and every program start read its files from the host again: ~3.5 s for
+    and never writes (the repository's sources: source_binds). The host's root reaches
+    the guest over 9p without any cache, so every Python start and every program start read its
+    files from the host again: ~3.5 s for
     ``python3 -c pass`` against ~1.2 s from the cache (docs/hil.md "The guest's files"). A folder
     that holds one of the writable ``rwdirs`` is left out (vng mounts those first: it would hide
     them). RIG_VM_CACHE=off: none."""
@@ -301,6 +307,40 @@ def clock_words(cpuinfo: str | None = None) -> list[str]:
             flags = set(line.partition(":")[2].split())
             break
     return list(TSC_WORDS) if {"constant_tsc", "nonstop_tsc"} <= flags else []
+
+
+def source_binds(rwdirs: list[Path]) -> tuple[str | None, str | None]:
+    """(vng's --rodir value that mounts the repository again at SRC_MOUNT, read-only and cached;
+    the kernel word that has rig/bus/guest_init.sh bind its CACHED_REPO_DIRS from there over the
+    writable repository), or (None, None): RIG_VM_CACHE=off, the repository not writable in the
+    guest, or a path a kernel word cannot hold. Not build/: the guest's ``cmake --build`` of the
+    up-to-date C build writes its logs there; the run folders are written elsewhere too."""
+    cached_dirs(rwdirs)  # (a bad RIG_VM_CACHE is its error)
+    if os.environ.get(CACHE_ENV) == "off":
+        return None, None
+    repo = REPO.resolve()
+    if repo not in [d.resolve() for d in rwdirs] or any(c.isspace() or c in "\"':,=`" for c in str(repo)):
+        return None, None
+    subs = [d for d in CACHED_REPO_DIRS if (repo / d).is_dir()]
+    if not subs:
+        return None, None
+    return f"{SRC_MOUNT}={repo}", f"rig_src_binds={SRC_MOUNT}:{repo}:{','.join(subs)}"
+
+
+COMPILED_DIRS = ("rig", "plant_py", "protocol")  # what every run's Python processes import
+
+
+def compile_sources() -> None:
+    """The repository's Python packages compiled to bytecode on the host, before the boot (into
+    their gitignored __pycache__ folders; only what changed is written). The guest writes no
+    bytecode and its source folders are read-only, so without this every Python process there
+    compiled rig, plant_py and protocol again: ~1.4 s of its imports (docs/hil.md "The guest's
+    files"). A failure (a read-only checkout) costs only that time."""
+    import compileall
+
+    for sub in COMPILED_DIRS:
+        with contextlib.suppress(OSError):
+            compileall.compile_dir(str(REPO / sub), quiet=2)
 
 
 def rig_init_append(vng_append: str, init: Path = GUEST_INIT, extra: list[str] | None = None) -> str | None:
@@ -378,7 +418,12 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
     kernel_words = clock_words()  # bad settings (RIG_VM_CLOCKSOURCE, _CACHE, _KERNEL): errors before the boot
-    rodirs = cached_dirs(dirs)
+    rodirs: list[Path | str] = list(cached_dirs(dirs))
+    src_rodir, src_word = source_binds(dirs)
+    if src_rodir is not None and src_word is not None:
+        rodirs.append(src_rodir)
+        kernel_words.append(src_word)
+        compile_sources()
     t0 = time.monotonic()
     image, why_compressed = boot_image(kernel)
     kernel_words.append(f"rig_kernel={'bzimage' if why_compressed else 'elf'}")  # for the guest's tests

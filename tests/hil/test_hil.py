@@ -324,8 +324,8 @@ def test_pythons_folders_are_mounted_read_only_with_the_page_cache() -> None:
     words = dict(w.split("=", 1) for w in Path("/proc/cmdline").read_text().split() if "=" in w)
     if "rig_kernel" not in words:
         pytest.skip("NOT RUN: this boot did not go through rig/bus/guest_init.sh's command line")
-    ro = ["/" + v for k, v in words.items() if k.startswith("virtme_initmount") and k[16:].isdigit()
-          and words.get(f"{k}_access") == "ro"]
+    ro = ["/" + v.lstrip("/") for k, v in words.items()
+          if k.startswith("virtme_initmount") and k[16:].isdigit() and words.get(f"{k}_access") == "ro"]
     assert "/usr" in ro, ro
     lines = Path("/proc/mounts").read_text().splitlines()
     mounts = {f[1]: f[3].split(",") for f in (ln.split() for ln in lines)}
@@ -333,6 +333,20 @@ def test_pythons_folders_are_mounted_read_only_with_the_page_cache() -> None:
         assert d in mounts and "ro" in mounts[d] and "loose" in mounts[d], (d, mounts.get(d))
     prefix = Path(sys.prefix).resolve()
     assert any(Path(d) == prefix or Path(d) in prefix.parents for d in ro), (prefix, ro)
+    # the repository's sources, bound read-only from one more cached mount (rig.bus.vm.source_binds),
+    # imported from the bytecode the host compiled before the boot (compile_sources)
+    import importlib.util
+
+    import rig
+    from rig.bus import vm
+
+    if "rig_src_binds" in words:
+        for sub in vm.CACHED_REPO_DIRS:
+            d = str(vm.REPO / sub)
+            if (vm.REPO / sub).is_dir():
+                assert d in mounts and "ro" in mounts[d] and "loose" in mounts[d], (d, mounts.get(d))
+        assert "ro" not in mounts[str(vm.REPO)], "the repository itself stays writable"
+        assert Path(importlib.util.cache_from_source(rig.__file__)).is_file()
 
 
 def test_the_guest_kernel_was_booted_the_way_its_command_line_says() -> None:

@@ -229,6 +229,7 @@ def test_the_cached_folders_are_pythons_and_usr_and_never_hide_a_writable_one(
     got = vm.cached_dirs([tmp_path])
     assert Path("/usr") in got and (prefix in got or any(p in prefix.parents for p in got))
     assert len(got) == len(set(got)) and Path("/") not in got
+    assert vm.REPO not in vm.cached_dirs([vm.REPO]), "the repository's sources: source_binds"
     assert Path("/usr") not in vm.cached_dirs([Path("/usr/lib/somewhere")]), "it would hide the rwdir"
     assert prefix not in vm.cached_dirs([prefix])
     cmd = vm.vng_command("vng", Path("/boot/k"), [tmp_path], 2, "2G", "true", rodirs=got)
@@ -244,3 +245,32 @@ def test_the_cached_folders_are_pythons_and_usr_and_never_hide_a_writable_one(
 def test_the_guest_init_mounts_read_only_folders_with_the_page_cache() -> None:
     text = vm.GUEST_INIT.read_text()
     assert '[ "$access" != ro ] || opts="$opts,ro,cache=loose"' in text
+
+
+def test_the_repositorys_sources_are_bound_read_only_from_one_more_cached_mount(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(vm.CACHE_ENV, raising=False)
+    rodir, word = vm.source_binds([vm.REPO])
+    repo = vm.REPO.resolve()
+    assert rodir == f"{vm.SRC_MOUNT}={repo}"
+    assert word == f"rig_src_binds={vm.SRC_MOUNT}:{repo}:" + ",".join(
+        d for d in vm.CACHED_REPO_DIRS if (repo / d).is_dir())
+    assert "build" not in vm.CACHED_REPO_DIRS, "the guest's cmake --build writes its logs there"
+    assert vm.source_binds([tmp_path]) == (None, None), "only over a writable repository"
+    monkeypatch.setenv(vm.CACHE_ENV, "off")
+    assert vm.source_binds([vm.REPO]) == (None, None)
+    monkeypatch.setenv(vm.CACHE_ENV, "maybe")
+    with pytest.raises(ConfigError, match=vm.CACHE_ENV):
+        vm.source_binds([vm.REPO])
+    text = vm.GUEST_INIT.read_text()
+    assert 'mount --bind "$src/$sub" "$repo/$sub"' in text
+
+
+def test_the_sources_are_compiled_before_the_boot() -> None:
+    import importlib.util
+
+    vm.compile_sources()
+    for sub in vm.COMPILED_DIRS:
+        src = vm.REPO / sub / "__init__.py"
+        pyc = Path(importlib.util.cache_from_source(str(src)))
+        assert pyc.is_file() and pyc.stat().st_mtime >= src.stat().st_mtime, pyc
