@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import glob
+import math
 import os
 import re
 import select
@@ -179,7 +180,7 @@ def _elf_image(bzimage: Path, cache_dir: Path) -> tuple[Path | None, str]:
     return out, ""
 
 
-def guest_script(argv: list[str], interfaces: list[str], cwd: Path) -> str:
+def guest_script(argv: list[str], interfaces: list[str], cwd: Path, up: Path | None = None) -> str:
     """The shell script the guest runs: bring up vcan, then exec the command with the host's PATH."""
     py_bin = str(Path(sys.executable).parent)
     env = [f"export {k}={shlex.quote(os.environ[k])}" for k in _PASS_ENV if k in os.environ]
@@ -187,6 +188,7 @@ def guest_script(argv: list[str], interfaces: list[str], cwd: Path) -> str:
     # over 9p; docs/hil.md)
     ip = f"{BUSYBOX} ip" if os.access(BUSYBOX, os.X_OK) else "ip"
     lines = [
+        *([f": > {shlex.quote(str(up))}"] if up is not None else []),  # booted: run_in_vm's watchdog
         "set -e",
         "modprobe vcan",
         *[f"{ip} link add dev {shlex.quote(i)} type vcan && {ip} link set up {shlex.quote(i)}"
@@ -418,6 +420,7 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
     kernel_words = clock_words()  # bad settings (RIG_VM_CLOCKSOURCE, _CACHE, _KERNEL): errors before the boot
+    watchdog_s = boot_watchdog_s()
     rodirs: list[Path | str] = list(cached_dirs(dirs))
     src_rodir, src_word = source_binds(dirs)
     if src_rodir is not None and src_word is not None:
@@ -430,7 +433,8 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     how = f"compressed: {why_compressed}" if why_compressed else "its ELF image, PVH entry"
     print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} ({how}) under QEMU (software "
           f"emulation) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
-    script = guest_script(argv, interfaces or ["vcan0"], Path.cwd())
+    up = dirs[0] / f".rig-guest-up-{os.getpid()}"  # the script's first line creates it (the watchdog)
+    script = guest_script(argv, interfaces or ["vcan0"], Path.cwd(), up=up)
     cmd = vng_command(vng, image, dirs, cpus, memory, script, rodirs=rodirs)
     # Our own PID 1 instead of virtme-ng-init, whose udev coldplug and systemd-tmpfiles take ~7 s.
     override, why_not = fast_boot_option(cmd, kernel_words)
@@ -438,21 +442,68 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
         cmd.append(override)
     else:
         print(f"[rig.bus.vm] booting with virtme-ng-init (slower): {why_not}", file=sys.stderr, flush=True)
+    deadline = None if timeout_s is None else t0 + timeout_s
+    rc: int | None = None
+    try:
+        for attempt in (1, 2):
+            rc = _boot_and_copy(cmd, deadline, timeout_s, up, watchdog_s)
+            if rc is not None:
+                break
+            if attempt == 2:
+                raise RigError(f"the guest did not start its script within {watchdog_s:.0f} s, "
+                               "twice (QEMU or the guest's boot hung; nothing of the command ran)")
+            print(f"[rig.bus.vm] the guest did not start its script within {watchdog_s:.0f} s "
+                  "(a hung boot): stopped, booting once more", file=sys.stderr, flush=True)
+    finally:
+        up.unlink(missing_ok=True)
+    assert rc is not None
+    print(f"[rig.bus.vm] guest finished in {time.monotonic() - t0:.1f} s with status {rc}",
+          file=sys.stderr, flush=True)
+    return rc
+
+
+WATCHDOG_ENV = "RIG_VM_BOOT_WATCHDOG_S"  # seconds (default 240)
+
+
+def boot_watchdog_s() -> float:
+    """How long a boot may take before its script starts (RIG_VM_BOOT_WATCHDOG_S, default 240 s: a
+    boot takes ~6 s alone and 17-30 s on a loaded machine; one that hung never ends)."""
+    env = os.environ.get(WATCHDOG_ENV, "")
+    try:
+        v = float(env) if env else 240.0
+    except ValueError:
+        v = math.nan
+    if not v > 0 or not math.isfinite(v):
+        raise ConfigError(f"{WATCHDOG_ENV}: a positive number of seconds expected (got {env!r})")
+    return v
+
+
+def _boot_and_copy(cmd: list[str], deadline: float | None, timeout_s: float | None, up: Path,
+                   watchdog_s: float) -> int | None:
+    """Run vng, copy its output; its exit status, or None when the script had not started (``up``
+    missing) watchdog_s after the start: the guest is stopped then (a hung boot)."""
     # vng needs a standard input (it fails without one, as under CI): give it /dev/null. Its output
     # is copied through a pipe: QEMU reopens its standard output, which would write over a log file
     # from its start instead of appending to it.
-    deadline = None if timeout_s is None else t0 + timeout_s
+    up.unlink(missing_ok=True)
+    t_boot = time.monotonic()
     out = sys.stdout.buffer
     with open(os.devnull, "rb") as devnull, _sigterm_unwinds():
         # Own process group: a timeout or Ctrl-C ends vng *and* its QEMU child.
         proc = subprocess.Popen(cmd, stdin=devnull, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 start_new_session=True)
         assert proc.stdout is not None
+        started = False
         try:
             while True:
-                left = None if deadline is None else deadline - time.monotonic()
+                now = time.monotonic()
+                left = None if deadline is None else deadline - now
                 if left is not None and left <= 0:
                     raise RigError(f"VM run timed out after {timeout_s} s")
+                if not started:
+                    started = up.exists()
+                    if not started and now - t_boot > watchdog_s:
+                        return None
                 ready, _, _ = select.select([proc.stdout], [], [], 1.0 if left is None else min(left, 1.0))
                 if not ready:
                     continue
@@ -470,8 +521,6 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)  # QEMU, if vng left it behind
             proc.stdout.close()
-    print(f"[rig.bus.vm] guest finished in {time.monotonic() - t0:.1f} s with status {proc.returncode}",
-          file=sys.stderr, flush=True)
     return proc.returncode
 
 

@@ -274,3 +274,51 @@ def test_the_sources_are_compiled_before_the_boot() -> None:
         src = vm.REPO / sub / "__init__.py"
         pyc = Path(importlib.util.cache_from_source(str(src)))
         assert pyc.is_file() and pyc.stat().st_mtime >= src.stat().st_mtime, pyc
+
+
+_FAKE_VNG = """
+import os, pathlib, sys, time
+script, count, hang_always = sys.argv[1], pathlib.Path(sys.argv[2]), sys.argv[3] == "1"
+n = int(count.read_text()) + 1 if count.exists() else 1
+count.write_text(str(n))
+pathlib.Path(str(count) + f".pid{n}").write_text(str(os.getpid()))
+if n == 1 or hang_always:
+    time.sleep(60)  # a hung boot: the script never starts
+up = script.splitlines()[0].removeprefix(": > ").strip("'")
+pathlib.Path(up).write_text("")
+print("the command ran", flush=True)
+sys.exit(3)
+"""
+
+
+@pytest.mark.parametrize("hang_always", [False, True])
+def test_a_hung_boot_is_stopped_and_booted_once_more(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      capfd: pytest.CaptureFixture[str],
+                                                      hang_always: bool) -> None:
+    count = tmp_path / "boots"
+    monkeypatch.setenv(vm.WATCHDOG_ENV, "1.5")
+    monkeypatch.setattr(vm, "find_guest_kernel", lambda: Path("/boot/vmlinuz-fake"))
+    monkeypatch.setattr(vm.shutil, "which", lambda name: "/bin/true")
+    monkeypatch.setattr(vm, "fast_boot_option", lambda cmd, extra=None: (None, "test"))
+    monkeypatch.setattr(vm, "vng_command", lambda vng, image, dirs, cpus, memory, script, rodirs=None: [
+        sys.executable, "-c", _FAKE_VNG, script, str(count), "1" if hang_always else "0"])
+    t0 = time.monotonic()
+    if hang_always:
+        with pytest.raises(RigError, match="did not start its script within 2 s, twice"):
+            vm.run_in_vm(["true"], rwdirs=[tmp_path])
+    else:
+        assert vm.run_in_vm(["true"], rwdirs=[tmp_path]) == 3
+    assert time.monotonic() - t0 < 20, "the watchdog, not the fake's 60 s sleep, ended the hung boot"
+    err = capfd.readouterr()
+    assert "booting once more" in err.err and count.read_text() == "2"
+    assert ("the command ran" in err.out) != hang_always
+    for n in (1, 2):
+        pid = int((tmp_path / f"boots.pid{n}").read_text())
+        deadline = time.monotonic() + 5
+        while not _gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _gone(pid), f"boot {n}'s process was left running"
+    assert not list(tmp_path.glob(".rig-guest-up-*")), "the marker is removed"
+    monkeypatch.setenv(vm.WATCHDOG_ENV, "soon")
+    with pytest.raises(ConfigError, match=vm.WATCHDOG_ENV):
+        vm.run_in_vm(["true"], rwdirs=[tmp_path])
