@@ -228,6 +228,7 @@ def vng_command(vng: str, kernel: Path, dirs: list[Path], cpus: int, memory: str
 
 
 CACHE_ENV = "RIG_VM_CACHE"  # on (default) | off
+KERNEL_CMDLINE_MAX = 2048  # x86's COMMAND_LINE_SIZE, the terminating NUL included
 # The repository's folders a run or a test only reads in the guest (Python's imports, scenarios,
 # controller configurations, the C sources cmake may look at); the guest writes elsewhere. One more
 # 9p mount each would pass the kernel's limit of 32 init environment words (vng's are 3 a mount).
@@ -378,6 +379,9 @@ def fast_boot_option(cmd: list[str], extra: list[str] | None = None) -> tuple[st
     new = rig_init_append(appends[0], extra=extra)
     if new is None:
         return None, "vng's kernel command line does not end in init=..."
+    if len(new) >= KERNEL_CMDLINE_MAX:  # the kernel would cut off init= (x86 COMMAND_LINE_SIZE)
+        raise RigError(f"the guest's kernel command line would be {len(new)} bytes; the kernel keeps "
+                       f"{KERNEL_CMDLINE_MAX - 1}: fewer or shorter --rwdir folders")
     return append_override(new), ""
 
 
@@ -434,7 +438,12 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
     print(f"[rig.bus.vm] no SocketCAN on this kernel: booting {kernel.name} ({how}) under QEMU (software "
           f"emulation) with vcan, to run: {' '.join(argv)}", file=sys.stderr, flush=True)
     up = dirs[0] / f".rig-guest-up-{os.getpid()}"  # the script's first line creates it (the watchdog)
-    script = guest_script(argv, interfaces or ["vcan0"], Path.cwd(), up=up)
+    # The script goes to the guest as a file in the writable folder: vng would put it on the kernel
+    # command line (base64), which the kernel cuts at 2048 bytes (a long pytest command passed it:
+    # the cut-off init= word left the guest idle, booting nothing).
+    script_file = dirs[0] / f".rig-guest-script-{os.getpid()}"
+    script_file.write_text(guest_script(argv, interfaces or ["vcan0"], Path.cwd(), up=up))
+    script = f"/bin/sh {shlex.quote(str(script_file))}"
     cmd = vng_command(vng, image, dirs, cpus, memory, script, rodirs=rodirs)
     # Our own PID 1 instead of virtme-ng-init, whose udev coldplug and systemd-tmpfiles take ~7 s.
     override, why_not = fast_boot_option(cmd, kernel_words)
@@ -456,6 +465,7 @@ def run_in_vm(argv: list[str], rwdirs: list[Path] | None = None, interfaces: lis
                   "(a hung boot): stopped, booting once more", file=sys.stderr, flush=True)
     finally:
         up.unlink(missing_ok=True)
+        script_file.unlink(missing_ok=True)
     assert rc is not None
     print(f"[rig.bus.vm] guest finished in {time.monotonic() - t0:.1f} s with status {rc}",
           file=sys.stderr, flush=True)

@@ -284,7 +284,8 @@ count.write_text(str(n))
 pathlib.Path(str(count) + f".pid{n}").write_text(str(os.getpid()))
 if n == 1 or hang_always:
     time.sleep(60)  # a hung boot: the script never starts
-up = script.splitlines()[0].removeprefix(": > ").strip("'")
+text = pathlib.Path(script.removeprefix("/bin/sh ").strip("'")).read_text()  # the script's file
+up = text.splitlines()[0].removeprefix(": > ").strip("'")
 pathlib.Path(up).write_text("")
 print("the command ran", flush=True)
 sys.exit(3)
@@ -319,6 +320,20 @@ def test_a_hung_boot_is_stopped_and_booted_once_more(tmp_path: Path, monkeypatch
             time.sleep(0.05)
         assert _gone(pid), f"boot {n}'s process was left running"
     assert not list(tmp_path.glob(".rig-guest-up-*")), "the marker is removed"
+    assert not list(tmp_path.glob(".rig-guest-script-*")), "and the script's file"
     monkeypatch.setenv(vm.WATCHDOG_ENV, "soon")
     with pytest.raises(ConfigError, match=vm.WATCHDOG_ENV):
         vm.run_in_vm(["true"], rwdirs=[tmp_path])
+
+
+def test_a_kernel_command_line_the_kernel_would_cut_is_an_error(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """Past 2047 bytes the kernel cuts the command line, and with it init= (the guest then idles)."""
+    monkeypatch.delenv(vm.INIT_ENV, raising=False)
+    if not os.access(vm.BUSYBOX, os.X_OK):
+        pytest.skip(f"no {vm.BUSYBOX}")
+    vng = _fake_vng(tmp_path, "shell")
+    cmd = vm.vng_command(vng, Path("/boot/k"), [tmp_path], 2, "2G", "true")
+    assert vm.fast_boot_option(cmd)[0] is not None
+    with pytest.raises(RigError, match="kernel command line would be .* bytes; the kernel keeps 2047"):
+        vm.fast_boot_option(cmd, extra=["x" * 2100])
