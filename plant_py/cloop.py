@@ -32,7 +32,6 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
-from plant_py.config import TIME_TOL_S
 from protocol import HB_OPERATIONAL
 
 if TYPE_CHECKING:
@@ -117,8 +116,7 @@ class CLoop:
         faults = node._faults.faults
         assert len(faults) <= MAX_WIN, "plant_py/core.py python_path_reason keeps more on the Python path"
         for w, f in enumerate(faults):
-            st.py_lo[w] = f.t_s - TIME_TOL_S
-            st.py_hi[w] = f.t_s + f.duration_s - TIME_TOL_S
+            st.py_lo[w], st.py_hi[w] = f.window_s
         st.py_n = len(faults)
         self._faults = node._faults if faults else None
         self.fixed_clock = node.clock is not time.monotonic
@@ -189,9 +187,9 @@ class CLoop:
             st.t_last_sync = node._t_last_sync
         st.t_plant = node.plant.t_s
         st.loaded = 1 if self.core.loaded else 0
-        ev = node._events
-        st.py_event = 1 if ev.pending else 0
-        st.py_event_t = ev.events[ev._next].t_s if ev.pending else 0.0
+        t_ev = node._events.next_t_s
+        st.py_event = 0 if t_ev is None else 1
+        st.py_event_t = 0.0 if t_ev is None else t_ev
         if self.fixed_clock:
             st.now_fixed = node.clock()
         for i, v in enumerate(node._pending_V):
@@ -233,6 +231,6 @@ class CLoop:
                 st.missing[i] = 0
             if st.op_synced[i]:  # a SYNC C answered ended this node's freeze (FaultInjector.report)
                 if self._faults is not None:
-                    self._faults._frozen[i] = None
+                    self._faults.end_freeze(i)
                 st.op_synced[i] = 0
         return frames

@@ -64,8 +64,14 @@ class PlantFault:
     duration_s: float
     counts: int = 0  # encoder_glitch: counts added to the reported value
 
+    @property
+    def window_s(self) -> tuple[float, float]:
+        """[lo, hi): the plant times it is active at (the C loop gets these doubles too)."""
+        return self.t_s - TIME_TOL_S, self.t_s + self.duration_s - TIME_TOL_S
+
     def active(self, t_s: float) -> bool:
-        return self.t_s - TIME_TOL_S <= t_s < self.t_s + self.duration_s - TIME_TOL_S
+        lo, hi = self.window_s
+        return lo <= t_s < hi
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,6 @@ a SYNC answered in Python): only scenario events do that, and their SYNC is answ
 from __future__ import annotations
 
 import ctypes
-import math
 import os
 import select as _select
 import sys
@@ -31,7 +30,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from plant_py import cloop
-from plant_py.config import TIME_TOL_S
 from plant_py.model import ChannelState, Plant
 from protocol import HB_OPERATIONAL, SYNC_COUNTER_MAX
 from protocol.frames import CAN_EFF_FLAG, CAN_EFF_MASK, is_data_frame, unpack_frame
@@ -43,7 +41,7 @@ if TYPE_CHECKING:
 PLANT_CORES = ("c", "python")
 CIA402_CORE_ENV = "PLANT_PY_CIA402_CORE"  # "python": the cia402 profile on the Python path (see select)
 MAX_CH = 4
-MAX_FAULT_WINDOWS = 16  # controller_c/src/plant_loop.h PLANT_LOOP_MAX_WIN
+MAX_FAULT_WINDOWS = cloop.MAX_WIN  # controller_c/src/plant_loop.h PLANT_LOOP_MAX_WIN
 FRAME = 16
 MAX_FRAMES = 2 * MAX_CH + 1  # plant_core.h PLANT_CORE_MAX_FRAMES: Truth, Feedback, the marker
 RX_BATCH = 32  # controller_c/src/plant_core.h PLANT_CORE_RX_BATCH
@@ -128,14 +126,13 @@ def python_needed(node: PlantNode, n_steps: int, h: float) -> bool:
     within its steps, or a fault is active at its plant time (the times Python's path computes,
     step by step). The C loop decides the same in C (controller_c/src/plant_loop.c
     plant_loop_python_needed): between faults and events the C core runs a faulted scenario too."""
-    ev = node._events
-    t_ev = ev.events[ev._next].t_s if ev.pending else math.inf
+    events = node._events
     t = node.plant.t_s
-    if n_steps == 0 and t_ev <= t + TIME_TOL_S:
+    if n_steps == 0 and events.due_at(t):
         return True
     for _ in range(n_steps):
         t += h
-        if t_ev <= t + TIME_TOL_S:
+        if events.due_at(t):
             return True
     return any(f.active(t) for f in node._faults.faults)
 

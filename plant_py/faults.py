@@ -65,12 +65,16 @@ class FaultInjector:
         ch = i + 1
         return any(f.kind == "silence" and ch in f.channels and f.active(t_s) for f in self.faults)
 
+    def end_freeze(self, i: int) -> None:
+        """Channel index i had a cycle without any active fault, answered elsewhere (the C core
+        between faults): what :meth:`report` would have done, i.e. end its freeze."""
+        self._frozen[i] = None
+
     def end_freezes(self, nmt_state: Sequence[int]) -> None:
-        """A cycle without any active fault, answered elsewhere (the C core between faults): what
-        :meth:`report` would have done for every operational node, i.e. end its freeze."""
+        """:meth:`end_freeze` for every operational node."""
         for i, st in enumerate(nmt_state):
             if st == HB_OPERATIONAL:
-                self._frozen[i] = None
+                self.end_freeze(i)
 
     def report(self, i: int, true_counts: int, active: Sequence[PlantFault]) -> ChannelReport:
         """What channel index i reports this cycle, given its active faults; updates freeze state."""
@@ -107,11 +111,19 @@ class EventSchedule:
     def pending(self) -> bool:
         return self._next < len(self.events)
 
+    @property
+    def next_t_s(self) -> float | None:
+        """The next pending event's time (None: none left)."""
+        return self.events[self._next].t_s if self.pending else None
+
+    def due_at(self, t_s: float) -> bool:
+        """The next pending event is due at plant time t_s (within float noise)."""
+        return self._next < len(self.events) and self.events[self._next].t_s <= t_s + TIME_TOL_S
+
     def apply_due(self, plant: Plant) -> int:
         """Apply every event due at the plant's time (t_s <= plant.t_s, within float noise)."""
-        t = plant.t_s + TIME_TOL_S
         n = 0
-        while self._next < len(self.events) and self.events[self._next].t_s <= t:
+        while self.due_at(plant.t_s):
             e = self.events[self._next]
             for ch in e.channels:
                 if ch <= plant.n_channels:

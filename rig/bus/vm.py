@@ -236,6 +236,14 @@ CACHED_REPO_DIRS = ("rig", "plant_py", "protocol", "tests", "scenarios", "profil
 SRC_MOUNT = "/run/rig-src"  # the repository again, read-only and cached; its CACHED_REPO_DIRS are bound
 
 
+def cache_on() -> bool:
+    """RIG_VM_CACHE: on (the default) or off; anything else is a configuration error."""
+    env = os.environ.get(CACHE_ENV, "on") or "on"
+    if env not in ("on", "off"):
+        raise ConfigError(f"{CACHE_ENV}: on or off expected (got {env!r})")
+    return env == "on"
+
+
 def cached_dirs(rwdirs: list[Path]) -> list[Path]:
     """Host folders the guest mounts again, read-only and with 9p's page cache (guest_init.sh:
     ``cache=loose`` for vng's --rodir folders): Python's installation and /usr, which a run reads
@@ -245,10 +253,7 @@ def cached_dirs(rwdirs: list[Path]) -> list[Path]:
     ``python3 -c pass`` against ~1.2 s from the cache (docs/hil.md "The guest's files"). A folder
     that holds one of the writable ``rwdirs`` is left out (vng mounts those first: it would hide
     them). RIG_VM_CACHE=off: none."""
-    env = os.environ.get(CACHE_ENV, "on") or "on"
-    if env not in ("on", "off"):
-        raise ConfigError(f"{CACHE_ENV}: on or off expected (got {env!r})")
-    if env == "off":
+    if not cache_on():
         return []
     rw = [d.resolve() for d in rwdirs]
     out: list[Path] = []
@@ -318,8 +323,7 @@ def source_binds(rwdirs: list[Path]) -> tuple[str | None, str | None]:
     writable repository), or (None, None): RIG_VM_CACHE=off, the repository not writable in the
     guest, or a path a kernel word cannot hold. Not build/: the guest's ``cmake --build`` of the
     up-to-date C build writes its logs there; the run folders are written elsewhere too."""
-    cached_dirs(rwdirs)  # (a bad RIG_VM_CACHE is its error)
-    if os.environ.get(CACHE_ENV) == "off":
+    if not cache_on():
         return None, None
     repo = REPO.resolve()
     if repo not in [d.resolve() for d in rwdirs] or any(c.isspace() or c in "\"':,=`" for c in str(repo)):
