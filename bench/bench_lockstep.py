@@ -1,7 +1,7 @@
 """Lock-step end-to-end throughput over the bus: C controller + plant emulator + harness.
 
     python bench/bench_lockstep.py [--runs 3] [--scenario scenarios/nominal_wr1.toml] [--cores c,python]
-                                   [--step-done on,off]
+                                   [--step-done on,off] [--phases]
 
 Needs a CAN-capable kernel; on this project's machines run it inside the VM:
     python -m rig.bus.vm -- python bench/bench_lockstep.py
@@ -10,6 +10,10 @@ Prints cycles/s and the factor over real time (50 Hz) for each run and each plan
 see the same machine load), the median per core and, with two cores, their ratio. ``--step-done
 on,off``: each core with and without the emulator's lock-step end-of-answer marker, alternating
 (docs/controller.md "End of answer"), with the loop time (first to last SYNC) of each run.
+``--phases``: per run, where a cycle's time went, from the recording's kernel send times: the
+median µs from SYNC(k) to the first and last Truth, Feedback, StepDone, Reference and Command of
+the cycle and to SYNC(k+1) (rig.record.order.cycle_phases; docs/hil.md "What a lock-step cycle
+costs in the guest").
 """
 
 from __future__ import annotations
@@ -26,7 +30,18 @@ if str(REPO) not in sys.path:  # this checkout's rig, whatever is installed
     sys.path.insert(0, str(REPO))
 
 from rig.bus.canif import bring_up_vcan  # noqa: E402
+from rig.record.canlog import read_canlog  # noqa: E402
+from rig.record.order import cycle_phases  # noqa: E402
 from rig.runner import run_scenario  # noqa: E402
+
+
+def format_phases(canlog: Path) -> str:
+    """One line: the median µs after SYNC(k) of each phase of the recording's cycles, in time order."""
+    ph = cycle_phases(read_canlog(canlog)) if canlog.is_file() else {}
+    if not ph.get("next_sync"):
+        return f"phases: no cycles in {canlog}"
+    med = sorted(((statistics.median(v), k) for k, v in ph.items()))
+    return "phases (median us after SYNC(k)): " + ", ".join(f"{k} {m:.0f}" for m, k in med)
 
 
 def main() -> None:
@@ -37,6 +52,8 @@ def main() -> None:
     ap.add_argument("--cores", default="c,python", help="plant cores to compare, comma-separated (c, python)")
     ap.add_argument("--step-done", default="on",
                     help="the emulator's end-of-answer marker: on, off or on,off (alternating)")
+    ap.add_argument("--phases", action="store_true",
+                    help="print each run's median cycle phases (µs after SYNC(k)) from its recording")
     ns = ap.parse_args()
     marks = [m.strip() for m in ns.step_done.split(",") if m.strip()]
     if not marks or set(marks) - {"on", "off"}:
@@ -70,6 +87,9 @@ def main() -> None:
                       f"{rate:.0f} cycles/s (first to last SYNC) = {res.speed_x_realtime:.1f}x real time; "
                       f"loop (controller run) {res.wall_s:.2f} s, whole case {res.case_s:.2f} s; "
                       f"SYNC period us median {sp.get('median')} p99 {sp.get('p99')}", flush=True)
+                if ns.phases:
+                    print(f"run {i + 1} [{label} core]: {format_phases(res.out_dir / 'recording.canlog')}",
+                          flush=True)
     med = {c: statistics.median(r) for c, r in rates.items()}
     for c, m in med.items():
         print(f"lock-step median ({where}, {c} plant core): {m:.0f} cycles/s = {m * 0.02:.1f}x real time")

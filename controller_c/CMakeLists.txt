@@ -59,6 +59,9 @@ target_link_libraries(actuator_controller PRIVATE law_core co_core canio actuato
 
 add_executable(bench_controller bench/bench_controller.c)
 add_executable(clock_probe bench/clock_probe.c) # bench/bench_guest_clock.py
+find_package(Threads REQUIRED)
+add_executable(guest_costs bench/guest_costs.c) # bench/bench_guest_costs.py
+target_link_libraries(guest_costs PRIVATE Threads::Threads)
 target_link_libraries(bench_controller PRIVATE law_core)
 
 enable_testing()

@@ -121,4 +121,40 @@ def format_frames(frames: Sequence[Frame], start: int, end: int, mark: frozenset
     return "\n".join(lines)
 
 
-__all__ = ["Early", "early_frames", "format_frames", "inversions", "sender", "sync_positions", "window"]
+_PHASE_KINDS = ("truth", "feedback", "step_done", "reference", "command")
+
+
+def cycle_phases(frames: Sequence[Frame]) -> dict[str, list[float]]:
+    """Where a lock-step cycle's time goes, from the kernel's send times: for each cycle between two
+    counted SYNCs, µs from SYNC(k) to the first and the last frame of each kind sent before
+    SYNC(k+1) (``"feedback.first"``, ``"command.last"``, ...), and to SYNC(k+1) (``"next_sync"``).
+    A kind a cycle did not send is absent from that cycle's figures. Frames are taken by kernel time,
+    not recording order (see the module's docstring)."""
+    p = protocol()
+    sync_id = p.sync.frame_id
+    by_time = sorted(frames, key=lambda f: f[0])
+    out: dict[str, list[float]] = {"next_sync": []}
+    t_sync: int | None = None
+    seen: dict[str, list[int]] = {}
+
+    def close(t_next: int) -> None:
+        assert t_sync is not None
+        out["next_sync"].append((t_next - t_sync) / 1e3)
+        for kind, ts in seen.items():
+            out.setdefault(f"{kind}.first", []).append((ts[0] - t_sync) / 1e3)
+            out.setdefault(f"{kind}.last", []).append((ts[-1] - t_sync) / 1e3)
+
+    for t_ns, cid, data, _tx in by_time:
+        if cid == sync_id and len(data) == 1:
+            if t_sync is not None:
+                close(t_ns)
+            t_sync, seen = t_ns, {}
+            continue
+        cls = p.classify(cid)
+        if t_sync is not None and cls is not None and cls[0] in _PHASE_KINDS:
+            seen.setdefault(cls[0], []).append(t_ns)
+    return out
+
+
+__all__ = ["Early", "cycle_phases", "early_frames", "format_frames", "inversions", "sender", "sync_positions",
+           "window"]

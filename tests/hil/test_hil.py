@@ -9,11 +9,13 @@ import json
 import os
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from protocol import protocol
 from rig.bus.execute import Processes
 from rig.bus.plantserver import PlantServer
 from rig.record.mcapfile import read_metadata, read_topics
@@ -196,6 +198,40 @@ def test_lockstep_throughput_is_reported(nominal_lockstep: ScenarioResult) -> No
     print(f"\nlock-step: {res.cycles_done} cycles at {res.bus_rate_cycles_s:.0f} cycles/s = "
           f"{res.speed_x_realtime:.1f}x real time (in VM: {os.environ.get('RIG_IN_VM') == '1'})")
     assert res.speed_x_realtime > 0
+
+
+def test_a_lockstep_cycle_sends_the_frames_the_cost_model_counts(nominal_lockstep: ScenarioResult) -> None:
+    """bench/bench_guest_costs.py prices one cycle's frames from FRAMES (docs/hil.md "What a lock-step
+    cycle costs in the guest"): the bus run sends exactly that mix in every cycle but the last, each
+    after its SYNC; cycle_phases measures the cycle from the recording (printed, not timed)."""
+    import statistics
+    import sys
+
+    from rig.record.canlog import read_canlog
+    from rig.record.order import cycle_phases
+
+    sys.path.insert(0, str(REPO / "bench"))
+    from bench_guest_costs import FRAMES
+
+    ph = cycle_phases(read_canlog(nominal_lockstep.out_dir / "recording.canlog"))
+    cycles = len(ph["next_sync"])
+    assert cycles == nominal_lockstep.cycles_done - 1
+    kinds = {"Truth": "truth", "Feedback": "feedback", "StepDone": "step_done", "Reference": "reference",
+             "Command": "command"}
+    for name, kind in kinds.items():
+        # what the controller waits for is in before it sends SYNC(k+1); the StepDone marker can
+        # come after it (the controller had every input already and did not wait for it)
+        if name != "StepDone":
+            assert len(ph[f"{kind}.first"]) == cycles, name
+    p = protocol()
+    per_cycle = Counter((p.classify(f[1]) or ("?",))[0] for f in read_canlog(nominal_lockstep.out_dir /
+                                                                             "recording.canlog"))
+    for name, (n, _rx) in FRAMES.items():
+        kind = "sync" if name == "SYNC" else kinds[name]
+        got = per_cycle[kind] / nominal_lockstep.cycles_done
+        assert abs(got - n) < 0.05, (name, got, n)  # Command: + the four closing commands after the run
+    med = sorted((statistics.median(v), k) for k, v in ph.items())
+    print("\nlock-step cycle phases (median us after SYNC(k)): " + ", ".join(f"{k} {m:.0f}" for m, k in med))
 
 
 
