@@ -32,6 +32,7 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
+from plant_py.config import TIME_TOL_S
 from protocol import HB_OPERATIONAL
 
 if TYPE_CHECKING:
@@ -59,7 +60,8 @@ class LoopState(ctypes.Structure):
         ("pad", _U8 * MAX_CH), ("rx_pos", _I32), ("rx_n", _I32), ("hand", _I32), ("pad2", _I32),
         ("syncs", _I64), ("sync_gaps", _I64), ("sync_duplicates", _I64), ("frames_sent", _I64),
         ("frames_received", _I64), ("tx_errors", _I64), ("counts", _I64 * 4), ("missing", _I64 * MAX_CH),
-        ("py_lo", _D * MAX_WIN), ("py_hi", _D * MAX_WIN), ("py_event_t", _D), ("py_n", _I32),
+        ("py_lo", _D * MAX_WIN), ("py_hi", _D * MAX_WIN), ("py_event_t", _D), ("time_tol", _D),
+        ("py_n", _I32),
         ("py_event", _I32), ("op_synced", _U8 * MAX_CH),
     ]
 
@@ -108,6 +110,7 @@ class CLoop:
         st = self.st = LoopState()
         st.counter = -1
         st.dt = node.dt_s
+        st.time_tol = TIME_TOL_S  # the event-due tolerance C uses: Python's, not a copy
         st.volt_scale = float(node._volt_scale)
         st.lockstep = 1 if node.mode == "lockstep" else 0
         st.sync_id = node._sync_id

@@ -52,6 +52,7 @@ int plant_loop_layout(int *off, int max) {
                      F(py_lo),
                      F(py_hi),
                      F(py_event_t),
+                     F(time_tol),
                      F(py_n),
                      F(py_event),
                      F(op_synced)};
@@ -121,13 +122,13 @@ int plant_loop_python_needed(const plant_loop_t *st, int k, double now) {
         return 0;
     }
     double t = st->t_plant;
-    if (st->py_event && n_steps == 0 && st->py_event_t <= t + PLANT_LOOP_TIME_TOL) {
+    if (st->py_event && n_steps == 0 && st->py_event_t <= t + st->time_tol) {
         return 1; /* no step: Python applies what is due now (the first SYNC; h == 0 in real time)
                    */
     }
     for (int s = 0; s < n_steps; s++) {
         t += h; /* as Plant.step adds it */
-        if (st->py_event && st->py_event_t <= t + PLANT_LOOP_TIME_TOL) {
+        if (st->py_event && st->py_event_t <= t + st->time_tol) {
             return 1;
         }
     }

@@ -13,8 +13,7 @@
 
 #include "plant_core.h"
 
-#define PLANT_LOOP_MAX_WIN 16    /* fault windows C can leave to Python (more: the Python path) */
-#define PLANT_LOOP_TIME_TOL 1e-9 /* plant_py/config.py TIME_TOL_S */
+#define PLANT_LOOP_MAX_WIN 16 /* fault windows C can leave to Python (more: the Python path) */
 
 /* The node's state while C runs it; plant_py/cloop.py mirrors this struct (ctypes.Structure, same
  * order) and copies the node's fields in before and back after every call. */
@@ -44,12 +43,14 @@ typedef struct {
     int64_t counts[PC_N_COUNTS]; /* commands, not operational, stale, malformed (PC_* order) */
     int64_t missing[PLANT_CORE_MAX_CH];
     /* Plant times C leaves to Python, which applies faults and events (plant_py/faults.py): a SYNC
-     * whose steps reach the next pending event (py_event && py_event_t <= t + PLANT_LOOP_TIME_TOL)
+     * whose steps reach the next pending event (py_event && py_event_t <= t + time_tol)
      * or end in a fault window (py_lo[w] <= t < py_hi[w]: PlantFault.active) goes back to Python.
      * All zero: nothing is left to Python. */
     double py_lo[PLANT_LOOP_MAX_WIN], py_hi[PLANT_LOOP_MAX_WIN];
-    double py_event_t;                    /* the next pending event's t_s (when py_event) */
-    int32_t py_n;                         /* fault windows in use */
+    double py_event_t; /* the next pending event's t_s (when py_event) */
+    double
+        time_tol; /* plant_py/config.py TIME_TOL_S, set by plant_py/cloop.py: its one definition */
+    int32_t py_n; /* fault windows in use */
     int32_t py_event;                     /* 1: an event is pending */
     uint8_t op_synced[PLANT_CORE_MAX_CH]; /* operational at a SYNC C answered (a freeze's end) */
 } plant_loop_t;

@@ -36,6 +36,7 @@ static void setup(void) {
     memset(&ST, 0, sizeof ST);
     ST.counter = -1;
     ST.dt = 0.02;
+    ST.time_tol = 1e-9; /* plant_py/config.py TIME_TOL_S, as plant_py/cloop.py sets it */
     ST.volt_scale = 0.001;
     ST.lockstep = 1;
     ST.loaded = 1;
@@ -259,6 +260,11 @@ static void test_python_needed(void) {
     CHECK(plant_loop_python_needed(&ST, 1, 0));
     ST.py_event_t = ST.t_plant + 0.001;
     CHECK(!plant_loop_python_needed(&ST, 1, 0));
+    ST.py_event_t = ST.t_plant + 0.5e-9; /* within the tolerance the caller gives: due */
+    CHECK(plant_loop_python_needed(&ST, 1, 0));
+    ST.time_tol = 0.0;
+    CHECK(!plant_loop_python_needed(&ST, 1, 0));
+    ST.time_tol = 1e-9;
     /* real time: one step of now - t_last_sync */
     ST.lockstep = 0;
     ST.counter = 1;
@@ -280,7 +286,7 @@ static void test_python_needed(void) {
 int main(void) {
     CHECK(plant_loop_size() == (int)sizeof(plant_loop_t));
     int off[64];
-    CHECK(plant_loop_layout(off, 64) == 36 && off[0] == 0 && off[35] > off[34]); /* 36 fields */
+    CHECK(plant_loop_layout(off, 64) == 37 && off[0] == 0 && off[36] > off[35]); /* 36 fields */
     test_python_needed();
     test_hand_back();
     test_sync_logic();

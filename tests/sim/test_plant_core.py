@@ -542,6 +542,11 @@ t_s = 1.3
 channel = 1
 set = { load_Nm = 0.2, J_kgm2 = 5e-3 }
 
+[[plant.events]]
+t_s = 4.2  # 210 lock-step steps of 0.02 sum to 4.199999999999998: due only within TIME_TOL_S
+channel = 2
+set = { load_Nm = 0.3 }
+
 """
 _FAULT_ROWS = (("freeze_encoder", 1, 0.04, 0.1, ""), ("freeze_encoder", 1, 0.5, 0.2, ""),
                ("encoder_glitch", 1, 0.6, 0.3, "counts = -40\n"), ("malformed_frames", 4, 2.0, 0.06, ""),
