@@ -45,7 +45,11 @@ MAX_WIN = 16  # PLANT_LOOP_MAX_WIN
 PL_TIMEOUT, PL_FRAME, PL_EXTRA, PL_SIGNAL = 0, 1, 2, 3  # controller_c/src/plant_loop.h
 _D, _I32, _I64, _U8 = ctypes.c_double, ctypes.c_int32, ctypes.c_int64, ctypes.c_uint8
 _COUNTS = ("commands", "commands_not_operational", "stale_commands", "malformed_frames")  # PC_* order
-_STATS = ("syncs", "sync_gaps", "sync_duplicates", "frames_sent", "frames_received", "tx_errors")
+_STATS = ("syncs", "sync_gaps", "sync_duplicates", "frames_sent", "frames_received", "tx_errors",
+          "unknown_ids", "unknown_node_commands")
+N_IDS = 2048  # PLANT_LOOP_IDS
+# controller_c/src/plant_loop.h PL_ID_*: what C does with an ID none of the node's handlers takes
+_ID_ACTION = {"unknown_ids": 1, "unknown_node_commands": 2, None: 3}
 
 
 class LoopState(ctypes.Structure):
@@ -62,8 +66,26 @@ class LoopState(ctypes.Structure):
         ("frames_received", _I64), ("tx_errors", _I64), ("counts", _I64 * 4), ("missing", _I64 * MAX_CH),
         ("py_lo", _D * MAX_WIN), ("py_hi", _D * MAX_WIN), ("py_event_t", _D), ("time_tol", _D),
         ("py_n", _I32),
-        ("py_event", _I32), ("op_synced", _U8 * MAX_CH),
+        ("py_event", _I32), ("op_synced", _U8 * MAX_CH), ("unknown_ids", _I64),
+        ("unknown_node_commands", _I64), ("id_action", _U8 * N_IDS),
     ]
+
+
+_other_actions: bytes | None = None  # PlantNode.other_frame_action per ID: the same for every node
+
+
+def id_actions(node: PlantNode) -> bytes:
+    """plant_loop_t.id_action for this node: 0 (Python's) for every ID one of PlantNode._handle's
+    handlers takes, else what _handle would count for it (PlantNode.other_frame_action, which
+    depends on the ID only: worked out once a process, ~80 ms in the emulated guest)."""
+    global _other_actions
+    if _other_actions is None:
+        _other_actions = bytes(_ID_ACTION[node.other_frame_action(i)] for i in range(N_IDS))
+    out = bytearray(_other_actions)
+    for i in range(N_IDS):
+        if node.takes(i):
+            out[i] = 0
+    return bytes(out)
 
 
 def layout(lib: ctypes.CDLL) -> tuple[int, ...]:
@@ -114,6 +136,7 @@ class CLoop:
         st.volt_scale = float(node._volt_scale)
         st.lockstep = 1 if node.mode == "lockstep" else 0
         st.sync_id = node._sync_id
+        ctypes.memmove(st.id_action, id_actions(node), N_IDS)  # unknown IDs counted in C (a flood)
         # the scenario's fault windows (PlantFault.active: lo <= t < hi, the same doubles); a SYNC
         # that ends in one, or reaches the next event, goes back to Python (plant_loop_python_needed)
         faults = node._faults.faults
@@ -170,7 +193,7 @@ class CLoop:
             frames += self._store(node)
             if r != PL_FRAME:
                 break
-            core._handle_other(node, st.hand)  # NMT, SDO, heartbeat, unknown, malformed, first SYNC
+            core._handle_other(node, st.hand)  # NMT, SDO, heartbeat, EFF/RTR, malformed, first SYNC
             # poll: every frame queued, no more waiting; serve: the rest of the time, no later than
             # the next heartbeat (an SDO write of 0x1017 or an NMT reset may have moved it)
             timeout_s = 0.0 if idle else max(0.0, min(t_end - time.monotonic(), node._next_hb - node.clock()))

@@ -307,12 +307,25 @@ class PlantNode:
         elif arb_id & CAN_EFF_FLAG:
             self.stats["unknown_ids"] += 1
         else:
-            kind = self.p.classify(arb_id)
-            if kind is None:
-                self.stats["unknown_ids"] += 1
-            elif kind[0] == "command":
-                self.stats["unknown_node_commands"] += 1  # another node's drive: not ours
-            # other kinds (references, other nodes' feedback, ...) are traffic we do not consume
+            key = self.other_frame_action(arb_id)
+            if key is not None:
+                self.stats[key] += 1
+
+    def takes(self, arb_id: int) -> bool:
+        """Whether one of _handle's handlers takes this 11-bit ID (else other_frame_action says what
+        happens to it). Keep in step with _handle; tests/unit/test_node_ids.py checks both."""
+        return (arb_id in self._cmd_index or arb_id == self._sync_id or arb_id == self._nmt_id
+                or arb_id in self.co.rx_index or (self._co402 is not None and arb_id in self._co402.rx))
+
+    def other_frame_action(self, arb_id: int) -> str | None:
+        """The statistic _handle counts for an 11-bit ID none of its handlers takes, or None: traffic
+        it does not consume (references, other nodes' feedback, ...). Depends on the ID only."""
+        kind = self.p.classify(arb_id)
+        if kind is None:
+            return "unknown_ids"
+        if kind[0] == "command":
+            return "unknown_node_commands"  # another node's drive: not ours
+        return None
 
     def _on_command(self, i: int, data: bytes) -> None:
         c = self._cmd_codec

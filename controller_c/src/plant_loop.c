@@ -55,7 +55,10 @@ int plant_loop_layout(int *off, int max) {
                      F(time_tol),
                      F(py_n),
                      F(py_event),
-                     F(op_synced)};
+                     F(op_synced),
+                     F(unknown_ids),
+                     F(unknown_node_commands),
+                     F(id_action)};
 #undef F
     const int n = (int)(sizeof o / sizeof o[0]);
     for (int i = 0; i < n && i < max; i++) {
@@ -193,7 +196,12 @@ int plant_loop_frame(plant_core_t *pc, plant_loop_t *st, const uint8_t *f, int l
     double pending[PLANT_CORE_MAX_CH];
     if (plant_core_commands(pc, f, &lens, 0, 1, st->counter, op_mask, st->volt_scale, pending, &got,
                             counts) == 0) {
-        return 0; /* not one of this node's commands */
+        if (id < PLANT_LOOP_IDS && st->id_action[id] != PL_ID_PYTHON) { /* a classic data frame */
+            st->unknown_ids += st->id_action[id] == PL_ID_UNKNOWN;
+            st->unknown_node_commands += st->id_action[id] == PL_ID_OTHER_NODE_COMMAND;
+            return 1; /* counted (or not consumed) as _handle would: nothing else happens */
+        }
+        return 0; /* not one of this node's commands, nor a frame C counts: Python's */
     }
     for (int c = 0; c < PC_N_COUNTS; c++) {
         st->counts[c] += counts[c];

@@ -14,6 +14,7 @@
 #include "plant_core.h"
 
 #define PLANT_LOOP_MAX_WIN 16 /* fault windows C can leave to Python (more: the Python path) */
+#define PLANT_LOOP_IDS 2048   /* 11-bit CAN IDs */
 
 /* The node's state while C runs it; plant_py/cloop.py mirrors this struct (ctypes.Structure, same
  * order) and copies the node's fields in before and back after every call. */
@@ -53,7 +54,17 @@ typedef struct {
     int32_t py_n; /* fault windows in use */
     int32_t py_event;                     /* 1: an event is pending */
     uint8_t op_synced[PLANT_CORE_MAX_CH]; /* operational at a SYNC C answered (a freeze's end) */
+    /* Counted like the counters above: the frames C counted and ignored by id_action. */
+    int64_t unknown_ids, unknown_node_commands;
+    /* Per 11-bit ID that none of the node's handlers takes, what PlantNode._handle does with it
+     * (plant_py/node.py other_frame_action, filled by plant_py/cloop.py): PL_ID_PYTHON (0: hand
+     * it to Python), or count it (unknown_ids, unknown_node_commands) or let it pass, in C. A
+     * flood of unknown IDs (a babbling node) then costs no return to Python per frame. */
+    uint8_t id_action[PLANT_LOOP_IDS];
 } plant_loop_t;
+
+/* id_action values. */
+enum { PL_ID_PYTHON = 0, PL_ID_UNKNOWN = 1, PL_ID_OTHER_NODE_COMMAND = 2, PL_ID_NOT_CONSUMED = 3 };
 
 /* Why plant_loop_run returned. */
 enum {

@@ -96,6 +96,34 @@ static void test_hand_back(void) {
     CHECK(ST.syncs == 0 && ST.counter == -1);
 }
 
+/* Frames the id_action table gives C: counted (or let pass) in C; everything else stays Python's.
+ */
+static void test_id_actions(void) {
+    setup();
+    uint8_t f[PLANT_CORE_FRAME];
+    int nf = 0;
+    const uint8_t b[8] = {1, 2, 3, 4, 5, 6, 7, 8};
+    frame(f, 0x001, 8, b);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0); /* table empty */
+    ST.id_action[0x001] = PL_ID_UNKNOWN;
+    ST.id_action[0x203] = PL_ID_OTHER_NODE_COMMAND;
+    ST.id_action[0x681] = PL_ID_NOT_CONSUMED;
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 1 && nf == 0);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 1);
+    frame(f, 0x203, 6, b);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 1);
+    frame(f, 0x681, 5, b);
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 1);
+    CHECK(ST.unknown_ids == 2 && ST.unknown_node_commands == 1);
+    frame(f, 0x001 | 0x80000000u, 8, b); /* extended (EFF): not in the table, Python's */
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0);
+    frame(f, 0x001 | 0x40000000u, 0, NULL); /* remote (RTR): Python's */
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0);
+    frame(f, 0x001, 8, b);
+    CHECK(plant_loop_frame(&PC, &ST, f, 8, 0, OUT, &nf) == 0); /* a short datagram: Python's */
+    CHECK(ST.unknown_ids == 2 && ST.counts[0] == 0 && ST.has_pending[0] == 0);
+}
+
 static void test_sync_logic(void) {
     setup();
     CHECK(sync_frame(1, 10.0) == 4); /* Truth + Feedback of two nodes, no step */
@@ -286,9 +314,10 @@ static void test_python_needed(void) {
 int main(void) {
     CHECK(plant_loop_size() == (int)sizeof(plant_loop_t));
     int off[64];
-    CHECK(plant_loop_layout(off, 64) == 37 && off[0] == 0 && off[36] > off[35]); /* 36 fields */
+    CHECK(plant_loop_layout(off, 64) == 40 && off[0] == 0 && off[39] > off[38]); /* 40 fields */
     test_python_needed();
     test_hand_back();
+    test_id_actions();
     test_sync_logic();
     test_not_operational_and_realtime();
     test_step_done();

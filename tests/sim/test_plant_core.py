@@ -19,6 +19,7 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +89,10 @@ class _Side:
 
 
 def _run(scenario: str | Path, mode: str = "lockstep", cycles: int | None = None,
-         step_done: bool = True) -> tuple[list[PlantNode], int]:
+         step_done: bool = True, extra: Callable[[int], list[bytes]] | None = None
+         ) -> tuple[list[PlantNode], int]:
+    """The scenario in closed loop on every core, frame for frame; ``extra(cycle)``: datagrams queued
+    ahead of each SYNC (traffic the node does not consume: a flood)."""
     case = load_case(REPO / "scenarios" / scenario)  # (an absolute path stays itself)
     t = [100.0]
     rng = random.Random(7)
@@ -105,7 +109,8 @@ def _run(scenario: str | Path, mode: str = "lockstep", cycles: int | None = None
         for k0 in range(n):
             k = k0 % 240 + 1
             t[0] += case.dt_s * (1.0 if mode == "lockstep" else rng.uniform(0.6, 1.4))
-            out = [s.send(P.sync.frame_id, P.sync.pack(k)) for s in sides]
+            sync = pack_frame(P.sync.frame_id, P.sync.pack(k))
+            out = [s.send_raw((extra(k0) if extra is not None else []) + [sync]) for s in sides]
             assert out[0] == out[1] == out[2], f"{scenario}: cycle {k0 + 1}: frames differ"
             ids = [unpack_frame(raw)[0] for raw in out[0]]
             # lock-step: the answer ends with the end-of-answer marker, every node answered
@@ -160,6 +165,31 @@ def test_nominal_scenario_frames_equal_byte_for_byte() -> None:
     assert nodes[1].get_stats()["plant_core"] == "c"
     assert nodes[2].get_stats()["c_loop"]["syncs"] == 332  # every SYNC but the first (it loads the plant)
     assert frames >= 8 * 300
+
+
+def _flood(k0: int) -> list[bytes]:
+    """A babbling node and other traffic no handler takes, every cycle: unknown IDs (0x001, 0x7F0),
+    another node's Command, a Reference, a Feedback, an extended and a remote frame."""
+    ids = [0x001] * 6 + [0x7F0, P.frame_id("command", 1) + 4, P.frame_id("reference", 1), 0x185]
+    out = [pack_frame(i, bytes([k0 % 256] * 8)) for i in ids]
+    out.append(pack_frame(0x001 | CAN_EFF_FLAG, b"\x01\x02"))  # EFF: Python's, unknown_ids
+    out.append(pack_frame(0x7F1 | CAN_RTR_FLAG, b""))  # RTR: Python's
+    return out
+
+
+def test_a_flood_of_frames_no_handler_takes_is_counted_in_c_as_in_python() -> None:
+    """The C loop counts unknown IDs and other nodes' commands itself (plant_loop_t.id_action) and
+    lets references and other feedback pass, as PlantNode._handle does: frames, statistics and
+    state equal on every path, and the loop does not return to Python per flood frame."""
+    nodes, _ = _run("nominal_wr1.toml", extra=_flood)
+    st = nodes[0].get_stats()
+    n = 333
+    assert st["unknown_ids"] == 8 * n and st["unknown_node_commands"] == n  # (EFF counted too)
+    loop = nodes[2]._core.loop  # type: ignore[union-attr]
+    assert loop is not None and loop.syncs == n - 1
+    # a return per poll (four Commands, the SYNC with its flood) and for the EFF and RTR frames: 7 a
+    # cycle; handed to Python, the ten flood frames C counts would make it 17
+    assert loop.returns <= 7 * n + 5, loop.returns
 
 
 def test_no_step_done_on_every_path() -> None:
