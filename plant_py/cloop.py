@@ -65,8 +65,7 @@ class LoopState(ctypes.Structure):
         ("syncs", _I64), ("sync_gaps", _I64), ("sync_duplicates", _I64), ("frames_sent", _I64),
         ("frames_received", _I64), ("tx_errors", _I64), ("counts", _I64 * 4), ("missing", _I64 * MAX_CH),
         ("py_lo", _D * MAX_WIN), ("py_hi", _D * MAX_WIN), ("py_event_t", _D), ("time_tol", _D),
-        ("py_n", _I32),
-        ("py_event", _I32), ("op_synced", _U8 * MAX_CH), ("unknown_ids", _I64),
+        ("py_n", _I32), ("py_event", _I32), ("op_synced", _U8 * MAX_CH), ("unknown_ids", _I64),
         ("unknown_node_commands", _I64), ("id_action", _U8 * N_IDS),
     ]
 

@@ -73,9 +73,9 @@ def _load(path: str) -> ctypes.CDLL:
     lib.plant_core_set_state.restype = None
     lib.plant_core_set_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
     lib.plant_core_get_state.restype = None
+    lib.plant_core_get_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
     lib.plant_core_set_params.restype = None
     lib.plant_core_set_params.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D), _D]
-    lib.plant_core_get_state.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_D)]
     lib.plant_core_set_step_done.restype = None
     lib.plant_core_set_step_done.argtypes = [ctypes.c_void_p, ctypes.c_int]
     lib.plant_core_set_cmd_ids.restype = None

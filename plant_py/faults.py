@@ -118,7 +118,7 @@ class EventSchedule:
 
     def due_at(self, t_s: float) -> bool:
         """The next pending event is due at plant time t_s (within float noise)."""
-        return self._next < len(self.events) and self.events[self._next].t_s <= t_s + TIME_TOL_S
+        return self.pending and self.events[self._next].t_s <= t_s + TIME_TOL_S
 
     def apply_due(self, plant: Plant) -> int:
         """Apply every event due at the plant's time (t_s <= plant.t_s, within float noise)."""

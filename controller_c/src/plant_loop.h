@@ -49,10 +49,9 @@ typedef struct {
      * All zero: nothing is left to Python. */
     double py_lo[PLANT_LOOP_MAX_WIN], py_hi[PLANT_LOOP_MAX_WIN];
     double py_event_t; /* the next pending event's t_s (when py_event) */
-    double
-        time_tol; /* plant_py/config.py TIME_TOL_S, set by plant_py/cloop.py: its one definition */
-    int32_t py_n; /* fault windows in use */
-    int32_t py_event;                     /* 1: an event is pending */
+    double time_tol;   /* plant_py/config.py TIME_TOL_S, set by plant_py/cloop.py */
+    int32_t py_n;      /* fault windows in use */
+    int32_t py_event;  /* 1: an event is pending */
     uint8_t op_synced[PLANT_CORE_MAX_CH]; /* operational at a SYNC C answered (a freeze's end) */
     /* Counted like the counters above: the frames C counted and ignored by id_action. */
     int64_t unknown_ids, unknown_node_commands;

@@ -96,8 +96,7 @@ static void test_hand_back(void) {
     CHECK(ST.syncs == 0 && ST.counter == -1);
 }
 
-/* Frames the id_action table gives C: counted (or let pass) in C; everything else stays Python's.
- */
+/* Frames the id_action table gives C are counted (or let pass) in C; the rest stay Python's. */
 static void test_id_actions(void) {
     setup();
     uint8_t f[PLANT_CORE_FRAME];

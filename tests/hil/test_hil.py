@@ -213,7 +213,8 @@ def test_a_lockstep_cycle_sends_the_frames_the_cost_model_counts(nominal_lockste
     sys.path.insert(0, str(REPO / "bench"))
     from bench_guest_costs import FRAMES
 
-    ph = cycle_phases(read_canlog(nominal_lockstep.out_dir / "recording.canlog"))
+    frames = read_canlog(nominal_lockstep.out_dir / "recording.canlog")
+    ph = cycle_phases(frames)
     cycles = len(ph["next_sync"])
     assert cycles == nominal_lockstep.cycles_done - 1
     kinds = {"Truth": "truth", "Feedback": "feedback", "StepDone": "step_done", "Reference": "reference",
@@ -224,8 +225,7 @@ def test_a_lockstep_cycle_sends_the_frames_the_cost_model_counts(nominal_lockste
         if name != "StepDone":
             assert len(ph[f"{kind}.first"]) == cycles, name
     p = protocol()
-    per_cycle = Counter((p.classify(f[1]) or ("?",))[0] for f in read_canlog(nominal_lockstep.out_dir /
-                                                                             "recording.canlog"))
+    per_cycle = Counter((p.classify(f[1]) or ("?",))[0] for f in frames)
     for name, (n, _rx) in FRAMES.items():
         kind = "sync" if name == "SYNC" else kinds[name]
         got = per_cycle[kind] / nominal_lockstep.cycles_done
