@@ -33,6 +33,20 @@ def reaction_passed(res: ScenarioResult) -> None:
             assert c.passed, c
 
 
+def extra_faults_have_their_heartbeat_cause(sup: dict, once: list[int]) -> None:
+    """Each channel restarted after each of its faults, and faulted more often than ``once`` only by
+    its heartbeat consumer. That consumer runs on wall time (3 s, faults.ini): lock-step waits
+    sync_timeout_s for a silent node until it is faulted, so a short silence in plant time can take
+    seconds of wall time, and the node's next 1 s heartbeat can come after the consumer's timeout,
+    just after the restart. Allowed with its count, never without."""
+    faults, hb = sup["channel_faults"], sup["hb_timeouts"]
+    assert sup["restarts"] == faults, sup
+    for ch in range(len(faults)):
+        assert faults[ch] >= once[ch], sup
+        assert faults[ch] - once[ch] <= hb[ch], (f"ch{ch + 1}: a fault more than expected without "
+                                                 f"a heartbeat timeout", sup)
+
+
 @pytest.mark.parametrize("name", ["fb_silence_ch2", "fb_drop_ch2"])
 def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_path: Path, name: str,
                                                               plant_server: PlantServer) -> None:
@@ -47,17 +61,11 @@ def test_feedback_lost_gives_0V_within_3_cycles_then_restarts(vcan: str, tmp_pat
     assert reaction is not None
     u = res.data.u_V[:, 1]
     sup = (res.controller_stats or {})["supervision"]
-    faults = sup["channel_faults"]
     # what the file cannot say: a restart per fault, and a second fault only with its heartbeat cause
-    assert sup["restarts"] == faults, sup
-    if name == "fb_silence_ch2" and faults[1] == 2:
-        # The heartbeat consumer runs on wall time (3 s, faults.ini). In the slow VM the 1 s of
-        # plant-time silence can outlast it (lock-step waits sync_timeout_s for the silent node
-        # until it is faulted), and then its timeout comes just after the restart: allowed with
-        # its count, never without.
-        assert sup["hb_timeouts"][1] >= 1, sup
-    else:
-        assert faults[1] == 1, sup
+    # (fb_drop_ch2 drops feedback frames only: the node's heartbeats go on, so never a second fault)
+    extra_faults_have_their_heartbeat_cause(sup, [0, 1, 0, 0])
+    if name == "fb_drop_ch2":
+        assert sup["channel_faults"][1] == 1, sup
     # The restart: one more 0 V cycle that sets the count baseline, then commands from a fresh law
     # (no wound-up integral: the first one is kp (n0 (1 + ki dt)) e_w, below 1.5 V per rad/s of e_w).
     first = k0 + reaction + int(np.flatnonzero(u[k0 + reaction:] != 0.0)[0])

@@ -19,7 +19,7 @@ import pytest
 
 from rig.bus.plantserver import PlantServer
 from rig.runner import run_scenario
-from tests.hil.test_faults import reaction_passed
+from tests.hil.test_faults import extra_faults_have_their_heartbeat_cause, reaction_passed
 from tests.lockstep_diff import assert_same_runs
 
 REPO = Path(__file__).resolve().parents[2]
@@ -87,6 +87,10 @@ def test_gateway_fault(vcan: str, tmp_path: Path, name: str, plant_server: Plant
     # controller statistics, no command beyond the limit, the gateway hit every fault kind
     reaction_passed(res)
     assert res.passed
+    if name == "gw_link_down":
+        # what the file cannot say: every channel restarted after each fault, and a second fault
+        # only with its heartbeat timeout (the link swallowed the heartbeats too)
+        extra_faults_have_their_heartbeat_cause((res.controller_stats or {})["supervision"], [1, 1, 1, 1])
 
 
 def _everything_at_once(tmp_path: Path) -> Path:

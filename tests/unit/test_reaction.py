@@ -232,3 +232,35 @@ def test_a_failed_reaction_fails_the_scenario_in_every_report(tmp_path: Path) ->
     page = write_html(cases, tmp_path / "report.html").read_text()
     assert 'class="reaction" data-passed="False"' in page and "after the fault at cycle 51" in page
 
+
+
+def test_link_down_allows_a_second_fault_only_with_its_heartbeat_timeout() -> None:
+    """gw_link_down's file and the HIL test's cause check against the counters of the fresh-clone
+    CI run of 2026-12-23 that failed on the old exact [1, 1, 1, 1] (docs/faults.md): ch4 faulted and
+    restarted twice, the second time on its heartbeat consumer."""
+    from tests.hil.test_faults import extra_faults_have_their_heartbeat_cause
+
+    case = load_case(FAULTS / "gw_link_down.toml")
+    u = _u({c: 50 + 3 for c in (1, 2, 3, 4)})
+    gw = {"hits": {"link_down": 102}}
+
+    def verdict(faults: list[int], restarts: list[int], hb: list[int]) -> tuple[str, ...]:
+        st = _stats(faults)
+        st["supervision"] = {**st["supervision"], "restarts": restarts, "hb_timeouts": hb}  # type: ignore[dict-item]
+        res = check_reaction(case, _Data(u), st, gw)
+        assert res is not None
+        return res.violations
+
+    ci = ([1, 1, 1, 2], [1, 1, 1, 2], [0, 0, 0, 1])
+    assert verdict(*ci) == ()
+    extra_faults_have_their_heartbeat_cause(dict(zip(("channel_faults", "restarts", "hb_timeouts"), ci,
+                                                     strict=True)), [1, 1, 1, 1])
+    assert verdict([1, 1, 1, 1], [1, 1, 1, 0], [0] * 4) == ("restarts = [1, 1, 1, 0] outside [1, 2]",)
+    assert verdict([1, 1, 1, 3], [1, 1, 1, 3], [0, 0, 0, 2])  # a third fault is out
+    with pytest.raises(AssertionError, match="ch4: a fault more than expected"):  # no heartbeat cause
+        extra_faults_have_their_heartbeat_cause(
+            {"channel_faults": [1, 1, 1, 2], "restarts": [1, 1, 1, 2], "hb_timeouts": [0] * 4}, [1, 1, 1, 1])
+    with pytest.raises(AssertionError):  # a fault without its restart
+        extra_faults_have_their_heartbeat_cause(
+            {"channel_faults": [1, 1, 1, 2], "restarts": [1, 1, 1, 1], "hb_timeouts": [0, 0, 0, 1]},
+            [1, 1, 1, 1])
