@@ -49,6 +49,7 @@ _STATS = ("syncs", "sync_gaps", "sync_duplicates", "frames_sent", "frames_receiv
           "unknown_ids", "unknown_node_commands")
 N_IDS = 2048  # PLANT_LOOP_IDS
 # controller_c/src/plant_loop.h PL_ID_*: what C does with an ID none of the node's handlers takes
+PL_ID_PYTHON = 0
 _ID_ACTION = {"unknown_ids": 1, "unknown_node_commands": 2, None: 3}
 
 
@@ -83,19 +84,36 @@ def id_actions(node: PlantNode) -> bytes:
     out = bytearray(_other_actions)
     for i in range(N_IDS):
         if node.takes(i):
-            out[i] = 0
+            out[i] = PL_ID_PYTHON
     return bytes(out)
 
 
 def layout(lib: ctypes.CDLL) -> tuple[int, ...]:
     """plant_loop_t's size and field offsets as the library was built."""
+    lib.plant_loop_size.restype = lib.plant_loop_layout.restype = ctypes.c_int
+    lib.plant_loop_layout.argtypes = [ctypes.POINTER(ctypes.c_int), ctypes.c_int]
     off = (ctypes.c_int * 64)()
     n = lib.plant_loop_layout(off, 64)
     return (lib.plant_loop_size(), *off[:n])
 
 
-def _mirror_layout() -> tuple[int, ...]:
+def mirror_layout() -> tuple[int, ...]:
     return (ctypes.sizeof(LoopState), *(getattr(LoopState, f[0]).offset for f in LoopState._fields_))
+
+
+def constants(lib: ctypes.CDLL) -> tuple[int, ...]:
+    """plant_loop_constants(): the constants of plant_loop.h this module mirrors, as built."""
+    lib.plant_loop_constants.restype = ctypes.c_int
+    lib.plant_loop_constants.argtypes = [ctypes.POINTER(ctypes.c_int), ctypes.c_int]
+    out = (ctypes.c_int * 64)()
+    n = lib.plant_loop_constants(out, 64)
+    return tuple(out[:n])
+
+
+def mirror_constants() -> tuple[int, ...]:
+    """This module's copies, in plant_loop_constants' order."""
+    return (MAX_CH, MAX_WIN, N_IDS, len(_COUNTS), PL_TIMEOUT, PL_FRAME, PL_EXTRA, PL_SIGNAL, PL_ID_PYTHON,
+            _ID_ACTION["unknown_ids"], _ID_ACTION["unknown_node_commands"], _ID_ACTION[None])
 
 
 def attach(core: CCore, node: PlantNode) -> CLoop | None:
@@ -104,21 +122,24 @@ def attach(core: CCore, node: PlantNode) -> CLoop | None:
     if core.fd < 0 or os.environ.get(LOOP_ENV, "1") == "0":
         return None
     lib = core.lib
-    try:
-        lib.plant_loop_size.restype = ctypes.c_int
-        lib.plant_loop_layout.restype = ctypes.c_int
-        lib.plant_loop_layout.argtypes = [ctypes.POINTER(ctypes.c_int), ctypes.c_int]
-        lib.plant_loop_run.restype = ctypes.c_int
-        lib.plant_loop_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(LoopState), ctypes.c_int,
-                                       ctypes.c_int, _D, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int)]
-    except AttributeError:
-        print("plant_py: WARNING: C loop unavailable (no plant_loop_run in the library: rebuild "
+    missing = [f for f in ("plant_loop_run", "plant_loop_size", "plant_loop_layout", "plant_loop_constants")
+               if not hasattr(lib, f)]
+    if missing:  # a library built before these existed
+        print(f"plant_py: WARNING: C loop unavailable (no {', '.join(missing)} in the library: rebuild "
               "build/controller_c); the C core's per-frame path serves", file=sys.stderr, flush=True)
         return None
-    if layout(lib) != _mirror_layout():  # a library built from other sources
+    lib.plant_loop_run.restype = ctypes.c_int
+    lib.plant_loop_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(LoopState), ctypes.c_int,
+                                   ctypes.c_int, _D, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int)]
+    if layout(lib) != mirror_layout():  # a library built from other sources
         print(f"plant_py: WARNING: C loop unavailable (plant_loop_t's layout is not plant_py/cloop.py's "
               f"LoopState: {lib.plant_loop_size()} / {ctypes.sizeof(LoopState)} bytes; rebuild "
               "build/controller_c); the C core's per-frame path serves", file=sys.stderr, flush=True)
+        return None
+    if constants(lib) != mirror_constants():
+        print(f"plant_py: WARNING: C loop unavailable (plant_loop.h's constants {constants(lib)} are not "
+              f"plant_py/cloop.py's {mirror_constants()}; rebuild build/controller_c); the C core's "
+              "per-frame path serves", file=sys.stderr, flush=True)
         return None
     return CLoop(core, node)
 

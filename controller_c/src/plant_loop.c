@@ -67,6 +67,26 @@ int plant_loop_layout(int *off, int max) {
     return n;
 }
 
+int plant_loop_constants(int *out, int max) {
+    const int v[] = {PLANT_CORE_MAX_CH,
+                     PLANT_LOOP_MAX_WIN,
+                     PLANT_LOOP_IDS,
+                     PC_N_COUNTS,
+                     PL_TIMEOUT,
+                     PL_FRAME,
+                     PL_EXTRA,
+                     PL_SIGNAL,
+                     PL_ID_PYTHON,
+                     PL_ID_UNKNOWN,
+                     PL_ID_OTHER_NODE_COMMAND,
+                     PL_ID_NOT_CONSUMED};
+    const int n = (int)(sizeof v / sizeof v[0]);
+    for (int i = 0; i < n && i < max; i++) {
+        out[i] = v[i];
+    }
+    return n;
+}
+
 /* time.monotonic() as CPython computes it: nanoseconds as a double, divided by 1e9. */
 static double monotonic_s(void) {
     struct timespec ts;

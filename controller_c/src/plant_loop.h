@@ -78,6 +78,11 @@ int plant_loop_size(void);
 /* The byte offsets of plant_loop_t's fields, in declaration order, into off (up to max); returns
  * the number of fields (plant_py/cloop.py compares them with its ctypes mirror). */
 int plant_loop_layout(int *off, int max);
+/* The constants plant_py/cloop.py mirrors, into out (up to max); returns how many. The order:
+ * PLANT_CORE_MAX_CH, PLANT_LOOP_MAX_WIN, PLANT_LOOP_IDS, PC_N_COUNTS, PL_TIMEOUT, PL_FRAME,
+ * PL_EXTRA, PL_SIGNAL, PL_ID_PYTHON, PL_ID_UNKNOWN, PL_ID_OTHER_NODE_COMMAND and
+ * PL_ID_NOT_CONSUMED. */
+int plant_loop_constants(int *out, int max);
 
 /* 1 when SYNC(k) at time now must go to Python: its steps reach the next pending event or end
  * in a fault window (with the plant times Python's path would compute, step by step); 0 for a

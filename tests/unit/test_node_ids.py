@@ -68,3 +68,20 @@ def test_the_c_loops_table_follows_them(node: Any) -> None:
         i for i in range(cloop.N_IDS) if node.takes(i)]
     assert table[0x001] == 1 and table[0x205] == 2 and table[0x681] == 3  # unknown, another node, a reference
     assert cloop.id_actions(node) == table  # the per-process cache gives the same table
+
+
+def test_the_c_loops_constants_and_layout_are_the_mirrors() -> None:
+    """plant_loop.h as built (plant_loop_constants, plant_loop_layout) against plant_py/cloop.py's
+    copies: a PL_ID_* value, PLANT_LOOP_MAX_WIN or a field changed on one side only (attach() would
+    then refuse the C loop with a warning) fails here, by name."""
+    from plant_py import core
+
+    lib, why = core.load_library()
+    assert lib is not None, why  # scripts/setup.sh builds it
+    names = ("PLANT_CORE_MAX_CH", "PLANT_LOOP_MAX_WIN", "PLANT_LOOP_IDS", "PC_N_COUNTS", "PL_TIMEOUT",
+             "PL_FRAME", "PL_EXTRA", "PL_SIGNAL", "PL_ID_PYTHON", "PL_ID_UNKNOWN",
+             "PL_ID_OTHER_NODE_COMMAND", "PL_ID_NOT_CONSUMED")
+    built, mirror = cloop.constants(lib), cloop.mirror_constants()
+    assert len(built) == len(names) == len(mirror)
+    assert dict(zip(names, built, strict=True)) == dict(zip(names, mirror, strict=True))
+    assert cloop.layout(lib) == cloop.mirror_layout()
