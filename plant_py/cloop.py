@@ -76,14 +76,15 @@ _other_actions: bytes | None = None  # PlantNode.other_frame_action per ID: the 
 
 def id_actions(node: PlantNode) -> bytes:
     """plant_loop_t.id_action for this node: 0 (Python's) for every ID one of PlantNode._handle's
-    handlers takes, else what _handle would count for it (PlantNode.other_frame_action, which
-    depends on the ID only: worked out once a process, ~80 ms in the emulated guest)."""
+    handlers takes (PlantNode.taken_ids), else what _handle would count for it
+    (PlantNode.other_frame_action, which depends on the ID only: worked out once a process, ~80 ms
+    in the emulated guest)."""
     global _other_actions
     if _other_actions is None:
         _other_actions = bytes(_ID_ACTION[node.other_frame_action(i)] for i in range(N_IDS))
     out = bytearray(_other_actions)
-    for i in range(N_IDS):
-        if node.takes(i):
+    for i in node.taken_ids():
+        if i < N_IDS:
             out[i] = PL_ID_PYTHON
     return bytes(out)
 
@@ -136,8 +137,8 @@ def attach(core: CCore, node: PlantNode) -> CLoop | None:
               f"LoopState: {lib.plant_loop_size()} / {ctypes.sizeof(LoopState)} bytes; rebuild "
               "build/controller_c); the C core's per-frame path serves", file=sys.stderr, flush=True)
         return None
-    if constants(lib) != mirror_constants():
-        print(f"plant_py: WARNING: C loop unavailable (plant_loop.h's constants {constants(lib)} are not "
+    if (built := constants(lib)) != mirror_constants():
+        print(f"plant_py: WARNING: C loop unavailable (plant_loop.h's constants {built} are not "
               f"plant_py/cloop.py's {mirror_constants()}; rebuild build/controller_c); the C core's "
               "per-frame path serves", file=sys.stderr, flush=True)
         return None

@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 
 PLANT_CORES = ("c", "python")
 CIA402_CORE_ENV = "PLANT_PY_CIA402_CORE"  # "python": the cia402 profile on the Python path (see select)
-MAX_CH = 4
+MAX_CH = cloop.MAX_CH  # plant_core.h PLANT_CORE_MAX_CH (cloop.constants checks it)
 MAX_FAULT_WINDOWS = cloop.MAX_WIN  # controller_c/src/plant_loop.h PLANT_LOOP_MAX_WIN
 FRAME = 16
 MAX_FRAMES = 2 * MAX_CH + 1  # plant_core.h PLANT_CORE_MAX_FRAMES: Truth, Feedback, the marker

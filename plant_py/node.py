@@ -311,11 +311,13 @@ class PlantNode:
             if key is not None:
                 self.stats[key] += 1
 
-    def takes(self, arb_id: int) -> bool:
-        """Whether one of _handle's handlers takes this 11-bit ID (else other_frame_action says what
-        happens to it). Keep in step with _handle; tests/unit/test_node_ids.py checks both."""
-        return (arb_id in self._cmd_index or arb_id == self._sync_id or arb_id == self._nmt_id
-                or arb_id in self.co.rx_index or (self._co402 is not None and arb_id in self._co402.rx))
+    def taken_ids(self) -> set[int]:
+        """The 11-bit IDs one of _handle's handlers takes (for any other, other_frame_action says
+        what happens to it). Keep in step with _handle; tests/unit/test_node_ids.py checks both."""
+        ids = {*self._cmd_index, self._sync_id, self._nmt_id, *self.co.rx_index}
+        if self._co402 is not None:
+            ids.update(self._co402.rx)
+        return ids
 
     def other_frame_action(self, arb_id: int) -> str | None:
         """The statistic _handle counts for an 11-bit ID none of its handlers takes, or None: traffic

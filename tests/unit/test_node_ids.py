@@ -1,4 +1,4 @@
-"""PlantNode.takes and other_frame_action say what PlantNode._handle does with each 11-bit ID: the
+"""PlantNode.taken_ids and other_frame_action say what PlantNode._handle does with each 11-bit ID: the
 C loop's id_action table (plant_py/cloop.py) is built from them, so they must agree with _handle."""
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def test_every_id_is_taken_by_a_handler_or_counted_as_other_frame_action_says(no
         calls.clear()
         node._handle(arb_id, b"\x01")  # (a SYNC with counter 1: its handler runs)
         delta = {k: v - before[k] for k, v in node.stats.items() if isinstance(v, int) and v != before[k]}
-        if node.takes(arb_id):
+        if arb_id in node.taken_ids():
             taken.append(arb_id)
             assert calls, hex(arb_id)
         else:
@@ -65,7 +65,7 @@ def test_the_c_loops_table_follows_them(node: Any) -> None:
     table = cloop.id_actions(node)
     assert len(table) == cloop.N_IDS
     assert [i for i in range(cloop.N_IDS) if table[i] == 0] == [
-        i for i in range(cloop.N_IDS) if node.takes(i)]
+        i for i in range(cloop.N_IDS) if i in node.taken_ids()]
     assert table[0x001] == 1 and table[0x205] == 2 and table[0x681] == 3  # unknown, another node, a reference
     assert cloop.id_actions(node) == table  # the per-process cache gives the same table
 
