@@ -205,7 +205,6 @@ def test_a_lockstep_cycle_sends_the_frames_the_cost_model_counts(nominal_lockste
     cycle costs in the guest"): the bus run sends exactly that mix in every cycle but the last, each
     after its SYNC; cycle_phases measures the cycle from the recording (printed, not timed)."""
     import statistics
-    import sys
 
     from rig.record.canlog import read_canlog
     from rig.record.order import cycle_phases
