@@ -170,6 +170,7 @@ def run_py(max_children: int, resume: bool, patterns: list[str], max_minutes: fl
             shutil.copytree(REPO / "tests", dst)
         # a source file changed since (a merge): mutmut makes its mutants anew, and they run too when
         # named by a pattern (e.g. 'rig.sweep.evaluate.*')
+        changed: list[str] = []  # dotted module names
         for top in ("plant_py", "rig", "protocol"):
             for src in (REPO / top).rglob("*.py"):
                 dst = work / src.relative_to(REPO)
@@ -177,9 +178,14 @@ def run_py(max_children: int, resume: bool, patterns: list[str], max_minutes: fl
                     print(f"changed since the run: {src.relative_to(REPO)}")
                     dst.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copy(src, dst)
+                    changed.append(".".join(src.relative_to(REPO).with_suffix("").parts))
         # mutmut finds the new tests itself and maps them to the functions they reach
         if only:  # --only: of those, the ones the patterns name (a module at a time)
             names = [n for n in names if any(fnmatch.fnmatchcase(n, pat) for pat in patterns)]
+            # a changed module's mutants are made anew (the last results do not list them all): the
+            # patterns' changed modules run whole
+            names += [f"{m}.*" for m in changed
+                      if any(fnmatch.fnmatchcase(f"{m}.x_", pat) for pat in patterns)]
             patterns = []
         patterns = names + patterns
     elif not (resume and (work / "mutants").exists()):
