@@ -187,3 +187,83 @@ def test_mcap_messages_are_json_dumps_text_for_every_kind(tmp_path: Path) -> Non
     logs = [json.loads(m) for m in by_topic["/log"]]
     assert [x["message"] for x in logs] == ["EMCY error code 0x8250, error register 0x11"]
     assert logs[0]["name"] == "node 1"
+
+
+# -- what each frame of a cycle becomes (rig.record.extract's rules, one at a time) -----------------
+
+def _sync(t: int, counter: int) -> tuple[int, int, bytes, bool]:
+    return (t, P.sync.frame_id, P.sync.pack(counter), False)
+
+
+def _fb(t: int, n: int, counts: int, counter: int) -> tuple[int, int, bytes, bool]:
+    return (t, P.frame_id("feedback", n), P.kinds["feedback"].pack(counts, 0, counter), False)
+
+
+def _cmd(t: int, n: int, volts: float, counter: int) -> tuple[int, int, bytes, bool]:
+    return (t, P.frame_id("command", n), P.kinds["command"].pack(volts, counter, 0), False)
+
+
+def test_fb_bytes_are_each_payload_tagged_with_its_function_code_and_channel() -> None:
+    """A cycle's fb_bytes: per frame, the CAN ID's function code (0x180 >> 4 = 0x18 feedback, 0x28
+    truth, 0x20 command), the channel index, the payload; truth after the feedback it goes with."""
+    fb = P.kinds["feedback"].pack(7, 0, 1)
+    tr = P.kinds["truth"].pack(1.5, 0.25)
+    cmd = P.kinds["command"].pack(0.5, 1, 0)
+    frames = [_sync(1000, 1), (1100, P.frame_id("truth", 2), tr, False),
+              (1200, P.frame_id("feedback", 2), fb, False), (1300, P.frame_id("command", 2), cmd, False)]
+    d = extract_cycles(frames, NODES)
+    assert d.fb_bytes == [bytes([0x18, 1]) + fb + bytes([0x28, 1]) + tr + bytes([0x20, 1]) + cmd]
+    c4 = struct.pack("<Hi", 0x0F, 1500)  # cia402 RPDO: controlword + 0x2010 in mV
+    d = extract_cycles([_sync(1000, 1), (1100, P.frame_id("command", 3), c4, False)], NODES,
+                       drive_profile="cia402")
+    assert d.fb_bytes == [bytes([0x20, 2]) + c4] and d.u_V[0, 2] == 1.5
+
+
+def test_the_arrays_types_and_missing_values() -> None:
+    d = extract_cycles([_sync(1000, 1), _fb(1100, 1, 5, 1)], NODES)
+    assert d.counts.dtype == np.int64 and d.counts.tolist() == [[5, 0, 0, 0]]
+    for a in (d.w_true_rad_s, d.a_true_rad_s2, d.u_V, d.w_ref_rad_s):
+        assert a.dtype == np.float64 and np.isnan(a).all()
+    assert d.fb_missing.tolist() == [[False, True, True, True]] and d.early_frames == 0
+
+
+def test_a_node_outside_the_list_is_ignored() -> None:
+    """Frames of nodes the run does not drive (another rig's, a foreign writer) change no cycle."""
+    frames = [_sync(1000, 1), _fb(1100, 9, 5, 1), _cmd(1200, 9, 1.0, 1),
+              (1300, P.frame_id("truth", 9), P.kinds["truth"].pack(1.0, 0.0), False), _fb(1400, 1, 3, 1)]
+    d = extract_cycles(frames, NODES)
+    assert d.cycles == 1 and d.counts.tolist() == [[3, 0, 0, 0]]
+    assert d.fb_bytes == [bytes([0x18, 0]) + frames[4][2]]
+
+
+def test_an_early_command_is_taken_by_its_sync_and_the_first_command_counts() -> None:
+    """A command recorded before the SYNC it answers (its counter, sent at or after the SYNC's time)
+    goes to that SYNC; one whose SYNC never comes is dropped; a second command of a channel in one
+    cycle does not replace the first."""
+    frames = [_sync(1000, 1), _cmd(2000, 1, 0.25, 2), _sync(2000, 2), _cmd(2100, 1, 0.75, 2),
+              _cmd(2200, 2, 0.5, 9)]
+    d = extract_cycles(frames, NODES)
+    assert d.cycles == 2 and d.early_frames == 1
+    assert np.isnan(d.u_V[0, 0]) and d.u_V[1, 0] == 0.25  # the early one (same time as its SYNC) came first
+    assert np.isnan(d.u_V[:, 1]).all()  # counter 9: no such cycle
+    early_fb = [_sync(1000, 1), _fb(2000, 2, 44, 2), _sync(2000, 2)]
+    d = extract_cycles(early_fb, NODES)
+    assert d.early_frames == 1 and d.counts[1, 1] == 44 and not d.fb_missing[1, 1]
+    late = [_sync(1000, 1), _fb(1999, 2, 44, 2), _sync(2000, 2)]  # stamped before the SYNC: not its answer
+    d = extract_cycles(late, NODES)
+    assert d.early_frames == 0 and d.fb_missing[1, 1]
+
+
+def test_cia402_commands_go_to_the_sync_sent_before_them() -> None:
+    """By kernel time: at the SYNC's own time it is that SYNC's; stamped before every SYNC within the
+    lookback, the last one recorded; a 4-byte (CST torque) RPDO carries no voltage; the first
+    command of a cycle counts."""
+    def rpdo(t: int, n: int, mv: int, size: int = 6) -> tuple[int, int, bytes, bool]:
+        data = struct.pack("<Hi", 0x0F, mv) if size == 6 else struct.pack("<Hh", 0x0F, mv)
+        return (t, P.frame_id("command", n), data, False)
+
+    frames = [_sync(1000, 1), _sync(2000, 2), rpdo(2000, 1, 100), rpdo(2100, 1, 900), rpdo(500, 2, 200),
+              rpdo(2200, 3, 300, size=4)]
+    d = extract_cycles(frames, NODES, drive_profile="cia402")
+    assert np.isnan(d.u_V[0]).all()
+    assert d.u_V[1, 0] == 0.1 and d.u_V[1, 1] == 0.2 and np.isnan(d.u_V[1, 2])
