@@ -128,15 +128,15 @@ def apply_profile(doc: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return d
 
 
-def _profile(b: _Base, base_path: str, fingerprint: str,
-             over: dict[str, Any]) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _profile(b: _Base, base_path: str, fingerprint: str, over: dict[str, Any],
+             dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The references sampled at the case's own dt (a swept controller file may set another)."""
     # keyed by the base too: a long-lived worker (Dask) or one process runs cases of several sweeps
-    key = (base_path, fingerprint, tuple(sorted(over.items())))
+    key = (base_path, fingerprint, dt, tuple(sorted(over.items())))
     hit = _PROFILES.get(key)
     if hit is not None:
         return hit
     scn = scenario.loads(apply_profile(b.doc, over), Path(base_path)) if over else b.scn
-    dt = b.ctrl.dt_s
     ref = scenario.reference_matrix(scn, dt)
     refd = scenario.reference_accel_matrix(scn, dt)
     ref_in = np.vectorize(closedloop.wire_reference, otypes=[np.float64])(ref)
@@ -159,18 +159,18 @@ def apply_platform(doc: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return d
 
 
-def platform_case(b: _Base, base_path: str, fingerprint: str, over: dict[str, Any]
-                   ) -> tuple[scenario.Scenario, tuple[FloatArray, FloatArray, FloatArray]]:
-    """The scenario of a [platform] base with platform overrides, and its references (cached, keyed
-    by the base too, as _profile)."""
+def platform_case(b: _Base, base_path: str, fingerprint: str, over: dict[str, Any], dt_s: float | None = None
+                  ) -> tuple[scenario.Scenario, tuple[FloatArray, FloatArray, FloatArray]]:
+    """The scenario of a [platform] base with platform overrides, and its references sampled at
+    ``dt_s`` (default: the base controller's; cached, keyed by the base too, as _profile)."""
+    dt = b.ctrl.dt_s if dt_s is None else dt_s
     if not over:
-        return b.scn, _profile(b, base_path, fingerprint, {})
-    key = (base_path, fingerprint, tuple(sorted(over.items())))
+        return b.scn, _profile(b, base_path, fingerprint, {}, dt)
+    key = (base_path, fingerprint, dt, tuple(sorted(over.items())))
     hit = _PLATFORMS.get(key)
     if hit is not None:
         return hit
     scn = scenario.loads(apply_platform(b.doc, over), Path(base_path))
-    dt = b.ctrl.dt_s
     ref = scenario.reference_matrix(scn, dt)
     refd = scenario.reference_accel_matrix(scn, dt)
     ref_in = np.vectorize(closedloop.wire_reference, otypes=[np.float64])(ref)
@@ -332,9 +332,9 @@ def evaluate_chunk(plan: Plan, items: Sequence[tuple[int, dict[str, Any]]]) -> l
             ctrl = controller_for(b.ctrl, plan.sweep_dir, c_over)
             scn = b.scn
             if scn.platform is not None:  # its cue, and its loads at every step (C kernel or Python)
-                scn, refs = platform_case(b, plan.base, plan.fingerprint, platform_over(over))
+                scn, refs = platform_case(b, plan.base, plan.fingerprint, platform_over(over), ctrl.dt_s)
             else:
-                refs = _profile(b, plan.base, plan.fingerprint, r_over)
+                refs = _profile(b, plan.base, plan.fingerprint, r_over, ctrl.dt_s)
             params = plant_for(scn.plant.channels, p_over)
             if b.fast:
                 fast.append((idx, over, ctrl, params, refs, scn.plant.platform))

@@ -500,6 +500,7 @@ def test_resolved_parameters_carry_group_channel_and_type() -> None:
 def _cold_caches() -> None:
     evaluate._PROFILES.clear()
     evaluate._CTRLS.clear()
+    evaluate._PLATFORMS.clear()
     evaluate._base.cache_clear()
 
 
@@ -763,3 +764,254 @@ def test_controller_overrides() -> None:
     assert nl.channels[0].v_limit_volt == 20.0 and nl.channels[1:] == faults.channels[1:]
     with pytest.raises(ConfigError):
         evaluate.controller_for(base, str(REPO), {"controller.ch1.counts_per_rev": 0})
+
+
+# -- a [platform] base (docs/sweeps.md, docs/platform.md): its keys, and its cases in the C kernel ----
+# equal to the one-case path (rig.sim with the platform's loads) value for value
+
+PLAT_BASE = REPO / "scenarios" / "sweeps" / "platform_heave_pitch_base.toml"
+PLAT = f'''
+name = "p"
+base = "{PLAT_BASE}"
+[[axis]]
+key = "cue_scale"
+values = [0.5, 1.0]
+[[axis]]
+key = "mass"
+values = [300.0, 600.0]
+'''
+
+
+def test_platform_keys_resolve_through_the_aliases(tmp_path: Path) -> None:
+    sw = spec.load(_write(tmp_path, PLAT))
+    assert sw.n_cases == 4 and sw.keys == ("platform.cue_scale", "platform.mass_kg")
+    assert sw.case(1) == {"platform.cue_scale": 0.5, "platform.mass_kg": 600.0}
+    assert [(p.group, p.channel, p.name, p.kind) for p in sw.params] == [
+        ("platform", None, "cue_scale", "float"), ("platform", None, "mass_kg", "float")]
+    for name in spec.PLATFORM_KEYS:
+        prm = spec.resolve_key(f"platform.{name}", "s", "axis[1].key")
+        assert (prm.key, prm.group, prm.channel, prm.name, prm.kind) == (
+            f"platform.{name}", "platform", None, name, "float")
+
+
+@pytest.mark.parametrize("edit, what", [
+    (("values = [300.0, 600.0]", "values = [300.0]\n[[axis]]\nkey = \"J\"\nvalues = [4e-3]"),
+     "plant.J_kgm2: a [platform] base's channels take it from the platform file"),
+    (("values = [300.0, 600.0]", "values = [300.0]\n[[axis]]\nkey = \"plant.ch2.ks_Nm_rad\"\nvalues = [1.0]"),
+     "plant.ch2.ks_Nm_rad: a [platform] base's channels take it from the platform file"),
+    (("values = [300.0, 600.0]", "values = [300.0]\n[[axis]]\nkey = \"scale\"\nvalues = [1.0]"),
+     "profile.scale: the base's jack references come from its [platform] cues"),
+    (("values = [300.0, 600.0]", "values = [300.0]\n[[axis]]\nkey = \"profile.ch1.delay_s\"\nvalues = [0.1]"),
+     "profile.ch1.delay_s: the base's jack references come from its [platform] cues"),
+    ((str(PLAT_BASE), str(BASE)), "platform.cue_scale needs a base scenario with a [platform] table"),
+    ((str(PLAT_BASE) + '"\n[[axis]]\nkey = "cue_scale"\nvalues = [0.5, 1.0]', str(BASE) + '"'),
+     "platform.mass_kg needs a base scenario with a [platform] table"),
+    (("key = \"mass\"", "key = \"platform.lead_mm\""), "unknown parameter 'platform.lead_mm'"),
+    (("key = \"mass\"", "key = \"platform.ch1.mass_kg\""), "unknown parameter 'platform.ch1.mass_kg'"),
+])
+def test_bad_platform_sweeps_are_located_errors(tmp_path: Path, edit: tuple[str, str], what: str) -> None:
+    assert edit[0] in PLAT
+    p = _write(tmp_path, PLAT.replace(edit[0], edit[1], 1))
+    with pytest.raises(ConfigError, match=f"^{p}: ") as ei:
+        spec.load(p)
+    assert what in str(ei.value)
+
+
+def test_cue_scale_needs_a_base_with_cues(tmp_path: Path) -> None:
+    """A pose CSV base has no cue fractions to scale: cue_scale is an error there, mass is not."""
+    (tmp_path / "pose.csv").write_text("time_s,heave_mm,roll_deg,pitch_deg,yaw_deg\n0,0,0,0,0\n1,10,0,0,0\n")
+    text = PLAT_BASE.read_text().split("[platform]")[0].replace("../../", str(REPO) + "/")
+    base = tmp_path / "pose_base.toml"
+    base.write_text(text + '[platform]\npose_csv = "pose.csv"\n')
+    sweep = PLAT.replace(str(PLAT_BASE), str(base))
+    _bad_load(tmp_path, sweep, "base",
+              "platform.cue_scale needs a base whose [platform] has [[platform.cue]]")
+    sw = spec.load(_write(tmp_path, sweep.split("[[axis]]\nkey = \"cue_scale\"")[0]
+                          + "[[axis]]\nkey = \"mass\"\nvalues = [400.0]\n"))
+    assert sw.keys == ("platform.mass_kg",)
+
+
+def test_the_platform_file_is_in_the_fingerprint(tmp_path: Path) -> None:
+    """Resuming a platform sweep after its platform file changed is refused like any changed input."""
+    import shutil
+
+    shutil.copy(REPO / "platform" / "memo.toml", tmp_path / "plat.toml")
+    text = PLAT_BASE.read_text().replace("../../", str(REPO) + "/").replace(
+        "[platform]\n", '[platform]\nfile = "plat.toml"\n')
+    (tmp_path / "base.toml").write_text(text)
+    sweep = PLAT.replace(str(PLAT_BASE), str(tmp_path / "base.toml"))
+    fp0 = spec.load(_write(tmp_path, sweep)).fingerprint
+    assert spec.load(_write(tmp_path, sweep)).fingerprint == fp0
+    with (tmp_path / "plat.toml").open("a") as f:
+        f.write("\n# a changed file\n")
+    assert spec.load(_write(tmp_path, sweep)).fingerprint != fp0
+
+
+def test_platform_overrides() -> None:
+    """cue_scale multiplies every cue's fraction (0.75 where a cue gives none, the cue default); any
+    other platform key goes into the [platform] table; the base stays as it was."""
+    doc = {"name": "x", "platform": {"cue": [{"dof": "heave", "fraction": 0.5}, {"dof": "pitch"}],
+                                     "mass_kg": 100.0}}
+    before = copy.deepcopy(doc)
+    d = evaluate.apply_platform(doc, {"platform.cue_scale": 2.0, "platform.mass_kg": 450.0,
+                                      "platform.k_heave_N_m": 1e4})
+    assert [c["fraction"] for c in d["platform"]["cue"]] == [1.0, 1.5]
+    assert d["platform"]["mass_kg"] == 450.0 and d["platform"]["k_heave_N_m"] == 1e4
+    assert "cue_scale" not in d["platform"] and doc == before
+    assert evaluate.apply_platform({"platform": {}}, {"platform.cue_scale": 2.0}) == {"platform": {}}
+    over = {"platform.mass_kg": 1.0, "plant.J_kgm2": 2.0, "controller.kp": 3.0, "profile.scale": 4.0,
+            "platform.cue_scale": 5.0}
+    assert evaluate.platform_over(over) == {"platform.mass_kg": 1.0, "platform.cue_scale": 5.0}
+    assert evaluate._groups(over) == ({"plant.J_kgm2": 2.0}, {"controller.kp": 3.0}, {"profile.scale": 4.0})
+
+
+def _plat_plan(tmp: Path) -> tuple[spec.Sweep, evaluate.Plan]:
+    sw = spec.load(_write(tmp, PLAT))
+    return sw, evaluate.Plan(str(sw.base), str(sw.path.parent), tuple(sw.keys), sw.fingerprint)
+
+
+def test_platform_case_is_the_emitted_scenario(tmp_path: Path) -> None:
+    """platform_case: the scenario of the overridden document (mass, cue fractions) and its jack
+    references, cached per base and overrides; no overrides: the base itself."""
+    from rig.sweep import emit
+
+    _cold_caches()
+    sw, plan = _plat_plan(tmp_path)
+    b = evaluate.base_of(plan)
+    assert b.fast and b is evaluate.base_of(plan)  # a [platform] base takes the C kernel
+    over = sw.case(1)  # cue 0.5, 600 kg
+    scn, (ref, refd, ref_in) = evaluate.platform_case(b, plan.base, plan.fingerprint, over)
+    emit.emit_case(sw, 1, tmp_path / "c1.toml")
+    want = scenario.load(tmp_path / "c1.toml")
+    assert scn.platform is not None and want.platform is not None
+    assert scn.platform.geometry.mass_kg == 600.0 == want.platform.geometry.mass_kg
+    assert [c.fraction for c in scn.platform.cue.cues] == [0.25, -0.15]
+    assert scn.plant.channels == want.plant.channels
+    dt = b.ctrl.dt_s
+    assert np.array_equal(ref, scenario.reference_matrix(want, dt))
+    assert np.array_equal(refd, scenario.reference_accel_matrix(want, dt))
+    assert np.array_equal(ref_in, np.vectorize(closedloop.wire_reference, otypes=[np.float64])(ref))
+    again = evaluate.platform_case(b, plan.base, plan.fingerprint, dict(over))
+    assert again[0] is scn and again[1][0] is ref  # cached
+    other = evaluate.platform_case(b, plan.base, "other", over)  # another base's key: built anew
+    assert other[0] is not scn and other[0].plant.channels == scn.plant.channels
+    fine = evaluate.platform_case(b, plan.base, plan.fingerprint, over, dt / 2)  # a 10 ms controller's
+    assert np.array_equal(fine[1][0], scenario.reference_matrix(want, dt / 2)) and len(fine[1][0]) > len(ref)
+    assert len(evaluate.platform_case(b, plan.base, plan.fingerprint, {}, dt / 2)[1][0]) == len(fine[1][0])
+    s0, refs0 = evaluate.platform_case(b, plan.base, plan.fingerprint, {})
+    assert s0 is b.scn
+    assert np.array_equal(refs0[0], scenario.reference_matrix(b.scn, dt))
+    assert not np.array_equal(refs0[0], ref)  # the cue scale changed the references
+
+
+def _same_rows(a: list[dict[str, object]], b: list[dict[str, object]]) -> None:
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        assert ra.keys() == rb.keys()
+        for k, v in ra.items():
+            w = rb[k]
+            nan = isinstance(v, float) and isinstance(w, float) and math.isnan(v) and math.isnan(w)
+            assert v == w or nan, (ra["case"], k, v, w)
+
+
+def test_platform_rows_of_the_kernel_are_the_python_paths(tmp_path: Path, c_build: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernel's rows of a [platform] sweep equal those of simulate_core with the platform's
+    loads value for value, and the cue scale and the mass each change the run."""
+    from dataclasses import replace
+
+    _cold_caches()
+    sw, plan = _plat_plan(tmp_path)
+    items = [(i, sw.case(i)) for i in (3, 0, 1)]
+    rows_c = evaluate.evaluate_chunk(plan, items)
+    assert [r["case"] for r in rows_c] == [3, 0, 1] and [r["status"] for r in rows_c] == ["ok"] * 3
+    assert len({r["R_w"] for r in rows_c}) == 3  # mass (0 vs 1) and cue scale (1 vs 3) both matter
+    slow = replace(evaluate.base_of(plan), fast=False)  # every case through simulate_core
+    _cold_caches()
+    monkeypatch.setattr(evaluate, "_base", lambda path, fp: slow)
+    _same_rows(rows_c, evaluate.evaluate_chunk(plan, items))
+
+
+# -- the kernel path against the one-case path, value for value ---------------------------------------
+
+def _two_dt_sweep(tmp: Path) -> spec.Sweep:
+    """small_wr1 over two controller files, the memo's (20 ms) and the same at 10 ms, and J."""
+    memo = (REPO / "controller_c" / "config" / "memo.ini").read_text()
+    assert "dt_s = 0.02" in memo
+    (tmp / "memo.ini").write_text(memo)
+    (tmp / "fast.ini").write_text(memo.replace("dt_s = 0.02", "dt_s = 0.01"))
+    return spec.load(_write(tmp, f'name = "dt"\nbase = "{BASE}"\n[[axis]]\nkey = "controller"\n'
+                                  'values = ["memo.ini", "fast.ini"]\n[[axis]]\nkey = "J"\n'
+                                  'values = [3e-3, 5e-3]\n'))
+
+
+def test_a_controller_file_with_another_dt_scores_on_its_own_references(tmp_path: Path,
+                                                                        c_build: Path) -> None:
+    """A swept controller file at 10 ms: the case's references are sampled at 10 ms, as in its emitted
+    scenario (they were sampled at the base's 20 ms, so the row was not its emitted case's: R_w
+    0.140 against 0.097). Both dt in one chunk: each dt its own kernel batch, rows in the order asked."""
+    _cold_caches()
+    sw = _two_dt_sweep(tmp_path)
+    plan = runner.plan_of(sw)
+    order = [3, 0, 2, 1]
+    rows = evaluate.evaluate_chunk(plan, sw.cases(order))
+    assert [r["case"] for r in rows] == order
+    for r in rows:
+        _check_row(sw, r, int(r["case"]), tmp_path)  # type: ignore[call-overload]
+
+
+def test_kernel_rows_equal_the_simulation_path_value_for_value(tmp_path: Path, c_build: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two dt, plant, controller and profile keys, a failed case among them: the kernel's rows are
+    simulate_core's rows, every column."""
+    from dataclasses import replace
+
+    _cold_caches()
+    memo = (REPO / "controller_c" / "config" / "memo.ini").read_text()
+    (tmp_path / "fast.ini").write_text(memo.replace("dt_s = 0.02", "dt_s = 0.01"))
+    (tmp_path / "memo.ini").write_text(memo)
+    sw = spec.load(_write(tmp_path, f'name = "k"\nbase = "{BASE}"\n[[axis]]\nkey = "controller"\n'
+                                    'values = ["memo.ini", "fast.ini"]\n[[axis]]\nkey = "plant.ch2.J_kgm2"\n'
+                                    'values = [3e-3, -1.0]\n[[axis]]\nkey = "controller.ch3.kp"\n'
+                                    'values = [0.9]\n'
+                                    '[[axis]]\nkey = "profile.scale"\nvalues = [0.5, 1.0]\n'))
+    plan = runner.plan_of(sw)
+    items = sw.cases(list(range(sw.n_cases))[::-1])
+    fast = evaluate.evaluate_chunk(plan, items)
+    assert [r["status"] for r in fast].count("failed") == 4  # J = -1
+    assert len({r["R_w"] for r in fast if r["status"] == "ok"}) == 4
+    slow = replace(evaluate.base_of(plan), fast=False)
+    _cold_caches()
+    monkeypatch.setattr(evaluate, "_base", lambda path, fp: slow)
+    _same_rows(fast, evaluate.evaluate_chunk(plan, items))
+
+
+@pytest.mark.parametrize("status, reason", [
+    (-1, "ConfigError: C law rejected the channel config: "),
+    ("load", "PlantError: load term: a channel's J, ks or load left its range"),
+    (-99, "ConfigError: C law rejected the channel config: -99"),
+])
+def test_a_case_the_kernel_rejects_is_a_failed_row_and_the_others_keep_theirs(
+        tmp_path: Path, c_build: Path, monkeypatch: pytest.MonkeyPatch, status: object, reason: str) -> None:
+    """The C law's own check (a config the INI parser let through) or the platform load term's range:
+    that case's row fails with the reason, the chunk's other rows are the rows they have alone."""
+    from rig.sweep import kernel
+
+    _cold_caches()
+    sw = spec.load(_write(tmp_path, f'name = "r"\nbase = "{BASE}"\n[[axis]]\nkey = "J"\n'
+                                    'values = [2e-3, 3e-3, 4e-3]\n'))
+    plan = runner.plan_of(sw)
+    alone = [evaluate.evaluate_chunk(plan, [(i, sw.case(i))])[0] for i in range(3)]
+    code = kernel.ERR_LOAD if status == "load" else int(status)  # type: ignore[call-overload]
+    want = reason + kernel.LAW_ERRORS[code] if code in kernel.LAW_ERRORS else reason
+    real = kernel.run_batch
+
+    def rejecting(*a: object, **k: object) -> kernel.BatchResult:
+        br = real(*a, **k)  # type: ignore[arg-type]
+        br.status[1] = code  # the middle case of the batch
+        return br
+
+    monkeypatch.setattr(kernel, "run_batch", rejecting)
+    rows = evaluate.evaluate_chunk(plan, sw.cases([0, 1, 2]))
+    assert rows[1]["status"] == "failed" and rows[1]["reason"] == want and math.isnan(rows[1]["R_w"])
+    _same_rows([rows[0], rows[2]], [alone[0], alone[2]])
