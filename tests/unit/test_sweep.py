@@ -1015,3 +1015,29 @@ def test_a_case_the_kernel_rejects_is_a_failed_row_and_the_others_keep_theirs(
     rows = evaluate.evaluate_chunk(plan, sw.cases([0, 1, 2]))
     assert rows[1]["status"] == "failed" and rows[1]["reason"] == want and math.isnan(rows[1]["R_w"])
     _same_rows([rows[0], rows[2]], [alone[0], alone[2]])
+
+
+def test_an_axis_table_error_names_the_file_and_the_axis_key(tmp_path: Path) -> None:
+    p = _write(tmp_path, _top('[[axis]]\nkey = "J"\nvalues = [1e-3]\nstep = 1\n'))
+    with pytest.raises(ConfigError, match=rf"^{p}: axis\[1\]\.step: unknown key \(allowed: "):
+        spec.load(p)
+
+
+def test_two_point_and_log_value_axes(tmp_path: Path) -> None:
+    """n = 2 gives both ends; a values axis keeps its log flag (the plot's log scale)."""
+    sw = _load_text(tmp_path, _top('[[axis]]\nkey = "J"\nlo = 1e-3\nhi = 4e-3\nn = 2\n'
+                                   '[[axis]]\nkey = "ks"\nvalues = [0.1, 1.0]\nlog = true\n'
+                                   '[[axis]]\nkey = "f"\nlo = 1e-4\nhi = 1e-2\nn = 2\nlog = true\n'))
+    assert sw.axes[0].values == (1e-3, 4e-3) and sw.axes[0].log is False
+    assert sw.axes[1].values == (0.1, 1.0) and sw.axes[1].log is True
+    assert sw.axes[2].values == pytest.approx((1e-4, 1e-2)) and sw.axes[2].log is True
+    assert sw.n_cases == 8
+
+
+def test_the_fingerprint_covers_each_files_name_and_bytes(tmp_path: Path) -> None:
+    """The same text under another name is another sweep (manifest.json's fingerprint: the sweep,
+    base and controller files, each by name and content)."""
+    text = _top('[[axis]]\nkey = "J"\nvalues = [1e-3]\n')
+    a = spec.load(_write(tmp_path, text, "a.toml")).fingerprint
+    assert spec.load(_write(tmp_path, text, "b.toml")).fingerprint != a
+    assert spec.load(_write(tmp_path, text, "a.toml")).fingerprint == a
