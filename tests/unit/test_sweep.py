@@ -587,7 +587,7 @@ def test_a_case_that_cannot_be_built_is_a_failed_row(tmp_path: Path) -> None:
     for k in ("R_w", "R_wdot", "delay_s", "sat_frac", "stuck_s", *(f"ch{c}_{m}" for c in range(1, 5)
                                                                    for m in ("R_w", "R_wdot", "delay_s"))):
         assert math.isnan(bad[k]), k
-    assert set(evaluate.RESULT_COLS) <= set(bad)
+    assert set(bad) == {"case", *sw.keys, *evaluate.RESULT_COLS}  # the columns of an ok row, no more
 
 
 def test_profile_overrides() -> None:
@@ -1041,3 +1041,49 @@ def test_the_fingerprint_covers_each_files_name_and_bytes(tmp_path: Path) -> Non
     a = spec.load(_write(tmp_path, text, "a.toml")).fingerprint
     assert spec.load(_write(tmp_path, text, "b.toml")).fingerprint != a
     assert spec.load(_write(tmp_path, text, "a.toml")).fingerprint == a
+
+
+def _gated_sweep(tmp: Path, channels: str) -> spec.Sweep:
+    """small_wr1 gating ``channels``, ch1 made the worst (J 1.2e-3) and ch4 swept (stiction), with a
+    1 V limit that saturates."""
+    text = BASE.read_text().replace('"../controller_c', f'"{REPO}/controller_c')
+    assert "channels = [1, 2, 3, 4]" in text
+    (tmp / "base.toml").write_text(text.replace("channels = [1, 2, 3, 4]", f"channels = {channels}"))
+    return spec.load(_write(tmp, f'name = "g"\nbase = "{tmp / "base.toml"}"\n[[axis]]\n'
+                                  'key = "plant.ch1.J_kgm2"\nvalues = [1.2e-3]\n[[axis]]\n'
+                                  'key = "controller.v_limit_volt"\nvalues = [1.0, 24.0]\n[[axis]]\n'
+                                  'key = "plant.ch4.Ts_Nm"\nvalues = [0.3, 2.0]\n'))
+
+
+def test_a_row_gates_only_the_bases_channels(tmp_path: Path, c_build: Path) -> None:
+    """pass, severity and the worst R_w / R_wdot / delay_s are over the gated channels only (ch2, ch3
+    here, while ch1 and ch4 score worse); sat_frac and stuck_s over all; every row the same columns."""
+    _cold_caches()
+    sw = _gated_sweep(tmp_path, "[2, 3]")
+    plan = runner.plan_of(sw)
+    rows = evaluate.evaluate_chunk(plan, sw.cases(range(sw.n_cases)))
+    assert any(r["sat_frac"] > 0 for r in rows) and all(r["stuck_s"] > 0 for r in rows)
+    ok = [r for r in rows if r["R_w"] < 0.5]
+    assert ok and all(r["ch1_R_w"] > r["R_w"] for r in ok)
+    for r in rows:
+        _check_row(sw, r, int(r["case"]), tmp_path)  # type: ignore[call-overload]
+        assert set(r) == {"case", *sw.keys, *evaluate.RESULT_COLS}
+
+
+def test_a_base_that_gates_no_channel_reports_the_worst_of_all(tmp_path: Path, c_build: Path) -> None:
+    """[acceptance] channels = []: every case passes (nothing gated); R_w, R_wdot, delay_s and
+    severity are over all four channels, as reported."""
+    _cold_caches()
+    sw = _gated_sweep(tmp_path, "[]")
+    plan = runner.plan_of(sw)
+    rows = evaluate.evaluate_chunk(plan, sw.cases(range(sw.n_cases)))
+    for r in rows:
+        assert r["status"] == "ok" and r["pass"] is True
+        for m in ("R_w", "R_wdot", "delay_s"):
+            assert r[m] == max(r[f"ch{c}_{m}"] for c in range(1, 5))
+        scores = [Score(r[f"ch{c}_R_w"], r[f"ch{c}_R_wdot"], r[f"ch{c}_delay_s"], 0, 1, False)
+                  for c in range(1, 5)]
+        acc = evaluate.base_of(plan).scn.acceptance
+        assert r["severity"] == evaluate.severity(scores, acc.bounds, (1, 2, 3, 4)) > 1.0
+        assert set(r) == {"case", *sw.keys, *evaluate.RESULT_COLS}
+    assert rows[3]["R_w"] == rows[3]["ch4_R_w"] > rows[3]["ch1_R_w"]
