@@ -124,7 +124,6 @@ def apply_profile(doc: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
                 if t.get("kind") != "csv":
                     t.pop("file", None)
                     t.pop("column", None)
-    d.pop("duration_s", None) if "duration_s" not in doc else None
     return d
 
 

@@ -227,6 +227,9 @@ def test_severity_is_the_worst_ratio_of_each_value_to_its_own_bound() -> None:
     assert evaluate.severity(chans, b, [1, 3]) == pytest.approx(0.2)  # ch2 is not gated
     assert evaluate.severity(chans, b, [1, 2]) == pytest.approx(2.0)  # > 1: fails
     assert evaluate.severity([_s(0.05, 0.4, 0.0)] * 4, Bounds(0.1, None, 0.06), [1]) == pytest.approx(0.5)
+    # a bound that is off skips that value only, not the bounds after it
+    assert evaluate.severity([_s(0.05, 0.4, 0.0)] * 4, Bounds(None, 0.5, 0.06), [1]) == pytest.approx(0.8)
+    assert evaluate.severity([_s(0.05, 0.1, 0.03)] * 4, Bounds(None, None, 0.06), [1]) == pytest.approx(0.5)
     assert evaluate.severity([_s(0.05, 0.4, 0.0, at_limit=True)] * 4, b, [1]) == math.inf
     assert evaluate.severity([_s(math.nan, 0.4, 0.0)] * 4, b, [1]) == math.inf
     assert evaluate.severity([_s(0.0, 0.0, 0.0)] * 4, Bounds(0.0, 0.0, 0.0), [1]) == 0.0
@@ -613,6 +616,8 @@ def test_profile_overrides() -> None:
     only = evaluate.apply_profile({"name": "y"}, {"profile.ch2.scale": 3.0})
     assert only["profile"] == {"ch2": {"scale": 3.0}}
     assert evaluate.apply_profile(doc, {}) == doc
+    timed = {**doc, "duration_s": 3.0}
+    assert evaluate.apply_profile(timed, {"profile.kind": "wr1"})["duration_s"] == 3.0  # the base's own
 
 
 def test_plant_overrides() -> None:
@@ -634,7 +639,7 @@ def test_plant_overrides() -> None:
 def test_the_lru_keeps_the_newest() -> None:
     lru = evaluate._LRU(2)
     assert lru.put("a", 1) == 1 and lru.put("b", 2) == 2 and lru.put("c", 3) == 3
-    assert list(lru) == ["b", "c"] and lru.size == 2
+    assert list(lru) == ["b", "c"] and lru.size == 2 and lru["b"] == 2 and lru["c"] == 3
 
 
 @pytest.mark.parametrize(("base_a", "base_b", "over"), [
@@ -1083,3 +1088,33 @@ def test_a_base_that_gates_no_channel_reports_the_worst_of_all(tmp_path: Path, c
         assert r["severity"] == evaluate.severity(scores, acc.bounds, (1, 2, 3, 4)) > 1.0
         assert set(r) == {"case", *sw.keys, *evaluate.RESULT_COLS}
     assert rows[3]["R_w"] == rows[3]["ch4_R_w"] > rows[3]["ch1_R_w"]
+
+
+def test_the_per_case_inputs_are_cached(tmp_path: Path) -> None:
+    """A worker builds a case's controller, references and base once: the same overrides give the
+    same objects, and base_of is the base evaluate_chunk runs on."""
+    from rig.inputs import ctrlconfig
+
+    _cold_caches()
+    base = ctrlconfig.load(REPO / "controller_c" / "config" / "memo.ini")
+    over = {"controller.kp": 0.75}
+    c1 = evaluate.controller_for(base, str(REPO), over)
+    assert evaluate.controller_for(base, str(REPO), dict(over)) is c1
+    sw = spec.load(_write(tmp_path, f'name = "c"\nbase = "{BASE}"\n[[axis]]\nkey = "scale"\n'
+                                    'values = [0.5]\n'))
+    plan = runner.plan_of(sw)
+    b = evaluate.base_of(plan)
+    assert b is evaluate._base(plan.base, plan.fingerprint) and b.scn.name == "small_wr1"
+    r1 = evaluate._profile(b, plan.base, plan.fingerprint, {"profile.scale": 0.5}, 0.02)
+    assert evaluate._profile(b, plan.base, plan.fingerprint, {"profile.scale": 0.5}, 0.02) is r1
+    assert r1[0].dtype == r1[1].dtype == r1[2].dtype == np.float64
+
+
+def test_a_controller_the_parser_rejects_is_a_failed_row_naming_the_key(tmp_path: Path) -> None:
+    _cold_caches()
+    sw = spec.load(_write(tmp_path, f'name = "z"\nbase = "{BASE}"\n[[axis]]\nkey = "controller.a1"\n'
+                                    'values = [0.0]\n[[axis]]\nkey = "controller.a2"\nvalues = [0.0]\n'
+                                    '[[axis]]\nkey = "controller.a3"\nvalues = [0.0]\n'))
+    row = evaluate.evaluate_chunk(runner.plan_of(sw), sw.cases([0]))[0]
+    assert row["status"] == "failed" and row["reason"].startswith("ConfigError: controller:")
+    assert "a1 = a2 = a3 = 0 in channel 1 (D(z) has no denominator)" in row["reason"]
