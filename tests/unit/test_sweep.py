@@ -725,7 +725,7 @@ def test_not_toml_and_unreadable_are_errors(tmp_path: Path) -> None:
     p.write_text("name = [\n")
     with pytest.raises(ConfigError, match=rf"^{p}: not valid TOML: "):
         spec.load(p)
-    with pytest.raises(ConfigError, match="cannot read sweep"):
+    with pytest.raises(ConfigError, match=r"missing\.toml: cannot read sweep: No such file or directory$"):
         spec.load(tmp_path / "missing.toml")
 
 
