@@ -123,9 +123,11 @@ def _cmd_list(_ns: argparse.Namespace) -> int:
     from rig.inputs import scenario
 
     accepted = set(acceptance_set()) if ACCEPTANCE.exists() else set()
-    shipped = sorted(SCENARIOS.glob("*.toml")) + sorted(SCENARIOS.glob("faults/*.toml"))
-    shipped += sorted(SCENARIOS.glob("platform/*.toml"))  # cues in cockpit coordinates (docs/platform.md)
-    for f in shipped + sorted(SCENARIOS.glob("identify/*.toml")):
+    # the top level, then every folder of scenarios (sweeps/ holds sweep files, not scenarios)
+    shipped = sorted(SCENARIOS.glob("*.toml"))
+    for sub in sorted(p for p in SCENARIOS.iterdir() if p.is_dir() and p.name != "sweeps"):
+        shipped += sorted(sub.glob("*.toml"))
+    for f in shipped:
         try:
             s = scenario.load(f)
             desc = s.description
