@@ -202,13 +202,13 @@ def test_without_stamps_the_handling_time_serves_and_is_counted(plant_core: str,
     node, bus = _node(plant_core, profile)
     try:
         bus.socket.setsockopt(socket.SOL_SOCKET, 35, 0)  # SO_TIMESTAMPNS off
+        a = time.monotonic()  # before SYNC(1)'s handling: a bracket that holds however slow the machine
         _sync(node, bus, 1, 0.0)
-        a = time.monotonic()
         time.sleep(0.02)
         _sync(node, bus, 2, 0.03)
         b = time.monotonic()
         st = node.get_stats()
-        assert 0.05 <= node.plant.t_s <= b - a + 1e-3  # the handling times: the 30 ms delay included
+        assert 0.05 <= node.plant.t_s <= b - a  # the handling times: the 30 ms delay included
         assert st["sync_latch"]["absent"] == 2 and st["sync_latch"]["stamped"] == 0
     finally:
         bus.close()
