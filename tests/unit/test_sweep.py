@@ -1045,13 +1045,17 @@ def test_the_fingerprint_covers_each_files_name_and_bytes(tmp_path: Path) -> Non
 
 
 def _gated_sweep(tmp: Path, channels: str) -> spec.Sweep:
-    """small_wr1 gating ``channels``, ch1 made the worst (J 1.2e-3) and ch4 swept (stiction), with a
-    1 V limit that saturates."""
+    """small_wr1 gating ``channels`` at wider bounds (R_w 0.2, R_wdot 2, delay 0.2 s), ch1 made the
+    worst (J 1.2e-2: slower, later) and ch4 swept (stiction), with a 1 V limit that saturates."""
     text = BASE.read_text().replace('"../controller_c', f'"{REPO}/controller_c')
-    assert "channels = [1, 2, 3, 4]" in text
-    (tmp / "base.toml").write_text(text.replace("channels = [1, 2, 3, 4]", f"channels = {channels}"))
+    for old, new in (("channels = [1, 2, 3, 4]", f"channels = {channels}"),
+                     ("R_w_max = 0.1", "R_w_max = 0.2"), ("R_wdot_max = 0.5", "R_wdot_max = 2.0"),
+                     ("delay_max_s = 0.06", "delay_max_s = 0.2")):
+        assert old in text
+        text = text.replace(old, new)
+    (tmp / "base.toml").write_text(text)
     return spec.load(_write(tmp, f'name = "g"\nbase = "{tmp / "base.toml"}"\n[[axis]]\n'
-                                  'key = "plant.ch1.J_kgm2"\nvalues = [1.2e-3]\n[[axis]]\n'
+                                  'key = "plant.ch1.J_kgm2"\nvalues = [1.2e-2]\n[[axis]]\n'
                                   'key = "controller.v_limit_volt"\nvalues = [1.0, 24.0]\n[[axis]]\n'
                                   'key = "plant.ch4.Ts_Nm"\nvalues = [0.3, 2.0]\n'))
 
@@ -1064,8 +1068,9 @@ def test_a_row_gates_only_the_bases_channels(tmp_path: Path, c_build: Path) -> N
     plan = runner.plan_of(sw)
     rows = evaluate.evaluate_chunk(plan, sw.cases(range(sw.n_cases)))
     assert any(r["sat_frac"] > 0 for r in rows) and all(r["stuck_s"] > 0 for r in rows)
-    ok = [r for r in rows if r["R_w"] < 0.5]
-    assert ok and all(r["ch1_R_w"] > r["R_w"] for r in ok)
+    ok = [r for r in rows if r["pass"]]  # the 24 V cases: ch2 and ch3 within the bounds, ch1 not
+    assert len(ok) == 2 and all(r["ch1_R_w"] > 0.2 and r["ch1_R_w"] > r["R_w"] for r in ok)
+    assert all(r["ch1_R_wdot"] > r["R_wdot"] and r["ch1_delay_s"] > r["delay_s"] for r in ok)
     for r in rows:
         _check_row(sw, r, int(r["case"]), tmp_path)  # type: ignore[call-overload]
         assert set(r) == {"case", *sw.keys, *evaluate.RESULT_COLS}
