@@ -616,6 +616,11 @@ def test_profile_overrides() -> None:
     only = evaluate.apply_profile({"name": "y"}, {"profile.ch2.scale": 3.0})
     assert only["profile"] == {"ch2": {"scale": 3.0}}
     assert evaluate.apply_profile(doc, {}) == doc
+    chans = {f"ch{n}": {"scale": float(n), "kind": "csv", "file": f"{n}.csv"} for n in (1, 2, 3, 4)}
+    every = {"profile": {"kind": "csv", "file": "a.csv", "scale": 1.0, **chans}}
+    d = evaluate.apply_profile(every, {"profile.scale": 0.5, "profile.kind": "wr2"})
+    for n in (1, 2, 3, 4):  # the first and the last channel too
+        assert d["profile"][f"ch{n}"] == {"scale": 0.5, "kind": "wr2"}, n
     timed = {**doc, "duration_s": 3.0}
     assert evaluate.apply_profile(timed, {"profile.kind": "wr1"})["duration_s"] == 3.0  # the base's own
 
