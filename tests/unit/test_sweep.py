@@ -1128,3 +1128,67 @@ def test_a_controller_the_parser_rejects_is_a_failed_row_naming_the_key(tmp_path
     row = evaluate.evaluate_chunk(runner.plan_of(sw), sw.cases([0]))[0]
     assert row["status"] == "failed" and row["reason"].startswith("ConfigError: controller:")
     assert "a1 = a2 = a3 = 0 in channel 1 (D(z) has no denominator)" in row["reason"]
+
+
+def _tmp_base(tmp: Path, src: Path, name: str, edits: tuple[tuple[str, str], ...] = ()) -> Path:
+    """A copy of a shipped scenario (its controller path made absolute) with text edits."""
+    text = src.read_text().replace('"../controller_c', f'"{REPO}/controller_c').replace(
+        '"../../controller_c', f'"{REPO}/controller_c')
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new)
+    (tmp / name).write_text(text)
+    return tmp / name
+
+
+@pytest.mark.parametrize("src, edits", [
+    # plant faults and the rk4 integrator: simulate_core with the faults, the integrator and the convention
+    ("fault_injection.toml", (("ks_Nm_rad = 2.5e-2\n", 'ks_Nm_rad = 2.5e-2\nintegrator = "rk4"\n'),
+                              ("channels = [1, 4]\n", 'channels = [1, 4]\nvelocity = "instant"\n'))),
+    # the C kernel, scored by the instant convention
+    ("small_wr1.toml", (("channels = [1, 2, 3, 4]\n", 'channels = [1, 2, 3, 4]\nvelocity = "instant"\n'),)),
+])
+def test_a_row_runs_as_its_base_says(tmp_path: Path, c_build: Path, src: str,
+                                     edits: tuple[tuple[str, str], ...]) -> None:
+    """The base's faults, integrator and velocity convention are the case's: the row is its emitted
+    scenario's."""
+    _cold_caches()
+    base = _tmp_base(tmp_path, REPO / "scenarios" / src, "base.toml", edits)
+    sw = spec.load(_write(tmp_path, f'name = "b"\nbase = "{base}"\n[[axis]]\nkey = "J"\nvalues = [3e-3]\n'))
+    plan = runner.plan_of(sw)
+    assert evaluate.base_of(plan).fast == (src == "small_wr1.toml")
+    _check_row(sw, evaluate.evaluate_chunk(plan, sw.cases([0]))[0], 0, tmp_path)
+
+
+def test_a_changed_base_file_is_a_new_base_in_the_same_process(tmp_path: Path, c_build: Path) -> None:
+    """A worker that ran a sweep runs it again after its base file changed (a new fingerprint): the
+    rows are of the new file (profile scale 0.25 -> 0.5), not of the cached base or references."""
+    _cold_caches()
+    base = _tmp_base(tmp_path, BASE, "base.toml")
+    text = f'name = "b"\nbase = "{base}"\n[[axis]]\nkey = "J"\nvalues = [3e-3]\n'
+    case = [(0, {"plant.J_kgm2": 3e-3})]
+    before = evaluate.evaluate_chunk(runner.plan_of(spec.load(_write(tmp_path, text))), case)
+    _tmp_base(tmp_path, BASE, "base.toml", (("scale = 0.25", "scale = 0.5"),))
+    plan = runner.plan_of(spec.load(_write(tmp_path, text)))
+    after = evaluate.evaluate_chunk(plan, case)
+    _cold_caches()
+    fresh = evaluate.evaluate_chunk(plan, case)
+    assert after == fresh and after[0]["R_w"] != before[0]["R_w"]
+
+
+def test_a_platform_case_with_another_dt_and_a_changed_platform_file(tmp_path: Path, c_build: Path) -> None:
+    """A [platform] sweep over a 10 ms controller file: its rows are its emitted scenario's; after
+    the base's cue changes (a new fingerprint) the same process gives the new file's rows."""
+    _cold_caches()
+    memo = (REPO / "controller_c" / "config" / "memo.ini").read_text()
+    (tmp_path / "fast.ini").write_text(memo.replace("dt_s = 0.02", "dt_s = 0.01"))
+    base = _tmp_base(tmp_path, PLAT_BASE, "pbase.toml")
+    text = (f'name = "pd"\nbase = "{base}"\n[[axis]]\nkey = "controller"\nvalues = ["fast.ini"]\n'
+            '[[axis]]\nkey = "mass"\nvalues = [450.0]\n')
+    sw = spec.load(_write(tmp_path, text))
+    row = evaluate.evaluate_chunk(runner.plan_of(sw), sw.cases([0]))[0]
+    _check_row(sw, row, 0, tmp_path)
+    _tmp_base(tmp_path, PLAT_BASE, "pbase.toml", (("fraction = 0.5", "fraction = 0.25"),))
+    sw2 = spec.load(_write(tmp_path, text))
+    again = evaluate.evaluate_chunk(runner.plan_of(sw2), sw2.cases([0]))[0]
+    assert again["R_w"] != row["R_w"]  # the smaller heave moved the result: not the cached references
