@@ -875,6 +875,9 @@ def test_platform_overrides() -> None:
     assert evaluate._groups(over) == ({"plant.J_kgm2": 2.0}, {"controller.kp": 3.0}, {"profile.scale": 4.0})
 
 
+POSE_HEAD = "time_s,heave_mm,roll_deg,pitch_deg,yaw_deg\n"
+
+
 def _plat_plan(tmp: Path) -> tuple[spec.Sweep, evaluate.Plan]:
     sw = spec.load(_write(tmp, PLAT))
     return sw, evaluate.Plan(str(sw.base), str(sw.path.parent), tuple(sw.keys), sw.fingerprint)
@@ -968,8 +971,8 @@ def test_a_controller_file_with_another_dt_scores_on_its_own_references(tmp_path
 
 def test_kernel_rows_equal_the_simulation_path_value_for_value(tmp_path: Path, c_build: Path,
                                                                monkeypatch: pytest.MonkeyPatch) -> None:
-    """Two dt, plant, controller and profile keys, a failed case among them: the kernel's rows are
-    simulate_core's rows, every column."""
+    """Two dt, plant, controller and profile keys (cases of different lengths in one batch), failed
+    cases among them: the kernel's rows are simulate_core's rows, every column."""
     from dataclasses import replace
 
     _cold_caches()
@@ -980,12 +983,13 @@ def test_kernel_rows_equal_the_simulation_path_value_for_value(tmp_path: Path, c
                                     'values = ["memo.ini", "fast.ini"]\n[[axis]]\nkey = "plant.ch2.J_kgm2"\n'
                                     'values = [3e-3, -1.0]\n[[axis]]\nkey = "controller.ch3.kp"\n'
                                     'values = [0.9]\n'
-                                    '[[axis]]\nkey = "profile.scale"\nvalues = [0.5, 1.0]\n'))
+                                    '[[axis]]\nkey = "profile.scale"\nvalues = [0.5]\n'
+                                    '[[axis]]\nkey = "profile.delay_s"\nvalues = [0.0, 0.5]\n'))  # 304 / 329
     plan = runner.plan_of(sw)
     items = sw.cases(list(range(sw.n_cases))[::-1])
     fast = evaluate.evaluate_chunk(plan, items)
     assert [r["status"] for r in fast].count("failed") == 4  # J = -1
-    assert len({r["R_w"] for r in fast if r["status"] == "ok"}) == 4
+    assert len({r["R_w"] for r in fast if r["status"] == "ok"}) >= 3  # the delayed profile may score alike
     slow = replace(evaluate.base_of(plan), fast=False)
     _cold_caches()
     monkeypatch.setattr(evaluate, "_base", lambda path, fp: slow)
@@ -1020,6 +1024,7 @@ def test_a_case_the_kernel_rejects_is_a_failed_row_and_the_others_keep_theirs(
     monkeypatch.setattr(kernel, "run_batch", rejecting)
     rows = evaluate.evaluate_chunk(plan, sw.cases([0, 1, 2]))
     assert rows[1]["status"] == "failed" and rows[1]["reason"] == want and math.isnan(rows[1]["R_w"])
+    assert rows[1]["case"] == 1 and rows[1]["plant.J_kgm2"] == 3e-3
     _same_rows([rows[0], rows[2]], [alone[0], alone[2]])
 
 
@@ -1051,7 +1056,8 @@ def test_the_fingerprint_covers_each_files_name_and_bytes(tmp_path: Path) -> Non
 
 def _gated_sweep(tmp: Path, channels: str) -> spec.Sweep:
     """small_wr1 gating ``channels`` at wider bounds (R_w 0.2, R_wdot 2, delay 0.2 s), ch1 made the
-    worst (J 1.2e-2: slower, later) and ch4 swept (stiction), with a 1 V limit that saturates."""
+    worst (J 1.2e-2: slower, later) and ch4 swept (stiction), with a 1 V limit that saturates;
+    ch2's profile late by 0.5 s or not (cases of two lengths in one kernel batch)."""
     text = BASE.read_text().replace('"../controller_c', f'"{REPO}/controller_c')
     for old, new in (("channels = [1, 2, 3, 4]", f"channels = {channels}"),
                      ("R_w_max = 0.1", "R_w_max = 0.2"), ("R_wdot_max = 0.5", "R_wdot_max = 2.0"),
@@ -1062,7 +1068,8 @@ def _gated_sweep(tmp: Path, channels: str) -> spec.Sweep:
     return spec.load(_write(tmp, f'name = "g"\nbase = "{tmp / "base.toml"}"\n[[axis]]\n'
                                   'key = "plant.ch1.J_kgm2"\nvalues = [1.2e-2]\n[[axis]]\n'
                                   'key = "controller.v_limit_volt"\nvalues = [1.0, 24.0]\n[[axis]]\n'
-                                  'key = "plant.ch4.Ts_Nm"\nvalues = [0.3, 2.0]\n'))
+                                  'key = "plant.ch4.Ts_Nm"\nvalues = [0.3, 2.0]\n[[axis]]\n'
+                                  'key = "profile.ch2.delay_s"\nvalues = [0.0, 0.5]\n'))  # 304 / 329 cycles
 
 
 def test_a_row_gates_only_the_bases_channels(tmp_path: Path, c_build: Path) -> None:
@@ -1074,7 +1081,7 @@ def test_a_row_gates_only_the_bases_channels(tmp_path: Path, c_build: Path) -> N
     rows = evaluate.evaluate_chunk(plan, sw.cases(range(sw.n_cases)))
     assert any(r["sat_frac"] > 0 for r in rows) and all(r["stuck_s"] > 0 for r in rows)
     ok = [r for r in rows if r["pass"]]  # the 24 V cases: ch2 and ch3 within the bounds, ch1 not
-    assert len(ok) == 2 and all(r["ch1_R_w"] > 0.2 and r["ch1_R_w"] > r["R_w"] for r in ok)
+    assert len(ok) == 4 and all(r["ch1_R_w"] > 0.2 and r["ch1_R_w"] > r["R_w"] for r in ok)
     assert all(r["ch1_R_wdot"] > r["R_wdot"] and r["ch1_delay_s"] > r["delay_s"] for r in ok)
     for r in rows:
         _check_row(sw, r, int(r["case"]), tmp_path)  # type: ignore[call-overload]
@@ -1097,7 +1104,7 @@ def test_a_base_that_gates_no_channel_reports_the_worst_of_all(tmp_path: Path, c
         acc = evaluate.base_of(plan).scn.acceptance
         assert r["severity"] == evaluate.severity(scores, acc.bounds, (1, 2, 3, 4)) > 1.0
         assert set(r) == {"case", *sw.keys, *evaluate.RESULT_COLS}
-    assert rows[3]["R_w"] == rows[3]["ch4_R_w"] > rows[3]["ch1_R_w"]
+    assert rows[6]["R_w"] == rows[6]["ch4_R_w"] > rows[6]["ch1_R_w"]
 
 
 def test_the_per_case_inputs_are_cached(tmp_path: Path) -> None:
@@ -1192,3 +1199,31 @@ def test_a_platform_case_with_another_dt_and_a_changed_platform_file(tmp_path: P
     sw2 = spec.load(_write(tmp_path, text))
     again = evaluate.evaluate_chunk(runner.plan_of(sw2), sw2.cases([0]))[0]
     assert again["R_w"] != row["R_w"]  # the smaller heave moved the result: not the cached references
+
+
+def test_a_platform_base_without_platform_keys_keeps_its_references_apart(tmp_path: Path,
+                                                                          c_build: Path) -> None:
+    """A [platform] sweep of controller keys only (platform_case without overrides): two sweeps whose
+    files are the same but whose pose CSVs differ (same fingerprint, other folders) and a pose that
+    changed along with its base (new fingerprint) each run on their own jack references."""
+    def pose_sweep(d: Path, heave_mm: float) -> evaluate.Plan:
+        d.mkdir(exist_ok=True)
+        (d / "pose.csv").write_text(f"{POSE_HEAD}0,0,0,0,0\n1,{heave_mm},0,0,0\n")
+        text = PLAT_BASE.read_text().split("[platform]")[0].replace("../../", str(REPO) + "/")
+        (d / "base.toml").write_text(text + f'[platform]\npose_csv = "pose.csv"\n# {heave_mm == 40.0}\n')
+        return runner.plan_of(spec.load(_write(d, 'name = "q"\nbase = "base.toml"\n[[axis]]\n'
+                                                  'key = "controller.kp"\nvalues = [0.9]\n')))
+
+    _cold_caches()
+    case = [(0, {"controller.kp": 0.9})]
+    a = pose_sweep(tmp_path / "a", 20.0)
+    b = pose_sweep(tmp_path / "b", 20.0)
+    (tmp_path / "b" / "pose.csv").write_text(f"{POSE_HEAD}0,0,0,0,0\n1,30,0,0,0\n")
+    assert a.fingerprint == b.fingerprint  # the pose CSV is not in it
+    ra, rb = evaluate.evaluate_chunk(a, case)[0], evaluate.evaluate_chunk(b, case)[0]
+    c = pose_sweep(tmp_path / "a", 40.0)  # the same folder, a new pose and base text
+    assert c.fingerprint != a.fingerprint
+    rc = evaluate.evaluate_chunk(c, case)[0]
+    assert len({ra["R_w"], rb["R_w"], rc["R_w"]}) == 3
+    _cold_caches()
+    assert evaluate.evaluate_chunk(c, case)[0] == rc
