@@ -820,11 +820,13 @@ def test_platform_keys_resolve_through_the_aliases(tmp_path: Path) -> None:
     (("key = \"mass\"", "key = \"platform.ch1.mass_kg\""), "unknown parameter 'platform.ch1.mass_kg'"),
 ])
 def test_bad_platform_sweeps_are_located_errors(tmp_path: Path, edit: tuple[str, str], what: str) -> None:
+    """A key the base cannot take is an error at `base`; an unknown one at the axis's key."""
     assert edit[0] in PLAT
     p = _write(tmp_path, PLAT.replace(edit[0], edit[1], 1))
+    where = "axis[2].key" if what.startswith("unknown") else "base"
     with pytest.raises(ConfigError, match=f"^{p}: ") as ei:
         spec.load(p)
-    assert what in str(ei.value)
+    assert str(ei.value).startswith(f"{p}: {where}: ") and what in str(ei.value)
 
 
 def test_cue_scale_needs_a_base_with_cues(tmp_path: Path) -> None:
@@ -1227,3 +1229,24 @@ def test_a_platform_base_without_platform_keys_keeps_its_references_apart(tmp_pa
     assert len({ra["R_w"], rb["R_w"], rc["R_w"]}) == 3
     _cold_caches()
     assert evaluate.evaluate_chunk(c, case)[0] == rc
+
+
+def test_as_many_cases_as_the_limit_is_a_sweep(tmp_path: Path) -> None:
+    n = spec.MAX_CASES
+    sw = _load_text(tmp_path, _top(f'samples = {n // 2}\n[[axis]]\nkey = "J"\nvalues = [1e-3, 2e-3]\n'))
+    assert sw.n_cases == n  # "more than" the limit is the error (20000000 above)
+
+
+def test_the_fingerprint_covers_the_base_and_every_controller_file(tmp_path: Path) -> None:
+    memo = (REPO / "controller_c" / "config" / "memo.ini").read_text()
+    (tmp_path / "base.ini").write_text(memo)
+    (tmp_path / "swept.ini").write_text(memo)
+    base = _tmp_base(tmp_path, BASE, "base.toml", ((f'"{REPO}/controller_c/config/memo.ini"', '"base.ini"'),))
+    text = f'name = "f"\nbase = "{base}"\n[[axis]]\nkey = "controller"\nvalues = ["swept.ini"]\n'
+    seen = {spec.load(_write(tmp_path, text)).fingerprint}
+    for f, edit in ((base, "\n# the base\n"), (tmp_path / "base.ini", "\n; its controller\n"),
+                    (tmp_path / "swept.ini", "\n; a swept controller\n")):
+        with f.open("a") as fh:
+            fh.write(edit)
+        seen.add(spec.load(_write(tmp_path, text)).fingerprint)
+    assert len(seen) == 4
