@@ -267,3 +267,22 @@ def test_cia402_commands_go_to_the_sync_sent_before_them() -> None:
     d = extract_cycles(frames, NODES, drive_profile="cia402")
     assert np.isnan(d.u_V[0]).all()
     assert d.u_V[1, 0] == 0.1 and d.u_V[1, 1] == 0.2 and np.isnan(d.u_V[1, 2])
+
+
+def test_an_empty_recording_gives_empty_integer_times() -> None:
+    d = extract_cycles([], NODES)
+    assert d.cycles == 0 and d.sync_t_ns.dtype == np.int64 and d.counts.shape == (0, 4)
+
+
+def test_the_last_cycles_truth_stays_when_its_feedback_is_dropped() -> None:
+    d = extract_cycles(_bus(5, drop={5: {3}}), NODES)
+    assert d.fb_missing[4, 2] and d.w_true_rad_s[4, 2] == 8.0  # truth k + n = 5 + 3, in cycle 5
+
+
+def test_the_default_lookback_is_three_syncs() -> None:
+    """A feedback recorded after SYNC k+2 still finds cycle k; after SYNC k+3 it does not."""
+    frames = [_sync(1000, 1), _sync(2000, 2), _sync(3000, 3), _fb(3100, 1, 7, 1), _sync(4000, 4),
+              _fb(4100, 2, 9, 1)]
+    d = extract_cycles(frames, NODES)
+    assert d.counts[0, 0] == 7 and not d.fb_missing[0, 0]
+    assert d.fb_missing[0, 1] and (d.counts[:, 1] == 0).all()
