@@ -1,12 +1,16 @@
 """Refit the profiles' design knobs to the memo's Table A1 (docs/scoring.md "The fit").
 
     python scripts/fit_memo_profiles.py [--velocity interval|instant] [--maxiter 150] [--seed 1]
+                                        [--popsize 12] [--x0 KNOBS]
 
 Unknowns: t_fall_s, null_ratio, return_rad_s, stop_s of w_r1 and of w_r2 (rig.inputs.profiles.CueDesign);
 the plant is the memo's. Each evaluation runs the 11 A1 rows through the C batch kernel
 (rig.sweep.kernel, the controller's own law.c) and scores channel 1 by the chosen convention; the
-2 Hz bandwidth bound is a penalty. Prints the knobs and the 13-row match counts (Table A2 held out).
-Minutes on one core; the shipped defaults came from seed 1, velocity interval, rounded to 3 digits.
+2 Hz bandwidth bound is a penalty. R_wdot compares with the reference acceleration of the same
+convention (rig.score.metrics.scored_reference_accel). Prints the knobs and the 13-row match counts
+(Table A2 held out). Minutes on one core; the shipped defaults came from
+--velocity interval --maxiter 150 --popsize 10 --seed 7 --x0 0.435,0.209,24.8,0.59,0.483,0.201,2.14,2.23
+(the knobs of the fit before), rounded to 4 digits.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from scipy.optimize import differential_evolution
 
 from plant_py.model import ChannelParams
 from rig.inputs import ctrlconfig, profiles, scenario
-from rig.score.metrics import score, scored_signals
+from rig.score.metrics import score, scored_reference_accel, scored_signals
 from rig.sim import memotables
 from rig.sim.closedloop import wire_reference
 from rig.sweep.kernel import run_batch
@@ -68,7 +72,7 @@ def scores(x: np.ndarray, cases: list, velocity: str) -> list:  # type: ignore[t
         n = r.shape[0]
         for c in range(m):
             w, wd = scored_signals(br.w[b, :n, c], br.wdot[b, :n, c], DT, velocity)
-            out.append(score(w, r[:, c], wd, a[:, c], DT))
+            out.append(score(w, r[:, c], wd, scored_reference_accel(r[:, c], a[:, c], DT, velocity), DT))
     return out
 
 
@@ -93,10 +97,15 @@ def main() -> int:
     ap.add_argument("--velocity", choices=("interval", "instant"), default="interval")
     ap.add_argument("--maxiter", type=int, default=150)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--popsize", type=int, default=12)
+    ap.add_argument("--x0", default=None, help="8 comma-separated knobs to start from (w_r1 then w_r2)")
     ns = ap.parse_args()
+    x0 = None if ns.x0 is None else np.array([float(v) for v in ns.x0.split(",")])
+    if x0 is not None and x0.shape != (8,):
+        ap.error("--x0 needs 8 comma-separated numbers")
     cases = _cases()
-    fit = differential_evolution(loss, BOUNDS, args=(cases[:11], ns.velocity), maxiter=ns.maxiter, popsize=12,
-                                 seed=ns.seed, tol=1e-6, polish=False)
+    fit = differential_evolution(loss, BOUNDS, args=(cases[:11], ns.velocity), maxiter=ns.maxiter,
+                                 popsize=ns.popsize, seed=ns.seed, tol=1e-6, polish=False, x0=x0)
     names = ("t_fall_s", "null_ratio", "return_rad_s", "stop_s")
     print("w_r1:", {k: round(float(v), 4) for k, v in zip(names, fit.x[:4], strict=True)})
     print("w_r2:", {k: round(float(v), 4) for k, v in zip(names, fit.x[4:], strict=True)})

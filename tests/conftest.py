@@ -35,7 +35,7 @@ def c_build() -> Path:
 def synthetic_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Run folders like `rig run` leaves (canlog, MCAP, summary.json), made without a bus from the
     one-process simulation (rig.report.synth): nominal_wr1, fault_injection, load_change, a partial
-    one (100 of 304 cycles) and a crash-recovered one (.canlog only)."""
+    one (100 of 318 cycles) and a crash-recovered one (.canlog only)."""
     from rig.report.synth import make_run
 
     root = tmp_path_factory.mktemp("synthetic_runs")

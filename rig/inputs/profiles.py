@@ -182,8 +182,8 @@ WR2_V1_DESIGN = CueDesign(travel_rad=TRAVEL_FRACTION * FRONT_HALF_STROKE_MM * RA
 # the defaults: the four knobs (t_fall_s, null_ratio, return_rad_s, stop_s) of each profile fitted
 # to the memo's Table A1 in the sim tier (docs/profiles.md "Fitted to Table A1"); travel, onset and
 # the 1.8 s null stay as the memo fixes them
-WR1_DESIGN = replace(WR1_V1_DESIGN, t_fall_s=0.435, null_ratio=0.209, return_rad_s=24.8, stop_s=0.59)
-WR2_DESIGN = replace(WR2_V1_DESIGN, t_fall_s=0.483, null_ratio=0.201, return_rad_s=2.14, stop_s=2.23)
+WR1_DESIGN = replace(WR1_V1_DESIGN, t_fall_s=0.4358, null_ratio=0.2111, return_rad_s=23.33, stop_s=0.9447)
+WR2_DESIGN = replace(WR2_V1_DESIGN, t_fall_s=0.4211, null_ratio=0.2171, return_rad_s=2.141, stop_s=3.387)
 
 
 @dataclass(frozen=True)

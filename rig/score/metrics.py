@@ -16,7 +16,8 @@ A reference of zero energy gives R = nan (nothing to track); nan never passes Bo
 
 Which samples of the response are scored (the plant's instantaneous velocity, or its interval
 average as the memo's sampled data has it) is the scenario's ``[acceptance] velocity``
-(``scored_signals``). docs/scoring.md explains the choices, the encoder fallback and the memo's table.
+(``scored_signals``), and so is the reference acceleration it is compared with
+(``scored_reference_accel``). docs/scoring.md explains the choices, the encoder fallback and the memo's table.
 """
 
 from __future__ import annotations
@@ -115,6 +116,27 @@ def scored_signals(w: npt.ArrayLike, wdot: npt.ArrayLike, dt_s: float,
     return np.asarray(wi, dtype=np.float64), np.asarray(ai, dtype=np.float64)
 
 
+def scored_reference_accel(w_ref: npt.ArrayLike, wdot_ref: npt.ArrayLike, dt_s: float,
+                           velocity: str = DEFAULT_VELOCITY) -> FloatArray:
+    """The reference acceleration a score compares with, by the same convention as scored_signals
+    (last axis = k):
+
+    * "instant": the profile's own wdot_r(t_k), as it is;
+    * "interval": the simple difference of the sampled reference velocity, (w_r(k) - w_r(k-1)) / dt,
+      i.e. the second difference of the reference position that the controller integrates
+      rectangularly, as the response's wdot_i is the second difference of the motor angle (memo §3.2;
+      docs/scoring.md "Which velocity"). Sample -1 repeats sample 0, so wdot(0) = 0.
+    """
+    ra = np.asarray(w_ref, dtype=np.float64)
+    if velocity == "instant":
+        return np.asarray(wdot_ref, dtype=np.float64)
+    if velocity != "interval":
+        raise ValueError(f"velocity must be one of {VELOCITY_CONVENTIONS} (got {velocity!r})")
+    if ra.shape[-1] == 0:
+        return ra
+    return np.asarray((ra - np.concatenate([ra[..., :1], ra[..., :-1]], axis=-1)) / dt_s, dtype=np.float64)
+
+
 def encoder_velocity(counts: npt.ArrayLike, counts_per_rev: int, dt_s: float,
                      counts0: int | None = None) -> FloatArray:
     """Velocity from encoder counts by simple differencing, as the controller does (docs/reference.md §2).
@@ -155,4 +177,4 @@ def score_from_encoder(counts: npt.ArrayLike, counts_per_rev: int, w_ref: npt.Ar
 
 
 __all__ = ["DEFAULT_VELOCITY", "MAX_SHIFT_S", "VELOCITY_CONVENTIONS", "Score", "differentiate",
-           "encoder_velocity", "score", "score_from_encoder", "scored_signals"]
+           "encoder_velocity", "score", "score_from_encoder", "scored_reference_accel", "scored_signals"]

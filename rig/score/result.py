@@ -148,7 +148,9 @@ def score_channel_checked(data: CycleArrays, c: int, w_ref: npt.NDArray[np.float
     if n and np.all(~np.isnan(w_true) | bad):
         w_b, a_b = metrics.scored_signals(corrupt.bridge(w_true, bad), corrupt.bridge(a_true, bad), dt_s,
                                           velocity)
-        return metrics.score(w_b, w_ref, a_b, a_ref, dt_s), "truth", [int(k) + 1 for k in np.flatnonzero(bad)]
+        a_ref_s = metrics.scored_reference_accel(w_ref, a_ref, dt_s, velocity)
+        s = metrics.score(w_b, w_ref, a_b, a_ref_s, dt_s)
+        return s, "truth", [int(k) + 1 for k in np.flatnonzero(bad)]
     w = metrics.encoder_velocity(data.counts[:n, c], counts_per_rev, dt_s)
     bad = corrupt.bad_values(w, corrupt.W_PHYS_MAX_RAD_S)
     w = corrupt.bridge(w, bad)

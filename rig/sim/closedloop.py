@@ -43,7 +43,7 @@ from rig.inputs import ctrlconfig, ctrlevents, scenario
 from rig.inputs.acceptance import Bounds
 from rig.inputs.ctrlconfig import ChannelConfig, ControllerConfig
 from rig.inputs.ctrlevents import Applied
-from rig.score.metrics import DEFAULT_VELOCITY, Score, score, scored_signals
+from rig.score.metrics import DEFAULT_VELOCITY, Score, score, scored_reference_accel, scored_signals
 
 FloatArray = npt.NDArray[np.float64]
 REF_LSB_RAD_S = protocol().lsb("reference")  # REF_Velocity scale in actuator.dbc (1e-4 rad/s)
@@ -197,7 +197,8 @@ def simulate_core(ctrl: ControllerConfig, params: Sequence[ChannelParams], w_ref
         u_hold = u_next
 
     w_s, wdot_s = scored_signals(w.T, wdot.T, dt, velocity)
-    scores = [score(w_s[c], ref[:, c], wdot_s[c], refd[:, c], dt) for c in range(N_CHANNELS)]
+    refd_s = scored_reference_accel(ref.T, refd.T, dt, velocity)
+    scores = [score(w_s[c], ref[:, c], wdot_s[c], refd_s[c], dt) for c in range(N_CHANNELS)]
     t_s = np.arange(n, dtype=np.float64) * dt
     return SimResult(dt_s=dt, t_s=t_s, w_ref=ref, wdot_ref=refd, w=w, wdot=wdot,
                      theta_rad=theta, counts=counts, u_V=u, saturated=sat, stuck=stuck, scores=scores,

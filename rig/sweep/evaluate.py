@@ -33,7 +33,7 @@ from rig.errors import RigError
 from rig.inputs import ctrlconfig, scenario
 from rig.inputs.acceptance import Bounds
 from rig.inputs.ctrlconfig import ControllerConfig
-from rig.score.metrics import DEFAULT_VELOCITY, Score, scored_signals
+from rig.score.metrics import DEFAULT_VELOCITY, Score, scored_reference_accel, scored_signals
 from rig.sim import closedloop
 from rig.sweep import kernel
 from rig.sweep.scoring import score_many
@@ -316,6 +316,7 @@ def score_channels(chans: Sequence[tuple[FloatArray, FloatArray, FloatArray, Flo
             part = js[s0:s0 + batch]
             w, wd, r, rd = (np.stack([chans[j][q] for j in part]) for q in range(4))
             w, wd = scored_signals(w, wd, dt, velocity)
+            rd = scored_reference_accel(r, rd, dt, velocity)
             out.update(zip(part, score_many(w, r, wd, rd, dt), strict=True))
     return [out[j] for j in src]
 

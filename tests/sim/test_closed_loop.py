@@ -42,13 +42,13 @@ ROWS = {
 # Any drift of the plant, the law, the profiles, the loop timing or the score fails here (the doc
 # is checked against this table in test_scoring_doc_table_is_the_pinned_table).
 PINNED = {
-    "nominal_wr1": ("40", "0.060", "0.244"), "nominal_wr2": ("40", "0.068", "0.277"),
-    "small_wr1": ("60", "0.102", "0.405"), "j2e-3_wr1": ("40", "0.050", "0.192"),
-    "j2e-3_wr2": ("40", "0.058", "0.400"), "j2e-3_small_wr1": ("40", "0.089", "0.549"),
-    "j6e-3_wr1": ("60", "0.094", "0.327"), "j6e-3_wr2": ("60", "0.105", "0.335"),
-    "j6e-3_small_wr1": ("60", "0.126", "0.485"), "ks0_wr1": ("40", "0.060", "0.271"),
-    "ks0_wr2": ("40", "0.071", "0.303"), "nl_small_wr1": ("60", "0.099", "0.385"),
-    "nl_j2e-3_small_wr1": ("40", "0.086", "0.564"),
+    "nominal_wr1": ("40", "0.060", "0.215"), "nominal_wr2": ("40", "0.072", "0.268"),
+    "small_wr1": ("60", "0.102", "0.402"), "j2e-3_wr1": ("40", "0.050", "0.203"),
+    "j2e-3_wr2": ("40", "0.059", "0.430"), "j2e-3_small_wr1": ("40", "0.090", "0.585"),
+    "j6e-3_wr1": ("60", "0.095", "0.305"), "j6e-3_wr2": ("60", "0.111", "0.337"),
+    "j6e-3_small_wr1": ("60", "0.128", "0.461"), "ks0_wr1": ("40", "0.060", "0.238"),
+    "ks0_wr2": ("40", "0.075", "0.284"), "nl_small_wr1": ("60", "0.099", "0.381"),
+    "nl_j2e-3_small_wr1": ("40", "0.087", "0.558"),
 }
 
 
@@ -144,10 +144,10 @@ def test_nonlinear_term_shortens_stuck_time_at_null(c_lib: Path) -> None:
     print(f"\nstuck at the 1.8 s null: linear {t_lin:.2f} s (|e_w| up to {e_lin:.2f} rad/s), "
           f"nonlinear {t_nl:.2f} s (|e_w| up to {e_nl:.2f} rad/s)")
     assert t_lin >= 0.1, "0.25 w_r1 should stick at its first null (memo Fig. A1(c))"
-    # shorter by at least a cycle; the memo's "considerably reduced" is not reproduced (0.46 -> 0.42 s,
+    # shorter by at least a cycle; the memo's "considerably reduced" is not reproduced (0.48 -> 0.46 s,
     # docs/scoring.md "The memo's tables")
-    assert t_nl <= t_lin - 0.02
-    assert (round(t_lin, 2), round(t_nl, 2)) == (0.46, 0.42)  # docs/scoring.md
+    assert round(t_nl / lin.dt_s) <= round(t_lin / lin.dt_s) - 1
+    assert (round(t_lin, 2), round(t_nl, 2)) == (0.48, 0.46)  # docs/scoring.md
 
 
 def test_velocity_error_at_first_null_of_order_memo(c_lib: Path) -> None:

@@ -21,7 +21,7 @@ import pytest
 
 from rig.analysis.model import LoopController, PlantParams, build_loop
 from rig.inputs import ctrlconfig, scenario
-from rig.score.metrics import Score, score
+from rig.score.metrics import Score, score, scored_reference_accel
 from rig.sim import closedloop, memotables
 
 REPO = Path(__file__).resolve().parents[2]
@@ -101,12 +101,11 @@ def test_doc_convention_evidence(c_lib: Path, profiles_kind: str, velocity: str)
 
 def test_nonlinear_term_direction(c_lib: Path) -> None:
     """Memo Table A2 against A1 lowers R_wdot at J 4e-3 and 2e-3 (0.34 -> 0.33, 0.59 -> 0.53). Ours
-    (docs/scoring.md): lower at J 4e-3 in both columns; at J 2e-3 lower with the v1 profiles only."""
+    (docs/scoring.md): lower at both, in both columns."""
     now = {r.label: r.now for r in _rows()}
     v1 = {r.label: r.v1 for r in _rows()}
     assert now["A2.1"].R_wdot < now["A1.3"].R_wdot and v1["A2.1"].R_wdot < v1["A1.3"].R_wdot
-    assert v1["A2.2"].R_wdot < v1["A1.6"].R_wdot
-    assert now["A2.2"].R_wdot > now["A1.6"].R_wdot
+    assert now["A2.2"].R_wdot < now["A1.6"].R_wdot and v1["A2.2"].R_wdot < v1["A1.6"].R_wdot
 
 
 def _pole_radius_nl(J: float, ahead_of_dz: bool) -> float:
@@ -158,7 +157,8 @@ def test_trapezoid_equals_the_angle_difference(c_lib: Path) -> None:
     for _label, name in memotables.ROWS:
         r = closedloop.simulate(scenario.load(REPO / "scenarios" / f"{name}.toml"))
         wi = np.diff(r.theta_rad[:, 0], prepend=0.0) / r.dt_s
-        exact = score(wi, r.w_ref[:, 0], np.diff(wi, prepend=0.0) / r.dt_s, r.wdot_ref[:, 0], r.dt_s)
+        ref_acc = scored_reference_accel(r.w_ref[:, 0], r.wdot_ref[:, 0], r.dt_s, "interval")
+        exact = score(wi, r.w_ref[:, 0], np.diff(wi, prepend=0.0) / r.dt_s, ref_acc, r.dt_s)
         trap = r.scores[0]
         assert exact.l == trap.l, name
         assert abs(exact.R_w - trap.R_w) < 1e-3 and abs(exact.R_wdot - trap.R_wdot) < 3e-3, name

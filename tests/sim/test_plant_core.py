@@ -158,7 +158,7 @@ def test_nominal_scenario_frames_equal_byte_for_byte() -> None:
     nodes, frames = _run("nominal_wr1.toml")
     assert nodes[1].core is not None and nodes[1].core.io == "c-write"
     assert nodes[1].get_stats()["plant_core"] == "c"
-    assert nodes[2].get_stats()["c_loop"]["syncs"] == 303  # every SYNC but the first (it loads the plant)
+    assert nodes[2].get_stats()["c_loop"]["syncs"] == 317  # every SYNC but the first (it loads the plant)
     assert frames >= 8 * 300
 
 
@@ -178,7 +178,7 @@ def test_a_flood_of_frames_no_handler_takes_is_counted_in_c_as_in_python() -> No
     state equal on every path, and the loop does not return to Python per flood frame."""
     nodes, _ = _run("nominal_wr1.toml", extra=_flood)
     st = nodes[0].get_stats()
-    n = 304
+    n = 318  # the cycles of nominal_wr1
     assert st["unknown_ids"] == 8 * n and st["unknown_node_commands"] == n  # (EFF counted too)
     loop = nodes[2].core.loop  # type: ignore[union-attr]
     assert loop is not None and loop.syncs == n - 1

@@ -65,7 +65,7 @@ def test_clean_run_scores_exactly_as_before() -> None:
     assert s == metrics.score(data.w_true_rad_s[:, 0], ref, data.a_true_rad_s2[:, 0], acc, DT)
     s, _, _ = score_channel_checked(data, 0, ref, acc, DT, 600)  # the default, interval
     wi, ai = metrics.scored_signals(data.w_true_rad_s[:, 0], data.a_true_rad_s2[:, 0], DT, "interval")
-    assert s == metrics.score(wi, ref, ai, acc, DT)
+    assert s == metrics.score(wi, ref, ai, metrics.scored_reference_accel(ref, acc, DT, "interval"), DT)
     data.w_true_rad_s[:, 1] = np.nan  # a real drive: no truth at all -> the encoder, unchanged
     data.a_true_rad_s2[:, 1] = np.nan
     s, source, bad = score_channel_checked(data, 1, ref, acc, DT, 600)

@@ -126,6 +126,29 @@ def test_scored_signals_conventions() -> None:
         M.scored_signals(w, wdot, dt, "average")
 
 
+def test_scored_reference_accel_conventions() -> None:
+    """instant: the profile's own acceleration; interval: the simple difference of the sampled
+    reference velocity (the second difference of its rectangular integral), sample -1 = sample 0.
+    A sine reference shows the half-sample lag of the difference against the analytic value."""
+    dt = 0.02
+    t = np.arange(200) * dt
+    wr, ar = np.sin(2.0 * t), 2.0 * np.cos(2.0 * t)
+    assert np.array_equal(M.scored_reference_accel(wr, ar, dt, "instant"), ar)
+    ai = M.scored_reference_accel(wr, ar, dt, "interval")
+    assert ai[0] == 0.0
+    np.testing.assert_allclose(ai[1:], np.diff(wr) / dt, rtol=1e-12)
+    theta_r = np.cumsum(wr) * dt  # the controller's rectangular integral of the reference
+    np.testing.assert_allclose(ai[2:], np.diff(theta_r, 2) / dt**2, rtol=1e-9, atol=1e-9)
+    # the difference is centred at t_k - dt/2
+    np.testing.assert_allclose(ai[1:], 2.0 * np.cos(2.0 * (t[1:] - dt / 2)), atol=2e-4)
+    # batched along the last axis, the same values row by row
+    ab = M.scored_reference_accel(np.stack([wr, 3 * wr]), np.stack([ar, ar]), dt, "interval")
+    np.testing.assert_array_equal(ab[0], ai)
+    np.testing.assert_allclose(ab[1], 3 * ai, rtol=1e-12)
+    with pytest.raises(ValueError, match="velocity"):
+        M.scored_reference_accel(wr, ar, dt, "average")
+
+
 def test_velocity_conventions_agree_across_layers() -> None:
     """rig.inputs (which may not import rig.score) keeps its own copy of the names and the default."""
     from rig.inputs.acceptance import VELOCITY_CONVENTIONS, Acceptance

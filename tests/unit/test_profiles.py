@@ -80,16 +80,16 @@ def test_v1_variants_keep_the_first_reconstruction() -> None:
     assert (P.WR1_V1_DESIGN.t_fall_s, P.WR1_V1_DESIGN.null_ratio, P.WR1_V1_DESIGN.stop_s) == (0.75, 0.5, 2.0)
     assert P.by_kind("wr1_v1").duration_s == pytest.approx(5.663, abs=1e-3)
     assert P.by_kind("wr2_v1").duration_s == pytest.approx(9.396, abs=1e-3)
-    assert P.wr1().duration_s == pytest.approx(5.082, abs=1e-3)
-    assert P.wr2().duration_s == pytest.approx(21.286, abs=1e-3)
+    assert P.wr1().duration_s == pytest.approx(5.351, abs=1e-3)
+    assert P.wr2().duration_s == pytest.approx(21.851, abs=1e-3)
     # docs/profiles.md "Fitted to Table A1": peaks and the energy below 2 Hz
     p = P.wr1()
     t = P.grid(p.duration_s + 1.0, 0.02)
-    assert round(float(p.sample(t).max()), 1) == 73.3 and round(P._solve_cue(P.WR1_DESIGN)[0], 1) == 246.7
-    assert round(100 * P.energy_fraction_below(p.accel(t), 0.02, 2.0), 2) == 98.07
+    assert round(float(p.sample(t).max()), 1) == 73.3 and round(P._solve_cue(P.WR1_DESIGN)[0], 1) == 246.1
+    assert round(100 * P.energy_fraction_below(p.accel(t), 0.02, 2.0), 2) == 98.34
     q = P.wr2()
     tq = P.grid(q.duration_s + 1.0, 0.02)
-    assert round(100 * P.energy_fraction_below(q.accel(tq), 0.02, 2.0), 2) == 98.67
+    assert round(100 * P.energy_fraction_below(q.accel(tq), 0.02, 2.0), 2) == 98.04
     for new, old in ((P.WR1_DESIGN, P.WR1_V1_DESIGN), (P.WR2_DESIGN, P.WR2_V1_DESIGN)):
         assert (new.travel_rad, new.t_onset_s, new.t_null_s) == (old.travel_rad, old.t_onset_s, old.t_null_s)
 

@@ -64,7 +64,7 @@ def test_partial_and_crash_recovered_runs_give_labelled_figures(synthetic_runs: 
 def test_truncated_mcap_gives_frames_up_to_its_end(tmp_path: Path) -> None:
     from rig.report.synth import make_run
 
-    # nominal_wr2 (1114 cycles) fills several MCAP chunks: a cut in the middle keeps the first ones
+    # nominal_wr2 (1143 cycles) fills several MCAP chunks: a cut in the middle keeps the first ones
     src = make_run(REPO / "scenarios" / "nominal_wr2.toml", tmp_path / "whole") / "recording.mcap"
     d = tmp_path / "run"
     d.mkdir()

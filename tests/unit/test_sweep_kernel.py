@@ -12,7 +12,7 @@ import pytest
 
 from plant_py.model import ChannelParams
 from rig.inputs import ctrlconfig, profiles
-from rig.score.metrics import score, scored_signals
+from rig.score.metrics import score, scored_reference_accel, scored_signals
 from rig.sim import closedloop
 from rig.sweep import kernel
 from rig.sweep.evaluate import score_channels
@@ -91,7 +91,7 @@ def test_batched_scores_equal_metrics_score(cases: list, velocity: str) -> None:
     got = score_channels(chans, 0.02, batch=16, velocity=velocity)
     for (w, wd, r, rd), s in zip(chans, got, strict=True):
         wv, av = scored_signals(w, wd, 0.02, velocity)
-        exp = score(wv, r, av, rd, 0.02)
+        exp = score(wv, r, av, scored_reference_accel(r, rd, 0.02, velocity), 0.02)
         assert (s.l, s.N, s.at_limit, s.delay_s) == (exp.l, exp.N, exp.at_limit, exp.delay_s)
         np.testing.assert_array_equal([s.R_w, s.R_wdot], [exp.R_w, exp.R_wdot])
 
