@@ -10,7 +10,8 @@ the plant is the memo's. Each evaluation runs the 11 A1 rows through the C batch
 convention (rig.score.metrics.scored_reference_accel). Prints the knobs and the 13-row match counts
 (Table A2 held out). Minutes on one core; the shipped defaults came from
 --velocity interval --maxiter 150 --popsize 10 --seed 7 --x0 0.435,0.209,24.8,0.59,0.483,0.201,2.14,2.23
-(the knobs of the fit before), rounded to 4 digits.
+(the knobs of the fit before), rounded to 4 digits (w_r2's t_fall_s, 0.42105, to 0.4211); it
+prints 11 / 10 / 7 unrounded, the rounded knobs give 11 / 10 / 8 (rig memo-tables).
 """
 
 from __future__ import annotations

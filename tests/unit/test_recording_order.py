@@ -82,7 +82,7 @@ def test_frames_recorded_before_their_sync_go_to_its_cycle(kinds: tuple[str, ...
 def test_the_first_cycle_and_many_cycles_at_once() -> None:
     good = list(_nominal())
     bad = good
-    for k in (1, 2, 3, 100, 240, 241, 304):  # the first SYNC, the counter's wrap, the last cycle
+    for k in (1, 2, 3, 100, 240, 241, 318):  # the first SYNC, the counter's wrap, the last cycle
         bad = _answers_first(bad, k, ("reference", "truth", "feedback"))
     _same(extract_cycles(good, NODES), extract_cycles(bad, NODES))
 
@@ -138,8 +138,8 @@ def _result(tmp_path: Path, name: str, frames: list[Frame], data: object) -> obj
     from rig.score.result import ScenarioResult
 
     write_canlog(tmp_path / name / "recording.canlog", frames)
-    return ScenarioResult(name=name, path=SCN, out_dir=tmp_path / name, mode="lockstep", cycles_expected=304,
-                          cycles_done=304, wall_s=0.0, channels=[], error=None, controller_stats=None,
+    return ScenarioResult(name=name, path=SCN, out_dir=tmp_path / name, mode="lockstep", cycles_expected=318,
+                          cycles_done=318, wall_s=0.0, channels=[], error=None, controller_stats=None,
                           plant_stats=None, data=data)
 
 

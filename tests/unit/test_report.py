@@ -50,11 +50,11 @@ def test_faults_stuck_and_events_reach_the_figure_data(synthetic_runs: dict[str,
 def test_partial_and_crash_recovered_runs_give_labelled_figures(synthetic_runs: dict[str, Path],
                                                                 tmp_path: Path) -> None:
     rd = load_run(synthetic_runs["partial"])
-    assert rd.partial and rd.cycles == 100 and rd.cycles_expected == 304 and not rd.passed
+    assert rd.partial and rd.cycles == 100 and rd.cycles_expected == 318 and not rd.passed
     assert any("partial" in n for n in rd.notes)
     assert len(write_figures(rd, tmp_path)) == 4
     rc = load_run(synthetic_runs["canlog_only"])  # no MCAP, no metadata: references from the bus
-    assert rc.source == "recording.canlog" and rc.cycles == 304
+    assert rc.source == "recording.canlog" and rc.cycles == 318
     ref = load_run(synthetic_runs["nominal_wr1"]).channels[0].score.R_w
     assert rc.channels[0].score.R_w == pytest.approx(ref, abs=2e-3)
     assert rig_main(["report", str(synthetic_runs["canlog_only"]), "--scenario",
@@ -247,7 +247,7 @@ def test_replay_selects_sides_and_keeps_the_recorded_timing(synthetic_runs: dict
     assert sch[0][0] == 0.0 and all(b[0] >= a[0] for a, b in zip(sch, sch[1:], strict=False))
     assert sch[-1][0] == pytest.approx((drives[-1][0] - drives[0][0]) / 2e9)
     pre, cyc = by_cycle(frames, frozenset({"drives"}))
-    assert len(cyc) == 304 and all(f[1] >> 8 == 7 for f in pre)
+    assert len(cyc) == 318 and all(f[1] >> 8 == 7 for f in pre)
     ids = sorted(f[1] for f in cyc[0] if f[1] < 0x700)
     assert ids == [0x181, 0x182, 0x183, 0x184, 0x281, 0x282, 0x283, 0x284]
     with pytest.raises(Exception, match="not a side"):
