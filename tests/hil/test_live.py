@@ -125,7 +125,7 @@ def test_lock_step_with_live_has_the_same_counts_and_scores(
     without = run_scenario(LOCKSTEP, vcan, tmp_path, plant_server=plant_server)
     with_live = json.loads((d / "summary.json").read_text())
     plain = json.loads((without.out_dir / "summary.json").read_text())
-    assert with_live["cycles_done"] == plain["cycles_done"] == 304
+    assert with_live["cycles_done"] == plain["cycles_done"] == 318  # nominal_wr1
     assert with_live["channels"] == plain["channels"]  # every score, to the last digit
     nodes = [1, 2, 3, 4]
     a = extract_cycles(read_canlog(d / "recording.canlog"), nodes)
