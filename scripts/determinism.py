@@ -63,13 +63,18 @@ def read_junit(path: Path) -> Count:
         return c
     for case in root.iter("testcase"):
         name = f"{case.get('classname', '')}::{case.get('name', '')}"
-        tags = {child.tag for child in case}
+        tags = {child.tag: child for child in case}
+        # the verdict's message (first line, short) beside the name: a failure seen once under load
+        # must say why without a rerun
+        bad = tags.get("failure", tags.get("error"))
+        why = "" if bad is None else (bad.get("message") or "").strip().splitlines()[:1]
+        label = f"{name}: {why[0][:300]}" if why else name
         if "failure" in tags:
             c.failed += 1
-            c.failures.append(name)
+            c.failures.append(label)
         elif "error" in tags:
             c.errors += 1
-            c.failures.append(name)
+            c.failures.append(label)
         elif "skipped" in tags:
             c.skipped += 1
         else:

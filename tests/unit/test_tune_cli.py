@@ -105,7 +105,7 @@ def running(c_build: Path, tmp_path: Path, request: pytest.FixtureRequest) -> It
                 bus.proc.wait()
 
 
-def _wait_for(node: object, name: str, value: float, timeout_s: float = 5.0) -> dict[str, float | int]:
+def _wait_for(node: object, name: str, value: float, timeout_s: float = 20.0) -> dict[str, float | int]:
     end = time.monotonic() + timeout_s
     while True:
         vals = tune.read_all(node)
@@ -127,7 +127,7 @@ def _c_loads(c_build: Path, path: Path) -> str:
 
 
 def test_write_show_and_save(running: str, tmp_path: Path, c_build: Path) -> None:
-    with tune.connect(running, ctrlparams.SDO_NODE_ID_DEFAULT, 2.0, bustype="virtual") as node:
+    with tune.connect(running, ctrlparams.SDO_NODE_ID_DEFAULT, 10.0, bustype="virtual") as node:
         base = tune.read_all(node)
         assert base["ch2.kp"] == 2.5 and base["ch1.nl_enable"] == 1 and base["sdo_node_id"] == 0x70
         todo = tune.parse_assignments(["ch2.kp=3.0", "ch2.ki=12", "fb_speed_limit_rad_s=300"])
@@ -147,7 +147,7 @@ def test_write_show_and_save(running: str, tmp_path: Path, c_build: Path) -> Non
 
 
 def test_a_refused_commit_names_the_key_and_the_abort_code(running: str) -> None:
-    with tune.connect(running, ctrlparams.SDO_NODE_ID_DEFAULT, 2.0, bustype="virtual") as node:
+    with tune.connect(running, ctrlparams.SDO_NODE_ID_DEFAULT, 10.0, bustype="virtual") as node:
         todo = tune.parse_assignments(["ch3.a1=0", "ch3.a2=0", "ch3.a3=0"])
         with pytest.raises(tune.TuneError) as e:
             tune.write(node, todo)
@@ -165,7 +165,7 @@ def test_the_command_writes_then_saves_the_values_in_force(running: str, tmp_pat
 
     out = tmp_path / "tuned.ini"
     ns = argparse.Namespace(assignments=["ch4.kp=3.5", "ch4.b3=0.7"], interface=running,
-                            node=ctrlparams.SDO_NODE_ID_DEFAULT, show=True, save=str(out), timeout=2.0)
+                            node=ctrlparams.SDO_NODE_ID_DEFAULT, show=True, save=str(out), timeout=10.0)
     assert tune.run(ns, bustype="virtual") == 0
     saved = ctrlconfig.load(out)
     assert saved.channels[3].kp == 3.5 and saved.channels[3].b[2] == 0.7
