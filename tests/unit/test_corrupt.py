@@ -109,3 +109,20 @@ def test_describe_names_count_and_first_cycles() -> None:
     assert describe([1, 2, 3, 4, 5]) == "5 corrupted cycles (1, 2, 3, 4, 5)"  # all five: no "..."
     assert describe(list(range(1, 8))) == "7 corrupted cycles (1, 2, 3, 4, 5, ...)"
     assert describe([1, 2, 3], limit=2) == "3 corrupted cycles (1, 2, ...)"
+
+
+def test_values_at_the_physical_limit_are_good_and_incomplete_truth_is_corrupted() -> None:
+    """Corrupted means *beyond* +-limit (docs/faults.md); a truth frame with one of w, a missing is
+    incomplete, so corrupted; a cycle without any truth frame (both NaN) is absent, not corrupted."""
+    lim = corrupt.W_PHYS_MAX_RAD_S
+    x = np.array([lim, -lim, np.nextafter(lim, np.inf), -np.inf, np.nan])
+    assert list(corrupt.bad_values(x, lim)) == [False, False, True, True, False]
+    w = np.array([1.0, np.nan, 1.0, np.nan, 2.0])
+    a = np.array([0.5, 0.5, np.nan, np.nan, 0.0])
+    assert list(corrupt.truth_mask(w, a)) == [False, True, True, False, False]
+
+
+def test_bridge_interpolates_integer_samples_too() -> None:
+    bad = np.array([False, True, False])
+    out = corrupt.bridge(np.array([0, 99, 1]), bad)
+    assert out.dtype == np.float64 and list(out) == [0.0, 0.5, 1.0]

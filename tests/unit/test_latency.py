@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from protocol import next_sync_counter, protocol
 from rig.report.html import write_html
@@ -196,3 +197,95 @@ def test_latency_lines_and_summary_fields() -> None:
     assert latency_lines(None) == [] and latency_lines({}) == []
     empty = chain_latency([], NODES, 0.02, "lockstep")
     assert empty["cycles"] == 0 and "n/a" in latency_lines(empty)[0]
+
+
+# -- edges of the chain's rules (docs/realtime.md), each pinned by a mutant that once survived --------
+
+def _frames(rows: list[tuple[int, str, int, int]]) -> list[tuple[int, int, bytes, bool]]:
+    """(t_ns, kind, node, counter) rows -> frames of the DBC layout (no E2E byte)."""
+    out: list[tuple[int, int, bytes, bool]] = []
+    for t, kind, node, ctr in rows:
+        if kind == "sync":
+            out.append((t, P.sync.frame_id, P.sync.pack(ctr), False))
+        elif kind == "feedback":
+            out.append((t, P.frame_id("feedback", node), P.kinds["feedback"].pack(0, 0, ctr), False))
+        else:
+            out.append((t, P.frame_id("command", node), P.kinds["command"].pack(0.0, ctr, 0), False))
+    return out
+
+
+def test_frames_without_e2e_byte_are_the_default() -> None:
+    from rig.score.latency import chain_arrays
+    a = chain_arrays(_frames([(0, "sync", 0, 1), (1500, "feedback", 1, 1), (3000, "command", 1, 1)]), NODES)
+    assert a.feedback[0, 0] == 1500.0 and a.command[0, 0] == 3000.0
+    assert a.sync_t_ns.dtype == np.int64
+
+
+def test_frames_before_the_first_sync_are_ignored() -> None:
+    from rig.score.latency import chain_arrays
+    a = chain_arrays(_frames([(0, "feedback", 1, 1), (10, "command", 2, 1), (100, "sync", 0, 1)]), NODES)
+    assert a.cycles == 1 and np.isnan(a.feedback).all() and np.isnan(a.command).all()
+    empty = chain_arrays([], NODES)
+    assert empty.cycles == 0 and empty.sync_t_ns.dtype == np.int64
+
+
+def test_command_exactly_at_the_next_sync_is_late_and_feedback_at_the_command_is_not() -> None:
+    """ZOH: a command applies at the next SYNC only if it came *before* it; feedback is late only if
+    it came *after* the command."""
+    rows = [(0, "sync", 0, 1), (3000, "feedback", 1, 1), (3000, "command", 1, 1),
+            (DT_NS, "sync", 0, 2), (DT_NS + 1000, "feedback", 1, 2), (2 * DT_NS, "command", 1, 2),
+            (2 * DT_NS, "sync", 0, 3), (2 * DT_NS + 10, "feedback", 1, 3), (2 * DT_NS + 20, "command", 1, 3)]
+    lat = chain_latency(_frames(rows), NODES, 0.02, "lockstep")
+    ch1 = lat["channels"][0]
+    assert ch1["command_late"] == 1
+    assert ch1["sync_to_applied_us"]["n"] == 1  # only cycle 1's command (cycle 3 has no next SYNC)
+    assert ch1["feedback_late"] == 0
+
+
+def test_missing_commands_count_every_cycle_but_the_last() -> None:
+    rows: list[tuple[int, str, int, int]] = []
+    for k in range(1, 7):  # commands of ch1 missing in cycles 2 and 5 (the second last) and 6 (the last)
+        rows.append(((k - 1) * DT_NS, "sync", 0, k))
+        if k not in (2, 5, 6):
+            rows.append(((k - 1) * DT_NS + 3000, "command", 1, k))
+    lat = chain_latency(_frames(rows), NODES, 0.02, "lockstep")
+    assert lat["channels"][0]["command_missing"] == 2
+    assert lat["channels"][1]["command_missing"] == 5
+
+
+def test_two_syncs_give_one_period_and_a_missing_feedback_drops_only_its_cycle() -> None:
+    rows = [(0, "sync", 0, 1), (DT_NS + 7000, "sync", 0, 2)]
+    rows += [(1000 + 100 * c, "feedback", n, 1) for c, n in enumerate(NODES)]
+    rows += [(DT_NS + 9000 + 100 * c, "feedback", n, 2) for c, n in enumerate(NODES) if n != 3]
+    s = chain_latency(_frames(rows), NODES, 0.02, "lockstep")
+    assert s["sync_period_us"] == {"n": 1, "p50": 20007.0, "p99": 20007.0, "max": 20007.0}
+    assert s["sync_to_last_feedback_us"] == {"n": 1, "p50": 1.3, "p99": 1.3, "max": 1.3}
+    assert chain_latency([], NODES, 0.02, "lockstep")["sync_to_last_feedback_us"]["n"] == 0
+
+
+def test_dt_us_is_the_period_in_microseconds_to_a_tenth() -> None:
+    for dt_s, dt_us in ((0.02, 20000.0), (0.1, 100000.0), (0.5, 500000.0), (0.0200005, 20000.5),
+                        (0.01234567, 12345.7)):
+        got = chain_latency([], NODES, dt_s, "lockstep")["dt_us"]
+        assert got == pytest.approx(dt_us, abs=1e-9), (dt_s, got)
+
+
+def test_half_period_late_is_not_late() -> None:
+    """Late SYNCs are those later than half a period (docs/realtime.md), not at it."""
+    t = [0, DT_NS, 2 * DT_NS + DT_NS // 2, 3 * DT_NS + DT_NS // 2 + 1]
+    s = chain_latency(_frames([(x, "sync", 0, k + 1) for k, x in enumerate(t)]), NODES, 0.02, "realtime")
+    assert s["late_syncs"] == 1
+
+
+def test_skips_on_an_exact_grid_and_a_single_sync() -> None:
+    t = np.array([0, 3 * DT_NS, 4 * DT_NS], dtype=np.int64)  # two grid points without a SYNC, no jitter
+    assert sync_grid_skips(t, 0.02) == 2
+    assert list(sync_lateness_ns(np.array([123], dtype=np.int64), 0.02)) == [0.0]
+    assert sync_grid_skips(np.array([123], dtype=np.int64), 0.02) == 0
+
+
+def test_wall_clock_timestamps_keep_nanoseconds() -> None:
+    """SO_TIMESTAMPNS stamps are CLOCK_REALTIME (~1.8e18 ns): the lateness keeps 1 ns resolution."""
+    t0 = 1_766_500_000_123_456_789
+    t = np.array([t0, t0 + DT_NS + 1234, t0 + 2 * DT_NS + 7, t0 + 3 * DT_NS + 333], dtype=np.int64)
+    assert list(sync_lateness_ns(t, 0.02)) == [0.0, 1234.0, 7.0, 333.0]

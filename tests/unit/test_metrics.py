@@ -176,3 +176,24 @@ def test_encoder_velocity_is_the_documented_difference() -> None:
     assert list(a) == pytest.approx([2.0, 4.0, 8.0, 10.0])
     assert list(differentiate([3.0], 0.5)) == [0.0] and differentiate([], 0.5).shape == (0,)
     assert list(differentiate([1.0, 2.0], 0.5)) == pytest.approx([2.0, 2.0])
+
+
+def test_encoder_counts_of_any_integer_type_give_signed_velocity() -> None:
+    """Counts from a decoder may come unsigned: a decreasing count is still a negative velocity."""
+    k = 2 * math.pi / 600 / 0.02
+    w = M.encoder_velocity(np.array([100, 90, 95], dtype=np.uint16), 600, 0.02)
+    assert list(w) == pytest.approx([0.0, -10 * k, 5 * k])
+    one = M.differentiate(np.array([3]), 0.02)  # one sample: no slope, as floats like the rest
+    assert one.dtype == np.float64 and list(one) == [0.0]
+
+
+def test_encoder_fallback_passes_counts0_and_the_shift_limit() -> None:
+    """score_from_encoder = score(encoder_velocity(counts, counts0), ...) with the caller's max_shift_s."""
+    cpr, dt = 600, 0.02
+    r, rd = _ref(200)
+    counts = np.round(np.cumsum(np.concatenate([np.zeros(12), r])) * dt * cpr / (2 * math.pi)).astype(int)
+    w = M.encoder_velocity(counts, cpr, dt, counts0=-50)
+    want = M.score(w, r, M.differentiate(w, dt), rd, dt, max_shift_s=0.1)
+    got = M.score_from_encoder(counts, cpr, r, rd, dt, max_shift_s=0.1, counts0=-50)
+    assert got == want and got.l == 5 and got.at_limit
+    assert M.score_from_encoder(counts, cpr, r, rd, dt, counts0=-50).l == 12
