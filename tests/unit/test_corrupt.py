@@ -126,3 +126,56 @@ def test_bridge_interpolates_integer_samples_too() -> None:
     bad = np.array([False, True, False])
     out = corrupt.bridge(np.array([0, 99, 1]), bad)
     assert out.dtype == np.float64 and list(out) == [0.0, 0.5, 1.0]
+
+
+def test_score_cycles_numbers_gates_and_names_each_channel() -> None:
+    """rig.score.result.score_cycles over a memo case: channel c+1 scored from its own column, the
+    memo's row beside every channel, only [acceptance] channels gated, a corrupted cycle fails a gated
+    channel under corrupted = "fail" only, and a channel without truth scored from its encoder."""
+    from dataclasses import replace
+
+    from rig.inputs.case import load_case
+    from rig.inputs.memo import MEMO_RESULTS
+    from rig.score.result import score_cycles
+
+    case = load_case(REPO / "scenarios" / "j2e-3_wr1.toml")
+    n = case.cycles
+    ref, acc = case.w_ref_rad_s, case.wdot_ref_rad_s2
+    w, a = np.zeros((n, 4)), np.zeros((n, 4))
+    for c, lag in enumerate((2, 0, 1, 0)):  # each channel its own lag; ch4 5 % large
+        g = 1.05 if c == 3 else 1.0
+        w[lag:, c], a[lag:, c] = g * ref[: n - lag, c], g * acc[: n - lag, c]
+    counts = np.cumsum(w * DT / (2 * np.pi / 600), axis=0).round().astype(np.int64)
+    data = Arrays(counts, w, a)
+    res = score_cycles(case, data)
+    ls = [r.score.l for r in res]
+    assert [r.channel for r in res] == [1, 2, 3, 4] and ls[:3] == [ls[1] + 2, ls[1], ls[1] + 1]
+    assert res[3].score.R_w > 0.04 > res[1].score.R_w
+    assert all(r.gated is True and r.violations == [] and r.passed for r in res)
+    assert all(r.memo is MEMO_RESULTS[case.scenario.memo_case] for r in res)
+    assert [r.score for r in res] == [score_channel_checked(data, c, ref[:, c], acc[:, c], DT, 600,
+                                                            "interval")[0] for c in range(4)]
+
+    data.w_true_rad_s[50, 1] = data.w_true_rad_s[50, 2] = 6.4e23  # forged truth on ch2 and ch3
+    data.w_true_rad_s[:, 3] = np.nan  # ch4: no truth at all, its encoder
+    data.a_true_rad_s2[:, 3] = np.nan
+    scn = case.scenario
+    acc2 = replace(scn.acceptance, channels=(2,), velocity="instant")
+    only2 = replace(case, scenario=replace(scn, memo_case=None, acceptance=acc2))
+    res = score_cycles(only2, data)
+    assert [r.gated for r in res] == [False, True, False, False] and all(r.memo is None for r in res)
+    assert [r.corrupted_cycles for r in res] == [[], [51], [51], []]
+    assert res[1].violations == ["1 corrupted cycle (51)"] and not res[1].passed
+    assert res[2].violations == [] and res[2].passed  # reported, not gated
+    assert res[3].source == "encoder"
+    assert [r.score for r in res] == [score_channel_checked(data, c, ref[:, c], acc[:, c], DT, 600,
+                                                            "instant")[0] for c in range(4)]
+    excl = replace(only2, scenario=replace(only2.scenario, acceptance=replace(only2.scenario.acceptance,
+                                                                              corrupted="exclude")))
+    assert score_cycles(excl, data)[1].violations == []
+    # a gated channel out of its bounds (ch3 after a 5-cycle delay: 100 ms > 60 ms) has violations
+    w[5:, 2], w[:5, 2] = ref[: n - 5, 2], 0.0
+    data.w_true_rad_s[50, 2] = w[50, 2]
+    gated3 = replace(case, scenario=replace(scn, acceptance=replace(scn.acceptance, channels=(3,))))
+    res = score_cycles(gated3, data)
+    assert res[2].violations and not res[2].passed and res[0].violations == []

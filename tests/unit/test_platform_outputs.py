@@ -21,80 +21,9 @@ from rig.report.figures import write_figures
 from rig.report.html import write_html
 from rig.report.junit import junit_tree
 from rig.report.suite import case_from_rundata, cases_from_results, failure_lines
-from rig.score import platform as sp
-from rig.score.report import format_table
-from rig.score.result import ScenarioResult, score_platform
 
-REPO = Path(__file__).resolve().parents[2]
-HEAVE_PITCH = REPO / "scenarios" / "platform" / "heave_pitch.toml"
-
-
-class _Cycles:
-    """What scoring reads of a run: counts [n, 4] (rig.score.result.CycleArrays)."""
-
-    def __init__(self, counts: np.ndarray) -> None:
-        self.counts = counts
-        self.w_true_rad_s = np.zeros(counts.shape)
-        self.a_true_rad_s2 = np.zeros(counts.shape)
-
-    @property
-    def cycles(self) -> int:
-        return int(self.counts.shape[0])
-
-
-def _counts_following(case_path: Path, lag: int = 2, pitch_off_deg: float = 0.0) -> tuple[object, _Cycles]:
-    """A case and the encoder counts of a cockpit that follows its cue ``lag`` cycles late (plus a
-    constant pitch offset), quantised to the counts."""
-    c = load_case(case_path)
-    plat = c.scenario.platform
-    assert plat is not None
-    t = np.arange(c.cycles) * c.dt_s
-    q = plat.cue.sample(np.maximum(t - lag * c.dt_s, 0.0))[0]
-    q[:, 2] += math.radians(pitch_off_deg) * (t > 1.0)
-    cpr = c.controller.channels[0].counts_per_rev
-    theta = np.stack([pf.motor_angles(plat.geometry, qk) for qk in q])
-    return c, _Cycles(np.round(theta * cpr / (2 * math.pi)).astype(np.int64))
-
-
-def _result(c: object, data: _Cycles) -> ScenarioResult:
-    from rig.score.result import score_cycles
-
-    return ScenarioResult(name="platform_heave_pitch", path=HEAVE_PITCH, out_dir=Path("/tmp/x"),
-                          mode="lockstep", cycles_expected=data.cycles, cycles_done=data.cycles, wall_s=1.0,
-                          channels=score_cycles(c, data), error=None, controller_stats=None,  # type: ignore[arg-type]
-                          plant_stats=None, platform=score_platform(c, data))  # type: ignore[arg-type]
-
-
-def test_the_cockpit_is_scored_and_gates_the_run() -> None:
-    c, data = _counts_following(HEAVE_PITCH)
-    res = _result(c, data)
-    assert res.platform is not None and res.platform.passed and res.passed
-    by = {d.dof: d for d in res.platform.dofs}
-    assert by["heave"].delay_s == pytest.approx(0.04) and by["pitch"].delay_s == pytest.approx(0.04)
-    assert not by["roll"].cued and by["roll"].err_max < 0.01
-    s = res.summary()["platform"]
-    assert s["passed"] and s["bounds"]["heave_err_mm"] == 62.1 and s["bounds"]["angle_err_deg"] == 4.6
-    assert [d["dof"] for d in s["dofs"]] == list(pf.DOF)
-    # a cockpit 5 deg off in pitch fails the pose bound, and with it the run
-    c2, off = _counts_following(HEAVE_PITCH, pitch_off_deg=5.0)
-    bad = _result(c2, off)
-    assert bad.platform is not None and not bad.platform.passed and not bad.passed
-    assert all(ch.passed for ch in bad.channels)  # the jacks are not gated: the cockpit fails it
-    assert any("pitch pose error" in v for v in bad.platform.violations)
-
-
-def test_rig_run_prints_the_dof_table_after_the_channel_table() -> None:
-    c, data = _counts_following(HEAVE_PITCH, pitch_off_deg=5.0)
-    text = format_table(_result(c, data))
-    lines = text.splitlines()
-    ch_last = max(i for i, ln in enumerate(lines) if ln.strip().startswith("4 "))
-    cockpit = next(i for i, ln in enumerate(lines) if ln.startswith("  cockpit"))
-    assert cockpit > ch_last
-    assert "FAIL" in lines[cockpit] and "heave error 62.1 mm" in lines[cockpit]
-    rows = {ln.split()[0]: ln for ln in lines[cockpit + 2: cockpit + 6]}
-    assert set(rows) == set(pf.DOF)
-    assert rows["pitch"].rstrip().endswith("FAIL") and rows["heave"].rstrip().endswith("pass")
-    assert any("FAIL: pitch pose error" in ln for ln in lines)
+# the cockpit's scoring tests and their helpers are in test_score_platform.py (mutmut's selection)
+from tests.unit.test_score_platform import HEAVE_PITCH, REPO, _counts_following, _result  # noqa: E402
 
 
 def test_junit_and_html_carry_the_cockpit(tmp_path: Path) -> None:
@@ -126,15 +55,6 @@ def test_html_cockpit_table(tmp_path: Path) -> None:
     row = html.split('data-dof="pitch"')[1].split("</tr>")[0]
     assert "FAIL" in row and "pitch pose error" in row
     assert 'data-dof="heave"' in html and "heave error 62.1 mm" in html
-
-
-def test_unsolvable_counts_fail_the_cockpit_with_a_reason() -> None:
-    c, data = _counts_following(HEAVE_PITCH)
-    data.counts[100, 0] += 10**7  # a corrupted count: the jack far beyond its stroke
-    res = _result(c, data)
-    assert res.platform is not None and res.platform.error and not res.passed
-    assert "cockpit pose:" in res.platform.violations[0]
-    assert any("pose not measured" in ln for ln in failure_lines(cases_from_results([res])[0]))
 
 
 @pytest.fixture(scope="module")
@@ -200,39 +120,6 @@ def test_the_pose_figure_and_the_report_of_the_folder(platform_run: Path) -> Non
     assert (platform_run / "fig_pose.png").stat().st_size > 10_000
     case = case_from_rundata(rd)
     assert case["passed"] and [d["dof"] for d in case["platform"]["dofs"]] == list(pf.DOF)
-
-
-def test_memo_pose_bound_is_the_cauchy_schwarz_bound() -> None:
-    dt = 0.02
-    q_dot = np.zeros((100, 4))
-    q_dot[10:30, 0] = 0.1  # 20 cycles at 0.1 m/s: RMS = 0.1 sqrt(0.2), TV = 0.2
-    b = sp.memo_pose_bounds(q_dot, dt, 0.1)
-    assert b[0] == pytest.approx((0.1 * 100 * dt * 0.1 * math.sqrt(0.2) + dt * 0.2) * 1e3)
-    assert list(b[1:]) == [0.0, 0.0, 0.0]
-    # a velocity error of exactly R_w = 0.1, all of one sign: the pose error reaches n dt RMS(err)
-    err = np.full(100, 0.1 * math.sqrt(np.mean(q_dot[:, 0] ** 2)))
-    assert float(np.sum(err) * dt * 1e3) <= b[0] + 1e-9
-
-
-def test_the_shipped_scenarios_carry_the_derived_bounds() -> None:
-    """Each scenarios/platform file's pose bounds are the memo's R_w criterion carried to its cue
-    (scripts/platform_bounds.py), and its other cockpit bounds are the memo's."""
-    files = sorted((REPO / "scenarios" / "platform").glob("*.toml"))
-    assert {f.stem for f in files} >= {"heave", "pitch", "roll", "yaw", "heave_pitch", "roll_yaw",
-                                       "realtime_heave"}
-    for f in files:
-        c = load_case(f)
-        plat = c.scenario.platform
-        assert plat is not None, f
-        b = plat.bounds
-        rt = c.scenario.mode == "realtime"  # R_w, R_wdot from counts measure the SYNC timing there
-        # R_w off where the platform's loads take the memo's design over it (docs/platform.md
-        # "Shipped scenarios"; tests/sim/test_platform_scenarios.py pins the values)
-        r_w = None if rt or f.stem in ("heave", "pitch", "heave_pitch") else 0.1
-        assert (b.R_w_max, b.R_wdot_max, b.delay_max_s) == (r_w, None if rt else 0.5, 0.06), f
-        derived = sp.scenario_pose_bounds(plat.cue, c.cycles, c.dt_s)
-        assert (b.heave_err_max_mm, b.angle_err_max_deg) == derived, f
-        assert c.scenario.acceptance.channels == (), f  # the jacks reported beside, not gated
 
 
 def test_the_scene_quaternion_is_the_attitude() -> None:

@@ -362,3 +362,83 @@ def test_reaction_lines_and_edges(tmp_path: Path) -> None:
     res = check_reaction(case, _Data(_u({2: 52})), _stats([0, 1, 0, 0], supervision={
         "channel_faults": [0, 1, 0, 0], "restarts": [0, 1, 0, 0]}), GW)
     assert res is not None and res.passed  # restarts not in the table: not checked
+
+
+def test_the_reaction_is_timed_at_the_cases_own_period(tmp_path: Path) -> None:
+    """A fault given in seconds is found at the case's dt, and the reaction's ms are n dt: at 10 ms,
+    t = 1.5 s is cycle 151 and 3 cycles are 30 ms (summary to 1 us)."""
+    bus_t = '[[bus.faults]]\nkind = "drop"\nt_s = 1.5\nduration_s = 0.1\n'
+    base = _case(tmp_path, TABLE, bus_t)
+    case = replace(base, controller=replace(base.controller, dt_s=0.01))
+    res = check_reaction(case, _Data(_u({2: 150 + 3}, n=300)), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and res.passed, res.violations
+    assert res.fault_cycle == 151 and res.dt_s == 0.01
+    assert "ch2: 0 V 3 cycles (30 ms) after the fault at cycle 151" in res.lines
+    assert res.summary()["reactions"] == {"ch2": {"cycles": 3, "ms": 30.0}}
+    odd = replace(base, controller=replace(base.controller, dt_s=0.0123456))  # ms to 3 decimals (1 us)
+    res = check_reaction(odd, _Data(_u({2: 122 + 2}, n=300)), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and res.fault_cycle == 123
+    assert res.summary()["reactions"] == {"ch2": {"cycles": 2, "ms": 24.691}}
+
+
+def test_every_reacting_channel_is_reported(tmp_path: Path) -> None:
+    """Two reacting channels: the first one's failure does not hide the second's."""
+    table = RT + "channels = [2, 3]\nwithin_cycles = 3\n"
+    res = check_reaction(_case(tmp_path, table), _Data(_u({3: 52})), _stats([0, 1, 1, 0]), GW)
+    assert res is not None and res.reactions == {2: None, 3: 2}
+    assert "ch3: 0 V 2 cycles (40 ms) after the fault at cycle 51" in res.lines
+    assert res.summary()["reactions"] == {"ch2": None, "ch3": {"cycles": 2, "ms": 40.0}}
+    res = check_reaction(_case(tmp_path, table), _Data(_u({3: 52})[:40]), _stats([0, 1, 1, 0]), GW)
+    assert res is not None and res.reactions == {2: None, 3: None} and len(res.violations) == 2
+
+
+def test_no_command_data_is_a_violation_not_a_crash(tmp_path: Path) -> None:
+    res = check_reaction(_case(tmp_path, TABLE), None, _stats([0, 1, 0, 0]), GW)
+    assert res is not None and not res.passed
+    assert res.violations[0] == "ch2: the run ended before the fault at cycle 51 (0 cycles)"
+    assert not any(ln.startswith("|u| max V") for ln in res.lines)  # no commands: no peak to report
+
+
+@pytest.mark.parametrize("table", ["channel_faults = [0, 1, 0, 0]\n", "restarts = [0, 1, 0, 0]\n"])
+def test_one_supervision_vector_alone_needs_the_statistics(tmp_path: Path, table: str) -> None:
+    res = check_reaction(_case(tmp_path, RT + table, faults=""), _Data(_u({})), None)
+    assert res is not None
+    assert res.violations == ("the controller's supervision statistics are missing (its exit line)",)
+    ok = check_reaction(_case(tmp_path, RT + table, faults=""), _Data(_u({})), _stats([0, 1, 0, 0]))
+    assert ok is not None and ok.passed, ok.violations
+    name = table.split(" ")[0]
+    assert ok.lines[0] == f"{name} [0, 1, 0, 0]"
+    bad = check_reaction(_case(tmp_path, RT + table, faults=""), _Data(_u({})), _stats([0, 2, 0, 0]))
+    assert bad is not None and bad.violations == (f"{name} [0, 2, 0, 0] != [0, 1, 0, 0]",)
+
+
+def test_a_peak_one_lsb_beyond_the_limit_is_within_it(tmp_path: Path) -> None:
+    """The limit allows one LSB of the Command's voltage (1 mV): 47.001 V passes a 47 V limit."""
+    u = _u({2: 52})
+    u[70, 3] = 47.0 + 1e-3
+    res = check_reaction(_case(tmp_path, TABLE), _Data(u), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and res.passed, res.violations
+
+
+def test_bus_bounds_with_a_missing_node_or_counter(tmp_path: Path) -> None:
+    """A node or counter that the gateway's statistics lack fails the bound by name, never raises;
+    a state bound prints its line; a min-only bound prints an open upper end."""
+    body = ("[acceptance.reaction]\nhealthy = [1, 2, 3, 4]\n[acceptance.reaction.bus]\n"
+            "controller = { busoffs = { min = 1 }, state = \"active\" }\n"
+            "drive = { tx_errors = { max = 0 } }\n")
+    case = _case(tmp_path, body)
+    nodes = [{"node": 0, "state": "active"}]  # busoffs missing, the drive's node missing
+    res = check_reaction(case, _Data(_u({})), _stats([0] * 4), {**GW, "bus": {"nodes": nodes}})
+    assert res is not None
+    assert set(res.violations) == {"bus controller busoffs = None outside [1, ]",
+                                   "bus drive tx_errors = None outside [, 0]"}
+    assert "bus controller state active (must be active)" in res.lines
+    assert "bus controller busoffs = None (bound [1, ])" in res.lines
+
+
+def test_a_dotted_statistic_of_a_missing_object_is_missing(tmp_path: Path) -> None:
+    body = ("[acceptance.reaction]\nhealthy = [1]\n[acceptance.reaction.stats]\n"
+            "\"can_errors.busoff\" = { min = 1 }\n")
+    res = check_reaction(_case(tmp_path, body), _Data(_u({})), {**_stats([0] * 4), "can_errors": 3}, GW)
+    assert res is not None
+    assert res.violations == ("can_errors.busoff: not in the controller's statistics (got None)",)

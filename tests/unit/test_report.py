@@ -420,3 +420,41 @@ def test_summary_json_fields() -> None:
     assert ch[2]["memo"] is None
     assert json.loads(json.dumps(s)) == s
     assert _result(case_s=2.1234567).summary()["case_s"] == 2.123457
+
+
+def test_bus_lines_with_missing_figures() -> None:
+    """The gateway's statistics may lack a figure: it prints as 0, and sorts as 0 (never raises)."""
+    from rig.score.report import bus_lines
+
+    bus = {"clock": "wall", "ids": {"0x181": {"p99_us": 7}, "0x182": {"from_sync_max_us": 0.5},
+                                    "0x183": {"from_sync_max_us": 9999, "p99_us": 9000}}}
+    assert bus_lines(bus) == [
+        "  bus 0 kbit/s (wall clock): load mean 0.0 %, busiest cycle 0.0 %; 0 frames, 0 past their cycle's "
+        "SYNC + dt, 0 dropped on a full queue",
+        "  bus slowest after SYNC: 0x183 10.00 ms (response p99 9000 us), "
+        "0x182 0.00 ms (response p99 0 us), 0x181 0.00 ms (response p99 7 us)"]
+
+
+def test_format_table_passes_and_carries_every_part() -> None:
+    """A passing run says PASS; the delay is in ms at any size; the cockpit, latency and bus parts
+    follow the channel table."""
+    from rig.inputs.acceptance import PlatformBounds
+    from rig.score.metrics import Score
+    from rig.score.platform import CockpitResult
+    from rig.score.report import format_table
+    from rig.score.result import ChannelResult
+
+    chans = [ChannelResult(c, Score(0.01, 0.02, 2.0, 20, 300), "truth", False, [], None)
+             for c in (1, 2, 3, 4)]
+    lat = {"sync_period_us": {"p50": 20000.0, "p99": 20010.0, "max": 20100.0},
+           "sync_to_last_feedback_us": {"p50": None}, "channels": []}
+    cp = CockpitResult([], PlatformBounds(R_w_max=None, angle_err_max_deg=1.5))
+    res = _result(channels=chans, platform=cp, latency=lat,
+                  bus={"bitrate": 500000})
+    lines = format_table(res).splitlines()
+    assert lines[0].endswith("x real time): PASS")
+    assert lines[2] == "   1     2000   0.010   0.020   truth  (info)"
+    assert ("  cockpit (pose from the encoders): pass; bounds R_w off, R_wdot 0.5, delay 60 ms, "
+            "heave error off, angle error 1.5 deg") in lines
+    assert any(ln.startswith("  latency ms p50/p99/max | SYNC period 20.00/20.01/20.10") for ln in lines)
+    assert any(ln.startswith("  bus 500 kbit/s") for ln in lines)
