@@ -197,3 +197,24 @@ def test_encoder_fallback_passes_counts0_and_the_shift_limit() -> None:
     got = M.score_from_encoder(counts, cpr, r, rd, dt, max_shift_s=0.1, counts0=-50)
     assert got == want and got.l == 5 and got.at_limit
     assert M.score_from_encoder(counts, cpr, r, rd, dt, counts0=-50).l == 12
+
+
+def test_bad_inputs_are_errors() -> None:
+    """Mismatched lengths on either side, and a period that is not a positive finite number."""
+    r, rd = _ref(20)
+    with pytest.raises(ValueError, match="matching lengths"):
+        M.score(r, r, rd[:-1], rd, DT)
+    with pytest.raises(ValueError, match="matching lengths"):
+        M.score(r, r, rd, rd[:-1], DT)
+    for dt in (0.0, -0.02, math.inf, math.nan):
+        with pytest.raises(ValueError, match="dt_s"):
+            M.score(r, r, rd, rd, dt)
+
+
+def test_scored_signals_are_floats_and_one_sample_has_no_slope() -> None:
+    w, a = M.scored_signals([1, 2, 3], [0, 1, 0], DT, "instant")
+    assert w.dtype == np.float64 and a.dtype == np.float64
+    w, a = M.scored_signals([1, 2, 3], [0, 1, 0], DT, "interval")
+    assert list(w) == [1.0, 1.5, 2.5] and list(a) == pytest.approx([0.0, 25.0, 50.0])
+    w, a = M.scored_signals([4.0], [7.0], DT, "interval")  # sample -1 repeats sample 0
+    assert list(w) == [4.0] and list(a) == [0.0]
