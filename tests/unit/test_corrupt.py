@@ -179,3 +179,5 @@ def test_score_cycles_numbers_gates_and_names_each_channel() -> None:
     gated3 = replace(case, scenario=replace(scn, acceptance=replace(scn.acceptance, channels=(3,))))
     res = score_cycles(gated3, data)
     assert res[2].violations and not res[2].passed and res[0].violations == []
+    gated1 = replace(case, scenario=replace(scn, acceptance=replace(scn.acceptance, channels=(1,))))
+    assert score_cycles(gated1, data)[2].violations == []  # out of bounds but not gated: no violation

@@ -218,3 +218,8 @@ def test_scored_signals_are_floats_and_one_sample_has_no_slope() -> None:
     assert list(w) == [1.0, 1.5, 2.5] and list(a) == pytest.approx([0.0, 25.0, 50.0])
     w, a = M.scored_signals([4.0], [7.0], DT, "interval")  # sample -1 repeats sample 0
     assert list(w) == [4.0] and list(a) == [0.0]
+
+
+def test_one_sample_scores() -> None:
+    s = M.score([1.0], [2.0], [0.0], [1.0], DT)
+    assert (s.l, s.N, s.at_limit) == (0, 1, False) and s.R_w == pytest.approx(0.5) and s.R_wdot == 1.0

@@ -442,3 +442,20 @@ def test_a_dotted_statistic_of_a_missing_object_is_missing(tmp_path: Path) -> No
     res = check_reaction(_case(tmp_path, body), _Data(_u({})), {**_stats([0] * 4), "can_errors": 3}, GW)
     assert res is not None
     assert res.violations == ("can_errors.busoff: not in the controller's statistics (got None)",)
+
+
+def test_a_long_reaction_is_timed_in_ms(tmp_path: Path) -> None:
+    table = RT + "channels = [2]\nwithin_cycles = 40\n"
+    res = check_reaction(_case(tmp_path, table), _Data(_u({2: 50 + 30})), _stats([0, 1, 0, 0]), GW)
+    assert res is not None and "ch2: 0 V 30 cycles (600 ms) after the fault at cycle 51" in res.lines
+
+
+def test_bus_bounds_without_a_bus_section_are_violations(tmp_path: Path) -> None:
+    """Bus bounds in a scenario without [bus]: no node maps to a sender, so each bound fails by name."""
+    body = ("[acceptance.reaction]\nhealthy = [1]\n[acceptance.reaction.bus]\n"
+            "drive = { busoffs = { max = 0 } }\n")
+    case = _case(tmp_path, body, faults="")
+    assert case.scenario.bus is None
+    gw = {"bus": {"nodes": [{"node": 1, "busoffs": 0}]}}
+    res = check_reaction(case, _Data(_u({})), _stats([0] * 4), gw)
+    assert res is not None and res.violations == ("bus drive busoffs = None outside [, 0]",)

@@ -458,3 +458,9 @@ def test_format_table_passes_and_carries_every_part() -> None:
             "heave error off, angle error 1.5 deg") in lines
     assert any(ln.startswith("  latency ms p50/p99/max | SYNC period 20.00/20.01/20.10") for ln in lines)
     assert any(ln.startswith("  bus 500 kbit/s") for ln in lines)
+    from rig.score.report import cockpit_lines
+
+    off = CockpitResult([], PlatformBounds(R_w_max=0.1, R_wdot_max=None, delay_max_s=None), error="jack 2")
+    assert cockpit_lines(off)[:2] == [
+        "  cockpit (pose from the encoders): FAIL; bounds R_w 0.1, R_wdot off, delay off, heave error off, "
+        "angle error off", "  cockpit error: jack 2"]

@@ -104,12 +104,14 @@ def test_pose_error_uses_the_dofs_own_delay_and_rms_is_a_root_mean_square() -> N
     q_ref, qd, qdd, q = _ramp_cue(lag=1)
     by = {d.dof: d for d in sp.score_dofs(q, q_ref, qd, qdd, DT)}
     assert by["heave"].l == 1 and by["heave"].err_max == pytest.approx(0.0, abs=1e-9)
-    # a constant offset of 2 mm in heave on half of the cycles: max 2, RMS sqrt(2) mm
+    # a constant offset of 3 mm in heave throughout (the rate unchanged), 1 mm more on the last 10 cycles
     q2 = q_ref.copy()
-    q2[30:, 0] += 0.002
+    q2[:, 0] += 0.003
+    q2[50:, 0] += 0.001
     h = sp.score_dofs(q2, q_ref, qd, qdd, DT)[0]
     assert h.l == 0
-    assert h.err_max == pytest.approx(2.0, rel=1e-9) and h.err_rms == pytest.approx(math.sqrt(2.0), rel=1e-9)
+    assert h.err_max == pytest.approx(4.0, rel=1e-9)
+    assert h.err_rms == pytest.approx(math.sqrt((50 * 9 + 10 * 16) / 60), rel=1e-9)
 
 
 def test_uncued_dofs_have_no_delay_and_cued_ones_flag_only_the_limit() -> None:
@@ -291,3 +293,67 @@ def test_the_shipped_scenarios_carry_the_derived_bounds() -> None:
         derived = sp.scenario_pose_bounds(plat.cue, c.cycles, c.dt_s)
         assert (b.heave_err_max_mm, b.angle_err_max_deg) == derived, f
         assert c.scenario.acceptance.channels == (), f  # the jacks reported beside, not gated
+
+
+def test_cockpit_summary_rounds_and_nulls() -> None:
+    """summary.json's numbers: rounded to 6 decimals, null where not finite (an uncued DOF's R_w)."""
+    q_ref, qd, qdd, q = _ramp_cue(lag=2)
+    scores = sp.score_dofs(q, q_ref, qd, qdd, DT)
+    s = sp.CockpitResult(scores, PlatformBounds()).summary()
+    heave, roll = s["dofs"][0], s["dofs"][1]
+    assert roll["R_w"] is None and roll["delay_s"] is None and roll["err_max"] == 0.0
+    assert heave["R_w"] == round(scores[0].R_w, 6) and heave["delay_s"] == 0.04
+    assert sp._num(0.12345678) == 0.123457 and sp._num(math.inf) is None and sp._num(2.0) == 2.0
+
+
+def test_format_table_delay_in_ms_at_any_size() -> None:
+    d = sp.DofScore("heave", "mm", 0.01, 0.02, 2.0, 100, False, 0.1, 0.05, True, ())
+    assert sp.format_table([d]).splitlines()[1].split()[1] == "2000"
+
+
+def test_memo_pose_bounds_default_and_scenario_criterion() -> None:
+    """The default criterion is the memo's R_w <= 0.1; a scenario's bound follows its R_w_max."""
+    q_dot = np.zeros((100, 4))
+    q_dot[10:30, 0] = 0.1
+    assert list(sp.memo_pose_bounds(q_dot, DT)) == list(sp.memo_pose_bounds(q_dot, DT, 0.1))
+
+
+def test_score_cockpit_keeps_the_pose_and_the_cue(memo: tuple[pf.Geometry, np.ndarray]) -> None:
+    """score_cockpit's result carries the measured pose and the cue on the cycle grid, scores with the
+    caller's shift limit and, when the counts cannot be solved, still the cue and the reason."""
+    c, data = _counts_following(HEAVE_PITCH, lag=3)
+    plat = c.scenario.platform
+    geo = plat.geometry
+    counts = data.counts[:200]
+    res = sp.score_cockpit(geo, plat.cue, counts, CPR, c.dt_s, plat.bounds)
+    q_ref, _qd, _qdd = sp.reference_pose(plat.cue, np.arange(200) * c.dt_s)
+    assert res.q is not None and np.array_equal(res.q, sp.measured_pose(geo, counts, CPR))
+    assert res.q_ref is not None and np.array_equal(res.q_ref, q_ref)
+    assert res.dofs[0].l >= 3
+    lim = sp.score_cockpit(geo, plat.cue, counts, CPR, c.dt_s, plat.bounds, max_shift_s=0.04)
+    assert lim.dofs[0].l == 2 and lim.dofs[0].at_limit
+    bad = counts.copy()
+    bad[100, 0] += 10**7
+    err = sp.score_cockpit(geo, plat.cue, bad, CPR, c.dt_s, plat.bounds)
+    assert err.error and "jack" in err.error and err.q is None
+    assert err.q_ref is not None and np.array_equal(err.q_ref, q_ref)
+    # the scenario's bound follows the criterion it is given
+    b1 = sp.scenario_pose_bounds(plat.cue, c.cycles, c.dt_s)
+    b2 = sp.scenario_pose_bounds(plat.cue, c.cycles, c.dt_s, R_w_max=0.2)
+    assert b2[0] is not None and b1[0] is not None and b2[0] > b1[0]
+
+
+def test_jacks_with_different_encoders_give_a_reasoned_error() -> None:
+    from dataclasses import replace
+
+    c, data = _counts_following(HEAVE_PITCH)
+    chans = list(c.controller.channels)
+    chans[1] = replace(chans[1], counts_per_rev=1200)
+    c2 = replace(c, controller=replace(c.controller, channels=tuple(chans)))
+    cp = score_platform(c2, data)
+    assert cp is not None and cp.dofs == [] and cp.bounds == c.scenario.platform.bounds
+    assert cp.error == "the jacks' encoders differ ([600, 1200] counts/rev): the pose needs one resolution"
+    from rig.score.report import cockpit_lines
+
+    lines = cockpit_lines(cp)
+    assert lines[1] == f"  cockpit error: {cp.error}" and "FAIL" in lines[0]
