@@ -223,3 +223,21 @@ def test_scored_signals_are_floats_and_one_sample_has_no_slope() -> None:
 def test_one_sample_scores() -> None:
     s = M.score([1.0], [2.0], [0.0], [1.0], DT)
     assert (s.l, s.N, s.at_limit) == (0, 1, False) and s.R_w == pytest.approx(0.5) and s.R_wdot == 1.0
+
+
+def test_the_shift_range_is_0_to_min_of_the_limit_and_n_minus_1() -> None:
+    """j = 0 .. min(round(max_shift/dt), N - 1): a response N - 1 samples late is found and flagged at
+    the range's end, no shift past the record is tried, a limit of 0 s searches no shift (and flags
+    none), and a limit of one sample flags l = 1."""
+    ref = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    z = np.zeros(5)
+    late4 = M.score(np.array([0.0, 0.0, 0.0, 0.0, 1.0]), ref, z, ref, DT)
+    assert (late4.l, late4.at_limit, late4.R_w) == (4, True, 0.0)
+    assert M.score(z, ref, z, ref, DT).l == 0  # shifting the reference out of the record is no fit
+    r, rd = _ref(50)
+    w, wd = np.concatenate([[0.0], r]), np.concatenate([[0.0], rd])
+    s0 = M.score(w, r, wd, rd, DT, max_shift_s=0.0)
+    assert (s0.l, s0.at_limit) == (0, False)
+    w2, wd2 = np.concatenate([[0.0, 0.0], r]), np.concatenate([[0.0, 0.0], rd])
+    s1 = M.score(w2, r, wd2, rd, DT, max_shift_s=DT)
+    assert (s1.l, s1.at_limit) == (1, True)
