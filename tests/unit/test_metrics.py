@@ -264,3 +264,15 @@ def test_the_shift_range_is_0_to_min_of_the_limit_and_n_minus_1() -> None:
     w2, wd2 = np.concatenate([[0.0, 0.0], r]), np.concatenate([[0.0, 0.0], rd])
     s1 = M.score(w2, r, wd2, rd, DT, max_shift_s=DT)
     assert (s1.l, s1.at_limit) == (1, True)
+
+
+def test_scored_reference_accel_is_float_and_starts_at_rest() -> None:
+    """The reference acceleration by convention: "instant" the profile's own, "interval" the simple
+    difference of the reference velocity with sample -1 = sample 0 (wdot(0) = 0), always as floats."""
+    a = M.scored_reference_accel([0, 1, 3], [5, 6, 7], DT, "instant")
+    assert a.dtype == np.float64 and list(a) == [5.0, 6.0, 7.0]
+    a = M.scored_reference_accel([0, 1, 3], [5, 6, 7], DT, "interval")
+    assert a.dtype == np.float64 and list(a) == pytest.approx([0.0, 50.0, 100.0])
+    assert list(M.scored_reference_accel([2.0], [9.0], DT, "interval")) == [0.0]
+    empty = M.scored_reference_accel(np.zeros(0, dtype=np.int64), np.zeros(0), DT, "interval")
+    assert empty.shape == (0,) and empty.dtype == np.float64
