@@ -68,11 +68,19 @@ static void frame(const platload_params_t *g, const double *q, double p[3], m3 r
     }
 }
 
-static void lengths_jacobian(const platload_params_t *g, const double *q, double len[NJ],
-                             double jac[NJ][NJ]) {
+/* A pose's frame: what the loads read again after the forward kinematics' last iteration. */
+typedef struct {
     double p[3], dp[NJ][3];
     m3 r, dr[NJ];
-    frame(g, q, p, r, dp, dr);
+} frame_t;
+
+static void lengths_jacobian(const platload_params_t *g, const double *q, double len[NJ],
+                             double jac[NJ][NJ], frame_t *fr) {
+    frame(g, q, fr->p, fr->r, fr->dp, fr->dr);
+    const double *p = fr->p;
+    const double (*dp)[3] = (const double (*)[3])fr->dp;
+    const double (*r)[3] = (const double (*)[3])fr->r;
+    const m3 *dr = (const m3 *)fr->dr;
     for (int i = 0; i < NJ; i++) {
         const double *c = g->cockpit_m + 3 * i, *b = g->base_m + 3 * i;
         double rc[3];
@@ -145,13 +153,13 @@ static int solve(const double a[NJ][NJ], const double *rhs, int m, double *x) {
     return 0;
 }
 
-/* The pose with jack lengths target, Newton from q (in place), and the Jacobian there. Returns 0,
- * or -1 (singular or not converged). */
+/* The pose with jack lengths target, Newton from q (in place), and the Jacobian and frame there.
+ * Returns 0, or -1 (singular or not converged). */
 static int forward(const platload_params_t *g, const double *target, double q[NJ],
-                   double jac[NJ][NJ]) {
+                   double jac[NJ][NJ], frame_t *fr) {
     for (int it = 0; it < g->max_iter; it++) {
         double len[NJ], res[NJ], step[NJ];
-        lengths_jacobian(g, q, len, jac);
+        lengths_jacobian(g, q, len, jac, fr);
         double worst = 0.0;
         for (int i = 0; i < NJ; i++) {
             res[i] = len[i] - target[i];
@@ -173,9 +181,10 @@ static int forward(const platload_params_t *g, const double *target, double q[NJ
     return -1;
 }
 
-/* (M_theta, K_theta, tau) at pose q (jac: the Jacobian at q) into s. Returns 0, or -1: singular. */
+/* (M_theta, K_theta, tau) at pose q (jac, fr: the Jacobian and frame at q) into s. Returns 0, or
+ * -1: singular. */
 static int loads(const platload_params_t *g, const double *q, const double jac[NJ][NJ],
-                 platload_state_t *s) {
+                 const frame_t *fr, platload_state_t *s) {
     static const double ident[NJ * NJ] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
     double inv[NJ * NJ], a[NJ][NJ];
     if (solve(jac, ident, NJ, inv) != 0) {
@@ -186,9 +195,11 @@ static int loads(const platload_params_t *g, const double *q, const double jac[N
             a[i][j] = inv[i * NJ + j] / g->rad_per_m; /* dq/dtheta */
         }
     }
-    double p[3], dp[NJ][3], jv[NJ][3], iw[NJ][3];
-    m3 r, dr[NJ], inertia, rt, tmp, i_base;
-    frame(g, q, p, r, dp, dr);
+    double jv[NJ][3], iw[NJ][3];
+    m3 inertia, rt, tmp, i_base;
+    const double (*dp)[3] = (const double (*)[3])fr->dp;
+    const double (*r)[3] = (const double (*)[3])fr->r;
+    const m3 *dr = (const m3 *)fr->dr;
     for (int k = 0; k < NJ; k++) { /* d(CoM)/dq_k */
         for (int i = 0; i < 3; i++) {
             jv[k][i] = dp[k][i] + dot3(dr[k][i], g->com_m);
@@ -246,38 +257,54 @@ static int loads(const platload_params_t *g, const double *q, const double jac[N
 int platload_init(const platload_params_t *p, platload_state_t *s) {
     memset(s, 0, sizeof *s);
     double len[NJ], jac[NJ][NJ];
-    lengths_jacobian(p, s->q, len, jac);
-    return loads(p, s->q, (const double (*)[NJ])jac, s) == 0 ? 0 : -1;
+    frame_t fr;
+    lengths_jacobian(p, s->q, len, jac, &fr);
+    return loads(p, s->q, (const double (*)[NJ])jac, &fr, s) == 0 ? 0 : -1;
 }
 
 int platload_step(const platload_params_t *p, platload_state_t *s, const double *theta_rad,
                   const double *accel_rad_s2, double *d_j, double *d_ks, double *d_load) {
-    double target[NJ], q[NJ], jac[NJ][NJ];
-    platload_state_t next = *s;
     int failed = 0;
-    for (int i = 0; i < NJ; i++) {
-        target[i] = p->neutral_m[i] + theta_rad[i] / p->rad_per_m;
-        q[i] = s->q[i];
-    }
-    if (forward(p, target, q, jac) == 0 && loads(p, q, (const double (*)[NJ])jac, &next) == 0) {
-        memcpy(next.q, q, sizeof q);
-        *s = next;
+    if (s->hold > 0) {
+        s->hold--; /* the last derivation's loads, held (docs/platform.md "Re-deriving the loads")
+                    */
     } else {
-        /* four lengths no pose has (jacks driven apart, e.g. by a fault): counted, and the last
-         * pose's loads held, so the run goes on rather than the emulator stopping */
-        s->errors++;
-        failed = 1;
+        double target[NJ], q[NJ], jac[NJ][NJ];
+        frame_t fr;
+        platload_state_t next = *s;
+        for (int i = 0; i < NJ; i++) {
+            target[i] = p->neutral_m[i] + theta_rad[i] / p->rad_per_m;
+            q[i] = s->q[i] + (s->q[i] - s->q_prev[i]); /* the last two poses extrapolated */
+        }
+        if (forward(p, target, q, jac, &fr) == 0 &&
+            loads(p, q, (const double (*)[NJ])jac, &fr, &next) == 0) {
+            memcpy(next.q_prev, s->q, sizeof next.q_prev);
+            memcpy(next.q, q, sizeof q);
+            memcpy(next.theta_ref, theta_rad, sizeof next.theta_ref);
+            next.hold = p->every > 1 ? p->every - 1 : 0;
+            *s = next;
+        } else {
+            /* four lengths no pose has (jacks driven apart, e.g. by a fault): counted, and the last
+             * pose's loads held, so the run goes on rather than the emulator stopping; the next
+             * step tries again, from the last pose itself */
+            s->errors++;
+            memcpy(s->q_prev, s->q, sizeof s->q_prev);
+            failed = 1;
+        }
     }
     for (int i = 0; i < NJ; i++) {
         d_j[i] = s->m_th[i * NJ + i];
         d_ks[i] = s->k_th[i * NJ + i];
+        /* the springs' change since the derivation (K_theta's off-diagonal terms: the diagonal's
+         * is in d_ks) and M_theta's coupling */
         double c = 0.0;
         for (int j = 0; j < NJ; j++) {
             if (j != i) {
-                c += s->m_th[i * NJ + j] * accel_rad_s2[j];
+                c += s->k_th[i * NJ + j] * (theta_rad[j] - s->theta_ref[j]) +
+                     s->m_th[i * NJ + j] * accel_rad_s2[j];
             }
         }
-        d_load[i] = s->tau[i] - d_ks[i] * theta_rad[i] + c;
+        d_load[i] = s->tau[i] - d_ks[i] * s->theta_ref[i] + c;
     }
     return failed;
 }

@@ -17,10 +17,12 @@ static double wire_voltage(double u) {
 }
 
 /* The platform's load term at the step's start (model.py Plant._apply_load): each channel runs the
- * step with its constant params + (dJ, dks, dload), the state kept. Returns 0, or
+ * step with its constant params + (dJ, dks, dload), the state kept. last_jk[c] holds channel c's
+ * (dJ, dks) of the step before: while the term holds them (platload.h), only the load changes and
+ * the channel's derived constants stay (pch_init would give the same ones). Returns 0, or
  * SIM_BATCH_ERR_LOAD when a channel's J <= 0, ks < 0 or load not finite (Python: PlantError). */
 static int apply_load(const platload_params_t *plat, platload_state_t *ps, pch_t *pl,
-                      const double *base_p, double dt_s) {
+                      const double *base_p, double dt_s, double last_jk[][2]) {
     enum { NC = SIM_BATCH_N_CH };
     double th[NC], acc[NC], dj[NC], dks[NC], dl[NC], eff[SIM_BATCH_N_PLANT];
     for (int c = 0; c < NC; c++) {
@@ -38,6 +40,12 @@ static int apply_load(const platload_params_t *plat, platload_state_t *ps, pch_t
               isfinite(eff[PLANT_P_LOAD_NM]))) {
             return SIM_BATCH_ERR_LOAD;
         }
+        if (dj[c] == last_jk[c][0] && dks[c] == last_jk[c][1]) {
+            pl[c].load = eff[PLANT_P_LOAD_NM];
+            continue;
+        }
+        last_jk[c][0] = dj[c];
+        last_jk[c][1] = dks[c];
         const pch_t keep = pl[c];
         pch_init(&pl[c], eff, dt_s);
         pl[c].th = keep.th;
@@ -72,6 +80,10 @@ int sim_batch_run(int n_cases, int n_max, double dt_s, const double *law_p, cons
             pch_init(&pl[c], plant_p + ((size_t)i * NC + c) * SIM_BATCH_N_PLANT, dt_s);
         }
         platload_state_t ps;
+        double last_jk[NC][2]; /* NaN: the first step derives every channel's constants */
+        for (int c = 0; c < NC; c++) {
+            last_jk[c][0] = last_jk[c][1] = NAN;
+        }
         if (status[i] == 0 && plat != NULL && platload_init(&plat[i], &ps) != 0) {
             status[i] = SIM_BATCH_ERR_LOAD;
         }
@@ -99,8 +111,8 @@ int sim_batch_run(int n_cases, int n_max, double dt_s, const double *law_p, cons
                 u_next[c] = wire ? wire_voltage(uk) : uk;
             }
             if (plat != NULL) {
-                const int rc = apply_load(&plat[i], &ps, pl,
-                                          plant_p + (size_t)i * NC * SIM_BATCH_N_PLANT, dt_s);
+                const int rc = apply_load(
+                    &plat[i], &ps, pl, plant_p + (size_t)i * NC * SIM_BATCH_N_PLANT, dt_s, last_jk);
                 if (rc != 0) {
                     status[i] = rc;
                     break;

@@ -208,20 +208,24 @@ PlatloadState = PL.PlatloadState  # platload_state_t
 
 def platload_params(geo: Geometry) -> PlatloadParams:
     """geo as platload_params_t (the numbers plant_py/platload.py's _Geo holds)."""
+    import numpy as np
+
     from plant_py import platform as pf
+    from plant_py.platload import LOAD_EVERY
 
     p = PlatloadParams()
-    p.base_m[:] = [float(x) for x in geo.base_m.reshape(-1)]
-    p.cockpit_m[:] = [float(x) for x in geo.cockpit_m.reshape(-1)]
-    p.guide_m[:] = [float(x) for x in geo.guide_m]
-    p.com_m[:] = [float(x) for x in geo.com_m]
-    p.inertia_kgm2[:] = [float(x) for x in geo.inertia_kgm2.reshape(-1)]
+    f = lambda a: np.asarray(a, dtype=np.float64).reshape(-1).tolist()  # noqa: E731 (Python floats, fast)
+    p.base_m[:] = f(geo.base_m)
+    p.cockpit_m[:] = f(geo.cockpit_m)
+    p.guide_m[:] = f(geo.guide_m)
+    p.com_m[:] = f(geo.com_m)
+    p.inertia_kgm2[:] = f(geo.inertia_kgm2)
     p.mass_kg, p.balance_N = float(geo.mass_kg), float(geo.balance_N)
     p.k[:] = [float(geo.k_heave_N_m), float(geo.k_roll_Nm_rad), float(geo.k_pitch_Nm_rad),
               float(geo.k_yaw_Nm_rad)]
     p.rad_per_m = float(geo.rad_per_m)
-    p.neutral_m[:] = [float(x) for x in geo.neutral_m]
-    p.tol_m, p.max_iter = pf.FORWARD_TOL_M, pf.FORWARD_MAX_ITER
+    p.neutral_m[:] = f(geo.neutral_m)
+    p.tol_m, p.max_iter, p.every = pf.FORWARD_TOL_M, pf.FORWARD_MAX_ITER, LOAD_EVERY
     return p
 
 
@@ -241,12 +245,14 @@ def bind_platload(lib: ctypes.CDLL) -> ctypes.CDLL:
 class CPlatformLoad:
     """plant_py.platload.PlatformLoad's ``terms`` computed by platload.c (a LoadTerm)."""
 
-    def __init__(self, geometry: Geometry, lib: ctypes.CDLL) -> None:
+    def __init__(self, geometry: Geometry, lib: ctypes.CDLL, every: int = 0) -> None:
         from plant_py import platform as pf
 
         self.geo = geometry
         self._lib = bind_platload(lib)
         self.params = platload_params(geometry)
+        if every:  # as PlatformLoad's: re-derive the loads every this many steps (1: every step)
+            self.params.every = every
         self.state = PlatloadState()
         if self._lib.platload_init(ctypes.byref(self.params), ctypes.byref(self.state)) != 0:
             raise pf.PlatformError("platform load: the neutral pose is singular")

@@ -299,6 +299,7 @@ class Plant:
         self.integrator = integrator
         self._base = list(params)  # the constant part; self._ch holds base + the load term
         self._ch = [_Channel(p) for p in params]
+        self._from: list[ChannelParams | None] = [None] * len(self._ch)  # the base self._ch[i] was made of
         self.load = load
         self.states: list[ChannelState] = [ChannelState() for _ in params]
         self.t_s = 0.0
@@ -325,7 +326,14 @@ class Plant:
             if not (eff.J_kgm2 > 0.0 and eff.ks_Nm_rad >= 0.0 and math.isfinite(eff.load_Nm)):
                 raise PlantError(f"load term: channel {i + 1} J {eff.J_kgm2!r}, ks {eff.ks_Nm_rad!r}, "
                                  f"load {eff.load_Nm!r} out of range", field="load")
-            self._ch[i] = _Channel(eff)
+            c = self._ch[i]
+            if c.params.J_kgm2 == eff.J_kgm2 and c.params.ks_Nm_rad == eff.ks_Nm_rad and self._from[i] is p:
+                # dJ, dks held (plant_py.platload re-derives them every few steps): only the load
+                # changed, and _Channel(eff) would derive the same constants
+                c.params, c.load = eff, float(eff.load_Nm)
+            else:
+                self._ch[i] = _Channel(eff)
+                self._from[i] = p
 
     @property
     def n_channels(self) -> int:

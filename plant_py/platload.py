@@ -46,16 +46,27 @@ from plant_py import platform as pf
 from plant_py.errors import PlantError
 from plant_py.model import ChannelState
 
+# The loads (the pose, M_theta, K_theta, tau and with them the channels' dJ, dks) are re-derived
+# every LOAD_EVERY steps and held between; dload follows every step (docs/platform.md, "Re-deriving
+# the loads"). plant_c/platload.c reads the same number from its params (plant_py/cbind.py).
+LOAD_EVERY = 4
+
 
 class PlatformLoad:
     """The per-step load term of one platform (four channels, in the platform's jack order)."""
 
-    def __init__(self, geometry: pf.Geometry) -> None:
+    def __init__(self, geometry: pf.Geometry, every: int = 0) -> None:
+        """every: re-derive the loads every this many steps (0: LOAD_EVERY; 1: every step)."""
         self.geo = geometry
         self._g = _Geo.of(geometry)
-        self.q = [0.0] * 4  # the last pose solved (warm start of the next)
-        self._m, self._k, self._tau = _loads(self._g, self.q, _lengths_jacobian(self._g, self.q)[1])
+        self.q = [0.0] * 4  # the last pose solved
+        self._q_prev = [0.0] * 4  # and the one before (the next start: q + (q - q_prev))
+        _, jac, fr = _lengths_jacobian(self._g, self.q)
+        self._m, self._k, self._tau = _loads(self._g, self.q, jac, fr)
         self.errors = 0  # steps whose pose the kinematics could not solve: they keep the last loads
+        self.every = every or LOAD_EVERY  # the loads are re-derived every this many steps
+        self._theta_ref = [0.0] * 4  # the jack angles (rad) they were derived at
+        self._hold = 0  # steps they are still held (0: derive them at the next step)
 
     @property
     def M(self) -> np.ndarray:  # noqa: N802 (M_theta, as the docs write it)
@@ -78,18 +89,29 @@ class PlatformLoad:
         g = self._g
         theta = [st.theta_rad for st in states]
         acc = [st.accel_rad_s2 for st in states]
-        try:
-            q, jac = _forward(g, [n + t / g.rad_per_m for n, t in zip(g.neutral, theta, strict=True)], self.q)
-            self._m, self._k, self._tau = _loads(g, q, jac)
-            self.q = q
-        except pf.PlatformError:
-            # four jack lengths no pose has (jacks driven apart, e.g. by a fault): counted, and the
-            # last pose's loads held, so the run goes on rather than the emulator stopping
-            self.errors += 1
-        m, k = self._m, self._k
+        if self._hold > 0:
+            self._hold -= 1  # the last derivation's loads, held (docs/platform.md "Re-deriving the loads")
+        else:
+            try:
+                q, jac, fr = _forward(g, [n + t / g.rad_per_m for n, t in zip(g.neutral, theta, strict=True)],
+                                      [x + (x - y) for x, y in zip(self.q, self._q_prev, strict=True)])
+                self._m, self._k, self._tau = _loads(g, q, jac, fr)
+                self.q, self._q_prev = q, self.q
+                self._theta_ref = theta
+                self._hold = self.every - 1 if self.every > 1 else 0
+            except pf.PlatformError:
+                # four jack lengths no pose has (jacks driven apart, e.g. by a fault): counted, and
+                # the last pose's loads held, so the run goes on rather than the emulator stopping;
+                # the next step tries again, from the last pose itself
+                self.errors += 1
+                self._q_prev = self.q
+        m, k, ref = self._m, self._k, self._theta_ref
         d_j = [m[i][i] for i in range(4)]
         d_ks = [k[i][i] for i in range(4)]
-        d_load = [self._tau[i] - d_ks[i] * theta[i] + sum(m[i][j] * acc[j] for j in range(4) if j != i)
+        # the springs' change since the derivation (K_theta's off-diagonal terms: the diagonal's is
+        # in d_ks) and M_theta's coupling
+        d_load = [self._tau[i] - d_ks[i] * ref[i]
+                  + sum(k[i][j] * (theta[j] - ref[j]) + m[i][j] * acc[j] for j in range(4) if j != i)
                   for i in range(4)]
         return d_j, d_ks, d_load
 
@@ -138,8 +160,13 @@ def _frame(g: _Geo, q: Sequence[float]) -> tuple[V3, M3, list[V3], list[M3]]:
     return p, r, dp, dr
 
 
-def _lengths_jacobian(g: _Geo, q: Sequence[float]) -> tuple[list[float], list[list[float]]]:
-    p, r, dp, dr = _frame(g, q)
+Frame = tuple[V3, M3, list[V3], list[M3]]
+
+
+def _lengths_jacobian(g: _Geo, q: Sequence[float]) -> tuple[list[float], list[list[float]], Frame]:
+    """(lengths, Jacobian, frame) at pose q; the frame is what _loads reads again."""
+    fr = _frame(g, q)
+    p, r, dp, dr = fr
     lengths, jac = [], []
     for c, b in zip(g.cockpit, g.base, strict=True):
         rc = _mv(r, c)
@@ -152,7 +179,7 @@ def _lengths_jacobian(g: _Geo, q: Sequence[float]) -> tuple[list[float], list[li
             row.append(u[0] * (dp[k][0] + drc[0]) + u[1] * (dp[k][1] + drc[1]) + u[2] * drc[2])
         lengths.append(n)
         jac.append(row)
-    return lengths, jac
+    return lengths, jac, fr
 
 
 def _solve(a: list[list[float]], rhs: list[list[float]]) -> list[list[float]] | None:
@@ -174,14 +201,16 @@ def _solve(a: list[list[float]], rhs: list[list[float]]) -> list[list[float]] | 
     return [row[n:] for row in m]
 
 
-def _forward(g: _Geo, target: Sequence[float], q0: Sequence[float]) -> tuple[list[float], list[list[float]]]:
-    """(pose, Jacobian at it) with jack lengths ``target``, Newton from q0; PlatformError if none."""
+def _forward(g: _Geo, target: Sequence[float],
+             q0: Sequence[float]) -> tuple[list[float], list[list[float]], Frame]:
+    """(pose, Jacobian and frame at it) with jack lengths ``target``, Newton from q0; PlatformError if
+    none."""
     q = list(q0)
     for _ in range(pf.FORWARD_MAX_ITER):
-        lengths, jac = _lengths_jacobian(g, q)
+        lengths, jac, fr = _lengths_jacobian(g, q)
         res = [x - t for x, t in zip(lengths, target, strict=True)]
         if max(abs(x) for x in res) <= pf.FORWARD_TOL_M:
-            return q, jac
+            return q, jac, fr
         step = _solve(jac, [[x] for x in res])
         if step is None:
             raise pf.PlatformError("forward kinematics met a singular pose")
@@ -189,14 +218,15 @@ def _forward(g: _Geo, target: Sequence[float], q0: Sequence[float]) -> tuple[lis
     raise pf.PlatformError("forward kinematics did not converge")
 
 
-def _loads(g: _Geo, q: Sequence[float], jac: list[list[float]]) -> tuple[M3, M3, list[float]]:
-    """(M_theta, K_theta, tau) at pose q as plant_py.platform.jack_loads (jac: the Jacobian at q)."""
+def _loads(g: _Geo, q: Sequence[float], jac: list[list[float]], fr: Frame) -> tuple[M3, M3, list[float]]:
+    """(M_theta, K_theta, tau) at pose q as plant_py.platform.jack_loads (jac, fr: the Jacobian and
+    frame at q)."""
     ident = [[1.0 if i == j else 0.0 for j in range(4)] for i in range(4)]
     inv = _solve(jac, ident)
     if inv is None:
         raise pf.PlatformError("singular pose: no load can be reflected")
     a = [[x / g.rad_per_m for x in row] for row in inv]  # dq/dtheta
-    _, r, dp, dr = _frame(g, q)
+    _, r, dp, dr = fr
     jv = [[dp[k][i] + _dot(dr[k][i], g.com) for i in range(3)] for k in range(4)]  # d(CoM)/dq_k
     cp, sp, ct, st = math.cos(q[3]), math.sin(q[3]), math.cos(q[2]), math.sin(q[2])
     jw = [[0.0, 0.0, 0.0], [cp * ct, sp * ct, -st], [-sp, cp, 0.0], [0.0, 0.0, 1.0]]  # omega / q_dot_k

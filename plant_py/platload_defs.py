@@ -34,7 +34,7 @@ class PlatloadParams(ctypes.Structure):
         ("neutral_m", ctypes.c_double * PLATLOAD_N_JACKS),  # jack lengths in the neutral pose, m
         ("tol_m", ctypes.c_double),  # forward kinematics: largest length residual accepted, m
         ("max_iter", ctypes.c_int32),  # forward kinematics: Newton iterations
-        ("pad", ctypes.c_int32),
+        ("every", ctypes.c_int32),  # the loads are re-derived every this many steps (<= 1: every step)
     ]
 
 
@@ -50,6 +50,10 @@ class PlatloadState(ctypes.Structure):
         ("k_th", ctypes.c_double * PLATLOAD_N_MAT),  # its K_theta, Nm/rad
         ("tau", ctypes.c_double * PLATLOAD_N_JACKS),  # its static torque, Nm
         ("errors", ctypes.c_int64),  # steps whose pose could not be solved (last loads kept)
+        ("theta_ref", ctypes.c_double * PLATLOAD_N_JACKS),  # the jack angles (rad) the loads were derived at
+        ("hold", ctypes.c_int64),  # steps the loads are still held (0: derive them next step)
+        # the pose solved before q (the next start: q + (q - q_prev))
+        ("q_prev", ctypes.c_double * PLATLOAD_N_JACKS),
     ]
 
 _NAMES = ("PLATLOAD_N_JACKS", "PLATLOAD_N_XYZ", "PLATLOAD_N_MAT", "SIM_BATCH_ERR_LOAD")

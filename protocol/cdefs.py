@@ -358,7 +358,8 @@ PLATLOAD = Unit(
             Field("double", "neutral_m", _J, "jack lengths in the neutral pose, m"),
             Field("double", "tol_m", doc="forward kinematics: largest length residual accepted, m"),
             Field("int32_t", "max_iter", doc="forward kinematics: Newton iterations"),
-            Field("int32_t", "pad"),
+            Field("int32_t", "every",
+                  doc="the loads are re-derived every this many steps (<= 1: every step)"),
         )),
         Struct("platload_state_t", "PlatloadState", doc="the term between steps", fields=(
             Field("double", "q", _J, "the last pose solved: heave m, roll, pitch, yaw rad"),
@@ -366,6 +367,9 @@ PLATLOAD = Unit(
             Field("double", "k_th", "PLATLOAD_N_MAT", "its K_theta, Nm/rad"),
             Field("double", "tau", _J, "its static torque, Nm"),
             Field("int64_t", "errors", doc="steps whose pose could not be solved (last loads kept)"),
+            Field("double", "theta_ref", _J, "the jack angles (rad) the loads were derived at"),
+            Field("int64_t", "hold", doc="steps the loads are still held (0: derive them next step)"),
+            Field("double", "q_prev", _J, "the pose solved before q (the next start: q + (q - q_prev))"),
         )),
     ),
 )

@@ -28,7 +28,7 @@ typedef struct {
     double neutral_m[PLATLOAD_N_JACKS]; /* jack lengths in the neutral pose, m */
     double tol_m; /* forward kinematics: largest length residual accepted, m */
     int32_t max_iter; /* forward kinematics: Newton iterations */
-    int32_t pad;
+    int32_t every; /* the loads are re-derived every this many steps (<= 1: every step) */
 } platload_params_t;
 
 /* the term between steps */
@@ -38,6 +38,9 @@ typedef struct {
     double k_th[PLATLOAD_N_MAT]; /* its K_theta, Nm/rad */
     double tau[PLATLOAD_N_JACKS]; /* its static torque, Nm */
     int64_t errors; /* steps whose pose could not be solved (last loads kept) */
+    double theta_ref[PLATLOAD_N_JACKS]; /* the jack angles (rad) the loads were derived at */
+    int64_t hold; /* steps the loads are still held (0: derive them next step) */
+    double q_prev[PLATLOAD_N_JACKS]; /* the pose solved before q (the next start: q + (q - q_prev)) */
 } platload_state_t;
 
 /* Every value above as this library was built (plant_py/platload_defs.py check() compares):

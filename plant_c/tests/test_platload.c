@@ -72,15 +72,16 @@ static void test_golden(void) {
                                    -1.7433699557120952});
     CHECK(s.errors == 0);
     /* front jacks near fully retracted, rear ones near fully extended: no pose. Counted, the last
-     * loads kept (dload with the new theta, zero accelerations) */
+     * loads kept (dload: their springs carried to the new theta, zero accelerations). every = 0
+     * here: the loads are derived at every step (tests/unit/test_platload_c.py: the hold) */
     const double bad[4] = {-45.0, -45.0, 74.0, 74.0};
     const double zero[4] = {0.0, 0.0, 0.0, 0.0};
     CHECK(platload_step(&p, &s, bad, zero, dj, dks, dl) == 1);
     CHECK(s.errors == 1);
     check_vec(dj, (const double[]){0.004372938668080945, 0.005139710715217586, 0.00237710303862627,
                                    0.0020597651463397848});
-    check_vec(dl, (const double[]){-0.2074154360984246, 0.1763087006112274, -2.850413735217795,
-                                   -2.785940315243181});
+    check_vec(dl, (const double[]){2.088279471586099, 2.985785027108473, -1.1150010935253698,
+                                   -1.281074582607678});
     /* a non-finite angle is no pose either (never a NaN load) */
     const double nan4[4] = {NAN, 0.0, 0.0, 0.0};
     CHECK(platload_step(&p, &s, nan4, zero, dj, dks, dl) == 1);

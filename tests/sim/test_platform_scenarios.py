@@ -17,8 +17,8 @@ REPO = Path(__file__).resolve().parents[2]
 FILES = sorted((REPO / "scenarios" / "platform").glob("*.toml"))
 # The cued DOFs' R_w where the platform's loads take the memo's design over its R_w criterion
 # (docs/platform.md "Shipped scenarios"): reported, not gated; the docs quote these values.
-UNGATED_R_W = {"heave": {"heave": 0.111}, "realtime_heave": {"heave": 0.111}, "pitch": {"pitch": 0.122},
-               "heave_pitch": {"heave": 0.108, "pitch": 0.096}}
+UNGATED_R_W = {"heave": {"heave": 0.111}, "realtime_heave": {"heave": 0.111}, "pitch": {"pitch": 0.119},
+               "heave_pitch": {"heave": 0.108, "pitch": 0.095}}
 
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: p.stem)

@@ -79,7 +79,7 @@ def test_the_term_adds_the_pose_loads_and_the_coupling() -> None:
 
 def test_lengths_no_pose_has_are_counted_and_keep_the_last_loads() -> None:
     geo = pf.geometry_from_table(MEMO)
-    load = PlatformLoad(geo)
+    load = PlatformLoad(geo, every=1)
     good = [ChannelState(theta_rad=float(t)) for t in pf.motor_angles(geo, [0.05, 0.0, 0.0, 0.0])]
     first = load.terms(good)
     # front jacks near fully retracted, rear ones near fully extended: inside the strokes, no pose
@@ -102,12 +102,12 @@ def test_the_scalar_kinematics_equal_the_platform_modules() -> None:
     ex = np.array([0.3, math.radians(17), math.radians(25), math.radians(12)])
     for _ in range(100):
         q = rng.uniform(-0.4, 0.4, 4) * ex
-        lengths, jac = _lengths_jacobian(g, q)
+        lengths, jac, fr = _lengths_jacobian(g, q)
         assert np.allclose(lengths, pf.jack_lengths(geo, q), rtol=1e-14, atol=0)
         assert np.allclose(jac, pf.jacobian(geo, q), rtol=1e-12, atol=1e-14)
-        q_back, _ = _forward(g, lengths, [0.0] * 4)
+        q_back, _, _ = _forward(g, lengths, [0.0] * 4)
         assert np.max(np.abs(np.asarray(q_back) - q)) < 1e-9
-        m, k, tau = _loads(g, q, jac)
+        m, k, tau = _loads(g, q, jac, fr)
         ld = pf.jack_loads(geo, q)
         for mine, ref in ((m, ld.M_kgm2), (k, ld.K_Nm_rad), (tau, ld.torque_Nm)):
             assert np.max(np.abs(np.asarray(mine) - ref)) <= 1e-10 * np.max(np.abs(ref))

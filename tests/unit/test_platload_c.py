@@ -14,7 +14,7 @@ import pytest
 from plant_py import cbind
 from plant_py import platform as pf
 from plant_py.model import ChannelParams, ChannelState, Plant
-from plant_py.platload import PlatformLoad
+from plant_py.platload import LOAD_EVERY, PlatformLoad
 
 LIB, WHY = cbind.load_library()
 if LIB is None:
@@ -78,19 +78,34 @@ def test_a_plant_run_with_the_c_term_follows_the_python_one() -> None:
     assert np.all(np.max(np.abs(c_rows - py_rows), axis=(0, 1)) <= 1e-8 * scale)
 
 
+GOOD = [ChannelState(theta_rad=float(t)) for t in pf.motor_angles(GEO, [0.05, 0.0, 0.0, 0.0])]
+BAD = [ChannelState(theta_rad=t, accel_rad_s2=1.0) for t in (-45.0, -45.0, 74.0, 74.0)]  # no pose
+
+
 def test_lengths_no_pose_has_are_counted_and_keep_the_last_loads() -> None:
-    py, c = PlatformLoad(GEO), cbind.CPlatformLoad(GEO, LIB)
-    good = [ChannelState(theta_rad=float(t)) for t in pf.motor_angles(GEO, [0.05, 0.0, 0.0, 0.0])]
-    bad = [ChannelState(theta_rad=t, accel_rad_s2=1.0) for t in (-45.0, -45.0, 74.0, 74.0)]
-    for states in (good, bad, good):
+    py, c = PlatformLoad(GEO, every=1), cbind.CPlatformLoad(GEO, LIB, every=1)
+    for states in (GOOD, BAD, GOOD):
         for mine, ref in zip(c.terms(states), py.terms(states), strict=True):
             assert _close(mine, ref)
     assert c.errors == py.errors == 1
+
+
+def test_a_held_step_derives_nothing_and_a_failed_derivation_is_tried_again() -> None:
+    py, c = PlatformLoad(GEO), cbind.CPlatformLoad(GEO, LIB)
+    assert py.every == c.params.every == LOAD_EVERY == 4
+    # derived, held three steps (no pose is sought: no error), then derived at every step
+    # while it fails, until it succeeds
+    steps = [(GOOD, 0)] + [(BAD, 0)] * (LOAD_EVERY - 1) + [(BAD, 1), (BAD, 2), (GOOD, 2), (BAD, 2)]
+    for states, errors in steps:
+        for mine, ref in zip(c.terms(states), py.terms(states), strict=True):
+            assert _close(mine, ref)
+        assert c.errors == py.errors == errors
 
 
 def test_the_params_are_the_geometry() -> None:
     p = cbind.platload_params(GEO)
     assert list(p.neutral_m) == [float(x) for x in GEO.neutral_m]
     assert p.rad_per_m == GEO.rad_per_m and p.max_iter == pf.FORWARD_MAX_ITER
+    assert p.every == LOAD_EVERY
     with pytest.raises(pf.PlantError, match="4 channels"):
         cbind.CPlatformLoad(GEO, LIB).terms([ChannelState()] * 3)
