@@ -10,9 +10,10 @@ references and plant channels:
   the channels, no term), the path a sweep without [platform] takes;
 * time-varying, Python: rig.sim.closedloop.simulate_core with plant_py.platload (the one-case path
   the kernel equals), on the first --python-cases cases only (it is ~50x slower).
-Each C figure is the best of --repeat calls over all N cases (the kernel call only: the references,
-the scoring and the rows are the same for both). It prints the ratio time-varying / constant in C
-(the issue's target: <= 2x) and the Python path's cost for scale.
+Each C figure is the best of --repeat calls over all N cases, the two paths' calls interleaved so
+that both see the same load on a shared machine (one run_batch call: the kernel and its Python
+packing of the inputs; the references, the scoring and the rows are the same for both). It prints the ratio time-varying / constant in C (the issue's
+target: <= 2x) and the Python path's cost for scale.
 """
 
 from __future__ import annotations
@@ -78,8 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         br = kernel.run_batch(laws, consts, refs_in, dt)
         assert not br.status.any()
 
-    t_var = _best(varying, a.repeat) / n_cases
-    t_const = _best(constant, a.repeat) / n_cases
+    # interleaved, so that both see the same load on a shared machine
+    t_var = t_const = float("inf")
+    for _ in range(a.repeat):
+        t_var = min(t_var, _best(varying, 1))
+        t_const = min(t_const, _best(constant, 1))
+    t_var, t_const = t_var / n_cases, t_const / n_cases
     n_py = min(a.python_cases, n_cases)
     t0 = time.perf_counter()
     for (scn, refs), ch in list(zip(prepared, chans, strict=True))[:n_py]:

@@ -7,7 +7,8 @@ this is the one hook both use). docs/platform.md, "The loads in the emulator", d
 
 From the state (the plant's true shaft angles, not the encoder counts):
 
-1. the pose q: the forward kinematics of the true jack lengths, warm-started from the last pose;
+1. the pose q: the forward kinematics of the true jack lengths, started from the last two poses
+   extrapolated;
 2. the rigid-body loads at q (as plant_py.platform.jack_loads): the reflected mass matrix M_theta,
    the spring matrix K_theta and the static torque tau (gravity, balance, suspension at q).
    Both are computed by this module's scalar twins of plant_py.platform's numpy functions (equal
@@ -18,15 +19,20 @@ From the state (the plant's true shaft angles, not the encoder counts):
 
    dJ_i    = M_theta[i, i]
    dks_i   = K_theta[i, i]
-   dload_i = tau_i - K_theta[i, i] theta_i + sum_{j != i} M_theta[i, j] a_j
+   dload_i = tau_i - K_theta[i, i] theta*_i + sum_{j != i} (K_theta[i, j] (theta_j - theta*_j)
+                                                           + M_theta[i, j] a_j)
 
-   The ``- K_theta[i, i] theta_i`` makes ks theta + load equal tau at the step's start (tau holds
-   the suspension's force at q already), so the spring term only carries the change over the step.
+   Steps 1 and 2 run every LOAD_EVERY steps, at the angles theta*; their results are held in
+   between (a model decision, for cost: docs/platform.md "Re-deriving the loads"). The
+   ``- K_theta[i, i] theta*_i`` makes ks theta + load equal tau + K_theta (theta - theta*) at the
+   step's start (tau holds the suspension's force at q already): the held tau carried along the
+   springs, and the spring term carries the change over the step.
    a_j is channel j's acceleration at the step's start (ChannelState.accel_rad_s2, the left limit
    of the step before): the coupling of M_theta's off-diagonal terms, one step late, because each
-   channel integrates alone. Neglected: the velocity terms (Coriolis, dM/dt) and the change of q
-   within one step; docs/platform.md says by how much. Four lengths that no pose has (the jacks
-driven apart) are counted in ``errors`` and keep the last pose's loads.
+   channel integrates alone. Neglected: the velocity terms (Coriolis, dM/dt) and the change of M
+   (and of tau beyond the springs') between derivations and within one step; docs/platform.md
+   says by how much. Four lengths that no pose has (the jacks driven apart) are counted in
+   ``errors``, keep the last pose's loads and are tried again at the next step.
 
 Path: python and cia402-python (the selector routes a platform scenario there: the emulator's C
 paths do not call the term yet) and rig.sim. Its C twin, plant_c/platload.c, does the same
