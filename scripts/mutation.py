@@ -179,6 +179,18 @@ def run_py(max_children: int, resume: bool, patterns: list[str], max_minutes: fl
                     dst.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copy(src, dst)
                     changed.append(".".join(src.relative_to(REPO).with_suffix("").parts))
+        # the other tracked files the tests read (scenarios/, platform/, pyproject.toml, ...) as they
+        # are now, in the work tree and in mutmut's copy (a test reading a stale scenario fails the
+        # stats run)
+        files = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, check=True, capture_output=True).stdout
+        for rel in files.decode().split("\0"):
+            if not rel or rel.split("/")[0] in ("plant_py", "rig", "protocol", "tests"):
+                continue
+            src = REPO / rel
+            for dst in (work / rel, work / "mutants" / rel):
+                if src.is_file() and dst.parent.is_dir() and (not dst.exists()
+                                                              or dst.read_bytes() != src.read_bytes()):
+                    shutil.copy(src, dst)
         # mutmut finds the new tests itself and maps them to the functions they reach
         if only:  # --only: of those, the ones the patterns name (a module at a time)
             names = [n for n in names if any(fnmatch.fnmatchcase(n, pat) for pat in patterns)]
@@ -187,6 +199,9 @@ def run_py(max_children: int, resume: bool, patterns: list[str], max_minutes: fl
             names += [f"{m}.*" for m in changed
                       if any(fnmatch.fnmatchcase(f"{m}.x_", pat) for pat in patterns)]
             patterns = []
+            if not names:  # mutmut given no names would run every mutant
+                print("nothing of the patterns to run again (no survivors, no changed module)")
+                return 0
         patterns = names + patterns
     elif not (resume and (work / "mutants").exists()):
         _copy_tree(work)
