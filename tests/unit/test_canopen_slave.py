@@ -4,6 +4,7 @@ CiA 402 state machine) on their own (docs/reference.md §8, docs/real-drives.md)
 
 from __future__ import annotations
 
+import math
 import struct
 import threading
 import time
@@ -453,3 +454,207 @@ def test_object_rules_abort_with_the_requests_index_and_sub() -> None:
     assert _ok(_write(srv, 0x1019, 0, 2, 1)) and _ok(_write(srv, 0x1019, 0, 0, 1))
     assert _write(srv, 0x6060, 0, 0x7E, 1) == abort_frame(0x6060, 0, ABORT_VALUE)
     assert _ok(_write(srv, 0x6060, 0, 10, 1))  # cyclic synchronous torque
+
+
+# -- the state machine's commands, the slave's process values and the dictionary's aborts, each
+# checked in the test's own thread (issue 26: mutation testing maps only those to the code) ------
+
+def _drive_in(state: str) -> cia402.Drive402:
+    """A drive brought to ``state`` by the CiA 402 commands a master sends."""
+    dr = cia402.Drive402()
+    dr.power_up()
+    path = {cia402.SWITCH_ON_DISABLED: (), cia402.READY: (0x06,), cia402.SWITCHED_ON: (0x06, 0x07),
+            cia402.ENABLED: (0x06, 0x07, 0x0F), cia402.QUICK_STOP: (0x06, 0x07, 0x0F, 0x02)}[state]
+    for cw in path:
+        dr.controlword(cw)
+    assert dr.state == state
+    return dr
+
+
+def test_controlword_commands_by_the_cia402_bit_patterns() -> None:
+    """CiA 402 device control: disable voltage is bit 1 clear (xxxx xx0x) whatever bits 0, 2, 3
+    say; quick stop is bits 2..1 = 01 (xxxx x01x) whatever bit 0 says; with bit 7 set no command but
+    fault reset is given; in fault reaction active the controlword is not obeyed."""
+    for state in (cia402.READY, cia402.SWITCHED_ON, cia402.ENABLED):
+        for cw in (0x01, 0x05, 0x0D, 0x09):  # bit 1 clear: disable voltage (7, 9, 10)
+            dr = _drive_in(state)
+            dr.controlword(cw)
+            assert dr.state == cia402.SWITCH_ON_DISABLED, (state, hex(cw))
+    for cw in (0x02, 0x03, 0x0B):  # quick stop with bit 0 set or clear
+        dr = _drive_in(cia402.ENABLED)
+        dr.controlword(cw)
+        assert dr.state == cia402.QUICK_STOP and not dr.enabled, hex(cw)
+    for state in (cia402.READY, cia402.SWITCHED_ON):  # quick stop outside operation: 7 / 10
+        dr = _drive_in(state)
+        dr.controlword(0x02)
+        assert dr.state == cia402.SWITCH_ON_DISABLED, state
+    for state in (cia402.SWITCH_ON_DISABLED, cia402.READY, cia402.SWITCHED_ON, cia402.ENABLED):
+        for cw in (0x86, 0x87, 0x8F, 0x80):  # bit 7 set: a fault reset outside fault does nothing
+            dr = _drive_in(state)
+            dr.controlword(cw)
+            assert dr.state == state, (state, hex(cw))
+    dr = _drive_in(cia402.ENABLED)
+    assert dr.fault(0x8400)
+    for cw in (0x06, 0x07, 0x0F, 0x00):
+        dr.controlword(cw)
+        assert dr.state == cia402.FAULT_REACTION, hex(cw)
+
+
+def test_quick_stop_active_leaves_by_enable_or_completes() -> None:
+    """CiA 402 from quick stop active: enable operation goes back to operation enabled (16); quick
+    stop again completes it (torque off at once) into switch on disabled (12); switch on disabled
+    does not enable operation (no transition 4 from there)."""
+    dr = _drive_in(cia402.QUICK_STOP)
+    dr.controlword(0x0F)
+    assert dr.state == cia402.ENABLED and dr.enabled
+    dr = _drive_in(cia402.QUICK_STOP)
+    dr.controlword(0x02)
+    assert dr.state == cia402.SWITCH_ON_DISABLED
+    dr = _drive_in(cia402.SWITCH_ON_DISABLED)
+    dr.controlword(0x0F)
+    assert dr.state == cia402.SWITCH_ON_DISABLED and not dr.enabled
+    assert dr.transitions == 1  # power-up only
+
+
+def _bare_slave(nodes: tuple[int, ...] = (3, 5)) -> tuple[object, list[tuple[int, bytes]]]:
+    from plant_py.canopen.slave import CanopenSlave
+
+    sent: list[tuple[int, bytes]] = []
+    sl = CanopenSlave(nodes, Plant([ChannelParams()] * len(nodes)), lambda i: HB_PREOP,
+                      lambda cid, data: sent.append((cid, bytes(data))))
+    return sl, sent
+
+
+def _sdo_read(sl: object, sent: list[tuple[int, bytes]], i: int, index: int, sub: int) -> bytes:
+    """An expedited upload through CanopenSlave.on_sdo: the response's data bytes (4)."""
+    sent.clear()
+    sl.on_sdo(i, struct.pack("<BHB", 0x40, index, sub) + bytes(4))  # type: ignore[attr-defined]
+    (cid, r), = sent
+    node = sl.nodes[i]  # type: ignore[attr-defined]
+    assert cid == 0x580 + node and r[0] & 0xE3 == 0x43 and r[1:4] == struct.pack("<HB", index, sub), r.hex()
+    return r[4:8]
+
+
+def test_sdo_upload_of_process_values_reads_the_plant_now() -> None:
+    """docs/reference.md §8: an SDO upload of a process value gives the plant's value at that
+    moment: 0x6041 statusword and 0x603F error code of the drive, 0x6064 and 0x2100:1 the encoder
+    counts (INTEGER32, wrapped), 0x606C counts/s (round(w cpr / 2 pi), 0 when w is not finite),
+    0x2200:1/2 the shaft's w and dw/dt (REAL32); every channel its own."""
+    sl, sent = _bare_slave()
+    plant = sl.plant  # type: ignore[attr-defined]
+    cpr = plant.params[1].counts_per_rev
+    st = plant.states[1]
+    st.theta_rad = 3.25 * 2 * math.pi  # 3.25 turns
+    st.w_rad_s, st.accel_rad_s2 = -12.5, 40.25
+    counts = plant.counts()[1]
+    assert counts == math.floor(3.25 * cpr) != 0
+    sl.drives[1].fault(0x8400)  # type: ignore[attr-defined]
+    sl.drives[1].tick()  # type: ignore[attr-defined]
+    i32 = struct.Struct("<i")
+    assert struct.unpack("<H", _sdo_read(sl, sent, 1, 0x6041, 0)[:2])[0] == sl.drives[1].statusword  # type: ignore[attr-defined]
+    assert cia402.state_of(struct.unpack("<H", _sdo_read(sl, sent, 1, 0x6041, 0)[:2])[0]) == cia402.FAULT
+    assert struct.unpack("<H", _sdo_read(sl, sent, 1, 0x603F, 0)[:2])[0] == 0x8400
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x6064, 0))[0] == counts
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x2100, 1))[0] == counts
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x606C, 0))[0] == round(-12.5 * cpr / (2 * math.pi)) == -1194
+    assert struct.unpack("<f", _sdo_read(sl, sent, 1, 0x2200, 1))[0] == -12.5
+    assert struct.unpack("<f", _sdo_read(sl, sent, 1, 0x2200, 2))[0] == 40.25
+    # channel 0 is untouched: its own values
+    assert i32.unpack(_sdo_read(sl, sent, 0, 0x6064, 0))[0] == 0
+    assert struct.unpack("<H", _sdo_read(sl, sent, 0, 0x603F, 0)[:2])[0] == 0
+    assert cia402.state_of(struct.unpack("<H", _sdo_read(sl, sent, 0, 0x6041, 0)[:2])[0]) \
+        == cia402.SWITCH_ON_DISABLED
+    # the wire's INTEGER32: counts past 2^31 wrap, negative counts stay negative
+    st.theta_rad = ((1 << 31) + 5) * 2 * math.pi / cpr
+    wrapped = ((plant.counts()[1] + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+    assert wrapped < 0
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x6064, 0))[0] == wrapped
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x2100, 1))[0] == wrapped
+    st.theta_rad = -7.5 * 2 * math.pi / cpr
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x6064, 0))[0] == plant.counts()[1] == -8
+    st.w_rad_s = math.inf
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x606C, 0))[0] == 0
+    st.w_rad_s = math.nan
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x606C, 0))[0] == 0
+
+
+def _real(srv: SdoServer, index: int, sub: int, v: float) -> bytes:
+    """A REAL64 (8 bytes) written by segmented download, size indicated: the last response."""
+    data = struct.pack("<d", v)
+    r = srv.handle(struct.pack("<BHBI", 0x21, index, sub, 8))
+    assert r is not None and r[0] == 0x60, r
+    r = srv.handle(b"\x00" + data[:7])
+    assert r is not None and r[0] == 0x20, r
+    r = srv.handle(bytes([0x10 | (6 << 1) | 1]) + data[7:] + bytes(6))
+    assert r is not None
+    return r
+
+
+def _seg_ok(r: bytes) -> bool:
+    return r == b"\x30" + bytes(7)
+
+
+def test_dictionary_aborts_name_the_requests_index_and_sub() -> None:
+    """CiA 301: every abort frame carries the multiplexer (index, sub) of the refused request,
+    here with sub-indices other than 0: write-only, read-only, wrong NMT state, length, range, a
+    non-finite REAL32."""
+    d = NodeDict(1)
+    d.objs[0x2303] = od.Obj(0x2303, "test", od.RECORD, {0: od.Entry("n", od.UNSIGNED8, "ro", 2),
+                                                         1: od.Entry("wo", od.UNSIGNED8, "wo"),
+                                                         2: od.Entry("flag", od.BOOLEAN, "rw")})
+    d.values.update({(0x2303, 0): 2, (0x2303, 1): 0, (0x2303, 2): 0})
+    srv = SdoServer(d)
+    assert srv.handle(b"\x40\x03\x23\x01" + bytes(4)) == abort_frame(0x2303, 1, ABORT_WRITE_ONLY)
+    assert _write(srv, 0x1018, 1, 5) == abort_frame(0x1018, 1, ABORT_READ_ONLY)
+    assert _write(srv, 0x1800, 2, 2, 2) == abort_frame(0x1800, 2, ABORT_LENGTH_HIGH)  # 2 bytes to a U8
+    assert _write(srv, 0x1400, 5, 2, 1) == abort_frame(0x1400, 5, ABORT_LENGTH_LOW)  # 1 byte to a U16
+    assert _write(srv, 0x2000, 1, 300000) == abort_frame(0x2000, 1, ABORT_HIGH)
+    assert _write(srv, 0x2000, 1, (-300000) & 0xFFFFFFFF) == abort_frame(0x2000, 1, ABORT_LOW)
+    for bad in (math.nan, math.inf, -math.inf):
+        assert _real(srv, od.PLANT_PARAMS, 1, bad) == abort_frame(od.PLANT_PARAMS, 1, ABORT_VALUE)
+    d.nmt_state = lambda: HB_OPERATIONAL
+    assert _write(srv, 0x1800, 1, 0x80000181) == abort_frame(0x1800, 1, ABORT_STATE)
+    assert srv.stats["aborts"] == 10
+
+
+def test_accepted_writes_store_the_value_of_their_type_and_tell_the_sub() -> None:
+    """A BOOLEAN written as 1 reads back 1; a REAL32 keeps its fraction; every accepted write
+    calls the on_write hooks with its own (index, sub)."""
+    d = NodeDict(1)
+    d.objs[0x2303] = od.Obj(0x2303, "test", od.RECORD, {0: od.Entry("n", od.UNSIGNED8, "ro", 1),
+                                                         1: od.Entry("flag", od.BOOLEAN, "rw")})
+    d.values.update({(0x2303, 0): 1, (0x2303, 1): 0})
+    seen: list[tuple[int, int]] = []
+    d.on_write.append(lambda index, sub: seen.append((index, sub)))
+    srv = SdoServer(d)
+    assert _ok(_write(srv, 0x2303, 1, 1, 1))
+    assert d[(0x2303, 1)] == 1 and d.read(0x2303, 1) == b"\x01"
+    assert _seg_ok(_real(srv, od.PLANT_PARAMS, 1, 2.5e-3))
+    assert d[(od.PLANT_PARAMS, 1)] == 2.5e-3
+    assert _ok(_write(srv, 0x1800, 2, 7, 1))
+    assert seen == [(0x2303, 1), (od.PLANT_PARAMS, 1), (0x1800, 2)]
+
+
+
+
+def test_friction_pair_keeps_running_friction_not_above_static() -> None:
+    """0x2300 sub 4 (T_S) and sub 5 (T_R): T_R <= T_S at every write (equal is allowed); T_S below
+    T_R is refused as too low, T_R above T_S as too high, each at its own sub; nothing changes."""
+    d = NodeDict(1)
+    srv = SdoServer(d)
+    P = od.PLANT_PARAMS
+    ts0, tr0 = float(d[(P, 4)]), float(d[(P, 5)])
+    assert tr0 < ts0
+    assert _real(srv, P, 5, ts0 + 0.125) == abort_frame(P, 5, ABORT_HIGH)
+    assert _real(srv, P, 4, tr0 - 0.125) == abort_frame(P, 4, ABORT_LOW)
+    assert (d[(P, 4)], d[(P, 5)]) == (ts0, tr0)
+    assert _seg_ok(_real(srv, P, 5, ts0))  # T_R == T_S
+    assert d[(P, 5)] == ts0
+    assert _seg_ok(_real(srv, P, 4, ts0))  # T_S == T_R
+    assert _seg_ok(_real(srv, P, 4, 1.0))  # T_S up
+    assert _seg_ok(_real(srv, P, 5, 0.5))  # T_R up, below T_S
+    assert _real(srv, P, 4, 0.25) == abort_frame(P, 4, ABORT_LOW)  # below the new T_R
+    assert (d[(P, 4)], d[(P, 5)]) == (1.0, 0.5)
+    # 1 is refused for 0x1019 only (reserved), not as a value of other objects
+    assert _ok(_write(srv, 0x1800, 2, 1, 1)) and _ok(_write(srv, 0x6071, 0, 1, 2))
+    assert d[(0x1800, 2)] == 1 and d[(0x6071, 0)] == 1
