@@ -658,3 +658,46 @@ def test_friction_pair_keeps_running_friction_not_above_static() -> None:
     # 1 is refused for 0x1019 only (reserved), not as a value of other objects
     assert _ok(_write(srv, 0x1800, 2, 1, 1)) and _ok(_write(srv, 0x6071, 0, 1, 2))
     assert d[(0x1800, 2)] == 1 and d[(0x6071, 0)] == 1
+
+
+def test_expedited_download_without_size_takes_the_objects_size() -> None:
+    """CiA 301 expedited download with e = 1, s = 0 (0x22): the size is not indicated; the server
+    takes as many bytes as the object has (1, 2 or 4), as CANopenNode does, and ignores the rest."""
+    d = NodeDict(1)
+    srv = SdoServer(d)
+
+    def w(index: int, sub: int, data: bytes) -> bytes | None:
+        return srv.handle(struct.pack("<BHB", 0x22, index, sub) + data)
+
+    assert w(0x1017, 0, b"\x2c\x01\xee\xff") == b"\x60\x17\x10\x00" + bytes(4)  # UNSIGNED16
+    assert d[(0x1017, 0)] == 300
+    assert w(0x1800, 2, b"\x05\xee\xff\xdd") == b"\x60\x00\x18\x02" + bytes(4)  # UNSIGNED8
+    assert d[(0x1800, 2)] == 5
+    assert w(0x2000, 1, struct.pack("<i", -150000)) == b"\x60\x00\x20\x01" + bytes(4)  # INTEGER32
+    assert d[(0x2000, 1)] == -150000
+    assert w(0x6071, 0, struct.pack("<h", -7) + b"\x99\x99") is not None and d[(0x6071, 0)] == -7
+    assert w(0x1234, 0, bytes(4)) == abort_frame(0x1234, 0, ABORT_NO_OBJECT)
+
+
+def test_transfer_aborts_at_a_sub_index_name_it() -> None:
+    """A toggle error of an upload or download and a length mismatch name the transfer's own
+    index and sub-index (here sub 1); a download started during a segmented upload ends it."""
+    d = NodeDict(1)
+    d.objs[0x2304] = od.Obj(0x2304, "test", od.RECORD, {0: od.Entry("n", od.UNSIGNED8, "ro", 1),
+                                                         1: od.Entry("s", od.VISIBLE_STRING, "rw")})
+    d.values.update({(0x2304, 0): 1, (0x2304, 1): "abcdefghij"})
+    srv = SdoServer(d)
+    assert srv.handle(b"\x40\x04\x23\x01" + bytes(4)) == b"\x41\x04\x23\x01\x0a" + bytes(3)
+    assert srv.handle(b"\x70" + bytes(7)) == abort_frame(0x2304, 1, ABORT_TOGGLE)
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2304, 1, 8)) == b"\x60\x04\x23\x01" + bytes(4)
+    assert srv.handle(b"\x10" + b"abcdefg") == abort_frame(0x2304, 1, ABORT_TOGGLE)
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2304, 1, 3)) is not None
+    assert srv.handle(b"\x03" + b"abcd" + bytes(3)) == abort_frame(0x2304, 1, ABORT_LENGTH)  # 4 of 3
+    assert d[(0x2304, 1)] == "abcdefghij"
+    # a segmented upload runs; an expedited download in between ends it
+    assert srv.handle(b"\x40\x04\x23\x01" + bytes(4))[0] == 0x41
+    assert srv.handle(b"\x2f\x00\x18\x02\x07" + bytes(3)) == b"\x60\x00\x18\x02" + bytes(4)
+    assert srv.handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+    assert srv.handle(b"\x40\x04\x23\x01" + bytes(4))[0] == 0x41
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2304, 1, 2))[0] == 0x60  # a segmented one too
+    assert srv.handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
