@@ -412,3 +412,207 @@ def test_reset_communication_restores_the_heartbeat_period() -> None:
     old = sl.drives[0]
     sl.reset(0, node=True)  # reset node: a new drive, which the cycle uses from now on
     assert sl.drives[0] is not old and proc.drives[0] is sl.drives[0] and sl.heartbeat_ms(0) == 700
+
+
+# -- the cia402 process and the protection driven in the test's own thread (issue 26: mutation
+# testing maps only that to the code) ------------------------------------------------------------
+
+def _process(n: int = 2):  # type: ignore[no-untyped-def]
+    """A CanopenSlave of nodes 1..n with its cia402 process; NMT states the test sets."""
+    from plant_py.canopen.slave import CanopenSlave
+    from protocol import HB_PREOP
+
+    sent: list[tuple[int, bytes]] = []
+    nmt = [HB_PREOP] * n
+    sl = CanopenSlave(tuple(range(1, n + 1)), Plant([ChannelParams()] * n), lambda i: nmt[i],
+                      lambda cid, data: sent.append((cid, bytes(data))))
+    return sl, sl.enable_cia402(), sent, nmt
+
+
+def _sdo(sl, i: int, index: int, sub: int, fmt: str, value: int) -> None:  # type: ignore[no-untyped-def]
+    raw = struct.pack("<" + fmt, value)
+    sent: list[bytes] = []
+    send, sl._send = sl._send, lambda cid, data: sent.append(bytes(data))
+    try:
+        sl.on_sdo(i, struct.pack("<BHB", 0x23 | ((4 - len(raw)) << 2), index, sub) + raw.ljust(4, b"\0"))
+    finally:
+        sl._send = send
+    assert sent and sent[0][0] == 0x60, f"0x{index:04X}:{sub} refused: {sent[0].hex()}"
+
+
+def _enable(sl, i: int, mode: int = od.MODE_VOLTAGE) -> None:  # type: ignore[no-untyped-def]
+    _sdo(sl, i, 0x6060, 0, "b", mode)
+    for cw in (0x06, 0x07, 0x0F):
+        _sdo(sl, i, 0x6040, 0, "H", cw)
+    assert sl.drives[i].state == ENABLED
+
+
+def test_consumer_heartbeat_of_a_named_node_and_its_time_in_ms() -> None:
+    """CiA 301 0x1016 sub 1 = node << 16 | time (ms): the drive watches that node's heartbeat
+    (0x700 + node) and faults (EMCY 0x8130, 0x603F) once more than the time has passed since the
+    last one; at the time itself it does not."""
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(1)
+    _sdo(sl, 0, 0x1016, 1, "I", (5 << 16) | 1000)
+    assert 0x705 in proc.rx and proc.rx[0x705] == (0, None)
+    nmt[0] = HB_OPERATIONAL
+    _enable(sl, 0)
+    proc.on_frame(0x705, b"\x05", 0.0, 10.0)
+    proc.poll(10.9995)
+    assert sl.drives[0].state == ENABLED
+    proc.on_frame(0x705, b"\x05", 0.0, 10.9)  # a heartbeat in time: watched from then on
+    proc.poll(11.8995)
+    assert sl.drives[0].state == ENABLED and not sent
+    proc.poll(11.9005)
+    assert sl.drives[0].state != ENABLED and sl.drives[0].error_code == EC_HEARTBEAT
+    assert sent == [(0x81, struct.pack("<HBIx", EC_HEARTBEAT, 0x11, 0))]
+
+
+def test_max_motor_speed_is_in_rpm() -> None:
+    """0x6080 (rpm): a speed just above it in either direction faults with 0x8400, just below
+    does not."""
+    from plant_py.protection import RPM
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(2)
+    for i in (0, 1):
+        _sdo(sl, i, 0x6080, 0, "I", 3000)
+    assert proc.prot.overspeed_rad_s == [3000 * RPM] * 2
+    nmt[:] = [HB_OPERATIONAL] * 2
+    for i in (0, 1):
+        _enable(sl, i)
+    w = 3000 * 2 * 3.141592653589793 / 60
+    sl.plant.states[0].w_rad_s, sl.plant.states[1].w_rad_s = -w * 1.001, w * 0.999
+    proc.on_sync(1, [0.0, 0.0])
+    assert sl.drives[0].error_code == EC_OVERSPEED and sl.drives[1].state == ENABLED
+
+
+def test_remapped_rpdo_cob_id_is_no_longer_consumed() -> None:
+    """After an RPDO is made invalid (0x1400 sub 1 bit 31) or moved to another COB-ID, the drive
+    consumes only the new one; the other channel's RPDOs stay."""
+    sl, proc, sent, nmt = _process(2)
+    assert {0x201, 0x202} <= set(proc.rx)
+    _sdo(sl, 0, 0x1400, 1, "I", 0x80000201)
+    assert 0x201 not in proc.rx and proc.rx[0x202][0] == 1
+    _sdo(sl, 0, 0x1400, 1, "I", 0x251)
+    assert proc.rx[0x251][0] == 0 and 0x201 not in proc.rx and 0x202 in proc.rx
+    _sdo(sl, 0, 0x1016, 1, "I", (0x7E << 16) | 500)
+    assert proc.rx[0x77E] == (0, None)
+    _sdo(sl, 0, 0x1016, 1, "I", 0)
+    assert 0x77E not in proc.rx
+
+
+def test_channels_outside_operational_get_no_input_and_no_inner_loop() -> None:
+    """At a SYNC a channel whose node is not operational gets 0 V and its inner loop holds; the
+    channels after it are served as usual (node 2 operational, enabled, 0x2010 = 5000 mV)."""
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(3)
+    nmt[1] = HB_OPERATIONAL
+    _enable(sl, 1)
+    _sdo(sl, 1, od.VOLTAGE_TARGET, 0, "i", 5000)
+    applied = [9.0, 9.0, 9.0]
+    proc.on_sync(1, applied)
+    assert applied == [0.0, 5.0, 0.0]
+    assert [lp.kind for lp in proc.loops.loops] == ["hold"] * 3 and sl.plant.inner is None
+    assert proc.sync_n == 1
+    proc.on_sync(2, applied)
+    proc.on_sync(3, applied)
+    assert proc.sync_n == 3  # counts SYNCs up, as the C path (plant_c/plant402.c) that loads it does
+
+
+def test_rig_status_bits_and_velocity_actual_in_the_sample() -> None:
+    """0x2100:2 carries the lower-stop and fault bits; 0x606C is 0 while w is not finite."""
+    from protocol import FB_FAULT, FB_LOWER_STOP, FB_UPPER_STOP
+
+    sl, proc, sent, nmt = _process(2)
+    d0, d1 = sl.dicts
+    sl.plant.states[0].at_stop = -1
+    sl.drives[1].fault(0x8400)
+    sl.drives[1].tick()
+    proc.sample(0, d0, 7, 0)
+    proc.sample(1, d1, 7, 0)
+    assert d0[(0x2100, 2)] == FB_LOWER_STOP and d0[(0x2100, 3)] == 7
+    assert d1[(0x2100, 2)] == FB_FAULT and d1[(0x603F, 0)] == 0x8400
+    sl.plant.states[0].at_stop = 1
+    proc.sample(0, d0, 8, 0)
+    assert d0[(0x2100, 2)] == FB_UPPER_STOP
+    for w in (float("inf"), float("-inf"), float("nan")):
+        sl.plant.states[0].w_rad_s = w
+        proc.sample(0, d0, 9, 0)
+        assert d0[(0x606C, 0)] == 0
+    sl.plant.states[0].w_rad_s = 2.0
+    proc.sample(0, d0, 10, 0)
+    assert d0[(0x606C, 0)] == round(2.0 * ChannelParams().counts_per_rev / (2 * 3.141592653589793))
+
+
+def test_reserved_transmission_type_241_is_never_sent() -> None:
+    """CiA 301: TPDO transmission types 241..251 are reserved: no synchronous transmission."""
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(1)
+    sl.dicts[0].set_local(0x1800, 2, 241)
+    proc.reconfigure(0)
+    nmt[0] = HB_OPERATIONAL
+    applied = [0.0]
+    for k in range(1, 484):
+        proc.on_sync(k, applied)
+    assert not any(cid == 0x181 for cid, _ in sent)
+    assert any(cid == 0x281 for cid, _ in sent)  # the others still go out
+
+
+def test_process_counters_start_at_zero_and_count_every_emcy() -> None:
+    from plant_py.canopen.cia402 import FAULT_REACTION
+
+    sl, proc, sent, nmt = _process(1)
+    assert set(proc.stats.values()) == {0}
+    proc.fault(0, EC_END_STOP)
+    assert sl.drives[0].state == FAULT_REACTION and sl.drives[0].error_code == EC_END_STOP
+    sl.drives[0].tick()
+    sl.drives[0].controlword(0x80)
+    proc.fault(0, EC_OVERSPEED)
+    assert proc.stats["emcy"] == 2 and len(sent) == 2
+    assert proc.faults == {hex(EC_END_STOP): 1, hex(EC_OVERSPEED): 1}
+
+
+def test_protection_starts_with_every_check_off() -> None:
+    """A fresh Protection watches nothing: a deadline of 0 is off, and a deadline runs only once
+    its first RPDO has arrived; a consumer heartbeat needs both a node and a time."""
+    p = Protection(2)
+    p.rpdo_seen(0, 0.0)
+    assert p.check_sync(0, 1e3, 0.0, 0) is None  # timeout 0: off
+    p.rpdo_timeout_s[1] = 0.1
+    assert p.check_sync(1, 1e3, 0.0, 0) is None  # no RPDO yet: not armed
+    p.hb_timeout_s[0] = 0.5  # a time without a node
+    p.heartbeat_seen(1, 0.0)
+    p.heartbeat_seen(0, 0.0)
+    assert p.check_wall(0, 10.0) is None
+    p.hb_timeout_s[0], p.hb_node[1] = 0.0, 1  # a node without a time
+    assert p.check_wall(1, 10.0) is None
+
+
+def test_protection_deadline_once_per_loss_and_end_stop_on_reaching_it() -> None:
+    p = Protection(1)
+    p.rpdo_timeout_s[0] = 0.1
+    p.rpdo_seen(0, 1.0)
+    assert p.check_sync(0, 1.05, 0.0, 0) is None
+    assert p.check_sync(0, 1.2, 0.0, 0) == EC_RPDO_TIMEOUT
+    assert p.check_sync(0, 1.3, 0.0, 0) is None  # reported once
+    p.rpdo_seen(0, 1.3)
+    assert p.check_sync(0, 1.5, 0.0, 0) == EC_RPDO_TIMEOUT  # re-armed by the RPDO
+    q = Protection(1)
+    assert [q.check_sync(0, 0.0, 0.0, s) for s in (0, 1, 1, 0, 0, -1, -1, 0)] == \
+        [None, EC_END_STOP, None, None, None, EC_END_STOP, None, None]
+
+
+def test_protection_heartbeat_watched_later_by_a_second_drive() -> None:
+    """Drive 1 watches node 5 and sees its heartbeat; drive 0 is set to watch node 5 afterwards:
+    when node 5 falls silent both fault, once each."""
+    p = Protection(2)
+    p.hb_node[1], p.hb_timeout_s[1] = 5, 0.5
+    p.heartbeat_seen(5, 0.0)
+    p.hb_node[0], p.hb_timeout_s[0] = 5, 0.5
+    assert [p.check_wall(i, 0.4) for i in (0, 1)] == [None, None]
+    assert [p.check_wall(i, 0.6) for i in (0, 1)] == [EC_HEARTBEAT, EC_HEARTBEAT]
+    assert [p.check_wall(i, 0.7) for i in (0, 1)] == [None, None]
