@@ -77,7 +77,8 @@ def test_python_canopen_master_with_the_c_path() -> None:
     channel = f"c402-{uuid.uuid4().hex}"
     bus = _PairBus()
     node = PlantNode.from_config(bus, PlantConfig(), (1,), raw=True, plant_core="c",  # type: ignore[arg-type]
-                                 profile="cia402", mode="lockstep")
+                                 profile="cia402", mode="lockstep",
+                                 heartbeat_s=0.1)  # the master's wait for the first heartbeat: short
     assert isinstance(node.core, core402.Cia402Core)
     stop = threading.Event()
     server = threading.Thread(target=node.run, args=(stop,), daemon=True)
@@ -87,6 +88,10 @@ def test_python_canopen_master_with_the_c_path() -> None:
     server.start()
     try:
         n = _node402(network)
+        # python-canopen's reset_from_fault always waits this long before it leaves fault (its own
+        # FIXME: the rising edge of bit 7 comes only with the transitions after the wait); the
+        # VM's SLOW is for a slow guest, natively 0.2 s is plenty
+        n.TIMEOUT_RESET_FAULT = 0.2
         n.nmt.wait_for_heartbeat(timeout=10)
         _remap(n)
         n.setup_402_state_machine(read_pdos=True)
@@ -99,8 +104,10 @@ def test_python_canopen_master_with_the_c_path() -> None:
         n.state = "OPERATION ENABLED"
         p0 = tpdo[0x6064].raw
         rpdo[0x6071].raw = 100
-        time.sleep(1.5)
-        tpdo.wait_for_reception(SLOW)
+        # until the motor has moved and C has run 20 cycles (not a fixed sleep: as soon as it is so)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not (tpdo[0x6064].raw - p0 > 100 and node.core.c_syncs > 20):
+            tpdo.wait_for_reception(SLOW)
         assert tpdo[0x6064].raw - p0 > 100
         c_before = node.core.c_syncs
         assert c_before > 20  # C ran the cycle in operation enabled
@@ -115,8 +122,11 @@ def test_python_canopen_master_with_the_c_path() -> None:
         rpdo.start(0.02)
         n.reset_from_fault()
         assert n.state == "OPERATION ENABLED"
-        time.sleep(0.5)
-        assert node.core.c_syncs > c_before + 5  # back in C after the fault reset
+        c_reset = node.core.c_syncs
+        deadline = time.monotonic() + 10
+        while node.core.c_syncs <= c_reset + 5 and time.monotonic() < deadline:
+            tpdo.wait_for_reception(SLOW)
+        assert node.core.c_syncs > c_reset + 5  # back in C after the fault reset
         n.state = "SWITCH ON DISABLED"
         rpdo.stop()
         network.sync.stop()
