@@ -701,3 +701,96 @@ def test_transfer_aborts_at_a_sub_index_name_it() -> None:
     assert srv.handle(b"\x40\x04\x23\x01" + bytes(4))[0] == 0x41
     assert srv.handle(struct.pack("<BHBI", 0x21, 0x2304, 1, 2))[0] == 0x60  # a segmented one too
     assert srv.handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+
+
+def test_can_error_states_give_the_cia301_emcys() -> None:
+    """docs/bus.md "Error states", in the test's thread: error passive -> EMCY 0x8120 with 0x1001
+    bits 0 and 4 and the code in 0x1003 (once per passive period); error active again -> bit 4
+    cleared and, nothing else left, EMCY 0x0000 with register 0; a warning is counted only; an
+    error frame whose data[0] names a node concerns that drive only; bus-off sets bit 4 and sends
+    nothing (and no passive EMCY while off); the restart gives 0x8140 then the reset EMCY; another
+    error bit still set keeps the register and sends no reset; an invalid EMCY COB-ID sends nothing."""
+    from plant_py.canopen.errstate import (
+        CAN_ERR_BUSOFF,
+        CAN_ERR_CRTL,
+        CAN_ERR_RESTARTED,
+        CRTL_ACTIVE,
+        CRTL_RX_PASSIVE,
+        CRTL_RX_WARNING,
+        CRTL_TX_PASSIVE,
+        CRTL_TX_WARNING,
+        CanErrorState,
+    )
+
+    dicts = [NodeDict(1), NodeDict(2)]
+    sent: list[tuple[int, bytes]] = []
+    es = CanErrorState(dicts, lambda cid, data: sent.append((cid, bytes(data))))
+
+    def frame(can_id: int, ctrl: int = 0, owner: int = 0) -> list[tuple[int, int, int]]:
+        sent.clear()
+        es.on_error_frame(can_id, bytes([owner, ctrl]) + bytes(6))
+        return [(cid, *struct.unpack("<HBIx", data)[:2]) for cid, data in sent]
+
+    emcy = [(0x81, 0x8120, 0x11), (0x82, 0x8120, 0x11)]
+    assert frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE) == emcy
+    assert [d[(0x1001, 0)] for d in dicts] == [0x11, 0x11]
+    assert [(d[(0x1003, 0)], d[(0x1003, 1)]) for d in dicts] == [(1, 0x8120)] * 2
+    assert frame(CAN_ERR_CRTL, CRTL_RX_PASSIVE) == []  # still passive: once
+    assert frame(CAN_ERR_CRTL, CRTL_TX_WARNING) == [] and frame(CAN_ERR_CRTL, CRTL_RX_WARNING) == []
+    assert es.stats["warnings"] == 4  # two frames, each concerning both drives
+    assert frame(CAN_ERR_CRTL, CRTL_ACTIVE) == [(0x81, 0, 0), (0x82, 0, 0)]
+    assert [d[(0x1001, 0)] for d in dicts] == [0, 0] and es.passive == [False, False]
+    assert frame(CAN_ERR_CRTL, CRTL_ACTIVE) == []  # active already
+    assert frame(CAN_ERR_CRTL, CRTL_RX_PASSIVE, owner=2) == [(0x82, 0x8120, 0x11)]
+    assert es.passive == [False, True]
+    assert frame(CAN_ERR_BUSOFF, owner=1) == [] and es.busoff == [True, False]
+    assert dicts[0][(0x1001, 0)] == 0x11
+    assert frame(CAN_ERR_BUSOFF, owner=1) == [] and es.stats["busoffs"] == 1
+    assert frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE, owner=1) == []  # off: no passive EMCY
+    assert frame(CAN_ERR_RESTARTED, owner=1) == [(0x81, 0x8140, 0x11), (0x81, 0, 0)]
+    assert dicts[0][(0x1001, 0)] == 0 and es.busoff == [False, False] and es.passive == [False, True]
+    assert [dicts[0][(0x1003, s)] for s in (0, 1, 2)] == [2, 0x8140, 0x8120]
+    assert frame(CAN_ERR_RESTARTED, owner=1) == []  # not off: nothing to recover from
+    dicts[1].set_local(0x1001, 0, 0x11 | 0x20)  # a device profile error besides
+    assert frame(CAN_ERR_CRTL, CRTL_ACTIVE, owner=2) == []
+    assert dicts[1][(0x1001, 0)] == 0x21
+    dicts[0].set_local(0x1014, 0, 0x80000081)
+    assert frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE, owner=1) == [] and es.passive[0]
+    assert dicts[0][(0x1001, 0)] == 0x11 and dicts[0][(0x1003, 1)] == 0x8120
+    assert es.stats == {"error_frames": 14, "warnings": 4, "passives": 4, "busoffs": 1, "restarts": 1,
+                        "emcy_sent": 7}
+    for _ in range(9):  # the history keeps the newest 8
+        es.passive[0] = False
+        frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE, owner=1)
+    assert dicts[0][(0x1003, 0)] == 8 and [dicts[0][(0x1003, s)] for s in range(1, 9)] == [0x8120] * 8
+
+
+def test_plant_object_writes_stage_the_changes_they_mean() -> None:
+    """docs/plant.md "Live loads": an accepted write of 0x2300 stages its ChannelParams change for
+    the channel; T_S or T_R stage both (T_R <= T_S holds at each step), scaled by the friction change
+    (sub 7, per mille; 1000 leaves them as written); the apply-at time (sub 8) alone stages nothing."""
+    from plant_py.canopen.slave import CanopenSlave
+
+    staged: list[tuple[int, dict[str, float], float]] = []
+    sl = CanopenSlave((1, 2), Plant([ChannelParams()] * 2), lambda i: HB_PREOP, lambda cid, data: None,
+                      stage=lambda i, ch, t: staged.append((i, dict(ch), t)))
+    P = od.PLANT_PARAMS
+    srv = sl.servers[1]
+    assert _seg_ok(_real(srv, P, 8, 2.5))  # apply at t = 2.5 s: nothing yet
+    assert staged == []
+    assert _seg_ok(_real(srv, P, 1, 5e-3))
+    assert staged == [(1, {"J_kgm2": 5e-3}, 2.5)]
+    ts, tr = float(sl.dicts[1][(P, 4)]), float(sl.dicts[1][(P, 5)])
+    assert _seg_ok(_real(srv, P, 5, tr / 2))
+    assert staged[-1] == (1, {"Ts_Nm": ts, "Tr_Nm": tr / 2}, 2.5)
+    assert _ok(_write(srv, P, 7, 500, 2))  # friction at half
+    assert staged[-1] == (1, {"Ts_Nm": ts * 0.5, "Tr_Nm": tr / 2 * 0.5}, 2.5)
+    assert _seg_ok(_real(srv, P, 4, 0.3))
+    assert staged[-1] == (1, {"Ts_Nm": 0.3 * 0.5, "Tr_Nm": tr / 2 * 0.5}, 2.5)
+    assert _seg_ok(_real(srv, P, 6, -0.75))
+    assert staged[-1] == (1, {"load_Nm": -0.75}, 2.5)
+    assert _ok(_write(srv, P, 7, 1000, 2))
+    assert staged[-1] == (1, {"Ts_Nm": 0.3, "Tr_Nm": tr / 2}, 2.5)
+    assert all(i == 1 for i, _, _ in staged) and len(staged) == 6
+    sl.reset(1, node=True)  # the objects describe the plant again
+    assert float(sl.dicts[1][(P, 1)]) == ChannelParams().J_kgm2 and int(sl.dicts[1][(P, 7)]) == 1000

@@ -82,3 +82,39 @@ def test_events_apply_at_their_time_to_every_listed_channel() -> None:
     assert ev.next_t_s == 1.0 and not ev.due_at(0.999) and ev.due_at(1.0)  # due exactly at its time
     assert ev.apply_due(plant) == 0  # the plant is still at t = 0
     assert ev.pending
+
+
+def test_added_events_go_after_pending_ones_of_their_time_and_sdo_writes_merge() -> None:
+    """EventSchedule.add (the SDO writes of 0x2300): an event goes after the pending ones of the
+    same or an earlier time and before later ones; an "sdo" event of the same channels and time
+    still pending takes the new changes (one cycle's writes apply as one event); a scenario
+    event, other channels or another time do not merge; an applied event is never merged into."""
+    from plant_py import ChannelParams, Plant
+    from plant_py.config import TIME_TOL_S, PlantEvent
+    from plant_py.faults import EventSchedule
+
+    a, b = PlantEvent(1.0, (1,), {"load_Nm": 0.1}), PlantEvent(2.0, (1,), {"load_Nm": 0.2})
+    ev = EventSchedule([b, a])
+    s1 = PlantEvent(1.0, (1,), {"J_kgm2": 5e-3}, source="sdo")
+    ev.add(s1)
+    assert ev.events == [a, s1, b]
+    ev.add(PlantEvent(1.0, (1,), {"ks_Nm_rad": 0.5}, source="sdo"))  # same time and channels: merged
+    assert len(ev.events) == 3 and s1.changes == {"J_kgm2": 5e-3, "ks_Nm_rad": 0.5}
+    s2 = PlantEvent(1.0, (2,), {"J_kgm2": 6e-3}, source="sdo")  # other channel: its own
+    s3 = PlantEvent(1.5, (1,), {"J_kgm2": 7e-3}, source="sdo")  # other time: its own
+    s4 = PlantEvent(1.0, (1,), {"load_Nm": 0.3})  # a scenario event: its own, after the others
+    s0 = PlantEvent(0.5, (1,), {"load_Nm": 0.05}, source="sdo")
+    for e in (s2, s3, s4, s0):
+        ev.add(e)
+    assert ev.events == [s0, a, s1, s2, s4, s3, b]
+    plant = Plant([ChannelParams()] * 2)
+    plant.t_s = 1.0
+    assert ev.apply_due(plant) == 5 and ev.applied == {"scenario": 2, "sdo": 3}
+    assert plant.params[0].J_kgm2 == 5e-3 and plant.params[1].J_kgm2 == 6e-3
+    assert plant.params[0].load_Nm == 0.3 and plant.params[0].ks_Nm_rad == 0.5
+    late = PlantEvent(1.0, (1,), {"J_kgm2": 8e-3}, source="sdo")  # s1 is applied: not merged into
+    ev.add(late)
+    assert ev.events[ev._next] is late and s1.changes == {"J_kgm2": 5e-3, "ks_Nm_rad": 0.5}
+    # due within the float noise of plant time, inclusive at the tolerance itself
+    one = EventSchedule([PlantEvent(0.5 + TIME_TOL_S, (1,), {"load_Nm": 0.1})])
+    assert one.due_at(0.5) and not one.due_at(0.5 - TIME_TOL_S)
