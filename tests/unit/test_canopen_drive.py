@@ -616,3 +616,34 @@ def test_protection_heartbeat_watched_later_by_a_second_drive() -> None:
     assert [p.check_wall(i, 0.4) for i in (0, 1)] == [None, None]
     assert [p.check_wall(i, 0.6) for i in (0, 1)] == [EC_HEARTBEAT, EC_HEARTBEAT]
     assert [p.check_wall(i, 0.7) for i in (0, 1)] == [None, None]
+
+
+def test_rpdo_values_at_the_objects_limits_are_accepted() -> None:
+    """CiA 301: an RPDO value outside its object's range rejects the PDO; the limits themselves
+    are in range (0x2000:1, -200000..200000 mV)."""
+    from plant_py.canopen.objdict import NodeDict
+    from plant_py.canopen.pdo import compile_pdo, decode
+
+    d = NodeDict(1)
+    p = compile_pdo(d, 0x1400)
+    assert p is not None and p.keys[0] == (od.RIG_COMMAND, 1)
+    for v, ok in ((200000, True), (200001, False), (-200000, True), (-200001, False)):
+        d.set_local(od.RIG_COMMAND, 1, 7)
+        assert decode(d, p, struct.pack("<iBB", v, 0, 0)) is ok, v
+        assert d[(od.RIG_COMMAND, 1)] == (v if ok else 7)
+
+
+def test_reset_node_gives_the_process_the_new_drive() -> None:
+    """NMT reset node in the cia402 profile: the process drives the channel's new drive (switch on
+    disabled) from then on; the SYNC after it runs."""
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(2)
+    nmt[:] = [HB_OPERATIONAL] * 2
+    _enable(sl, 0)
+    old = sl.drives[0]
+    sl.reset(0, node=True)
+    assert proc.drives[0] is sl.drives[0] is not old and sl.drives[0].state == SWITCH_ON_DISABLED
+    applied = [1.0, 1.0]
+    proc.on_sync(1, applied)
+    assert applied == [0.0, 0.0] and sl.dicts[0][(0x6041, 0)] == sl.drives[0].statusword
