@@ -794,3 +794,48 @@ def test_plant_object_writes_stage_the_changes_they_mean() -> None:
     assert all(i == 1 for i, _, _ in staged) and len(staged) == 6
     sl.reset(1, node=True)  # the objects describe the plant again
     assert float(sl.dicts[1][(P, 1)]) == ChannelParams().J_kgm2 and int(sl.dicts[1][(P, 7)]) == 1000
+
+
+def test_can_error_frames_short_or_of_other_classes_and_repeated_bus_off() -> None:
+    """An error frame shorter than 2 bytes carries no controller status (nothing read past its
+    end); data[1] is the controller status only for the CAN_ERR_CRTL class; every bus-off and
+    restart counts; the EMCY is code, register and 5 zero bytes (CiA 301)."""
+    from plant_py.canopen.errstate import (
+        CAN_ERR_BUSOFF,
+        CAN_ERR_CRTL,
+        CAN_ERR_RESTARTED,
+        CRTL_TX_PASSIVE,
+        CanErrorState,
+    )
+
+    dicts = [NodeDict(1)]
+    sent: list[tuple[int, bytes]] = []
+    es = CanErrorState(dicts, lambda cid, data: sent.append((cid, bytes(data))))
+    for data in (b"", b"\x01", b"\x00"):
+        es.on_error_frame(CAN_ERR_CRTL, data)
+    assert sent == [] and es.passive == [False]
+    es.on_error_frame(CAN_ERR_CRTL, bytes([0, CRTL_TX_PASSIVE]))  # 2 bytes: the status is there
+    assert sent == [(0x81, b"\x20\x81\x11" + bytes(5))]
+    sent.clear()
+    es.passive[0] = False
+    es.on_error_frame(0x008, bytes([0, CRTL_TX_PASSIVE]) + bytes(6))  # CAN_ERR_PROT: no CRTL status
+    assert sent == [] and es.passive == [False]
+    for _ in range(2):
+        es.on_error_frame(CAN_ERR_BUSOFF, b"")
+        es.on_error_frame(CAN_ERR_RESTARTED, b"")
+    assert es.stats["busoffs"] == 2 and es.stats["restarts"] == 2
+    assert sent[-2:] == [(0x81, b"\x40\x81\x11" + bytes(5)), (0x81, bytes(8))]
+
+
+def test_raising_a_pdo_count_over_an_unmapped_slot_aborts_at_sub_0() -> None:
+    """CiA 301: writing a mapping count checks every entry it takes in; a slot never mapped (0)
+    is no mappable object: 0x06040041 at the count's own index and sub 0, nothing changed."""
+    d = NodeDict(1)
+    srv = SdoServer(d)
+    assert _ok(_write(srv, 0x1800, 1, 0x80000181))
+    n = int(d[(0x1A00, 0)])
+    assert _ok(_write(srv, 0x1A00, 0, 0, 1))
+    assert int(d[(0x1A00, n + 1)]) == 0
+    assert _write(srv, 0x1A00, 0, n + 1, 1) == abort_frame(0x1A00, 0, ABORT_NOT_MAPPABLE)
+    assert d[(0x1A00, 0)] == 0
+    assert _ok(_write(srv, 0x1A00, 0, n, 1))
