@@ -647,3 +647,77 @@ def test_reset_node_gives_the_process_the_new_drive() -> None:
     applied = [1.0, 1.0]
     proc.on_sync(1, applied)
     assert applied == [0.0, 0.0] and sl.dicts[0][(0x6041, 0)] == sl.drives[0].statusword
+
+
+def test_a_new_f_in_torque_mode_keeps_only_its_kd_share_and_voltage_mode_gets_it_whole() -> None:
+    """docs/plant.md "Torque mode": while the current loop runs (CST) the plant's damping is the
+    kD share of f; an event that sets a new f in that mode leaves the kD share of the new f in the
+    plant and the whole new f for the voltage mode (0x2300:3); back in voltage mode the plant has
+    the whole f again. Outside operation enabled the torque actual 0x6077 is 0."""
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(2)
+    nmt[:] = [HB_OPERATIONAL] * 2
+    f0 = ChannelParams().f_Nms_rad
+    _enable(sl, 0, od.MODE_CST)
+    _sdo(sl, 0, 0x6071, 0, "h", 300)
+    applied = [0.0, 0.0]
+    proc.on_sync(1, applied)
+    assert sl.plant.params[0].f_Nms_rad == torque_mode_f(f0) and sl.plant.params[1].f_Nms_rad == f0
+    assert sl.dicts[0][(0x6077, 0)] == 300
+    sl.plant.set_params(0, f_Nms_rad=0.05)  # a scenario's event: the physical plant's new f
+    proc.on_sync(2, applied)
+    assert sl.plant.params[0].f_Nms_rad == torque_mode_f(0.05) and proc.voltage_f(0) == 0.05
+    assert sl.plant.params[1].f_Nms_rad == f0
+    proc.on_sync(3, applied)  # no new event: unchanged
+    assert sl.plant.params[0].f_Nms_rad == torque_mode_f(0.05)
+    _sdo(sl, 0, 0x6060, 0, "b", od.MODE_VOLTAGE)
+    proc.on_sync(4, applied)
+    assert sl.plant.params[0].f_Nms_rad == 0.05 and proc.voltage_f(0) == 0.05
+    _sdo(sl, 0, 0x6060, 0, "b", od.MODE_CST)
+    proc.on_sync(5, applied)
+    assert sl.plant.params[0].f_Nms_rad == torque_mode_f(0.05)
+    _sdo(sl, 0, 0x6040, 0, "H", 0x06)  # shutdown: no torque
+    proc.on_sync(6, applied)
+    assert applied[0] == 0.0 and sl.dicts[0][(0x6077, 0)] == 0
+
+
+def test_mode_written_by_rpdo_switches_the_motor_input() -> None:
+    """0x6060 is PDO-mappable: an RPDO carrying mode 10 (CST) and a target torque puts the drive
+    in torque mode at the next SYNC (0x6071 per mille of 0x6076 through kT/ra)."""
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(1)
+    _sdo(sl, 0, 0x1400, 1, "I", 0x80000201)
+    _sdo(sl, 0, 0x1600, 0, "B", 0)
+    _sdo(sl, 0, 0x1600, 1, "I", od.mapping(0x6060, 0, 8))
+    _sdo(sl, 0, 0x1600, 2, "I", od.mapping(0x6071, 0, 16))
+    _sdo(sl, 0, 0x1600, 0, "B", 2)
+    _sdo(sl, 0, 0x1400, 1, "I", 0x201)
+    nmt[0] = HB_OPERATIONAL
+    _enable(sl, 0)  # voltage mode
+    proc.on_frame(0x201, struct.pack("<bh", od.MODE_CST, 200), 0.0, 0.0)
+    applied = [0.0]
+    proc.on_sync(1, applied)
+    rated_Nm = int(sl.dicts[0][(0x6076, 0)]) * 1e-3
+    assert applied[0] == 200 * 1e-3 * rated_Nm / ChannelParams().kt_ra_Nm_V
+    assert sl.plant.params[0].f_Nms_rad == torque_mode_f(ChannelParams().f_Nms_rad)
+
+
+def test_csv_torque_actual_is_per_mille_of_rated_torque() -> None:
+    """CSV (mode 9): 0x6077 torque actual = the current loop's torque in per mille of 0x6076."""
+    from protocol import HB_OPERATIONAL
+
+    sl, proc, sent, nmt = _process(1)
+    nmt[0] = HB_OPERATIONAL
+    _enable(sl, 0, od.MODE_CSV)
+    _sdo(sl, 0, od.VELOCITY_LOOP, 1, "I", 5000)  # kp 5 Nm s/rad: saturates at the max torque
+    _sdo(sl, 0, 0x60FF, 0, "i", 60000)  # 100 turns per second: far from it after one cycle
+    applied = [0.0]
+    proc.on_sync(1, applied)
+    sl.plant.step(0.02, applied)
+    proc.on_sync(2, applied)
+    rated_Nm = int(sl.dicts[0][(0x6076, 0)]) * 1e-3
+    t_Nm = proc.loops.loops[0].torque_Nm
+    assert t_Nm > 0
+    assert sl.dicts[0][(0x6077, 0)] == round(1000 * t_Nm / rated_Nm) == int(sl.dicts[0][(0x6072, 0)])

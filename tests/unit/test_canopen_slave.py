@@ -839,3 +839,20 @@ def test_raising_a_pdo_count_over_an_unmapped_slot_aborts_at_sub_0() -> None:
     assert _write(srv, 0x1A00, 0, n + 1, 1) == abort_frame(0x1A00, 0, ABORT_NOT_MAPPABLE)
     assert d[(0x1A00, 0)] == 0
     assert _ok(_write(srv, 0x1A00, 0, n, 1))
+
+
+def test_error_history_is_cleared_by_writing_0_only() -> None:
+    """CiA 301 0x1003: writing 0 to sub 0 clears the whole history (subs 1..8); any other value is
+    refused with 0x06090030; the standard error fields themselves are read-only."""
+    d = NodeDict(1)
+    for s in range(1, 9):
+        d.set_local(0x1003, s, 0x8100 + s)
+    d.set_local(0x1003, 0, 8)
+    srv = SdoServer(d)
+    for v in (1, 8):
+        assert _write(srv, 0x1003, 0, v, 1) == abort_frame(0x1003, 0, ABORT_VALUE)
+    assert [d[(0x1003, s)] for s in range(9)] == [8] + [0x8100 + s for s in range(1, 9)]
+    assert _write(srv, 0x1003, 1, 0) == abort_frame(0x1003, 1, ABORT_READ_ONLY)
+    assert _ok(_write(srv, 0x1003, 0, 0, 1))
+    assert [d[(0x1003, s)] for s in range(9)] == [0] * 9
+    assert [d.read(0x1003, s) for s in (1, 8)] == [bytes(4)] * 2
