@@ -856,3 +856,68 @@ def test_error_history_is_cleared_by_writing_0_only() -> None:
     assert _ok(_write(srv, 0x1003, 0, 0, 1))
     assert [d[(0x1003, s)] for s in range(9)] == [0] * 9
     assert [d.read(0x1003, s) for s in (1, 8)] == [bytes(4)] * 2
+
+
+def test_sdo_server_frames_outside_a_transfer_and_client_aborts() -> None:
+    """A frame shorter than 8 bytes is aborted at 0:0; a client abort ends the transfer (its next
+    segment is a command error); an unknown command specifier (block transfer) is aborted with
+    the request's own index and sub; no-object and no-sub aborts name the request's sub."""
+    d = NodeDict(1)
+    _string_object(d, "abcdefghij")
+    srv = SdoServer(d)
+    assert srv.handle(b"\x40\x00") == abort_frame(0, 0, ABORT_COMMAND)
+    assert srv.handle(b"\x40\x01\x23\x00" + bytes(4))[0] == 0x41
+    assert srv.handle(b"\x80\x01\x23\x00" + bytes(4)) is None  # client abort
+    assert srv.handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2301, 0, 9))[0] == 0x60
+    assert srv.handle(b"\x80\x01\x23\x00" + bytes(4)) is None
+    assert srv.handle(b"\x00" + b"abcdefg") == abort_frame(0, 0, ABORT_COMMAND)
+    # block download and block upload
+    assert srv.handle(b"\xc0\x18\x10\x02" + bytes(4)) == abort_frame(0x1018, 2, ABORT_COMMAND)
+    assert srv.handle(b"\xa0\x18\x10\x03" + bytes(4)) == abort_frame(0x1018, 3, ABORT_COMMAND)
+    assert srv.handle(b"\x40\x34\x12\x05" + bytes(4)) == abort_frame(0x1234, 5, ABORT_NO_OBJECT)
+    assert srv.handle(b"\x40\x18\x10\x09" + bytes(4)) == abort_frame(0x1018, 9, ABORT_NO_SUB)
+    assert _write(srv, 0x1018, 9, 1) == abort_frame(0x1018, 9, ABORT_NO_SUB)
+
+
+def test_drive_counts_each_transition() -> None:
+    dr = _drive_in(cia402.ENABLED)  # power-up, 2, 3, 4
+    assert dr.transitions == 4
+    dr.controlword(0x0F)  # no change: not counted
+    assert dr.transitions == 4
+
+
+def test_slave_defaults_and_plant_objects_at_start_and_after_reset() -> None:
+    """The node's heartbeat period is its configured one (1000 ms unless given) on every node;
+    CAN error EMCYs go out through the node's send; 0x2300 describes each channel's plant at start
+    and again after an NMT reset node (friction change 1000, apply-at 0), in the cia402 profile
+    with sub 3 the voltage mode's f even while a torque mode is in the plant."""
+    from plant_py.canopen.errstate import CAN_ERR_CRTL, CRTL_TX_PASSIVE
+    from plant_py.canopen.slave import CanopenSlave
+
+    sl, sent = _bare_slave()
+    assert [sl.heartbeat_ms(i) for i in (0, 1)] == [1000, 1000]  # type: ignore[attr-defined]
+    sl.can_errors.on_error_frame(CAN_ERR_CRTL, bytes([5, CRTL_TX_PASSIVE]))  # type: ignore[attr-defined]
+    assert [cid for cid, _ in sent] == [0x85]
+    P = od.PLANT_PARAMS
+    params = [ChannelParams(), ChannelParams(J_kgm2=6e-3, ks_Nm_rad=0.5, f_Nms_rad=0.03, Ts_Nm=0.4,
+                                             Tr_Nm=0.3, load_Nm=0.1)]
+    sl = CanopenSlave((1, 2), Plant(params), lambda i: HB_PREOP, lambda cid, data: None, heartbeat_ms=700)
+    assert [sl.heartbeat_ms(i) for i in (0, 1)] == [700, 700]
+
+    def plant_objs(i: int) -> list[float]:
+        return [float(sl.dicts[i][(P, s)]) for s in range(1, 9)]
+
+    want = [6e-3, 0.5, 0.03, 0.4, 0.3, 0.1, 1000.0, 0.0]
+    assert plant_objs(1) == want
+    assert _seg_ok(_real(sl.servers[1], P, 8, 2.5)) and _ok(_write(sl.servers[1], P, 7, 500, 2))
+    proc = sl.enable_cia402()
+    sl.dicts[1].set_local(0x6060, 0, od.MODE_CST)
+    proc.motor_input(1, sl.dicts[1])  # the torque mode's kD share goes into the plant
+    assert sl.plant.params[1].f_Nms_rad != 0.03
+    sl.reset(1, node=False)  # reset communication: the plant's objects are refreshed too
+    assert plant_objs(1) == want
+    assert _seg_ok(_real(sl.servers[1], P, 8, 2.5)) and _ok(_write(sl.servers[1], P, 7, 500, 2))
+    sl.reset(1, node=True)
+    assert plant_objs(1) == want and plant_objs(0)[:3] == [ChannelParams().J_kgm2, ChannelParams().ks_Nm_rad,
+                                                           ChannelParams().f_Nms_rad]
