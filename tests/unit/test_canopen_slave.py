@@ -921,3 +921,10 @@ def test_slave_defaults_and_plant_objects_at_start_and_after_reset() -> None:
     sl.reset(1, node=True)
     assert plant_objs(1) == want and plant_objs(0)[:3] == [ChannelParams().J_kgm2, ChannelParams().ks_Nm_rad,
                                                            ChannelParams().f_Nms_rad]
+
+
+def test_a_fresh_server_answers_segments_with_a_command_error() -> None:
+    """Before any transfer an upload or download segment is aborted 0x05040001 at 0:0."""
+    d = NodeDict(1)
+    assert SdoServer(d).handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+    assert SdoServer(d).handle(b"\x00" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
