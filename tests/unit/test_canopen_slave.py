@@ -4,6 +4,7 @@ CiA 402 state machine) on their own (docs/reference.md §8, docs/real-drives.md)
 
 from __future__ import annotations
 
+import math
 import struct
 import threading
 import time
@@ -453,3 +454,477 @@ def test_object_rules_abort_with_the_requests_index_and_sub() -> None:
     assert _ok(_write(srv, 0x1019, 0, 2, 1)) and _ok(_write(srv, 0x1019, 0, 0, 1))
     assert _write(srv, 0x6060, 0, 0x7E, 1) == abort_frame(0x6060, 0, ABORT_VALUE)
     assert _ok(_write(srv, 0x6060, 0, 10, 1))  # cyclic synchronous torque
+
+
+# -- the state machine's commands, the slave's process values and the dictionary's aborts, each
+# checked in the test's own thread (issue 26: mutation testing maps only those to the code) ------
+
+def _drive_in(state: str) -> cia402.Drive402:
+    """A drive brought to ``state`` by the CiA 402 commands a master sends."""
+    dr = cia402.Drive402()
+    dr.power_up()
+    path = {cia402.SWITCH_ON_DISABLED: (), cia402.READY: (0x06,), cia402.SWITCHED_ON: (0x06, 0x07),
+            cia402.ENABLED: (0x06, 0x07, 0x0F), cia402.QUICK_STOP: (0x06, 0x07, 0x0F, 0x02)}[state]
+    for cw in path:
+        dr.controlword(cw)
+    assert dr.state == state
+    return dr
+
+
+def test_controlword_commands_by_the_cia402_bit_patterns() -> None:
+    """CiA 402 device control: disable voltage is bit 1 clear (xxxx xx0x) whatever bits 0, 2, 3
+    say; quick stop is bits 2..1 = 01 (xxxx x01x) whatever bit 0 says; with bit 7 set no command but
+    fault reset is given; in fault reaction active the controlword is not obeyed."""
+    for state in (cia402.READY, cia402.SWITCHED_ON, cia402.ENABLED):
+        for cw in (0x01, 0x05, 0x0D, 0x09):  # bit 1 clear: disable voltage (7, 9, 10)
+            dr = _drive_in(state)
+            dr.controlword(cw)
+            assert dr.state == cia402.SWITCH_ON_DISABLED, (state, hex(cw))
+    for cw in (0x02, 0x03, 0x0B):  # quick stop with bit 0 set or clear
+        dr = _drive_in(cia402.ENABLED)
+        dr.controlword(cw)
+        assert dr.state == cia402.QUICK_STOP and not dr.enabled, hex(cw)
+    for state in (cia402.READY, cia402.SWITCHED_ON):  # quick stop outside operation: 7 / 10
+        dr = _drive_in(state)
+        dr.controlword(0x02)
+        assert dr.state == cia402.SWITCH_ON_DISABLED, state
+    for state in (cia402.SWITCH_ON_DISABLED, cia402.READY, cia402.SWITCHED_ON, cia402.ENABLED):
+        for cw in (0x86, 0x87, 0x8F, 0x80):  # bit 7 set: a fault reset outside fault does nothing
+            dr = _drive_in(state)
+            dr.controlword(cw)
+            assert dr.state == state, (state, hex(cw))
+    dr = _drive_in(cia402.ENABLED)
+    assert dr.fault(0x8400)
+    for cw in (0x06, 0x07, 0x0F, 0x00):
+        dr.controlword(cw)
+        assert dr.state == cia402.FAULT_REACTION, hex(cw)
+
+
+def test_quick_stop_active_leaves_by_enable_or_completes() -> None:
+    """CiA 402 from quick stop active: enable operation goes back to operation enabled (16); quick
+    stop again completes it (torque off at once) into switch on disabled (12); switch on disabled
+    does not enable operation (no transition 4 from there)."""
+    dr = _drive_in(cia402.QUICK_STOP)
+    dr.controlword(0x0F)
+    assert dr.state == cia402.ENABLED and dr.enabled
+    dr = _drive_in(cia402.QUICK_STOP)
+    dr.controlword(0x02)
+    assert dr.state == cia402.SWITCH_ON_DISABLED
+    dr = _drive_in(cia402.SWITCH_ON_DISABLED)
+    dr.controlword(0x0F)
+    assert dr.state == cia402.SWITCH_ON_DISABLED and not dr.enabled
+    assert dr.transitions == 1  # power-up only
+
+
+def _bare_slave(nodes: tuple[int, ...] = (3, 5)) -> tuple[object, list[tuple[int, bytes]]]:
+    from plant_py.canopen.slave import CanopenSlave
+
+    sent: list[tuple[int, bytes]] = []
+    sl = CanopenSlave(nodes, Plant([ChannelParams()] * len(nodes)), lambda i: HB_PREOP,
+                      lambda cid, data: sent.append((cid, bytes(data))))
+    return sl, sent
+
+
+def _sdo_read(sl: object, sent: list[tuple[int, bytes]], i: int, index: int, sub: int) -> bytes:
+    """An expedited upload through CanopenSlave.on_sdo: the response's data bytes (4)."""
+    sent.clear()
+    sl.on_sdo(i, struct.pack("<BHB", 0x40, index, sub) + bytes(4))  # type: ignore[attr-defined]
+    (cid, r), = sent
+    node = sl.nodes[i]  # type: ignore[attr-defined]
+    assert cid == 0x580 + node and r[0] & 0xE3 == 0x43 and r[1:4] == struct.pack("<HB", index, sub), r.hex()
+    return r[4:8]
+
+
+def test_sdo_upload_of_process_values_reads_the_plant_now() -> None:
+    """docs/reference.md §8: an SDO upload of a process value gives the plant's value at that
+    moment: 0x6041 statusword and 0x603F error code of the drive, 0x6064 and 0x2100:1 the encoder
+    counts (INTEGER32, wrapped), 0x606C counts/s (round(w cpr / 2 pi), 0 when w is not finite),
+    0x2200:1/2 the shaft's w and dw/dt (REAL32); every channel its own."""
+    sl, sent = _bare_slave()
+    plant = sl.plant  # type: ignore[attr-defined]
+    cpr = plant.params[1].counts_per_rev
+    st = plant.states[1]
+    st.theta_rad = 3.25 * 2 * math.pi  # 3.25 turns
+    st.w_rad_s, st.accel_rad_s2 = -12.5, 40.25
+    counts = plant.counts()[1]
+    assert counts == math.floor(3.25 * cpr) != 0
+    sl.drives[1].fault(0x8400)  # type: ignore[attr-defined]
+    sl.drives[1].tick()  # type: ignore[attr-defined]
+    i32 = struct.Struct("<i")
+    assert struct.unpack("<H", _sdo_read(sl, sent, 1, 0x6041, 0)[:2])[0] == sl.drives[1].statusword  # type: ignore[attr-defined]
+    assert cia402.state_of(struct.unpack("<H", _sdo_read(sl, sent, 1, 0x6041, 0)[:2])[0]) == cia402.FAULT
+    assert struct.unpack("<H", _sdo_read(sl, sent, 1, 0x603F, 0)[:2])[0] == 0x8400
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x6064, 0))[0] == counts
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x2100, 1))[0] == counts
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x606C, 0))[0] == round(-12.5 * cpr / (2 * math.pi)) == -1194
+    assert struct.unpack("<f", _sdo_read(sl, sent, 1, 0x2200, 1))[0] == -12.5
+    assert struct.unpack("<f", _sdo_read(sl, sent, 1, 0x2200, 2))[0] == 40.25
+    # channel 0 is untouched: its own values
+    assert i32.unpack(_sdo_read(sl, sent, 0, 0x6064, 0))[0] == 0
+    assert struct.unpack("<H", _sdo_read(sl, sent, 0, 0x603F, 0)[:2])[0] == 0
+    assert cia402.state_of(struct.unpack("<H", _sdo_read(sl, sent, 0, 0x6041, 0)[:2])[0]) \
+        == cia402.SWITCH_ON_DISABLED
+    # the wire's INTEGER32: counts past 2^31 wrap, negative counts stay negative
+    st.theta_rad = ((1 << 31) + 5) * 2 * math.pi / cpr
+    wrapped = ((plant.counts()[1] + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+    assert wrapped < 0
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x6064, 0))[0] == wrapped
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x2100, 1))[0] == wrapped
+    st.theta_rad = -7.5 * 2 * math.pi / cpr
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x6064, 0))[0] == plant.counts()[1] == -8
+    st.w_rad_s = math.inf
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x606C, 0))[0] == 0
+    st.w_rad_s = math.nan
+    assert i32.unpack(_sdo_read(sl, sent, 1, 0x606C, 0))[0] == 0
+
+
+def _real(srv: SdoServer, index: int, sub: int, v: float) -> bytes:
+    """A REAL64 (8 bytes) written by segmented download, size indicated: the last response."""
+    data = struct.pack("<d", v)
+    r = srv.handle(struct.pack("<BHBI", 0x21, index, sub, 8))
+    assert r is not None and r[0] == 0x60, r
+    r = srv.handle(b"\x00" + data[:7])
+    assert r is not None and r[0] == 0x20, r
+    r = srv.handle(bytes([0x10 | (6 << 1) | 1]) + data[7:] + bytes(6))
+    assert r is not None
+    return r
+
+
+def _seg_ok(r: bytes) -> bool:
+    return r == b"\x30" + bytes(7)
+
+
+def test_dictionary_aborts_name_the_requests_index_and_sub() -> None:
+    """CiA 301: every abort frame carries the multiplexer (index, sub) of the refused request,
+    here with sub-indices other than 0: write-only, read-only, wrong NMT state, length, range, a
+    non-finite REAL32."""
+    d = NodeDict(1)
+    d.objs[0x2303] = od.Obj(0x2303, "test", od.RECORD, {0: od.Entry("n", od.UNSIGNED8, "ro", 2),
+                                                         1: od.Entry("wo", od.UNSIGNED8, "wo"),
+                                                         2: od.Entry("flag", od.BOOLEAN, "rw")})
+    d.values.update({(0x2303, 0): 2, (0x2303, 1): 0, (0x2303, 2): 0})
+    srv = SdoServer(d)
+    assert srv.handle(b"\x40\x03\x23\x01" + bytes(4)) == abort_frame(0x2303, 1, ABORT_WRITE_ONLY)
+    assert _write(srv, 0x1018, 1, 5) == abort_frame(0x1018, 1, ABORT_READ_ONLY)
+    assert _write(srv, 0x1800, 2, 2, 2) == abort_frame(0x1800, 2, ABORT_LENGTH_HIGH)  # 2 bytes to a U8
+    assert _write(srv, 0x1400, 5, 2, 1) == abort_frame(0x1400, 5, ABORT_LENGTH_LOW)  # 1 byte to a U16
+    assert _write(srv, 0x2000, 1, 300000) == abort_frame(0x2000, 1, ABORT_HIGH)
+    assert _write(srv, 0x2000, 1, (-300000) & 0xFFFFFFFF) == abort_frame(0x2000, 1, ABORT_LOW)
+    for bad in (math.nan, math.inf, -math.inf):
+        assert _real(srv, od.PLANT_PARAMS, 1, bad) == abort_frame(od.PLANT_PARAMS, 1, ABORT_VALUE)
+    d.nmt_state = lambda: HB_OPERATIONAL
+    assert _write(srv, 0x1800, 1, 0x80000181) == abort_frame(0x1800, 1, ABORT_STATE)
+    assert srv.stats["aborts"] == 10
+
+
+def test_accepted_writes_store_the_value_of_their_type_and_tell_the_sub() -> None:
+    """A BOOLEAN written as 1 reads back 1; a REAL32 keeps its fraction; every accepted write
+    calls the on_write hooks with its own (index, sub)."""
+    d = NodeDict(1)
+    d.objs[0x2303] = od.Obj(0x2303, "test", od.RECORD, {0: od.Entry("n", od.UNSIGNED8, "ro", 1),
+                                                         1: od.Entry("flag", od.BOOLEAN, "rw")})
+    d.values.update({(0x2303, 0): 1, (0x2303, 1): 0})
+    seen: list[tuple[int, int]] = []
+    d.on_write.append(lambda index, sub: seen.append((index, sub)))
+    srv = SdoServer(d)
+    assert _ok(_write(srv, 0x2303, 1, 1, 1))
+    assert d[(0x2303, 1)] == 1 and d.read(0x2303, 1) == b"\x01"
+    assert _seg_ok(_real(srv, od.PLANT_PARAMS, 1, 2.5e-3))
+    assert d[(od.PLANT_PARAMS, 1)] == 2.5e-3
+    assert _ok(_write(srv, 0x1800, 2, 7, 1))
+    assert seen == [(0x2303, 1), (od.PLANT_PARAMS, 1), (0x1800, 2)]
+
+
+
+
+def test_friction_pair_keeps_running_friction_not_above_static() -> None:
+    """0x2300 sub 4 (T_S) and sub 5 (T_R): T_R <= T_S at every write (equal is allowed); T_S below
+    T_R is refused as too low, T_R above T_S as too high, each at its own sub; nothing changes."""
+    d = NodeDict(1)
+    srv = SdoServer(d)
+    P = od.PLANT_PARAMS
+    ts0, tr0 = float(d[(P, 4)]), float(d[(P, 5)])
+    assert tr0 < ts0
+    assert _real(srv, P, 5, ts0 + 0.125) == abort_frame(P, 5, ABORT_HIGH)
+    assert _real(srv, P, 4, tr0 - 0.125) == abort_frame(P, 4, ABORT_LOW)
+    assert (d[(P, 4)], d[(P, 5)]) == (ts0, tr0)
+    assert _seg_ok(_real(srv, P, 5, ts0))  # T_R == T_S
+    assert d[(P, 5)] == ts0
+    assert _seg_ok(_real(srv, P, 4, ts0))  # T_S == T_R
+    assert _seg_ok(_real(srv, P, 4, 1.0))  # T_S up
+    assert _seg_ok(_real(srv, P, 5, 0.5))  # T_R up, below T_S
+    assert _real(srv, P, 4, 0.25) == abort_frame(P, 4, ABORT_LOW)  # below the new T_R
+    assert (d[(P, 4)], d[(P, 5)]) == (1.0, 0.5)
+    # 1 is refused for 0x1019 only (reserved), not as a value of other objects
+    assert _ok(_write(srv, 0x1800, 2, 1, 1)) and _ok(_write(srv, 0x6071, 0, 1, 2))
+    assert d[(0x1800, 2)] == 1 and d[(0x6071, 0)] == 1
+
+
+def test_expedited_download_without_size_takes_the_objects_size() -> None:
+    """CiA 301 expedited download with e = 1, s = 0 (0x22): the size is not indicated; the server
+    takes as many bytes as the object has (1, 2 or 4), as CANopenNode does, and ignores the rest."""
+    d = NodeDict(1)
+    srv = SdoServer(d)
+
+    def w(index: int, sub: int, data: bytes) -> bytes | None:
+        return srv.handle(struct.pack("<BHB", 0x22, index, sub) + data)
+
+    assert w(0x1017, 0, b"\x2c\x01\xee\xff") == b"\x60\x17\x10\x00" + bytes(4)  # UNSIGNED16
+    assert d[(0x1017, 0)] == 300
+    assert w(0x1800, 2, b"\x05\xee\xff\xdd") == b"\x60\x00\x18\x02" + bytes(4)  # UNSIGNED8
+    assert d[(0x1800, 2)] == 5
+    assert w(0x2000, 1, struct.pack("<i", -150000)) == b"\x60\x00\x20\x01" + bytes(4)  # INTEGER32
+    assert d[(0x2000, 1)] == -150000
+    assert w(0x6071, 0, struct.pack("<h", -7) + b"\x99\x99") is not None and d[(0x6071, 0)] == -7
+    assert w(0x1234, 0, bytes(4)) == abort_frame(0x1234, 0, ABORT_NO_OBJECT)
+
+
+def test_transfer_aborts_at_a_sub_index_name_it() -> None:
+    """A toggle error of an upload or download and a length mismatch name the transfer's own
+    index and sub-index (here sub 1); a download started during a segmented upload ends it."""
+    d = NodeDict(1)
+    d.objs[0x2304] = od.Obj(0x2304, "test", od.RECORD, {0: od.Entry("n", od.UNSIGNED8, "ro", 1),
+                                                         1: od.Entry("s", od.VISIBLE_STRING, "rw")})
+    d.values.update({(0x2304, 0): 1, (0x2304, 1): "abcdefghij"})
+    srv = SdoServer(d)
+    assert srv.handle(b"\x40\x04\x23\x01" + bytes(4)) == b"\x41\x04\x23\x01\x0a" + bytes(3)
+    assert srv.handle(b"\x70" + bytes(7)) == abort_frame(0x2304, 1, ABORT_TOGGLE)
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2304, 1, 8)) == b"\x60\x04\x23\x01" + bytes(4)
+    assert srv.handle(b"\x10" + b"abcdefg") == abort_frame(0x2304, 1, ABORT_TOGGLE)
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2304, 1, 3)) is not None
+    assert srv.handle(b"\x03" + b"abcd" + bytes(3)) == abort_frame(0x2304, 1, ABORT_LENGTH)  # 4 of 3
+    assert d[(0x2304, 1)] == "abcdefghij"
+    # a segmented upload runs; an expedited download in between ends it
+    assert srv.handle(b"\x40\x04\x23\x01" + bytes(4))[0] == 0x41
+    assert srv.handle(b"\x2f\x00\x18\x02\x07" + bytes(3)) == b"\x60\x00\x18\x02" + bytes(4)
+    assert srv.handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+    assert srv.handle(b"\x40\x04\x23\x01" + bytes(4))[0] == 0x41
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2304, 1, 2))[0] == 0x60  # a segmented one too
+    assert srv.handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+
+
+def test_can_error_states_give_the_cia301_emcys() -> None:
+    """docs/bus.md "Error states", in the test's thread: error passive -> EMCY 0x8120 with 0x1001
+    bits 0 and 4 and the code in 0x1003 (once per passive period); error active again -> bit 4
+    cleared and, nothing else left, EMCY 0x0000 with register 0; a warning is counted only; an
+    error frame whose data[0] names a node concerns that drive only; bus-off sets bit 4 and sends
+    nothing (and no passive EMCY while off); the restart gives 0x8140 then the reset EMCY; another
+    error bit still set keeps the register and sends no reset; an invalid EMCY COB-ID sends nothing."""
+    from plant_py.canopen.errstate import (
+        CAN_ERR_BUSOFF,
+        CAN_ERR_CRTL,
+        CAN_ERR_RESTARTED,
+        CRTL_ACTIVE,
+        CRTL_RX_PASSIVE,
+        CRTL_RX_WARNING,
+        CRTL_TX_PASSIVE,
+        CRTL_TX_WARNING,
+        CanErrorState,
+    )
+
+    dicts = [NodeDict(1), NodeDict(2)]
+    sent: list[tuple[int, bytes]] = []
+    es = CanErrorState(dicts, lambda cid, data: sent.append((cid, bytes(data))))
+
+    def frame(can_id: int, ctrl: int = 0, owner: int = 0) -> list[tuple[int, int, int]]:
+        sent.clear()
+        es.on_error_frame(can_id, bytes([owner, ctrl]) + bytes(6))
+        return [(cid, *struct.unpack("<HBIx", data)[:2]) for cid, data in sent]
+
+    emcy = [(0x81, 0x8120, 0x11), (0x82, 0x8120, 0x11)]
+    assert frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE) == emcy
+    assert [d[(0x1001, 0)] for d in dicts] == [0x11, 0x11]
+    assert [(d[(0x1003, 0)], d[(0x1003, 1)]) for d in dicts] == [(1, 0x8120)] * 2
+    assert frame(CAN_ERR_CRTL, CRTL_RX_PASSIVE) == []  # still passive: once
+    assert frame(CAN_ERR_CRTL, CRTL_TX_WARNING) == [] and frame(CAN_ERR_CRTL, CRTL_RX_WARNING) == []
+    assert es.stats["warnings"] == 4  # two frames, each concerning both drives
+    assert frame(CAN_ERR_CRTL, CRTL_ACTIVE) == [(0x81, 0, 0), (0x82, 0, 0)]
+    assert [d[(0x1001, 0)] for d in dicts] == [0, 0] and es.passive == [False, False]
+    assert frame(CAN_ERR_CRTL, CRTL_ACTIVE) == []  # active already
+    assert frame(CAN_ERR_CRTL, CRTL_RX_PASSIVE, owner=2) == [(0x82, 0x8120, 0x11)]
+    assert es.passive == [False, True]
+    assert frame(CAN_ERR_BUSOFF, owner=1) == [] and es.busoff == [True, False]
+    assert dicts[0][(0x1001, 0)] == 0x11
+    assert frame(CAN_ERR_BUSOFF, owner=1) == [] and es.stats["busoffs"] == 1
+    assert frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE, owner=1) == []  # off: no passive EMCY
+    assert frame(CAN_ERR_RESTARTED, owner=1) == [(0x81, 0x8140, 0x11), (0x81, 0, 0)]
+    assert dicts[0][(0x1001, 0)] == 0 and es.busoff == [False, False] and es.passive == [False, True]
+    assert [dicts[0][(0x1003, s)] for s in (0, 1, 2)] == [2, 0x8140, 0x8120]
+    assert frame(CAN_ERR_RESTARTED, owner=1) == []  # not off: nothing to recover from
+    dicts[1].set_local(0x1001, 0, 0x11 | 0x20)  # a device profile error besides
+    assert frame(CAN_ERR_CRTL, CRTL_ACTIVE, owner=2) == []
+    assert dicts[1][(0x1001, 0)] == 0x21
+    dicts[0].set_local(0x1014, 0, 0x80000081)
+    assert frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE, owner=1) == [] and es.passive[0]
+    assert dicts[0][(0x1001, 0)] == 0x11 and dicts[0][(0x1003, 1)] == 0x8120
+    assert es.stats == {"error_frames": 14, "warnings": 4, "passives": 4, "busoffs": 1, "restarts": 1,
+                        "emcy_sent": 7}
+    for _ in range(9):  # the history keeps the newest 8
+        es.passive[0] = False
+        frame(CAN_ERR_CRTL, CRTL_TX_PASSIVE, owner=1)
+    assert dicts[0][(0x1003, 0)] == 8 and [dicts[0][(0x1003, s)] for s in range(1, 9)] == [0x8120] * 8
+
+
+def test_plant_object_writes_stage_the_changes_they_mean() -> None:
+    """docs/plant.md "Live loads": an accepted write of 0x2300 stages its ChannelParams change for
+    the channel; T_S or T_R stage both (T_R <= T_S holds at each step), scaled by the friction change
+    (sub 7, per mille; 1000 leaves them as written); the apply-at time (sub 8) alone stages nothing."""
+    from plant_py.canopen.slave import CanopenSlave
+
+    staged: list[tuple[int, dict[str, float], float]] = []
+    sl = CanopenSlave((1, 2), Plant([ChannelParams()] * 2), lambda i: HB_PREOP, lambda cid, data: None,
+                      stage=lambda i, ch, t: staged.append((i, dict(ch), t)))
+    P = od.PLANT_PARAMS
+    srv = sl.servers[1]
+    assert _seg_ok(_real(srv, P, 8, 2.5))  # apply at t = 2.5 s: nothing yet
+    assert staged == []
+    assert _seg_ok(_real(srv, P, 1, 5e-3))
+    assert staged == [(1, {"J_kgm2": 5e-3}, 2.5)]
+    ts, tr = float(sl.dicts[1][(P, 4)]), float(sl.dicts[1][(P, 5)])
+    assert _seg_ok(_real(srv, P, 5, tr / 2))
+    assert staged[-1] == (1, {"Ts_Nm": ts, "Tr_Nm": tr / 2}, 2.5)
+    assert _ok(_write(srv, P, 7, 500, 2))  # friction at half
+    assert staged[-1] == (1, {"Ts_Nm": ts * 0.5, "Tr_Nm": tr / 2 * 0.5}, 2.5)
+    assert _seg_ok(_real(srv, P, 4, 0.3))
+    assert staged[-1] == (1, {"Ts_Nm": 0.3 * 0.5, "Tr_Nm": tr / 2 * 0.5}, 2.5)
+    assert _seg_ok(_real(srv, P, 6, -0.75))
+    assert staged[-1] == (1, {"load_Nm": -0.75}, 2.5)
+    assert _ok(_write(srv, P, 7, 1000, 2))
+    assert staged[-1] == (1, {"Ts_Nm": 0.3, "Tr_Nm": tr / 2}, 2.5)
+    assert all(i == 1 for i, _, _ in staged) and len(staged) == 6
+    sl.reset(1, node=True)  # the objects describe the plant again
+    assert float(sl.dicts[1][(P, 1)]) == ChannelParams().J_kgm2 and int(sl.dicts[1][(P, 7)]) == 1000
+
+
+def test_can_error_frames_short_or_of_other_classes_and_repeated_bus_off() -> None:
+    """An error frame shorter than 2 bytes carries no controller status (nothing read past its
+    end); data[1] is the controller status only for the CAN_ERR_CRTL class; every bus-off and
+    restart counts; the EMCY is code, register and 5 zero bytes (CiA 301)."""
+    from plant_py.canopen.errstate import (
+        CAN_ERR_BUSOFF,
+        CAN_ERR_CRTL,
+        CAN_ERR_RESTARTED,
+        CRTL_TX_PASSIVE,
+        CanErrorState,
+    )
+
+    dicts = [NodeDict(1)]
+    sent: list[tuple[int, bytes]] = []
+    es = CanErrorState(dicts, lambda cid, data: sent.append((cid, bytes(data))))
+    for data in (b"", b"\x01", b"\x00"):
+        es.on_error_frame(CAN_ERR_CRTL, data)
+    assert sent == [] and es.passive == [False]
+    es.on_error_frame(CAN_ERR_CRTL, bytes([0, CRTL_TX_PASSIVE]))  # 2 bytes: the status is there
+    assert sent == [(0x81, b"\x20\x81\x11" + bytes(5))]
+    sent.clear()
+    es.passive[0] = False
+    es.on_error_frame(0x008, bytes([0, CRTL_TX_PASSIVE]) + bytes(6))  # CAN_ERR_PROT: no CRTL status
+    assert sent == [] and es.passive == [False]
+    for _ in range(2):
+        es.on_error_frame(CAN_ERR_BUSOFF, b"")
+        es.on_error_frame(CAN_ERR_RESTARTED, b"")
+    assert es.stats["busoffs"] == 2 and es.stats["restarts"] == 2
+    assert sent[-2:] == [(0x81, b"\x40\x81\x11" + bytes(5)), (0x81, bytes(8))]
+
+
+def test_raising_a_pdo_count_over_an_unmapped_slot_aborts_at_sub_0() -> None:
+    """CiA 301: writing a mapping count checks every entry it takes in; a slot never mapped (0)
+    is no mappable object: 0x06040041 at the count's own index and sub 0, nothing changed."""
+    d = NodeDict(1)
+    srv = SdoServer(d)
+    assert _ok(_write(srv, 0x1800, 1, 0x80000181))
+    n = int(d[(0x1A00, 0)])
+    assert _ok(_write(srv, 0x1A00, 0, 0, 1))
+    assert int(d[(0x1A00, n + 1)]) == 0
+    assert _write(srv, 0x1A00, 0, n + 1, 1) == abort_frame(0x1A00, 0, ABORT_NOT_MAPPABLE)
+    assert d[(0x1A00, 0)] == 0
+    assert _ok(_write(srv, 0x1A00, 0, n, 1))
+
+
+def test_error_history_is_cleared_by_writing_0_only() -> None:
+    """CiA 301 0x1003: writing 0 to sub 0 clears the whole history (subs 1..8); any other value is
+    refused with 0x06090030; the standard error fields themselves are read-only."""
+    d = NodeDict(1)
+    for s in range(1, 9):
+        d.set_local(0x1003, s, 0x8100 + s)
+    d.set_local(0x1003, 0, 8)
+    srv = SdoServer(d)
+    for v in (1, 8):
+        assert _write(srv, 0x1003, 0, v, 1) == abort_frame(0x1003, 0, ABORT_VALUE)
+    assert [d[(0x1003, s)] for s in range(9)] == [8] + [0x8100 + s for s in range(1, 9)]
+    assert _write(srv, 0x1003, 1, 0) == abort_frame(0x1003, 1, ABORT_READ_ONLY)
+    assert _ok(_write(srv, 0x1003, 0, 0, 1))
+    assert [d[(0x1003, s)] for s in range(9)] == [0] * 9
+    assert [d.read(0x1003, s) for s in (1, 8)] == [bytes(4)] * 2
+
+
+def test_sdo_server_frames_outside_a_transfer_and_client_aborts() -> None:
+    """A frame shorter than 8 bytes is aborted at 0:0; a client abort ends the transfer (its next
+    segment is a command error); an unknown command specifier (block transfer) is aborted with
+    the request's own index and sub; no-object and no-sub aborts name the request's sub."""
+    d = NodeDict(1)
+    _string_object(d, "abcdefghij")
+    srv = SdoServer(d)
+    assert srv.handle(b"\x40\x00") == abort_frame(0, 0, ABORT_COMMAND)
+    assert srv.handle(b"\x40\x01\x23\x00" + bytes(4))[0] == 0x41
+    assert srv.handle(b"\x80\x01\x23\x00" + bytes(4)) is None  # client abort
+    assert srv.handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+    assert srv.handle(struct.pack("<BHBI", 0x21, 0x2301, 0, 9))[0] == 0x60
+    assert srv.handle(b"\x80\x01\x23\x00" + bytes(4)) is None
+    assert srv.handle(b"\x00" + b"abcdefg") == abort_frame(0, 0, ABORT_COMMAND)
+    # block download and block upload
+    assert srv.handle(b"\xc0\x18\x10\x02" + bytes(4)) == abort_frame(0x1018, 2, ABORT_COMMAND)
+    assert srv.handle(b"\xa0\x18\x10\x03" + bytes(4)) == abort_frame(0x1018, 3, ABORT_COMMAND)
+    assert srv.handle(b"\x40\x34\x12\x05" + bytes(4)) == abort_frame(0x1234, 5, ABORT_NO_OBJECT)
+    assert srv.handle(b"\x40\x18\x10\x09" + bytes(4)) == abort_frame(0x1018, 9, ABORT_NO_SUB)
+    assert _write(srv, 0x1018, 9, 1) == abort_frame(0x1018, 9, ABORT_NO_SUB)
+
+
+def test_drive_counts_each_transition() -> None:
+    dr = _drive_in(cia402.ENABLED)  # power-up, 2, 3, 4
+    assert dr.transitions == 4
+    dr.controlword(0x0F)  # no change: not counted
+    assert dr.transitions == 4
+
+
+def test_slave_defaults_and_plant_objects_at_start_and_after_reset() -> None:
+    """The node's heartbeat period is its configured one (1000 ms unless given) on every node;
+    CAN error EMCYs go out through the node's send; 0x2300 describes each channel's plant at start
+    and again after an NMT reset node (friction change 1000, apply-at 0), in the cia402 profile
+    with sub 3 the voltage mode's f even while a torque mode is in the plant."""
+    from plant_py.canopen.errstate import CAN_ERR_CRTL, CRTL_TX_PASSIVE
+    from plant_py.canopen.slave import CanopenSlave
+
+    sl, sent = _bare_slave()
+    assert [sl.heartbeat_ms(i) for i in (0, 1)] == [1000, 1000]  # type: ignore[attr-defined]
+    sl.can_errors.on_error_frame(CAN_ERR_CRTL, bytes([5, CRTL_TX_PASSIVE]))  # type: ignore[attr-defined]
+    assert [cid for cid, _ in sent] == [0x85]
+    P = od.PLANT_PARAMS
+    params = [ChannelParams(), ChannelParams(J_kgm2=6e-3, ks_Nm_rad=0.5, f_Nms_rad=0.03, Ts_Nm=0.4,
+                                             Tr_Nm=0.3, load_Nm=0.1)]
+    sl = CanopenSlave((1, 2), Plant(params), lambda i: HB_PREOP, lambda cid, data: None, heartbeat_ms=700)
+    assert [sl.heartbeat_ms(i) for i in (0, 1)] == [700, 700]
+
+    def plant_objs(i: int) -> list[float]:
+        return [float(sl.dicts[i][(P, s)]) for s in range(1, 9)]
+
+    want = [6e-3, 0.5, 0.03, 0.4, 0.3, 0.1, 1000.0, 0.0]
+    assert plant_objs(1) == want
+    assert _seg_ok(_real(sl.servers[1], P, 8, 2.5)) and _ok(_write(sl.servers[1], P, 7, 500, 2))
+    proc = sl.enable_cia402()
+    sl.dicts[1].set_local(0x6060, 0, od.MODE_CST)
+    proc.motor_input(1, sl.dicts[1])  # the torque mode's kD share goes into the plant
+    assert sl.plant.params[1].f_Nms_rad != 0.03
+    sl.reset(1, node=False)  # reset communication: the plant's objects are refreshed too
+    assert plant_objs(1) == want
+    assert _seg_ok(_real(sl.servers[1], P, 8, 2.5)) and _ok(_write(sl.servers[1], P, 7, 500, 2))
+    sl.reset(1, node=True)
+    assert plant_objs(1) == want and plant_objs(0)[:3] == [ChannelParams().J_kgm2, ChannelParams().ks_Nm_rad,
+                                                           ChannelParams().f_Nms_rad]
+
+
+def test_a_fresh_server_answers_segments_with_a_command_error() -> None:
+    """Before any transfer an upload or download segment is aborted 0x05040001 at 0:0."""
+    d = NodeDict(1)
+    assert SdoServer(d).handle(b"\x60" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
+    assert SdoServer(d).handle(b"\x00" + bytes(7)) == abort_frame(0, 0, ABORT_COMMAND)
