@@ -100,6 +100,8 @@ class Cia402Process:
             return
         self.stats["rpdos"] += 1
         self.prot.rpdo_seen(i, t_s)
+        if (0x6060, 0) in p.keys:  # 0x6061 shows the mode in force, as after an SDO write (slave.py)
+            self.dicts[i].set_local(0x6061, 0, self.dicts[i][(0x6060, 0)])
         if 0x6040 in (k[0] for k in p.keys):
             self.drives[i].controlword(int(self.dicts[i][(0x6040, 0)]))
 

@@ -696,12 +696,17 @@ def test_mode_written_by_rpdo_switches_the_motor_input() -> None:
     _sdo(sl, 0, 0x1400, 1, "I", 0x201)
     nmt[0] = HB_OPERATIONAL
     _enable(sl, 0)  # voltage mode
+    assert sl.dicts[0][(0x6061, 0)] == od.MODE_VOLTAGE
     proc.on_frame(0x201, struct.pack("<bh", od.MODE_CST, 200), 0.0, 0.0)
+    # CiA 402: 0x6061 (modes of operation display) shows the mode in force, whichever service wrote 0x6060
+    assert sl.dicts[0][(0x6061, 0)] == od.MODE_CST
     applied = [0.0]
     proc.on_sync(1, applied)
     rated_Nm = int(sl.dicts[0][(0x6076, 0)]) * 1e-3
     assert applied[0] == 200 * 1e-3 * rated_Nm / ChannelParams().kt_ra_Nm_V
     assert sl.plant.params[0].f_Nms_rad == torque_mode_f(ChannelParams().f_Nms_rad)
+    proc.on_frame(0x201, struct.pack("<bh", od.MODE_VOLTAGE, 0), 0.0, 0.0)
+    assert sl.dicts[0][(0x6061, 0)] == od.MODE_VOLTAGE
 
 
 def test_csv_torque_actual_is_per_mille_of_rated_torque() -> None:
