@@ -302,6 +302,9 @@ int plant402_sync(plant402_t *p, int n_steps, double h, double t_s, int k, int f
     uint8_t *buf = fd >= 0 ? local : out;
     const int n = p->pc.n;
     for (int s = 0; s < n_steps; s++) {
+        if (plant_core_apply_load(&p->pc) != 0) { /* Plant.step: the load term, then drive.inner */
+            return PLANT_CORE_ERR_LOAD;
+        }
         for (int i = 0; i < n; i++) {
             step_channel(p, i, h);
         }

@@ -86,8 +86,9 @@ void plant402_get_counts(const plant402_t *p, int64_t *out);
  * the protection check and the motor input for the next cycle. A channel whose check trips gets
  * codes[ch] = P402_TRIP_* and bit ch of *trips, and keeps its input: the caller applies the
  * fault (its CiA error code and reaction) in Python. fd >= 0: the frames are sent (*tx_errors
- * counts the failures); fd < 0: they go to out (P402_MAX_FRAMES * 16 bytes). Returns the frames
- * built. */
+ * counts the failures); fd < 0: they go to out (P402_MAX_FRAMES * 16 bytes). Each step starts
+ * with the platform's load term when one is set (plant_core_set_load on &p->pc, after
+ * plant402_init); PLANT_CORE_ERR_LOAD before a step it refuses. Returns the frames built. */
 int plant402_sync(plant402_t *p, int n_steps, double h, double t_s, int k, int fd, uint8_t *out,
                   int *tx_errors, int *codes, unsigned *trips);
 /* Frames buf[from..n) (plant_core_recv) in order while each is an RPDO this core owns: a

@@ -25,8 +25,10 @@ int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
     }
     memset(pc, 0, sizeof *pc);
     pc->n = n;
+    pc->dt = dt;
     for (int i = 0; i < n; i++) {
         pch_init(&pc->ch[i], params + (size_t)i * SIM_BATCH_N_PLANT, dt);
+        memcpy(pc->base[i], params + (size_t)i * SIM_BATCH_N_PLANT, sizeof pc->base[i]);
         pc->truth_id[i] = truth_id[i];
         pc->fb_id[i] = fb_id[i];
     }
@@ -45,7 +47,49 @@ void plant_core_set_params(plant_core_t *pc, int ch, const double *params, doubl
     double st[PLANT_CORE_N_STATE];
     plant_core_get_state(pc, ch, st);
     pch_init(&pc->ch[ch], params, dt); /* (clears the state) */
+    memcpy(pc->base[ch], params, sizeof pc->base[ch]);
     plant_core_set_state(pc, ch, st);
+}
+
+int plant_core_set_load(plant_core_t *pc, const platload_params_t *plat, platload_state_t *state) {
+    if (plat != NULL && pc->n != PLATLOAD_N_JACKS) {
+        return -1;
+    }
+    pc->plat = plat;
+    pc->plat_state = plat != NULL ? state : NULL;
+    return 0;
+}
+
+int plant_core_apply_load(plant_core_t *pc) {
+    enum { NC = PLATLOAD_N_JACKS };
+    if (pc->plat == NULL) {
+        return 0;
+    }
+    double th[NC], acc[NC], dj[NC], dks[NC], dl[NC], eff[SIM_BATCH_N_PLANT];
+    for (int c = 0; c < NC; c++) {
+        th[c] = pc->ch[c].th;
+        acc[c] = pc->ch[c].accel;
+    }
+    platload_step(pc->plat, pc->plat_state, th, acc, dj, dks, dl); /* 1: counted, last loads kept */
+    for (int c = 0; c < NC; c++) {
+        const double *p = pc->base[c];
+        memcpy(eff, p, sizeof eff);
+        eff[PLANT_P_J_KGM2] = p[PLANT_P_J_KGM2] + dj[c];
+        eff[PLANT_P_KS_NM_RAD] = p[PLANT_P_KS_NM_RAD] + dks[c];
+        eff[PLANT_P_LOAD_NM] = p[PLANT_P_LOAD_NM] + dl[c];
+        if (!(eff[PLANT_P_J_KGM2] > 0.0 && eff[PLANT_P_KS_NM_RAD] >= 0.0 &&
+              isfinite(eff[PLANT_P_LOAD_NM]))) {
+            return PLANT_CORE_ERR_LOAD;
+        }
+        const pch_t keep = pc->ch[c];
+        pch_init(&pc->ch[c], eff, pc->dt); /* model.py: _Channel(eff), its coefficients for dt */
+        pc->ch[c].th = keep.th;
+        pc->ch[c].w = keep.w;
+        pc->ch[c].accel = keep.accel;
+        pc->ch[c].stuck = keep.stuck;
+        pc->ch[c].at_stop = keep.at_stop;
+    }
+    return 0;
 }
 
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st) {
@@ -127,6 +171,9 @@ int plant_core_sync(plant_core_t *pc, int n_steps, double h, const double *volts
     uint8_t *buf = fd >= 0 ? local : out;
     const int n = pc->n;
     for (int s = 0; s < n_steps; s++) {
+        if (plant_core_apply_load(pc) != 0) {
+            return PLANT_CORE_ERR_LOAD;
+        }
         for (int i = 0; i < n; i++) {
             step_exact(&pc->ch[i], h, volts[i]);
         }

@@ -10,6 +10,11 @@
 
 #include "plant_defs.h" /* sizes, PC_*, the state and limit orders (generated, protocol/cdefs.py) */
 #include "plant_exact.h"
+#include "platload.h"
+
+/* plant_core_sync / plant402_sync: a channel's J + dJ <= 0, ks + dks < 0 or load not finite under
+ * the platform's load term (Python: the PlantError of model.py Plant._apply_load). */
+#define PLANT_CORE_ERR_LOAD (-1)
 
 typedef struct {
     int n;
@@ -18,6 +23,13 @@ typedef struct {
     double w_lo, w_hi, a_lo,
         a_hi;      /* Truth's signal ranges from the DBC (the node clamps to them) */
     int step_done; /* lock-step: the end-of-answer marker after the Feedback (docs/controller.md) */
+    double dt;     /* the nominal step (pch_init's) */
+    /* The platform's load term (NULL: none; plant_core_set_load): at every step's start each
+     * channel runs with base + (dJ, dks, dload), as model.py Plant._apply_load. base: the
+     * channels' constant parameters (ChannelParams, Plant.params). The caller owns both structs. */
+    const platload_params_t *plat;
+    platload_state_t *plat_state;
+    double base[PLANT_CORE_MAX_CH][SIM_BATCH_N_PLANT];
 } plant_core_t;
 
 /* Bytes a caller allocates for one plant_core_t (ctypes does not see the struct). */
@@ -32,11 +44,21 @@ void plant_core_set_step_done(plant_core_t *pc, int on);
 /* Channel ch's parameters [SIM_BATCH_N_PLANT] (a scenario event changed them in Python); its
  * state is kept. */
 void plant_core_set_params(plant_core_t *pc, int ch, const double *params, double dt);
+/* The platform's load term at the start of every step from now on (plat and state owned by the
+ * caller, which keeps them alive; NULL, NULL: none). Returns 0, or -1 unless the core has
+ * PLATLOAD_N_JACKS channels. */
+int plant_core_set_load(plant_core_t *pc, const platload_params_t *plat, platload_state_t *state);
+/* The load term's share for the step about to run (nothing without one): platload_step from the
+ * channels' theta and accel, then each channel's coefficients for base + (dJ, dks, dload), its state
+ * kept (sim_batch.c apply_load, the same arithmetic). Returns 0 or PLANT_CORE_ERR_LOAD. */
+int plant_core_apply_load(plant_core_t *pc);
 /* State of channel ch as PLANT_CORE_N_STATE doubles in the PLANT_ST_* order (model.py
  * ChannelState). */
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st);
 void plant_core_get_state(const plant_core_t *pc, int ch, double *st);
-/* One SYNC with counter k: n_steps steps of h s with volts held (h > 0; n_steps 0: no step),
+/* One SYNC with counter k: n_steps steps of h s with volts held (h > 0; n_steps 0: no step), each
+ * after the load term's share (plant_core_apply_load; PLANT_CORE_ERR_LOAD returned before the step
+ * it refuses, nothing sent),
  * then Truth then Feedback of every channel with ops[i] != 0 (then the marker when step_done is
  * on and a channel is operational: bit i of its mask = channel i's Feedback went out);
  * cmd_missing[i] sets the FB_CMD_MISSING status bit. fd >= 0: the frames are sent on fd (ENOBUFS

@@ -123,6 +123,9 @@ int plant_loop_on_sync(plant_core_t *pc, plant_loop_t *st, int k, double now, ui
     int unused = 0;
     const int nf = plant_core_sync(pc, n_steps, h, st->applied_v, st->op, st->cmd_missing, k, -1,
                                    out, &unused);
+    if (nf < 0) {
+        return nf; /* the load term refused a step: plant_loop_run ends with -EDOM */
+    }
     for (int s = 0; s < n_steps; s++) {
         st->t_plant += h; /* as Plant.step adds it, step by step */
     }
@@ -223,6 +226,9 @@ int plant_loop_run(plant_core_t *pc, plant_loop_t *st, int fd, int extra_fd, dou
             if (!plant_loop_frame(pc, st, f, lens[j], now, out, &nf)) {
                 st->hand = j;
                 return PL_FRAME;
+            }
+            if (nf < 0) {
+                return -EDOM; /* PLANT_CORE_ERR_LOAD: plant_py/cloop.py raises the PlantError */
             }
             if (verdict >= 0) {
                 st->latch_counts[verdict]++; /* a SYNC C handled (Python counts the ones it gets) */

@@ -40,7 +40,8 @@ int plant_loop_python_needed(const plant_loop_t *st, int k, double now);
 
 /* One SYNC with counter k (1..240) at time now: the duplicate / gap logic, the steps, Truth(k)
  * then Feedback(k) into out (PLANT_CORE_MAX_FRAMES * 16 bytes), then the zero-order-hold switch.
- * Returns the frames built (0 for a duplicate). No I/O. */
+ * Returns the frames built (0 for a duplicate; PLANT_CORE_ERR_LOAD when the platform's load term
+ * refused a step). No I/O. */
 int plant_loop_on_sync(plant_core_t *pc, plant_loop_t *st, int k, double now, uint8_t *out);
 
 /* One received frame (len bytes at f, 16 for a struct can_frame) at time now: a Command of this
@@ -55,7 +56,8 @@ int plant_loop_frame(plant_core_t *pc, plant_loop_t *st, const uint8_t *f, int l
  * waiting with ppoll on fd and extra_fd (-1: none) until timeout_s from the call has passed. The
  * deadline is looked at only with the buffer drained, so nothing is left in it on a return other
  * than PL_FRAME. With st->latch, a SYNC's time is plant_loop_sync_instant's (counted in
- * st->latch_counts when C handles the SYNC; one it hands to Python is Python's to count). */
+ * st->latch_counts when C handles the SYNC; one it hands to Python is Python's to count). -EDOM:
+ * the platform's load term refused a step (PLANT_CORE_ERR_LOAD). */
 int plant_loop_run(plant_core_t *pc, plant_loop_t *st, int fd, int extra_fd, double timeout_s,
                    uint8_t *rx, int *lens, double *stamps);
 

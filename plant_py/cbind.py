@@ -135,6 +135,8 @@ def _load(path: str) -> ctypes.CDLL:
         "plant_core_get_state": (None, [_P, _INT, DP]),
         "plant_core_set_params": (None, [_P, _INT, DP, _D]),
         "plant_core_set_step_done": (None, [_P, _INT]),
+        # the platform's load term at every step (plant_c/platload.c's structs, owned by Python)
+        "plant_core_set_load": (_INT, [_P, _P, _P]),
         "plant_core_set_cmd_ids": (None, [_P, U32P]),
         "plant_core_recv": (_INT, [_INT, _P, IP, DP, _INT]),
         "plant_core_commands": (_INT, [_P, _P, IP, _INT, _INT, _INT, _UINT, _D, DP, ctypes.POINTER(_UINT),

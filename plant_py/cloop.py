@@ -30,6 +30,7 @@ in (no latch). ``--plant-core c-core`` keeps the C core's per-frame path. docs/p
 from __future__ import annotations
 
 import ctypes
+import errno
 import os
 import select as _select
 import time
@@ -174,6 +175,10 @@ class CLoop:
             # the next heartbeat (an SDO write of 0x1017 or an NMT reset may have moved it)
             timeout_s = 0.0 if idle else max(0.0, min(t_end - time.monotonic(),
                                                       node.sync.next_hb_s - node.clock()))
+        if r == -errno.EDOM:
+            from plant_py.core import load_error
+
+            raise load_error()
         if r < 0:
             raise OSError(-r, os.strerror(-r))
         return r, frames

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 from plant_py import cbind
 from plant_py.cbind import FRAME, MAX_CH, MAX_FRAMES, PARAM_FIELDS, RX_BATCH, load_library
 from plant_py.config import TIME_TOL_S
+from plant_py.errors import PlantError
 from plant_py.model import Plant
 from plant_py.paths import sync_steps
 from protocol import HB_OPERATIONAL
@@ -62,9 +63,51 @@ def python_path_reason(node: PlantNode) -> str:
         return "E2E protection"
     if any(p.encoder_sign != 1 for p in node.plant.params):
         return "a reversed encoder (encoder_sign -1)"
-    if node.plant.load is not None:
-        return "the platform's loads (plant_py.platload, in Python at every step)"
+    return load_reason(node)
+
+
+def load_reason(node: PlantNode) -> str:
+    """Why the node's load term keeps the Python path ("" when there is none or C has it: the
+    platform's, plant_c/platload.c)."""
+    load = node.plant.load
+    if load is None or isinstance(load, cbind.CPlatformLoad):
+        return ""
+    from plant_py.platload import PlatformLoad  # numpy: only with a load term
+
+    if not isinstance(load, PlatformLoad):
+        return f"a load term the C paths do not have ({type(load).__name__})"
     return ""
+
+
+def c_load_term(lib: ctypes.CDLL, node: PlantNode) -> cbind.CPlatformLoad | None:
+    """The node's platform load term as its C twin (plant_c/platload.c), the one both the C path
+    and the node's Python path step from then on: the C path passes its structs to C, a SYNC
+    Python answers steps the same state through Plant.step, so nothing is copied at a hand-over.
+    The Python term's state (the last pose and its loads, the error count) is carried over; the
+    two are bit-equal (tests/unit/test_sweep_platform_c.py). None without a load term."""
+    load = node.plant.load
+    if load is None or isinstance(load, cbind.CPlatformLoad):
+        return load
+    from plant_py.platload import PlatformLoad
+
+    assert isinstance(load, PlatformLoad), "load_reason keeps other terms on the Python path"
+    term = cbind.CPlatformLoad(load.geo, lib)
+    st = term.state
+    st.q[:] = [float(x) for x in load.q]
+    st.m_th[:] = [float(x) for x in load.M.reshape(-1)]
+    st.k_th[:] = [float(x) for x in load.K.reshape(-1)]
+    st.tau[:] = [float(x) for x in load.tau]
+    st.errors = load.errors
+    node.plant.load = term
+    return term
+
+
+def set_load(lib: ctypes.CDLL, buf: ctypes.Array[ctypes.c_char], term: cbind.CPlatformLoad | None) -> None:
+    """term's structs into a plant_core_t (or the plant402_t that starts with one): its steps apply
+    the load term from now on."""
+    if term is not None and lib.plant_core_set_load(buf, ctypes.byref(term.params),
+                                                    ctypes.byref(term.state)) != 0:
+        raise ValueError("plant core: the platform's load term needs 4 channels")
 
 
 def raw_fd(node: PlantNode) -> int:
@@ -103,6 +146,13 @@ def rule_load(st: cbind.LoopState, node: PlantNode) -> None:
     st.py_event_t = 0.0 if t_ev is None else t_ev
 
 
+def load_error() -> PlantError:
+    """PLANT_CORE_ERR_LOAD: the load term took a channel out of range (model.py Plant._apply_load's
+    PlantError, which the Python path raises)."""
+    return PlantError("load term: a channel's J, ks or load out of range (the platform's loads, in C)",
+                      field="load")
+
+
 class CCore:
     """One node's C core: the plant state in C, one call per SYNC (a SyncPath, plant_py/paths.py)."""
 
@@ -124,6 +174,8 @@ class CCore:
                                lims) != 0:
             raise ValueError(f"plant core: {n} channels")
         lib.plant_core_set_step_done(self.buf, int(node.step_done))  # lock-step's end-of-answer marker
+        self.platload = c_load_term(lib, node)  # kept alive: C holds pointers to its structs
+        set_load(lib, self.buf, self.platload)
         self.loaded = False  # the Python plant's state goes to C at the first SYNC
         self.volts = (_D * n)()
         self.out = ctypes.create_string_buffer(MAX_FRAMES * FRAME)
@@ -209,6 +261,8 @@ class CCore:
         ops = bytes([st == HB_OPERATIONAL for st in node.nmt_state])
         nf = self.lib.plant_core_sync(self.buf, n_steps, h, self.volts, ops, bytes(sync.cmd_missing), k,
                                       self.fd, self.out, self._err_ref)
+        if nf < 0:
+            raise load_error()
         plant = node.plant
         for _ in range(n_steps):
             plant.t_s += h  # as Plant.step adds it, step by step

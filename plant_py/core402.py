@@ -36,7 +36,7 @@ from plant_py import cbind
 from plant_py import plant_defs as D
 from plant_py.canopen.cia402 import ENABLED
 from plant_py.canopen.pdo import Pdo
-from plant_py.core import raw_fd
+from plant_py.core import c_load_term, load_error, load_reason, raw_fd, set_load
 from plant_py.paths import event_due, sync_steps
 from plant_py.protection import EC_END_STOP, EC_OVERSPEED, EC_RPDO_TIMEOUT
 from protocol import FB_FAULT, HB_OPERATIONAL, od
@@ -99,8 +99,8 @@ def static_reason(node: PlantNode) -> str:
         return "E2E protection"
     if any(p.encoder_sign != 1 for p in node.plant.params):
         return "a reversed encoder (encoder_sign -1)"
-    if node.plant.load is not None:
-        return "the platform's loads (plant_py.platload, in Python at every step)"
+    if reason := load_reason(node):
+        return reason
     if node.events.pending:
         return "the scenario has plant events"
     if raw_fd(node) < 0:
@@ -212,6 +212,7 @@ class Cia402Core:
         self.cw_got = ctypes.c_uint(0)
         self._refs = (ctypes.byref(self.err), ctypes.byref(self.trips), ctypes.byref(self.cw_got))
         self.reasons: dict[str, int] = {}  # why SYNCs took the Python path (statistics)
+        self.platload = c_load_term(lib, node)  # shared with the Python path; C points at its structs
         self.c_syncs = 0  # SYNCs run in C
 
     # -- Python -> C ----------------------------------------------------------------------------
@@ -225,6 +226,7 @@ class Cia402Core:
                                                         for f in cbind.PARAM_FIELDS])
         if lib.plant402_init(self.buf, n, params, node.dt_s, co.sync_n) != 0:
             return f"{n} channels"
+        set_load(lib, self.buf, self.platload)  # (plant402_init cleared it)
         st = cbind.state_array()
         for i, s in enumerate(plant.states):
             cbind.put_state(st, s)
@@ -353,6 +355,8 @@ class Cia402Core:
             plant.t_s += h  # as Plant.step adds it, step by step
         nf = self.lib.plant402_sync(self.buf, n_steps, h, plant.t_s, k, self.fd, self.out, self._refs[0],
                                     self.codes, self._refs[1])
+        if nf < 0:
+            raise load_error()
         self.last_k, self.synced = k, True
         self.c_syncs += 1
         stats["frames_sent"] += nf - self.err.value

@@ -81,10 +81,12 @@ def _target(u: float, cst: bool) -> int:
     return int(min(max(round(1000.0 * 1000.0 * 0.15 * u / 7000), -1000), 1000))
 
 
-@pytest.mark.parametrize("scenario", ["cia402_voltage_wr1.toml", "cia402_cst_wr1.toml"])
-def test_cia402_closed_loop_frames_equal_with_either_core(scenario: str) -> None:
+# the platform's loads at every step (plant_c/platload.c in the C path, the same term in Python)
+@pytest.mark.parametrize("scenario, cst", [("cia402_voltage_wr1.toml", False), ("cia402_cst_wr1.toml", True),
+                                           ("platform/heave_pitch.toml", False),
+                                           ("platform/heave_pitch.toml", True)])
+def test_cia402_closed_loop_frames_equal_with_either_core(scenario: str, cst: bool) -> None:
     case = load_case(REPO / "scenarios" / scenario)
-    cst = "cst" in scenario
     sides = [_Side(case, pc) for pc in ("python", "c")]
     laws = [make_law("c", ch, case.dt_s) for ch in case.controller.channels]
     nodes = list(case.node_ids)
@@ -124,6 +126,8 @@ def test_cia402_closed_loop_frames_equal_with_either_core(scenario: str) -> None
         assert sides[0].node.plant.states == sides[1].node.plant.states
         c = sides[1].node.core
         assert isinstance(c, core402.Cia402Core) and c.c_syncs >= case.cycles - 1
+        if case.scenario.plant.platform is not None:
+            assert stats[1]["platform_load_errors"] == 0 and c.platload is not None
         assert peak > 300  # counts: the loop drove the motors (0.5 rev at 600 counts/rev)
     finally:
         for s in sides:

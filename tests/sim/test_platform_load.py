@@ -1,8 +1,11 @@
 """The platform's loads applied at every step (plant_py.platload) by the emulator and the sim tier.
 
-* The emulator's node (on the path the selector picks for a [platform] scenario) driven in lock-step
-  by the controller's own law gives the same counts, cycle for cycle, as rig.sim's closed loop.
-* The selector routes a platform scenario to the Python path of either profile, and says why.
+* The emulator's node driven in lock-step by the controller's own law gives the same counts, cycle
+  for cycle, as rig.sim's closed loop, on each of the rig profile's paths (python, c-core, c-loop:
+  the C paths call plant_c/platload.c at every step). tests/sim/test_core402_closed_loop.py does
+  the same for the cia402 profile's C path against its Python path, frame for frame.
+* The selector routes a platform scenario to the fastest path of either profile (the C loop, the
+  cia402 C path), and to the Python path when asked.
 * The per-channel model with the hook follows the coupled rigid-body model M_theta(theta) theta'' =
   torque - static load, integrated as one system, closely; without the coupling torque it does not.
 """
@@ -17,6 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from plant_py import cbind, selector
 from plant_py import platform as pf
 from plant_py.model import ChannelParams
 from plant_py.node import PlantNode
@@ -69,12 +73,12 @@ def _exchange(bus: _SockBus, node: PlantNode, frames: list[bytes]) -> list[bytes
             return out
 
 
-def _node_counts(case: Any) -> tuple[np.ndarray, PlantNode]:
+def _node_counts(case: Any, plant_core: str = "auto") -> tuple[np.ndarray, PlantNode]:
     """Counts per cycle from the node's Feedback, the C law closing the loop as the controller does."""
     bus = _SockBus()
     t = [100.0]
     node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, mode="lockstep",  # type: ignore[arg-type]
-                                 dt_s=case.dt_s, raw=True, clock=lambda: t[0], plant_core="auto")
+                                 dt_s=case.dt_s, raw=True, clock=lambda: t[0], plant_core=plant_core)
     laws = [make_law("c", ch, case.dt_s) for ch in case.controller.channels]
     counts = np.zeros((case.cycles, 4), dtype=np.int64)
     try:
@@ -100,16 +104,32 @@ def _node_counts(case: Any) -> tuple[np.ndarray, PlantNode]:
         bus.close()
 
 
-def test_emulator_and_sim_give_equal_counts_with_the_platform_loads(tmp_path: Path) -> None:
-    f = tmp_path / "hp.toml"
+@pytest.fixture(scope="module")
+def heave_pitch(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any]:
+    """The case and rig.sim's closed loop of it (the Python term)."""
+    f = tmp_path_factory.mktemp("platform") / "hp.toml"
     f.write_text(SCENARIO)
     case = load_case(f)
-    counts, node = _node_counts(case)
-    assert node.get_stats()["plant_path"]["path"] == "python"
-    assert "platform" in node.get_stats()["plant_path"]["reason"]
-    assert node.get_stats()["platform_load_errors"] == 0
-    sim = closedloop.simulate(case.scenario)
+    return case, closedloop.simulate(case.scenario)
+
+
+@pytest.mark.parametrize("plant_core, path", [("python", "python"), ("c-core", "c-core"), ("auto", "c-loop")])
+def test_each_path_gives_the_counts_of_the_sim_with_the_platform_loads(heave_pitch: tuple[Any, Any],
+                                                                       plant_core: str, path: str) -> None:
+    case, sim = heave_pitch
+    if path != "python" and cbind.load_library()[0] is None:
+        pytest.skip("libactuator_plant.so not built")
+    counts, node = _node_counts(case, plant_core)
+    stats = node.get_stats()
+    assert stats["plant_path"]["path"] == path, stats["plant_path"]
+    assert stats["platform_load_errors"] == 0
+    if path == "c-loop":  # every SYNC but the first (which loads the plant into C) ran in C
+        assert stats["c_loop"]["syncs"] == case.cycles - 1
     assert np.array_equal(counts, sim.counts)
+
+
+def test_the_loads_make_a_difference(heave_pitch: tuple[Any, Any]) -> None:
+    case, sim = heave_pitch
     # and the loads made a difference: the same run with the neutral loads held constant differs
     const = [ChannelParams(**{**p.__dict__, "J_kgm2": p.J_kgm2 + j, "ks_Nm_rad": k})
              for p, j, k in zip(case.scenario.plant.channels, np.diag(pf.jack_loads(
@@ -120,17 +140,40 @@ def test_emulator_and_sim_give_equal_counts_with_the_platform_loads(tmp_path: Pa
     assert not np.array_equal(flat.counts, sim.counts)
 
 
-def test_a_platform_scenario_takes_the_python_path_of_either_profile(tmp_path: Path) -> None:
-    f = tmp_path / "hp.toml"
-    f.write_text(SCENARIO)
-    case = load_case(f)
-    for profile, name in (("rig", "python"), ("cia402", "cia402-python")):
+def test_a_platform_scenario_takes_the_c_path_of_either_profile(heave_pitch: tuple[Any, Any]) -> None:
+    case, _ = heave_pitch
+    if cbind.load_library()[0] is None:
+        pytest.skip("libactuator_plant.so not built")
+    for profile, want, name in (("rig", "auto", "c-loop"), ("cia402", "auto", "cia402-c"),
+                                ("rig", "python", "python"), ("cia402", "python", "cia402-python")):
         bus = _SockBus()
         try:
             node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, raw=True,  # type: ignore[arg-type]
-                                         plant_core="auto", profile=profile)
-            assert node.path.name == name, profile
-            assert "platform" in node.path_reason
+                                         plant_core=want, profile=profile)
+            assert node.path.name == name, (profile, want, node.path_reason)
+            # the C paths step the C twin of the term, and so does the node's Python path then
+            assert isinstance(node.plant.load, cbind.CPlatformLoad if want == "auto" else PlatformLoad)
+        finally:
+            bus.close()
+
+
+def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: tuple[Any, Any]) -> None:
+    case, _ = heave_pitch
+
+    class Other:
+        errors = 0
+
+        def terms(self, states: Any) -> Any:
+            return [0.0] * 4, [0.0] * 4, [0.0] * 4
+
+    for profile in ("rig", "cia402"):
+        bus = _SockBus()
+        try:
+            node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, raw=True,  # type: ignore[arg-type]
+                                         plant_core="python", profile=profile)
+            node.plant.load = Other()
+            choice = selector.select(node, "auto")
+            assert choice.path is None and "load term the C paths do not have (Other)" in choice.reason, profile
         finally:
             bus.close()
 
