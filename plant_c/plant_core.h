@@ -49,8 +49,8 @@ void plant_core_set_params(plant_core_t *pc, int ch, const double *params, doubl
  * PLATLOAD_N_JACKS channels. */
 int plant_core_set_load(plant_core_t *pc, const platload_params_t *plat, platload_state_t *state);
 /* The load term's share for the step about to run (nothing without one): platload_step from the
- * channels' theta and accel, then each channel's coefficients for base + (dJ, dks, dload), its state
- * kept (sim_batch.c apply_load, the same arithmetic). Returns 0 or PLANT_CORE_ERR_LOAD. */
+ * channels' theta and accel, then each channel's coefficients for base + (dJ, dks, dload), its
+ * state kept (sim_batch.c apply_load, the same arithmetic). Returns 0 or PLANT_CORE_ERR_LOAD. */
 int plant_core_apply_load(plant_core_t *pc);
 /* State of channel ch as PLANT_CORE_N_STATE doubles in the PLANT_ST_* order (model.py
  * ChannelState). */

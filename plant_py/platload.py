@@ -28,9 +28,10 @@ From the state (the plant's true shaft angles, not the encoder counts):
    within one step; docs/platform.md says by how much. Four lengths that no pose has (the jacks
 driven apart) are counted in ``errors`` and keep the last pose's loads.
 
-Path: python and cia402-python (the selector routes a platform scenario there: the emulator's C
-paths do not call the term yet) and rig.sim. Its C twin, plant_c/platload.c, does the same
-arithmetic in the same order for the sweep's batch kernel (tests/unit/test_platload_c.py,
+Path: rig.sim, and the emulator's python and cia402-python paths when no C path serves the node
+(``--plant-core python``, no library). Its C twin, plant_c/platload.c, does the same arithmetic in
+the same order for the sweep's batch kernel and the emulator's C paths, which then step it for the
+node's Python path too (plant_py/core.py c_load_term; tests/unit/test_platload_c.py,
 tests/unit/test_sweep_platform_c.py). It touches nothing outside itself.
 """
 

@@ -1,5 +1,6 @@
-"""HIL tier: a [platform] scenario over the bus (the emulator applying the platform's loads at every
-step, plant_py.platload) gives the counts of the in-process simulation, cycle for cycle."""
+"""HIL tier: a [platform] scenario over the bus (the emulator's C loop applying the platform's loads
+at every step, plant_c/platload.c) gives the counts of the in-process simulation (the Python term,
+plant_py.platload), cycle for cycle."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ def test_platform_lockstep_bus_run_equals_in_process_simulation(vcan: str, tmp_p
     assert res.error is None, res.error
     assert res.data is not None and res.data.cycles == res.cycles_expected
     ps = res.plant_stats or {}
-    assert ps["plant_path"]["path"] == "python" and "platform" in ps["plant_path"]["reason"], ps["plant_path"]
+    assert ps["plant_path"]["path"] == "c-loop", ps["plant_path"]  # plant_c/platload.c at every step
+    assert ps["c_loop"]["syncs"] == ps["syncs"] - 1  # every SYNC but the first (the plant's load) in C
     assert ps["platform_load_errors"] == 0
     sim = closedloop.simulate(scenario.load(BASE), law="c", wire=True)
     n = res.data.cycles

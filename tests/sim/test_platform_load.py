@@ -22,6 +22,7 @@ import pytest
 
 from plant_py import cbind, selector
 from plant_py import platform as pf
+from plant_py.errors import PlantError
 from plant_py.model import ChannelParams
 from plant_py.node import PlantNode
 from plant_py.platload import PlatformLoad
@@ -128,6 +129,33 @@ def test_each_path_gives_the_counts_of_the_sim_with_the_platform_loads(heave_pit
     assert np.array_equal(counts, sim.counts)
 
 
+@pytest.mark.parametrize("plant_core, path", [("python", "python"), ("c-core", "c-core"), ("auto", "c-loop")])
+def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[Any, Any], plant_core: str,
+                                                            path: str) -> None:
+    case, _ = heave_pitch
+    lib = cbind.load_library()[0]
+    if lib is None:
+        pytest.skip("libactuator_plant.so not built")
+    bus = _SockBus()
+    try:
+        node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, mode="lockstep",  # type: ignore[arg-type]
+                                     dt_s=case.dt_s, raw=True, clock=lambda: 100.0, plant_core=plant_core)
+        assert node.path.name == path
+        if path == "python":  # the C term there too, so that the same numbers meet model.py's check
+            node.plant.load = cbind.CPlatformLoad(case.scenario.plant.platform, lib)
+        term = node.plant.load
+        assert isinstance(term, cbind.CPlatformLoad)
+        term.params.k[0] = -1e9  # a heave rate no platform file passes: K_theta's diagonal < 0
+        node.start()
+        _exchange(bus, node, [pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))])
+        _exchange(bus, node, [pack_frame(P.sync.frame_id, P.sync.pack(1))])  # no step yet
+        with pytest.raises(PlantError, match="load term: .*out of range") as exc:
+            _exchange(bus, node, [pack_frame(P.sync.frame_id, P.sync.pack(2))])
+        assert exc.value.field == "load"
+    finally:
+        bus.close()
+
+
 def test_the_loads_make_a_difference(heave_pitch: tuple[Any, Any]) -> None:
     case, sim = heave_pitch
     # and the loads made a difference: the same run with the neutral loads held constant differs
@@ -173,7 +201,8 @@ def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: 
                                          plant_core="python", profile=profile)
             node.plant.load = Other()
             choice = selector.select(node, "auto")
-            assert choice.path is None and "load term the C paths do not have (Other)" in choice.reason, profile
+            assert choice.path is None, profile
+            assert "load term the C paths do not have (Other)" in choice.reason, profile
         finally:
             bus.close()
 
