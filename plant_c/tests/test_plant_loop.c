@@ -333,8 +333,22 @@ static void test_defs_table(void) {
     CHECK(seen == 7);
 }
 
+/* The platform's load term needs the four jacks; without one a step is the plain exact plant. */
+static void test_load_term_needs_four_channels(void) {
+    setup();
+    platload_params_t plat;
+    platload_state_t ps;
+    memset(&plat, 0, sizeof plat);
+    memset(&ps, 0, sizeof ps);
+    CHECK(plant_core_set_load(&PC, &plat, &ps) == -1); /* 2 channels */
+    CHECK(PC.plat == NULL);
+    CHECK(plant_core_set_load(&PC, NULL, NULL) == 0);
+    CHECK(plant_core_apply_load(&PC) == 0); /* none: nothing to do */
+}
+
 int main(void) {
     test_defs_table();
+    test_load_term_needs_four_channels();
     test_python_needed();
     test_hand_back();
     test_id_actions();
