@@ -27,7 +27,7 @@ from typing import Any
 
 import pytest
 
-from plant_py import core, selector
+from plant_py import cbind, core, selector
 from plant_py.node import PlantNode
 from protocol import NMT_PREOP, NMT_RESET_COMM, NMT_RESET_NODE, NMT_START, NMT_STOP, protocol
 from protocol.frames import CAN_EFF_FLAG, CAN_FRAME_SIZE, CAN_RTR_FLAG, pack_frame, unpack_frame
@@ -602,6 +602,47 @@ def test_fault_and_event_scenarios_run_in_c_between_them_and_send_the_same_frame
     assert c_loop.core.loop is not None
     loop_syncs = c_loop.core.loop.syncs
     assert 0 < loop_syncs < st["syncs"] - 1, "C answered the SYNCs between the faults, Python the others"
+
+
+_PLATFORM_FAULTS = """
+[[plant.faults]]
+kind = "drop_feedback"
+channel = 2
+t_s = 1.0
+duration_s = 0.2
+
+[[plant.events]]
+t_s = 2.0
+channel = 3
+set = { load_Nm = 0.5 }
+
+"""
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize("faults", [False, True])
+def test_platform_scenario_frames_equal_on_every_path(mode: str, faults: bool, tmp_path: Path) -> None:
+    """The platform's load term at every step: the C paths (plant_c/platload.c) send the Python
+    path's frames (plant_py/platload.py). With a fault window and an event, the SYNCs they touch
+    are the node's Python path's, stepping the C paths' term (one state, nothing copied)."""
+    path: str | Path = "platform/heave_pitch.toml"
+    if faults:
+        text = (REPO / "scenarios" / "platform" / "heave_pitch.toml").read_text()
+        path = tmp_path / "heave_pitch_faults.toml"
+        path.write_text(text.replace("[platform]", _PLATFORM_FAULTS + "[platform]", 1).replace(
+            'controller = "../../', f'controller = "{REPO}/'))
+    nodes, _ = _run(path, mode=mode, cycles=300)
+    py, c, c_loop = nodes
+    assert type(py.plant.load).__name__ == "PlatformLoad"
+    assert all(isinstance(n.plant.load, cbind.CPlatformLoad) for n in (c, c_loop))
+    st = py.get_stats()
+    assert st["platform_load_errors"] == 0
+    assert c_loop.core is not None and c_loop.core.loop is not None
+    if faults:
+        assert st["faults_active"] > 0 and st["events_applied"] == 1
+        assert 0 < c_loop.core.loop.syncs < st["syncs"] - 1, "C between the fault and event, Python at them"
+    else:
+        assert c_loop.core.loop.syncs == st["syncs"] - 1
 
 
 def test_a_sync_the_c_loop_answered_ends_a_freeze_as_python_would(tmp_path: Path) -> None:
