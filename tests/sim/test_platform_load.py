@@ -185,7 +185,8 @@ def test_a_platform_scenario_takes_the_c_path_of_either_profile(heave_pitch: tup
             bus.close()
 
 
-def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: tuple[Any, Any]) -> None:
+def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: tuple[Any, Any],
+                                                                   capfd: pytest.CaptureFixture[str]) -> None:
     case, _ = heave_pitch
 
     class Other:
@@ -200,9 +201,13 @@ def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: 
             node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, raw=True,  # type: ignore[arg-type]
                                          plant_core="python", profile=profile)
             node.plant.load = Other()
+            capfd.readouterr()
             choice = selector.select(node, "auto")
             assert choice.path is None, profile
             assert "load term the C paths do not have (Other)" in choice.reason, profile
+            python = "cia402-python" if profile == "cia402" else "python"
+            line = f"plant_py: plant core: {python} (a load term the C paths do not have (Other);"
+            assert capfd.readouterr().err.startswith(line), profile
         finally:
             bus.close()
 
