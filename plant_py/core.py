@@ -83,21 +83,18 @@ def c_load_term(lib: ctypes.CDLL, node: PlantNode) -> cbind.CPlatformLoad | None
     """The node's platform load term as its C twin (plant_c/platload.c), the one both the C path
     and the node's Python path step from then on: the C path passes its structs to C, a SYNC
     Python answers steps the same state through Plant.step, so nothing is copied at a hand-over.
-    The Python term's state (the last pose and its loads, the error count) is carried over; the
-    two are bit-equal (tests/unit/test_sweep_platform_c.py). None without a load term."""
+    The two terms are bit-equal (tests/unit/test_sweep_platform_c.py). Made when the path is chosen,
+    before the plant's first step, so both start at the neutral pose. None without a load term."""
     load = node.plant.load
     if load is None or isinstance(load, cbind.CPlatformLoad):
         return load
     from plant_py.platload import PlatformLoad
 
     assert isinstance(load, PlatformLoad), "load_reason keeps other terms on the Python path"
-    term = cbind.CPlatformLoad(load.geo, lib)
-    st = term.state
-    st.q[:] = [float(x) for x in load.q]
-    st.m_th[:] = [float(x) for x in load.M.reshape(-1)]
-    st.k_th[:] = [float(x) for x in load.K.reshape(-1)]
-    st.tau[:] = [float(x) for x in load.tau]
-    st.errors = load.errors
+    if node.plant.t_s != 0.0:
+        raise ValueError("plant core: the platform's C load term takes over before the first step only")
+    kw = {"every": load.every} if hasattr(load, "every") else {}  # how often the term re-derives the loads
+    term = cbind.CPlatformLoad(load.geo, lib, **kw)
     node.plant.load = term
     return term
 
