@@ -9,8 +9,8 @@ Prints, side by side in one run:
 * the emulator's SYNC on each path of the rig profile (python, c-core, c-loop) with the platform's
   load term and without it: a PlantNode in lock-step on a socketpair (its raw transport), a Python
   peer sending SYNC(k), draining the answer and sending four commands (a heave + pitch motion);
-  the median µs of ``PlantNode.poll`` for the SYNC (SYNC -> the answer written), the paths and the
-  two plants alternating round by round so all see the same machine load;
+  the mean and median µs of ``PlantNode.poll`` for the SYNC (SYNC -> the answer written), the
+  paths and the two plants alternating round by round so all see the same machine load;
 * the open-loop error of the per-channel plant with the term against the four motors integrated as
   one rigid body (scipy, rtol 1e-10), at 2 ms and 20 ms steps, with and without the coupling torque
   (tests/sim/test_platform_load.py pins these figures' bounds).
@@ -126,8 +126,10 @@ def platform_plant() -> PlantConfig:
     return scenario.load(REPO / "scenarios" / "platform" / "heave_pitch.toml").plant
 
 
-def sync_cost_us(cfg: PlantConfig, path: str, cycles: int) -> float:
-    """Median µs of the node's SYNC on one path, open loop under a heave + pitch command motion."""
+def sync_cost_us(cfg: PlantConfig, path: str, cycles: int) -> tuple[float, float]:
+    """(median, mean) µs of the node's SYNC on one path, open loop under a heave + pitch command
+    motion. The mean carries the steps that re-derive the loads (one in LOAD_EVERY), the median
+    the ones that hold them."""
     P = protocol()
     bus = _PairBus()
     t = [100.0]
@@ -155,21 +157,21 @@ def sync_cost_us(cfg: PlantConfig, path: str, cycles: int) -> float:
                 bus.peer.send(pack_frame(P.frame_id("command", nd), lsb.pack(round(v, 3), k, 0)))
             node.poll(0.0)
             bus.drain()
-        return statistics.median(took) * 1e6
+        return statistics.median(took) * 1e6, statistics.fmean(took) * 1e6
     finally:
         bus.close()
 
 
-def sync_costs(cycles: int, rounds: int) -> dict[tuple[str, bool], float]:
-    """(path, with the term) -> the least of the rounds' medians, in µs."""
+def sync_costs(cycles: int, rounds: int) -> dict[tuple[str, bool, str], float]:
+    """(path, with the term, "median" | "mean") -> the least of the rounds' figures, in µs."""
     with_term = platform_plant()
     without = dataclasses.replace(with_term, platform=None)
-    best: dict[tuple[str, bool], float] = {}
+    best: dict[tuple[str, bool, str], float] = {}
     for _ in range(rounds):
         for path in PATHS:
             for term, cfg in ((True, with_term), (False, without)):
-                us = sync_cost_us(cfg, path, cycles)
-                best[path, term] = min(best.get((path, term), math.inf), us)
+                for stat, us in zip(("median", "mean"), sync_cost_us(cfg, path, cycles), strict=True):
+                    best[path, term, stat] = min(best.get((path, term, stat), math.inf), us)
     return best
 
 
@@ -190,14 +192,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  step {dt * 1e3:g} ms: with the coupling torque {coupled_error(PlatformLoad, dt):.4f}, "
                   f"without it {coupled_error(NoCoupling, dt):.4f}")
     cost = sync_costs(a.cycles, a.rounds)
-    print(f"the emulator's SYNC (PlantNode.poll, 4 channels, lock-step; median of {a.cycles} SYNCs, "
-          f"least of {a.rounds} rounds), us:")
-    print(f"  {'path':<8} {'no term':>9} {'platform':>9} {'the term':>9}")
+    print(f"the emulator's SYNC (PlantNode.poll, 4 channels, lock-step; {a.cycles} SYNCs, the least of "
+          f"{a.rounds} rounds' median and mean), us:")
+    print(f"  {'path':<8} {'no term':>9} {'platform':>9} {'the term':>9}   (median: {'no term':>7} "
+          f"{'platform':>8} {'the term':>8})")
     for path in PATHS:
-        off, on = cost[path, False], cost[path, True]
-        print(f"  {path:<8} {off:9.1f} {on:9.1f} {on - off:9.1f}")
-    py, c = cost["python", True] - cost["python", False], cost["c-loop", True] - cost["c-loop", False]
-    print(f"  the term costs {py:.1f} us per SYNC on the Python path, {c:.1f} us on the C loop")
+        off, on = cost[path, False, "mean"], cost[path, True, "mean"]
+        m_off, m_on = cost[path, False, "median"], cost[path, True, "median"]
+        print(f"  {path:<8} {off:9.1f} {on:9.1f} {on - off:9.1f}   (median: {m_off:7.1f} {m_on:8.1f} "
+              f"{m_on - m_off:8.1f})")
+    py = cost["python", True, "mean"] - cost["python", False, "mean"]
+    c = cost["c-loop", True, "mean"] - cost["c-loop", False, "mean"]
+    print(f"  the term costs {py:.1f} us per SYNC on the Python path, {c:.1f} us on the C loop (means)")
     return 0
 
 
