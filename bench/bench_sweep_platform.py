@@ -12,8 +12,9 @@ references and plant channels:
   the kernel equals), on the first --python-cases cases only (it is ~50x slower).
 Each C figure is the best of --repeat calls over all N cases, the two paths' calls interleaved so
 that both see the same load on a shared machine (one run_batch call: the kernel and its Python
-packing of the inputs; the references, the scoring and the rows are the same for both). It prints the ratio time-varying / constant in C (the issue's
-target: <= 2x) and the Python path's cost for scale.
+packing of the inputs; the references, the scoring and the rows are the same for both). It prints
+the ratio time-varying / constant in C (the issue's target: <= 2x) and the Python path's cost for
+scale.
 """
 
 from __future__ import annotations
