@@ -105,11 +105,13 @@ def running(c_build: Path, tmp_path: Path, request: pytest.FixtureRequest) -> It
                 bus.proc.wait()
 
 
-def _wait_for(node: object, name: str, value: float, timeout_s: float = 20.0) -> dict[str, float | int]:
+def _wait_for(node: object, want: dict[str, float], timeout_s: float = 20.0) -> dict[str, float | int]:
+    """The values read back once every key of want has its value (or at the timeout): a channel's
+    keys and the controller-wide ones are committed at cycle boundaries of their own."""
     end = time.monotonic() + timeout_s
     while True:
         vals = tune.read_all(node)
-        if vals[name] == value or time.monotonic() > end:
+        if all(vals[k] == v for k, v in want.items()) or time.monotonic() > end:
             return vals
         time.sleep(0.05)
 
@@ -132,7 +134,7 @@ def test_write_show_and_save(running: str, tmp_path: Path, c_build: Path) -> Non
         assert base["ch2.kp"] == 2.5 and base["ch1.nl_enable"] == 1 and base["sdo_node_id"] == 0x70
         todo = tune.parse_assignments(["ch2.kp=3.0", "ch2.ki=12", "fb_speed_limit_rad_s=300"])
         assert tune.write(node, todo) == ["ch2.kp", "ch2.ki", "fb_speed_limit_rad_s"]
-        vals = _wait_for(node, "ch2.kp", 3.0)
+        vals = _wait_for(node, {"ch2.kp": 3.0, "ch2.ki": 12.0, "fb_speed_limit_rad_s": 300.0})
     assert (vals["ch2.kp"], vals["ch2.ki"], vals["fb_speed_limit_rad_s"]) == (3.0, 12.0, 300.0)
     assert vals["ch1.kp"] == 2.5 and vals["ch3.ki"] == base["ch3.ki"]
     cfg = tune.to_config(vals)
