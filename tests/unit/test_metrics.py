@@ -199,3 +199,80 @@ def test_encoder_velocity_is_the_documented_difference() -> None:
     assert list(a) == pytest.approx([2.0, 4.0, 8.0, 10.0])
     assert list(differentiate([3.0], 0.5)) == [0.0] and differentiate([], 0.5).shape == (0,)
     assert list(differentiate([1.0, 2.0], 0.5)) == pytest.approx([2.0, 2.0])
+
+
+def test_encoder_counts_of_any_integer_type_give_signed_velocity() -> None:
+    """Counts from a decoder may come unsigned: a decreasing count is still a negative velocity."""
+    k = 2 * math.pi / 600 / 0.02
+    w = M.encoder_velocity(np.array([100, 90, 95], dtype=np.uint16), 600, 0.02)
+    assert list(w) == pytest.approx([0.0, -10 * k, 5 * k])
+    one = M.differentiate(np.array([3]), 0.02)  # one sample: no slope, as floats like the rest
+    assert one.dtype == np.float64 and list(one) == [0.0]
+
+
+def test_encoder_fallback_passes_counts0_and_the_shift_limit() -> None:
+    """score_from_encoder = score(encoder_velocity(counts, counts0), ...) with the caller's max_shift_s."""
+    cpr, dt = 600, 0.02
+    r, rd = _ref(200)
+    counts = np.round(np.cumsum(np.concatenate([np.zeros(12), r])) * dt * cpr / (2 * math.pi)).astype(int)
+    w = M.encoder_velocity(counts, cpr, dt, counts0=-50)
+    want = M.score(w, r, M.differentiate(w, dt), rd, dt, max_shift_s=0.1)
+    got = M.score_from_encoder(counts, cpr, r, rd, dt, max_shift_s=0.1, counts0=-50)
+    assert got == want and got.l == 5 and got.at_limit
+    assert M.score_from_encoder(counts, cpr, r, rd, dt, counts0=-50).l == 12
+
+
+def test_bad_inputs_are_errors() -> None:
+    """Mismatched lengths on either side, and a period that is not a positive finite number."""
+    r, rd = _ref(20)
+    with pytest.raises(ValueError, match="matching lengths"):
+        M.score(r, r, rd[:-1], rd, DT)
+    with pytest.raises(ValueError, match="matching lengths"):
+        M.score(r, r, rd, rd[:-1], DT)
+    for dt in (0.0, -0.02, math.inf, math.nan):
+        with pytest.raises(ValueError, match="dt_s"):
+            M.score(r, r, rd, rd, dt)
+
+
+def test_scored_signals_are_floats_and_one_sample_has_no_slope() -> None:
+    w, a = M.scored_signals([1, 2, 3], [0, 1, 0], DT, "instant")
+    assert w.dtype == np.float64 and a.dtype == np.float64
+    w, a = M.scored_signals([1, 2, 3], [0, 1, 0], DT, "interval")
+    assert list(w) == [1.0, 1.5, 2.5] and list(a) == pytest.approx([0.0, 25.0, 50.0])
+    w, a = M.scored_signals([4.0], [7.0], DT, "interval")  # sample -1 repeats sample 0
+    assert list(w) == [4.0] and list(a) == [0.0]
+
+
+def test_one_sample_scores() -> None:
+    s = M.score([1.0], [2.0], [0.0], [1.0], DT)
+    assert (s.l, s.N, s.at_limit) == (0, 1, False) and s.R_w == pytest.approx(0.5) and s.R_wdot == 1.0
+
+
+def test_the_shift_range_is_0_to_min_of_the_limit_and_n_minus_1() -> None:
+    """j = 0 .. min(round(max_shift/dt), N - 1): a response N - 1 samples late is found and flagged at
+    the range's end, no shift past the record is tried, a limit of 0 s searches no shift (and flags
+    none), and a limit of one sample flags l = 1."""
+    ref = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    z = np.zeros(5)
+    late4 = M.score(np.array([0.0, 0.0, 0.0, 0.0, 1.0]), ref, z, ref, DT)
+    assert (late4.l, late4.at_limit, late4.R_w) == (4, True, 0.0)
+    assert M.score(z, ref, z, ref, DT).l == 0  # shifting the reference out of the record is no fit
+    r, rd = _ref(50)
+    w, wd = np.concatenate([[0.0], r]), np.concatenate([[0.0], rd])
+    s0 = M.score(w, r, wd, rd, DT, max_shift_s=0.0)
+    assert (s0.l, s0.at_limit) == (0, False)
+    w2, wd2 = np.concatenate([[0.0, 0.0], r]), np.concatenate([[0.0, 0.0], rd])
+    s1 = M.score(w2, r, wd2, rd, DT, max_shift_s=DT)
+    assert (s1.l, s1.at_limit) == (1, True)
+
+
+def test_scored_reference_accel_is_float_and_starts_at_rest() -> None:
+    """The reference acceleration by convention: "instant" the profile's own, "interval" the simple
+    difference of the reference velocity with sample -1 = sample 0 (wdot(0) = 0), always as floats."""
+    a = M.scored_reference_accel([0, 1, 3], [5, 6, 7], DT, "instant")
+    assert a.dtype == np.float64 and list(a) == [5.0, 6.0, 7.0]
+    a = M.scored_reference_accel([0, 1, 3], [5, 6, 7], DT, "interval")
+    assert a.dtype == np.float64 and list(a) == pytest.approx([0.0, 50.0, 100.0])
+    assert list(M.scored_reference_accel([2.0], [9.0], DT, "interval")) == [0.0]
+    empty = M.scored_reference_accel(np.zeros(0, dtype=np.int64), np.zeros(0), DT, "interval")
+    assert empty.shape == (0,) and empty.dtype == np.float64
