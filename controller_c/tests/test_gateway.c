@@ -506,6 +506,38 @@ static void test_corrupt_dlc_zeroes_the_new_bytes(void) {
     CHECK(zeros == 5);
 }
 
+/* A marker named by a reorder is held like any named frame, also by the first fault line (index
+ * 0): it goes out once, after the frame that overtakes it, and is not put behind anything. */
+static void test_marker_held_by_the_first_reorder(void) {
+    gw_out_t o;
+    char err[200];
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=reorder ids=0x170 dir=d2c count=1 hold_us=5000", err,
+                        sizeof err) == 0);
+    CHECK(g.n == 1);
+    struct can_frame sd = frame(0x170, 2, 3), other = frame(0x183, 7, 5);
+    gw_process(&g, GW_D2C, &sd, 2000);
+    CHECK(gw_pop(&g, 2000, &o) == 0); /* held */
+    gw_process(&g, GW_D2C, &other, 2100);
+    CHECK(gw_pop(&g, 2100, &o) == 1 && o.fr.can_id == 0x183);
+    CHECK(gw_pop(&g, 2100, &o) == 1 && o.fr.can_id == 0x170);
+    CHECK(gw_pop(&g, 9000, &o) == 0); /* once */
+    CHECK(g.st.marker_behind == 0 && g.st.hit[GW_REORDER] == 1);
+    /* held, it is not also put behind a delayed frame: it goes out alone hold_us after it came */
+    setup("marker 0x170");
+    CHECK(gw_parse_line(&g, "fault kind=reorder ids=0x170 dir=d2c count=1 hold_us=5000", err,
+                        sizeof err) == 0);
+    CHECK(gw_parse_line(&g, "fault kind=delay ids=0x182 delay_us=40000", err, sizeof err) == 0);
+    struct can_frame fb = frame(0x182, 7, 1);
+    gw_process(&g, GW_D2C, &fb, 2000);
+    gw_process(&g, GW_D2C, &sd, 2010);
+    CHECK(gw_next_due(&g) == 7010);
+    CHECK(gw_babble(&g, 7010, &o) == 0);
+    CHECK(gw_pop(&g, 7010, &o) == 1 && o.fr.can_id == 0x170);
+    CHECK(gw_pop(&g, 42000, &o) == 1 && o.fr.can_id == 0x182);
+    CHECK(g.st.marker_behind == 0);
+}
+
 /* The marker releases a held frame once; a later frame is not followed by a second copy. It waits
  * behind a delayed frame even when that is the only one queued. Babble ends with its window: no
  * more wake-ups for it; a sender that fell behind resumes without a burst. */
@@ -651,6 +683,7 @@ int main(void) {
     test_queue_full();
     test_corrupt_dlc_zeroes_the_new_bytes();
     test_marker_and_babble_more();
+    test_marker_held_by_the_first_reorder();
     test_config_errors();
     return check_report("test_gateway");
 }
