@@ -397,6 +397,40 @@ static void test_bus_error(void) {
     CHECK(bad("bus_error node=1", "bus_error") && g.bus.n_errs == GW_BUS_RULES);
 }
 
+/* The bus-error rate (0 < rate <= 1, a whole number token), the restart policy (0..3600000 ms),
+ * the errors' seed (>= 0) and a node's owner (a drive's node ID, 1..127): each at its edges. */
+static void test_bus_error_rate_restart_seed_owner(void) {
+    gw_init(&g);
+    CHECK(ok("bus_error rate=1") && g.bus.err_rate[0] == 1.0);
+    CHECK(ok("bus_error rate=0.25") && g.bus.err_rate[1] == 0.25);
+    CHECK(ok("bus_error rate=1e-9") && g.bus.err_rate[2] == 1e-9);
+    CHECK(g.bus.n_errs == 3);
+    CHECK(bad("bus_error rate=0", "rate") && bad("bus_error rate=1.0000001", "rate"));
+    CHECK(bad("bus_error rate=-0.5", "rate") && bad("bus_error rate=0.5x", "rate"));
+    CHECK(bad("bus_error rate=", "rate") && bad("bus_error rate=abc", "rate"));
+    CHECK(bad("bus_error rate=1e-999", "rate")); /* ERANGE: underflow */
+    CHECK(bad("bus_error rate=nan", "rate") && g.bus.n_errs == 3);
+
+    gw_init(&g);
+    CHECK(g.bus.restart_ms == 0 && g.bus.seed == 0);
+    CHECK(ok("bus bitrate=500000 restart_ms=0 seed=0") && g.bus.restart_ms == 0 && g.bus.seed == 0);
+    CHECK(ok("bus restart_ms=1 seed=1") && g.bus.restart_ms == 1 && g.bus.seed == 1);
+    CHECK(ok("bus restart_ms=3600000 seed=9223372036854775807") && g.bus.restart_ms == 3600000 &&
+          g.bus.seed == INT64_MAX);
+    CHECK(bad("bus restart_ms=3600001", "restart_ms") && bad("bus restart_ms=-1", "restart_ms"));
+    CHECK(bad("bus seed=-1", "seed") && g.bus.restart_ms == 3600000);
+    CHECK(bad("bus_node ids=0x181 restart_ms=1", "restart_ms") &&
+          bad("bus_answer ids=0x201 for=0x181 seed=1", "seed"));
+
+    gw_init(&g);
+    CHECK(ok("bus_node ids=0x181 owner=1") && g.bus.node_owner[0] == 1);
+    CHECK(ok("bus_node ids=0x182 owner=127") && g.bus.node_owner[1] == 127);
+    CHECK(ok("bus_node ids=0x183") && g.bus.node_owner[2] == 0); /* none */
+    CHECK(bad("bus_node ids=0x184 owner=0", "owner") &&
+          bad("bus_node ids=0x184 owner=128", "owner"));
+    CHECK(bad("bus owner=1", "owner") && g.bus.n_nodes == 3);
+}
+
 static void test_load(void) {
     gw_init(&g);
     CHECK(gw_load(&g, "no_such_dir/gw.cfg", err, sizeof err) == -1);
@@ -437,6 +471,7 @@ int main(void) {
     test_clock_exempt_marker();
     test_bus();
     test_bus_error();
+    test_bus_error_rate_restart_seed_owner();
     test_load();
     return check_report("test_gw_config");
 }
