@@ -497,9 +497,8 @@ static void corrupt(gw_fault_t *f, struct can_frame *fr, int change_dlc) {
     if (change_dlc) {
         uint8_t old = fr->can_dlc > 8 ? 8 : fr->can_dlc;
         fr->can_dlc = f->dlc;
-        for (int b = old; b < 8; b++) {
-            fr->data[b] = 0; /* what a receiver of the longer frame would see: zeros */
-        }
+        /* what a receiver of the longer frame would see: zeros (the bound is the array's own) */
+        memset(fr->data + old, 0, sizeof fr->data - old);
     }
     int nbits = (fr->can_dlc > 8 ? 8 : fr->can_dlc) * 8;
     for (uint32_t i = 0; i < f->bits && nbits > 0; i++) {
