@@ -11,10 +11,10 @@ references and plant channels:
 * time-varying, Python: rig.sim.closedloop.simulate_core with plant_py.platload (the one-case path
   the kernel equals), on the first --python-cases cases only (it is ~50x slower).
 Each C figure is the best of --repeat calls over all N cases, the two paths' calls interleaved so
-that both see the same load on a shared machine (one run_batch call: the kernel and its Python
-packing of the inputs; the references, the scoring and the rows are the same for both). It prints
-the ratio time-varying / constant in C (the issue's target: <= 2x) and the Python path's cost for
-scale.
+that both see the same load on a shared machine, timed two ways in the same calls: the run_batch
+call (the kernel and its Python packing of the inputs; the references, the scoring and the rows are
+the same for both), and the C function sim_batch_run alone inside it. It prints the ratio
+time-varying / constant of both (the target: <= 2x) and the Python path's cost for scale.
 """
 
 from __future__ import annotations
@@ -37,13 +37,24 @@ from rig.sweep import evaluate, kernel, spec  # noqa: E402
 SWEEP = REPO / "scenarios" / "sweeps" / "platform_heave_pitch.toml"
 
 
-def _best(fn: object, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
+class _Timed:
+    """sim_batch_run with the time of its last call (the C function alone, inside run_batch)."""
+
+    def __init__(self, fn: object) -> None:
+        self.fn, self.last_s = fn, 0.0
+
+    def __call__(self, *args: object) -> object:
         t0 = time.perf_counter()
-        fn()  # type: ignore[operator]
-        best = min(best, time.perf_counter() - t0)
-    return best
+        out = self.fn(*args)  # type: ignore[operator]
+        self.last_s = time.perf_counter() - t0
+        return out
+
+
+def _timed(fn: object, c_fn: _Timed) -> tuple[float, float]:
+    """(seconds of one call of fn, of the C function in it)."""
+    t0 = time.perf_counter()
+    fn()  # type: ignore[operator]
+    return time.perf_counter() - t0, c_fn.last_s
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     refs_in = [r[2] for _, r in prepared]
     dt = b.ctrl.dt_s
     kernel.run_batch(laws[:1], chans[:1], refs_in[:1], dt, platforms=geos[:1])  # load the library once
+    lib = kernel.library()
+    c_fn = _Timed(lib.sim_batch_run)
+    lib.sim_batch_run = c_fn  # run_batch looks it up on the library at each call
 
     def varying() -> None:
         br = kernel.run_batch(laws, chans, refs_in, dt, platforms=geos)  # type: ignore[arg-type]
@@ -81,11 +95,12 @@ def main(argv: list[str] | None = None) -> int:
         assert not br.status.any()
 
     # interleaved, so that both see the same load on a shared machine
-    t_var = t_const = float("inf")
+    t_var = t_const = c_var = c_const = float("inf")
     for _ in range(a.repeat):
-        t_var = min(t_var, _best(varying, 1))
-        t_const = min(t_const, _best(constant, 1))
-    t_var, t_const = t_var / n_cases, t_const / n_cases
+        tv, cv = _timed(varying, c_fn)
+        tc, cc = _timed(constant, c_fn)
+        t_var, c_var, t_const, c_const = min(t_var, tv), min(c_var, cv), min(t_const, tc), min(c_const, cc)
+    t_var, t_const, c_var, c_const = (x / n_cases for x in (t_var, t_const, c_var, c_const))
     n_py = min(a.python_cases, n_cases)
     t0 = time.perf_counter()
     for (scn, refs), ch in list(zip(prepared, chans, strict=True))[:n_py]:
@@ -99,6 +114,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  constant loads, C kernel:                            {t_const:.6f}  "
           f"({t_const / n * 1e6:.2f} us/cycle)")
     print(f"  ratio time-varying / constant (C):                   {t_var / t_const:.2f}x  (target <= 2x)")
+    print("  the C function sim_batch_run alone, in the same calls:")
+    for what, t in (("time-varying loads:", c_var), ("constant loads:", c_const)):
+        print(f"    {what:50s} {t:.6f}  ({t / n * 1e6:.2f} us/cycle)")
+    print(f"    ratio time-varying / constant:                     {c_var / c_const:.2f}x  (target <= 2x)")
     if n_py:
         print(f"  time-varying loads, Python sim ({n_py} cases):             {t_py:.4f}  "
               f"({t_py / t_var:.0f}x the C kernel)")

@@ -65,7 +65,7 @@ int plant_core_apply_load(plant_core_t *pc) {
     if (pc->plat == NULL) {
         return 0;
     }
-    double th[NC], acc[NC], dj[NC], dks[NC], dl[NC], eff[SIM_BATCH_N_PLANT];
+    double th[NC], acc[NC], dj[NC], dks[NC], dl[NC];
     for (int c = 0; c < NC; c++) {
         th[c] = pc->ch[c].th;
         acc[c] = pc->ch[c].accel;
@@ -73,21 +73,14 @@ int plant_core_apply_load(plant_core_t *pc) {
     platload_step(pc->plat, pc->plat_state, th, acc, dj, dks, dl); /* 1: counted, last loads kept */
     for (int c = 0; c < NC; c++) {
         const double *p = pc->base[c];
-        memcpy(eff, p, sizeof eff);
-        eff[PLANT_P_J_KGM2] = p[PLANT_P_J_KGM2] + dj[c];
-        eff[PLANT_P_KS_NM_RAD] = p[PLANT_P_KS_NM_RAD] + dks[c];
-        eff[PLANT_P_LOAD_NM] = p[PLANT_P_LOAD_NM] + dl[c];
-        if (!(eff[PLANT_P_J_KGM2] > 0.0 && eff[PLANT_P_KS_NM_RAD] >= 0.0 &&
-              isfinite(eff[PLANT_P_LOAD_NM]))) {
+        const double j_kgm2 = p[PLANT_P_J_KGM2] + dj[c];
+        const double ks_nm_rad = p[PLANT_P_KS_NM_RAD] + dks[c];
+        const double load_nm = p[PLANT_P_LOAD_NM] + dl[c];
+        if (!(j_kgm2 > 0.0 && ks_nm_rad >= 0.0 && isfinite(load_nm))) {
             return PLANT_CORE_ERR_LOAD;
         }
-        const pch_t keep = pc->ch[c];
-        pch_init(&pc->ch[c], eff, pc->dt); /* model.py: _Channel(eff), its coefficients for dt */
-        pc->ch[c].th = keep.th;
-        pc->ch[c].w = keep.w;
-        pc->ch[c].accel = keep.accel;
-        pc->ch[c].stuck = keep.stuck;
-        pc->ch[c].at_stop = keep.at_stop;
+        /* model.py: _Channel(eff), its coefficients for dt, the state kept */
+        pch_retune(&pc->ch[c], j_kgm2, ks_nm_rad, load_nm, pc->dt);
     }
     return 0;
 }

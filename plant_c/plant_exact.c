@@ -131,28 +131,38 @@ static double solve_increasing(const stopfun_t *a, double hi, double tol) {
     return hi;
 }
 
+/* The constants that depend on J and ks (and the step dt); c->f set. */
+static void derive(pch_t *c, double J, double ks, double dt) {
+    c->ks = ks;
+    c->inv_J = 1.0 / J;
+    c->k = ks / J;
+    c->c = c->f / J;
+    c->mu = -0.5 * c->c;
+    c->q2 = c->mu * c->mu - c->k;
+    c->half_period_s = c->q2 < 0.0 ? M_PI / sqrt(-c->q2) : INFINITY;
+    c->full = coeffs(c->k, c->c, dt);
+    c->full_dt = dt;
+}
+
 void pch_init(pch_t *c, const double *p, double dt) {
     memset(c, 0, sizeof *c);
-    const double J = p[PLANT_P_J_KGM2], ks = p[PLANT_P_KS_NM_RAD], f = p[PLANT_P_F_NMS_RAD];
     const double travel = p[PLANT_P_TRAVEL_MM], lead = p[PLANT_P_LEAD_MM];
     const double offset = p[PLANT_P_NEUTRAL_OFFSET_MM]; /* neutral above mid-stroke, mm */
     c->kt_ra = p[PLANT_P_KT_RA_NM_V];
     c->load = p[PLANT_P_LOAD_NM];
-    c->ks = ks;
+    c->f = p[PLANT_P_F_NMS_RAD];
     c->Ts = p[PLANT_P_TS_NM];
     c->Tr = p[PLANT_P_TR_NM];
-    c->inv_J = 1.0 / J;
-    c->k = ks / J;
-    c->c = f / J;
-    c->mu = -0.5 * c->c;
-    c->q2 = c->mu * c->mu - c->k;
     c->th_hi = (0.5 * travel - offset) * TWO_PI / lead;
     c->th_lo = -(0.5 * travel + offset) * TWO_PI / lead;
     c->frictionless = p[PLANT_P_TS_NM] == 0.0 && p[PLANT_P_TR_NM] == 0.0;
-    c->half_period_s = c->q2 < 0.0 ? M_PI / sqrt(-c->q2) : INFINITY;
     c->cpr_2pi = p[PLANT_P_COUNTS_PER_REV] / TWO_PI;
-    c->full = coeffs(c->k, c->c, dt);
-    c->full_dt = dt;
+    derive(c, p[PLANT_P_J_KGM2], p[PLANT_P_KS_NM_RAD], dt);
+}
+
+void pch_retune(pch_t *c, double J, double ks, double load, double dt) {
+    c->load = load;
+    derive(c, J, ks, dt);
 }
 
 void step_exact(pch_t *c, double h, double v) {

@@ -10,7 +10,7 @@ typedef struct {
 
 /* One channel: constants derived from its parameters, and its state. */
 typedef struct {
-    double kt_ra, load, ks, Ts, Tr, inv_J, k, c, mu, q2, th_lo, th_hi, half_period_s, cpr_2pi;
+    double kt_ra, load, ks, f, Ts, Tr, inv_J, k, c, mu, q2, th_lo, th_hi, half_period_s, cpr_2pi;
     int frictionless;
     coeffs_t full;  /* coefficients for full_dt (model.py caches them per dt) */
     double full_dt; /* any other step length computes its own */
@@ -20,6 +20,10 @@ typedef struct {
 
 /* p: SIM_BATCH_N_PLANT doubles (plant_params.h order); state zero (theta = w = 0, free). */
 void pch_init(pch_t *c, const double *p, double dt);
+/* The channel with another J (> 0), ks and load torque from now on, its state kept: what pch_init
+ * of its parameters with those three changed would give (model.py: _Channel(eff), the state
+ * kept). */
+void pch_retune(pch_t *c, double J, double ks, double load, double dt);
 /* Advance by h > 0 with voltage v held (model.py Plant._step_exact). */
 void step_exact(pch_t *c, double h, double v);
 

@@ -28,9 +28,21 @@ static double dot3(const double *a, const double *b) {
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 }
 
-/* (p, R, dp/dq_k, dR/dq_k) of pose q, R = Rz(psi) Ry(theta) Rx(phi) (platload.py _frame). */
-static void frame(const platload_params_t *g, const double *q, double p[3], m3 r, double dp[NJ][3],
-                  m3 dr[NJ]) {
+static void cross3(const double *a, const double *b, double *out) {
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* A pose's frame (platload.py _frame): the origin p, R = Rz(psi) Ry(theta) Rx(phi), R g, each
+ * q_dot_k's angular velocity jw[k] (dR/dq_k = [jw_k]x R) and ez[k] = (jw_k x R g)_z, the z part
+ * the knuckle takes out of the origin's dp/dq_k. The loads read it again at the solved pose. */
+typedef struct {
+    double p[3], rg[3], jw[NJ][3], ez[NJ];
+    m3 r;
+} frame_t;
+
+static void frame(const platload_params_t *g, const double *q, frame_t *fr) {
     const double cf = cos(q[1]), sf = sin(q[1]);
     const double ct = cos(q[2]), st = sin(q[2]);
     const double cp = cos(q[3]), sp = sin(q[3]);
@@ -38,63 +50,39 @@ static void frame(const platload_params_t *g, const double *q, double p[3], m3 r
     const m3 rr = {{cp * ct, cp * sts - sp * cf, cp * stc + sp * sf},
                    {sp * ct, sp * sts + cp * cf, sp * stc - cp * sf},
                    {-st, ct * sf, ct * cf}};
-    memcpy(r, rr, sizeof rr);
-    memset(dr, 0, sizeof(m3) * NJ);
-    const m3 d1 = {{0.0, rr[0][2], -cp * sts + sp * cf},
-                   {0.0, rr[1][2], -sp * sts - cp * cf},
-                   {0.0, ct * cf, -ct * sf}};
-    const m3 d2 = {{-cp * st, cp * ct * sf, cp * ct * cf},
-                   {-sp * st, sp * ct * sf, sp * ct * cf},
-                   {-ct, -sts, -stc}};
-    const m3 d3 = {
-        {-rr[1][0], -rr[1][1], -rr[1][2]}, {rr[0][0], rr[0][1], rr[0][2]}, {0.0, 0.0, 0.0}};
-    memcpy(dr[1], d1, sizeof d1);
-    memcpy(dr[2], d2, sizeof d2);
-    memcpy(dr[3], d3, sizeof d3);
-    double rg[3];
-    mv3(rr, g->guide_m, rg);
-    p[0] = g->guide_m[0] - rg[0]; /* the knuckle: G stays on its vertical line */
-    p[1] = g->guide_m[1] - rg[1];
-    p[2] = q[0];
-    dp[0][0] = 0.0;
-    dp[0][1] = 0.0;
-    dp[0][2] = 1.0;
-    for (int k = 1; k < NJ; k++) {
-        double d[3];
-        mv3(dr[k], g->guide_m, d);
-        dp[k][0] = -d[0];
-        dp[k][1] = -d[1];
-        dp[k][2] = 0.0;
+    memcpy(fr->r, rr, sizeof rr);
+    mv3(rr, g->guide_m, fr->rg);
+    fr->p[0] = g->guide_m[0] - fr->rg[0]; /* the knuckle: G stays on its vertical line */
+    fr->p[1] = g->guide_m[1] - fr->rg[1];
+    fr->p[2] = q[0];
+    const double jw[NJ][3] = {
+        {0.0, 0.0, 0.0}, {cp * ct, sp * ct, -st}, {-sp, cp, 0.0}, {0.0, 0.0, 1.0}};
+    memcpy(fr->jw, jw, sizeof jw);
+    for (int k = 0; k < NJ; k++) {
+        fr->ez[k] = jw[k][0] * fr->rg[1] - jw[k][1] * fr->rg[0];
     }
 }
 
-/* A pose's frame: what the loads read again after the forward kinematics' last iteration. */
-typedef struct {
-    double p[3], dp[NJ][3];
-    m3 r, dr[NJ];
-} frame_t;
-
+/* The lengths and Jacobian at q (platload.py _lengths_jacobian: a row is u_z, then
+ * jw_k . ((R c - R g) x u) + u_z ez_k), and the frame. */
 static void lengths_jacobian(const platload_params_t *g, const double *q, double len[NJ],
                              double jac[NJ][NJ], frame_t *fr) {
-    frame(g, q, fr->p, fr->r, fr->dp, fr->dr);
-    const double *p = fr->p;
-    const double (*dp)[3] = (const double (*)[3])fr->dp;
-    const double (*r)[3] = (const double (*)[3])fr->r;
-    const m3 *dr = (const m3 *)fr->dr;
+    frame(g, q, fr);
+    const double *p = fr->p, *rg = fr->rg;
     for (int i = 0; i < NJ; i++) {
         const double *c = g->cockpit_m + 3 * i, *b = g->base_m + 3 * i;
-        double rc[3];
-        mv3(r, c, rc);
+        double rc[3], w[3];
+        mv3((const double (*)[3])fr->r, c, rc);
         const double d[3] = {p[0] + rc[0] - b[0], p[1] + rc[1] - b[1], p[2] + rc[2] - b[2]};
         const double n = sqrt(dot3(d, d));
         const double u[3] = {d[0] / n, d[1] / n, d[2] / n};
+        const double v[3] = {rc[0] - rg[0], rc[1] - rg[1], rc[2] - rg[2]};
+        cross3(v, u, w);
+        len[i] = n;
         jac[i][0] = u[2];
         for (int k = 1; k < NJ; k++) {
-            double drc[3];
-            mv3(dr[k], c, drc);
-            jac[i][k] = u[0] * (dp[k][0] + drc[0]) + u[1] * (dp[k][1] + drc[1]) + u[2] * drc[2];
+            jac[i][k] = dot3(fr->jw[k], w) + u[2] * fr->ez[k];
         }
-        len[i] = n;
     }
 }
 
@@ -132,14 +120,17 @@ static int solve(const double a[NJ][NJ], const double *rhs, int m, double *x) {
                 t[piv][j] = v;
             }
         }
+        /* platload.py _solve updates whole rows; columns <= col are never read again (the pivot
+         * search and f read column col at its own turn only), so they are skipped here: the
+         * solution's bits are the same */
         const double inv = 1.0 / t[col][col];
-        for (int j = 0; j < w; j++) {
+        for (int j = col + 1; j < w; j++) {
             t[col][j] *= inv;
         }
         for (int i = 0; i < NJ; i++) {
             if (i != col && t[i][col] != 0.0) {
                 const double f = t[i][col];
-                for (int j = 0; j < w; j++) {
+                for (int j = col + 1; j < w; j++) {
                     t[i][j] = t[i][j] - f * t[col][j];
                 }
             }
@@ -193,21 +184,24 @@ static int loads(const platload_params_t *g, const double *q, const double jac[N
     for (int i = 0; i < NJ; i++) {
         for (int j = 0; j < NJ; j++) {
             a[i][j] = inv[i * NJ + j] / g->rad_per_m; /* dq/dtheta */
+            s->a[i * NJ + j] = a[i][j];
         }
     }
-    double jv[NJ][3], iw[NJ][3];
+    double jv[NJ][3], iw[NJ][3], rcom[3], vc[3];
     m3 inertia, rt, tmp, i_base;
-    const double (*dp)[3] = (const double (*)[3])fr->dp;
     const double (*r)[3] = (const double (*)[3])fr->r;
-    const m3 *dr = (const m3 *)fr->dr;
-    for (int k = 0; k < NJ; k++) { /* d(CoM)/dq_k */
-        for (int i = 0; i < 3; i++) {
-            jv[k][i] = dp[k][i] + dot3(dr[k][i], g->com_m);
-        }
+    const double (*jw)[3] = (const double (*)[3])fr->jw;
+    mv3(r, g->com_m, rcom);
+    for (int i = 0; i < 3; i++) {
+        vc[i] = rcom[i] - fr->rg[i];
     }
-    const double cp = cos(q[3]), sp = sin(q[3]), ct = cos(q[2]), st = sin(q[2]);
-    const double jw[NJ][3] = {
-        {0.0, 0.0, 0.0}, {cp * ct, sp * ct, -st}, {-sp, cp, 0.0}, {0.0, 0.0, 1.0}};
+    jv[0][0] = 0.0; /* d(CoM)/dq_k: heave, then jw_k x (R com - R g) + (0, 0, ez_k) */
+    jv[0][1] = 0.0;
+    jv[0][2] = 1.0;
+    for (int k = 1; k < NJ; k++) {
+        cross3(jw[k], vc, jv[k]);
+        jv[k][2] = jv[k][2] + fr->ez[k];
+    }
     for (int i = 0; i < 3; i++) {
         for (int j = 0; j < 3; j++) {
             inertia[i][j] = g->inertia_kgm2[3 * i + j];
@@ -219,13 +213,15 @@ static int loads(const platload_params_t *g, const double *q, const double jac[N
     for (int k = 0; k < NJ; k++) {
         mv3(i_base, jw[k], iw[k]);
     }
-    double m_q[NJ][NJ], force[NJ], ma[NJ][NJ];
+    /* the matrices are symmetric: the upper triangle, mirrored (as platload.py) */
+    double m_q[NJ][NJ], force[NJ], ma[NJ][NJ], ka[NJ][NJ];
     for (int k = 0; k < NJ; k++) {
-        for (int n = 0; n < NJ; n++) {
-            m_q[k][n] = g->mass_kg * dot3(jv[k], jv[n]) + dot3(jw[k], iw[n]);
+        for (int n = k; n < NJ; n++) {
+            m_q[k][n] = m_q[n][k] = g->mass_kg * dot3(jv[k], jv[n]) + dot3(jw[k], iw[n]);
         }
-        force[k] = -g->mass_kg * G_M_S2 * jv[k][2] + g->balance_N * dp[k][2] - g->k[k] * q[k];
+        force[k] = -g->mass_kg * G_M_S2 * jv[k][2] - g->k[k] * q[k];
     }
+    force[0] = force[0] + g->balance_N; /* the balance lifts along heave only */
     for (int k = 0; k < NJ; k++) {
         for (int j = 0; j < NJ; j++) {
             double acc = 0.0;
@@ -233,17 +229,18 @@ static int loads(const platload_params_t *g, const double *q, const double jac[N
                 acc += m_q[k][n] * a[n][j];
             }
             ma[k][j] = acc;
+            ka[k][j] = a[k][j] * g->k[k];
         }
     }
     for (int i = 0; i < NJ; i++) {
-        for (int j = 0; j < NJ; j++) {
+        for (int j = i; j < NJ; j++) {
             double m_ij = 0.0, k_ij = 0.0;
             for (int k = 0; k < NJ; k++) {
                 m_ij += a[k][i] * ma[k][j];
-                k_ij += a[k][i] * g->k[k] * a[k][j];
+                k_ij += ka[k][i] * a[k][j];
             }
-            s->m_th[i * NJ + j] = m_ij;
-            s->k_th[i * NJ + j] = k_ij;
+            s->m_th[i * NJ + j] = s->m_th[j * NJ + i] = m_ij;
+            s->k_th[i * NJ + j] = s->k_th[j * NJ + i] = k_ij;
         }
         double t = 0.0;
         for (int k = 0; k < NJ; k++) {
@@ -265,30 +262,40 @@ int platload_init(const platload_params_t *p, platload_state_t *s) {
 int platload_step(const platload_params_t *p, platload_state_t *s, const double *theta_rad,
                   const double *accel_rad_s2, double *d_j, double *d_ks, double *d_load) {
     int failed = 0;
-    if (s->hold > 0) {
-        s->hold--; /* the last derivation's loads, held (docs/platform.md "Re-deriving the loads")
-                    */
-    } else {
+    int moved = 0;
+    for (int i = 0; i < NJ; i++) { /* NaN-safe: an angle that is not a number re-derives */
+        if (!(fabs(theta_rad[i] - s->theta_ref[i]) <= p->move_rad)) {
+            moved = 1;
+        }
+    }
+    /* not moved: the last derivation's loads, held (docs/platform.md "Re-deriving the loads") */
+    if (moved) {
         double target[NJ], q[NJ], jac[NJ][NJ];
         frame_t fr;
-        platload_state_t next = *s;
+        double d[NJ];
         for (int i = 0; i < NJ; i++) {
             target[i] = p->neutral_m[i] + theta_rad[i] / p->rad_per_m;
-            q[i] = s->q[i] + (s->q[i] - s->q_prev[i]); /* the last two poses extrapolated */
+            d[i] = theta_rad[i] - s->theta_ref[i];
         }
+        /* the start: the last pose moved by its dq/dtheta (platload.py _start) */
+        for (int i = 0; i < NJ; i++) {
+            double acc = 0.0;
+            for (int j = 0; j < NJ; j++) {
+                acc += s->a[i * NJ + j] * d[j];
+            }
+            q[i] = s->q[i] + acc;
+        }
+        /* loads() writes s only once its inverse exists, so a failed step leaves s as it was */
         if (forward(p, target, q, jac, &fr) == 0 &&
-            loads(p, q, (const double (*)[NJ])jac, &fr, &next) == 0) {
-            memcpy(next.q_prev, s->q, sizeof next.q_prev);
-            memcpy(next.q, q, sizeof q);
-            memcpy(next.theta_ref, theta_rad, sizeof next.theta_ref);
-            next.hold = p->every > 1 ? p->every - 1 : 0;
-            *s = next;
+            loads(p, q, (const double (*)[NJ])jac, &fr, s) == 0) {
+            memcpy(s->q, q, sizeof q);
+            memcpy(s->theta_ref, theta_rad, sizeof s->theta_ref);
+            s->derived++;
         } else {
             /* four lengths no pose has (jacks driven apart, e.g. by a fault): counted, and the last
              * pose's loads held, so the run goes on rather than the emulator stopping; the next
-             * step tries again, from the last pose itself */
+             * step tries again, from the last pose's start again */
             s->errors++;
-            memcpy(s->q_prev, s->q, sizeof s->q_prev);
             failed = 1;
         }
     }

@@ -2,10 +2,11 @@
  * (PlatformLoad): pure, no I/O, no clock. docs/platform.md, "The loads in the emulator", derives
  * it.
  *
- * At the start of every plant step, from the channels' true shaft angles and accelerations: every
- * p->every steps (<= 1: every step) the pose q by the forward kinematics of the jack lengths
- * (Newton from the last two poses extrapolated) and the rigid-body loads at q (M_theta, K_theta,
- * tau), derived at the angles theta* and held in between; then at every step per channel i
+ * At the start of every plant step, from the channels' true shaft angles and accelerations: when
+ * a jack angle moved more than p->move_rad from the angles theta* of the last derivation, the pose
+ * q by the forward kinematics of the jack lengths (to p->tol_m, Newton from the last pose moved by
+ * its dq/dtheta) and the rigid-body loads at q (M_theta, K_theta, tau), derived at theta* = theta
+ * and held until the next such step; then at every step per channel i
  * dJ_i = M_theta[i][i], dks_i = K_theta[i][i], dload_i = tau_i - K_theta[i][i] theta*_i +
  * sum_{j != i} (K_theta[i][j] (theta_j - theta*_j) + M_theta[i][j] a_j). The same arithmetic in
  * the same order as the Python (tests/unit/test_platload_c.py: within 1e-9 relative along

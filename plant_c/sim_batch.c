@@ -19,12 +19,12 @@ static double wire_voltage(double u) {
 /* The platform's load term at the step's start (model.py Plant._apply_load): each channel runs the
  * step with its constant params + (dJ, dks, dload), the state kept. last_jk[c] holds channel c's
  * (dJ, dks) of the step before: while the term holds them (platload.h), only the load changes and
- * the channel's derived constants stay (pch_init would give the same ones). Returns 0, or
+ * the channel's derived constants stay (pch_retune would give the same ones). Returns 0, or
  * SIM_BATCH_ERR_LOAD when a channel's J <= 0, ks < 0 or load not finite (Python: PlantError). */
 static int apply_load(const platload_params_t *plat, platload_state_t *ps, pch_t *pl,
                       const double *base_p, double dt_s, double last_jk[][2]) {
     enum { NC = SIM_BATCH_N_CH };
-    double th[NC], acc[NC], dj[NC], dks[NC], dl[NC], eff[SIM_BATCH_N_PLANT];
+    double th[NC], acc[NC], dj[NC], dks[NC], dl[NC];
     for (int c = 0; c < NC; c++) {
         th[c] = pl[c].th;
         acc[c] = pl[c].accel;
@@ -32,27 +32,19 @@ static int apply_load(const platload_params_t *plat, platload_state_t *ps, pch_t
     platload_step(plat, ps, th, acc, dj, dks, dl);
     for (int c = 0; c < NC; c++) {
         const double *p = base_p + (size_t)c * SIM_BATCH_N_PLANT;
-        memcpy(eff, p, sizeof eff);
-        eff[PLANT_P_J_KGM2] = p[PLANT_P_J_KGM2] + dj[c];
-        eff[PLANT_P_KS_NM_RAD] = p[PLANT_P_KS_NM_RAD] + dks[c];
-        eff[PLANT_P_LOAD_NM] = p[PLANT_P_LOAD_NM] + dl[c];
-        if (!(eff[PLANT_P_J_KGM2] > 0.0 && eff[PLANT_P_KS_NM_RAD] >= 0.0 &&
-              isfinite(eff[PLANT_P_LOAD_NM]))) {
+        const double j_kgm2 = p[PLANT_P_J_KGM2] + dj[c];
+        const double ks_nm_rad = p[PLANT_P_KS_NM_RAD] + dks[c];
+        const double load_nm = p[PLANT_P_LOAD_NM] + dl[c];
+        if (!(j_kgm2 > 0.0 && ks_nm_rad >= 0.0 && isfinite(load_nm))) {
             return SIM_BATCH_ERR_LOAD;
         }
         if (dj[c] == last_jk[c][0] && dks[c] == last_jk[c][1]) {
-            pl[c].load = eff[PLANT_P_LOAD_NM];
+            pl[c].load = load_nm;
             continue;
         }
         last_jk[c][0] = dj[c];
         last_jk[c][1] = dks[c];
-        const pch_t keep = pl[c];
-        pch_init(&pl[c], eff, dt_s);
-        pl[c].th = keep.th;
-        pl[c].w = keep.w;
-        pl[c].accel = keep.accel;
-        pl[c].stuck = keep.stuck;
-        pl[c].at_stop = keep.at_stop;
+        pch_retune(&pl[c], j_kgm2, ks_nm_rad, load_nm, dt_s);
     }
     return 0;
 }

@@ -17,7 +17,7 @@ import os
 from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from plant_py import plant_defs as D
 from plant_py import plant_params
@@ -208,27 +208,39 @@ PlatloadParams = PL.PlatloadParams  # platload_params_t, field for field
 PlatloadState = PL.PlatloadState  # platload_state_t
 
 
-def platload_params(geo: Geometry) -> PlatloadParams:
-    """geo as platload_params_t (the numbers plant_py/platload.py's _Geo holds)."""
+def platload_params_array(geos: Sequence[Geometry]) -> Any:
+    """geos as a numpy array of platload_params_t (a structured dtype of the ctypes struct's layout:
+    the sweep's batch passes its buffer). Field by field the numbers plant_py/platload.py's _Geo
+    holds, each filled for all geometries at once (a per-struct ctypes fill costs ~7 us a case)."""
     import numpy as np
 
     from plant_py import platform as pf
-    from plant_py.platload import LOAD_EVERY
+    from plant_py.platload import LOAD_MOVE_M, LOAD_TOL_M
 
-    p = PlatloadParams()
-    f = lambda a: np.asarray(a, dtype=np.float64).reshape(-1).tolist()  # noqa: E731 (Python floats, fast)
-    p.base_m[:] = f(geo.base_m)
-    p.cockpit_m[:] = f(geo.cockpit_m)
-    p.guide_m[:] = f(geo.guide_m)
-    p.com_m[:] = f(geo.com_m)
-    p.inertia_kgm2[:] = f(geo.inertia_kgm2)
-    p.mass_kg, p.balance_N = float(geo.mass_kg), float(geo.balance_N)
-    p.k[:] = [float(geo.k_heave_N_m), float(geo.k_roll_Nm_rad), float(geo.k_pitch_Nm_rad),
-              float(geo.k_yaw_Nm_rad)]
-    p.rad_per_m = float(geo.rad_per_m)
-    p.neutral_m[:] = f(geo.neutral_m)
-    p.tol_m, p.max_iter, p.every = pf.FORWARD_TOL_M, pf.FORWARD_MAX_ITER, LOAD_EVERY
-    return p
+    n = len(geos)
+    out = np.zeros(n, dtype=np.dtype(PlatloadParams))
+    if not n:
+        return out
+    base = np.array([g.base_m for g in geos], dtype=np.float64)
+    cockpit = np.array([g.cockpit_m for g in geos], dtype=np.float64)
+    out["base_m"] = base.reshape(n, -1)
+    out["cockpit_m"] = cockpit.reshape(n, -1)
+    out["guide_m"] = [g.guide_m for g in geos]
+    out["com_m"] = [g.com_m for g in geos]
+    out["inertia_kgm2"] = np.array([g.inertia_kgm2 for g in geos], dtype=np.float64).reshape(n, -1)
+    out["mass_kg"] = [g.mass_kg for g in geos]
+    out["balance_N"] = [g.balance_N for g in geos]
+    out["k"] = [(g.k_heave_N_m, g.k_roll_Nm_rad, g.k_pitch_Nm_rad, g.k_yaw_Nm_rad) for g in geos]
+    out["rad_per_m"] = [g.rad_per_m for g in geos]
+    out["neutral_m"] = np.linalg.norm(cockpit - base, axis=2)  # Geometry.neutral_m, all at once
+    out["tol_m"], out["max_iter"] = LOAD_TOL_M, pf.FORWARD_MAX_ITER
+    out["move_rad"] = LOAD_MOVE_M * out["rad_per_m"]  # PlatformLoad.move_rad
+    return out
+
+
+def platload_params(geo: Geometry) -> PlatloadParams:
+    """geo as platload_params_t (platload_params_array's one element)."""
+    return PlatloadParams.from_buffer_copy(platload_params_array([geo]).tobytes())
 
 
 @cache
@@ -247,14 +259,14 @@ def bind_platload(lib: ctypes.CDLL) -> ctypes.CDLL:
 class CPlatformLoad:
     """plant_py.platload.PlatformLoad's ``terms`` computed by platload.c (a LoadTerm)."""
 
-    def __init__(self, geometry: Geometry, lib: ctypes.CDLL, every: int = 0) -> None:
+    def __init__(self, geometry: Geometry, lib: ctypes.CDLL, move_m: float | None = None) -> None:
         from plant_py import platform as pf
 
         self.geo = geometry
         self._lib = bind_platload(lib)
         self.params = platload_params(geometry)
-        if every:  # as PlatformLoad's: re-derive the loads every this many steps (1: every step)
-            self.params.every = every
+        if move_m is not None:  # as PlatformLoad's: re-derive when a jack moved more than this (m)
+            self.params.move_rad = move_m * self.params.rad_per_m
         self.state = PlatloadState()
         if self._lib.platload_init(ctypes.byref(self.params), ctypes.byref(self.state)) != 0:
             raise pf.PlatformError("platform load: the neutral pose is singular")
@@ -264,6 +276,10 @@ class CPlatformLoad:
     @property
     def errors(self) -> int:
         return int(self.state.errors)
+
+    @property
+    def derived(self) -> int:
+        return int(self.state.derived)
 
     def terms(self, states: Sequence[ChannelState]) -> tuple[Sequence[float], Sequence[float],
                                                             Sequence[float]]:

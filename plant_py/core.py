@@ -93,8 +93,7 @@ def c_load_term(lib: ctypes.CDLL, node: PlantNode) -> cbind.CPlatformLoad | None
     assert isinstance(load, PlatformLoad), "load_reason keeps other terms on the Python path"
     if node.plant.t_s != 0.0:
         raise ValueError("plant core: the platform's C load term takes over before the first step only")
-    kw = {"every": load.every} if hasattr(load, "every") else {}  # how often the term re-derives the loads
-    term = cbind.CPlatformLoad(load.geo, lib, **kw)
+    term = cbind.CPlatformLoad(load.geo, lib, load.move_m)  # re-derived as often as the Python term
     node.plant.load = term
     return term
 

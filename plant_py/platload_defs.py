@@ -32,9 +32,10 @@ class PlatloadParams(ctypes.Structure):
         ("k", ctypes.c_double * PLATLOAD_N_JACKS),  # suspension: heave N/m, roll/pitch/yaw Nm/rad
         ("rad_per_m", ctypes.c_double),  # motor rad per m of jack (2 pi / lead)
         ("neutral_m", ctypes.c_double * PLATLOAD_N_JACKS),  # jack lengths in the neutral pose, m
-        ("tol_m", ctypes.c_double),  # forward kinematics: largest length residual accepted, m
+        ("tol_m", ctypes.c_double),  # the pose's largest jack-length residual accepted, m
+        # the loads are re-derived when a jack moved more than this (motor rad)
+        ("move_rad", ctypes.c_double),
         ("max_iter", ctypes.c_int32),  # forward kinematics: Newton iterations
-        ("every", ctypes.c_int32),  # the loads are re-derived every this many steps (<= 1: every step)
     ]
 
 
@@ -50,10 +51,10 @@ class PlatloadState(ctypes.Structure):
         ("k_th", ctypes.c_double * PLATLOAD_N_MAT),  # its K_theta, Nm/rad
         ("tau", ctypes.c_double * PLATLOAD_N_JACKS),  # its static torque, Nm
         ("errors", ctypes.c_int64),  # steps whose pose could not be solved (last loads kept)
+        ("derived", ctypes.c_int64),  # steps that derived the loads (the rest held them)
         ("theta_ref", ctypes.c_double * PLATLOAD_N_JACKS),  # the jack angles (rad) the loads were derived at
-        ("hold", ctypes.c_int64),  # steps the loads are still held (0: derive them next step)
-        # the pose solved before q (the next start: q + (q - q_prev))
-        ("q_prev", ctypes.c_double * PLATLOAD_N_JACKS),
+        # dq/dtheta at q (row-major; the next start: q + a (theta - theta_ref))
+        ("a", ctypes.c_double * PLATLOAD_N_MAT),
     ]
 
 _NAMES = ("PLATLOAD_N_JACKS", "PLATLOAD_N_XYZ", "PLATLOAD_N_MAT", "SIM_BATCH_ERR_LOAD")

@@ -23,17 +23,17 @@ static const struct {
     {"platload_params_t.rad_per_m", (int64_t)(offsetof(platload_params_t, rad_per_m))},
     {"platload_params_t.neutral_m", (int64_t)(offsetof(platload_params_t, neutral_m))},
     {"platload_params_t.tol_m", (int64_t)(offsetof(platload_params_t, tol_m))},
+    {"platload_params_t.move_rad", (int64_t)(offsetof(platload_params_t, move_rad))},
     {"platload_params_t.max_iter", (int64_t)(offsetof(platload_params_t, max_iter))},
-    {"platload_params_t.every", (int64_t)(offsetof(platload_params_t, every))},
     {"sizeof(platload_state_t)", (int64_t)(sizeof(platload_state_t))},
     {"platload_state_t.q", (int64_t)(offsetof(platload_state_t, q))},
     {"platload_state_t.m_th", (int64_t)(offsetof(platload_state_t, m_th))},
     {"platload_state_t.k_th", (int64_t)(offsetof(platload_state_t, k_th))},
     {"platload_state_t.tau", (int64_t)(offsetof(platload_state_t, tau))},
     {"platload_state_t.errors", (int64_t)(offsetof(platload_state_t, errors))},
+    {"platload_state_t.derived", (int64_t)(offsetof(platload_state_t, derived))},
     {"platload_state_t.theta_ref", (int64_t)(offsetof(platload_state_t, theta_ref))},
-    {"platload_state_t.hold", (int64_t)(offsetof(platload_state_t, hold))},
-    {"platload_state_t.q_prev", (int64_t)(offsetof(platload_state_t, q_prev))},
+    {"platload_state_t.a", (int64_t)(offsetof(platload_state_t, a))},
 };
 
 int platload_defs(const char **names, int64_t *values, int max) {

@@ -26,9 +26,9 @@ typedef struct {
     double k[PLATLOAD_N_JACKS]; /* suspension: heave N/m, roll/pitch/yaw Nm/rad */
     double rad_per_m; /* motor rad per m of jack (2 pi / lead) */
     double neutral_m[PLATLOAD_N_JACKS]; /* jack lengths in the neutral pose, m */
-    double tol_m; /* forward kinematics: largest length residual accepted, m */
+    double tol_m; /* the pose's largest jack-length residual accepted, m */
+    double move_rad; /* the loads are re-derived when a jack moved more than this (motor rad) */
     int32_t max_iter; /* forward kinematics: Newton iterations */
-    int32_t every; /* the loads are re-derived every this many steps (<= 1: every step) */
 } platload_params_t;
 
 /* the term between steps */
@@ -38,9 +38,9 @@ typedef struct {
     double k_th[PLATLOAD_N_MAT]; /* its K_theta, Nm/rad */
     double tau[PLATLOAD_N_JACKS]; /* its static torque, Nm */
     int64_t errors; /* steps whose pose could not be solved (last loads kept) */
+    int64_t derived; /* steps that derived the loads (the rest held them) */
     double theta_ref[PLATLOAD_N_JACKS]; /* the jack angles (rad) the loads were derived at */
-    int64_t hold; /* steps the loads are still held (0: derive them next step) */
-    double q_prev[PLATLOAD_N_JACKS]; /* the pose solved before q (the next start: q + (q - q_prev)) */
+    double a[PLATLOAD_N_MAT]; /* dq/dtheta at q (row-major; the next start: q + a (theta - theta_ref)) */
 } platload_state_t;
 
 /* Every value above as this library was built (plant_py/platload_defs.py check() compares):

@@ -72,8 +72,9 @@ static void test_golden(void) {
                                    -1.7433699557120952});
     CHECK(s.errors == 0);
     /* front jacks near fully retracted, rear ones near fully extended: no pose. Counted, the last
-     * loads kept (dload: their springs carried to the new theta, zero accelerations). every = 0
-     * here: the loads are derived at every step (tests/unit/test_platload_c.py: the hold) */
+     * loads kept (dload: their springs carried to the new theta, zero accelerations). move_rad =
+     * 0 here: the loads are derived at every step a jack moved (tests/unit/test_platload_c.py:
+     * the hold) */
     const double bad[4] = {-45.0, -45.0, 74.0, 74.0};
     const double zero[4] = {0.0, 0.0, 0.0, 0.0};
     CHECK(platload_step(&p, &s, bad, zero, dj, dks, dl) == 1);

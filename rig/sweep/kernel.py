@@ -22,7 +22,7 @@ import numpy.typing as npt
 
 from plant_py import plant_params as plant_defs
 from plant_py import platload_defs
-from plant_py.cbind import PlatloadParams, platload_params
+from plant_py.cbind import PlatloadParams, platload_params_array
 from plant_py.model import ChannelParams
 from plant_py.plant_params import PLANT_PARAMS, SIM_BATCH_N_PLANT
 from plant_py.platform import Geometry
@@ -92,6 +92,12 @@ def _ptr(a: np.ndarray, t: type) -> object:
     return a.ctypes.data_as(ctypes.POINTER(t))
 
 
+def library() -> ctypes.CDLL:
+    """libactuator_sweep.so, loaded and checked once (bench/bench_sweep_platform.py times its
+    sim_batch_run inside run_batch)."""
+    return _lib(str(find_library("libactuator_sweep.so", "ACTUATOR_SWEEP_LIB")))
+
+
 def run_batch(laws: Sequence[Sequence[ChannelConfig]], plants: Sequence[Sequence[ChannelParams]],
               refs_in: Sequence[FloatArray], dt_s: float, wire: bool = True,
               platforms: Sequence[Geometry] | None = None) -> BatchResult:
@@ -101,7 +107,8 @@ def run_batch(laws: Sequence[Sequence[ChannelConfig]], plants: Sequence[Sequence
     b = len(laws)
     if not (len(plants) == b == len(refs_in)) or (platforms is not None and len(platforms) != b):
         raise ValueError("laws, plants, refs_in (and platforms) must have the same length")
-    plat = None if platforms is None else (PlatloadParams * b)(*[platload_params(g) for g in platforms])
+    plat_arr = None if platforms is None else platload_params_array(platforms)
+    plat = None if plat_arr is None else plat_arr.ctypes.data_as(ctypes.POINTER(PlatloadParams))
     load_errors = np.zeros(b, dtype=np.int64)
     n_cyc = np.array([r.shape[0] for r in refs_in], dtype=np.int32)
     n_max = int(n_cyc.max()) if b else 0
@@ -119,7 +126,7 @@ def run_batch(laws: Sequence[Sequence[ChannelConfig]], plants: Sequence[Sequence
     stuck = np.zeros(shape, dtype=np.uint8)
     status = np.zeros(b, dtype=np.int32)
     if b:
-        lib = _lib(str(find_library("libactuator_sweep.so", "ACTUATOR_SWEEP_LIB")))
+        lib = library()
         lib.sim_batch_run(b, n_max, float(dt_s), _ptr(lp, ctypes.c_double), _ptr(pp, ctypes.c_double),
                           _ptr(n_cyc, ctypes.c_int32), _ptr(ref, ctypes.c_double), 1 if wire else 0,
                           plat, _ptr(load_errors, ctypes.c_int64),

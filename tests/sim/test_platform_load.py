@@ -146,6 +146,7 @@ def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[
         term = node.plant.load
         assert isinstance(term, cbind.CPlatformLoad)
         term.params.k[0] = -1e9  # a heave rate no platform file passes: K_theta's diagonal < 0
+        term.params.move_rad = -1.0  # derived at every step, the first (from rest) too
         node.start()
         _exchange(bus, node, [pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))])
         _exchange(bus, node, [pack_frame(P.sync.frame_id, P.sync.pack(1))])  # no step yet

@@ -6,9 +6,11 @@ scenarios"). The bus run gives the same counts as this simulation (the lock-step
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from plant_py.platload import PlatformLoad
 from rig.inputs import scenario
 from rig.report.data import from_sim
 from rig.sim import closedloop
@@ -17,8 +19,8 @@ REPO = Path(__file__).resolve().parents[2]
 FILES = sorted((REPO / "scenarios" / "platform").glob("*.toml"))
 # The cued DOFs' R_w where the platform's loads take the memo's design over its R_w criterion
 # (docs/platform.md "Shipped scenarios"): reported, not gated; the docs quote these values.
-UNGATED_R_W = {"heave": {"heave": 0.111}, "realtime_heave": {"heave": 0.111}, "pitch": {"pitch": 0.119},
-               "heave_pitch": {"heave": 0.108, "pitch": 0.095}}
+UNGATED_R_W = {"heave": {"heave": 0.111}, "realtime_heave": {"heave": 0.111}, "pitch": {"pitch": 0.122},
+               "heave_pitch": {"heave": 0.108, "pitch": 0.096}}
 
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: p.stem)
@@ -39,3 +41,24 @@ def test_the_shipped_platform_scenario_passes_in_the_simulation(path: Path) -> N
     else:
         assert bounds.R_w_max == 0.1 and all(d.R_w < 0.1 for d in cued)
     assert rd.passed  # the run's verdict: the jacks are reported, the cockpit gates
+
+
+def test_the_loads_are_derived_at_a_share_of_the_steps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The loads are re-derived where a jack moved more than LOAD_MOVE_M since the last derivation
+    (docs/platform.md "Re-deriving the loads"): on the shipped lock-step scenarios a share of the
+    steps that the docs quote (18-32 %)."""
+    made: list[PlatformLoad] = []
+
+    class Counted(PlatformLoad):
+        def __init__(self, *args: Any, **kw: Any) -> None:
+            super().__init__(*args, **kw)
+            made.append(self)
+
+    monkeypatch.setattr(closedloop, "PlatformLoad", Counted)
+    shares = {}
+    for path in FILES:
+        scn = scenario.load(path)
+        n = closedloop.simulate(scn).counts.shape[0]
+        shares[path.stem] = made[-1].derived / n
+        assert made[-1].errors == 0
+    assert all(0.18 <= round(x, 2) <= 0.32 for x in shares.values()), shares

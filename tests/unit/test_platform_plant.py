@@ -15,7 +15,7 @@ from plant_py import platform as pf
 from plant_py.config import load_plant_doc, load_plant_file
 from plant_py.errors import PlantError
 from plant_py.model import ChannelParams, ChannelState, Plant
-from plant_py.platload import PlatformLoad
+from plant_py.platload import LOAD_TOL_M, PlatformLoad
 
 REPO = Path(__file__).resolve().parents[2]
 MEMO = tomllib.loads((REPO / "platform" / "memo.toml").read_text())
@@ -68,8 +68,12 @@ def test_the_term_adds_the_pose_loads_and_the_coupling() -> None:
     acc = np.array([3.0, -1.0, 2.0, 0.5])
     states = [ChannelState(theta_rad=float(t), accel_rad_s2=float(a))
               for t, a in zip(theta, acc, strict=True)]
-    d_j, d_ks, d_load = PlatformLoad(geo).terms(states)
-    ld = pf.jack_loads(geo, q)
+    term = PlatformLoad(geo)
+    d_j, d_ks, d_load = term.terms(states)
+    # the pose the loads are derived at is solved to LOAD_TOL_M of jack length, not exactly q
+    res = pf.jack_lengths(geo, np.asarray(term.q)) - pf.jack_lengths(geo, q)
+    assert np.max(np.abs(res)) <= LOAD_TOL_M
+    ld = pf.jack_loads(geo, np.asarray(term.q))
     assert np.allclose(d_j, np.diag(ld.M_kgm2), rtol=1e-9)
     assert np.allclose(d_ks, np.diag(ld.K_Nm_rad), rtol=1e-9)
     # ks theta + load at the step's start: the static torque of the pose, plus M's off-diagonal row . a
@@ -79,7 +83,7 @@ def test_the_term_adds_the_pose_loads_and_the_coupling() -> None:
 
 def test_lengths_no_pose_has_are_counted_and_keep_the_last_loads() -> None:
     geo = pf.geometry_from_table(MEMO)
-    load = PlatformLoad(geo, every=1)
+    load = PlatformLoad(geo, move_m=0.0)
     good = [ChannelState(theta_rad=float(t)) for t in pf.motor_angles(geo, [0.05, 0.0, 0.0, 0.0])]
     first = load.terms(good)
     # front jacks near fully retracted, rear ones near fully extended: inside the strokes, no pose
@@ -107,7 +111,7 @@ def test_the_scalar_kinematics_equal_the_platform_modules() -> None:
         assert np.allclose(jac, pf.jacobian(geo, q), rtol=1e-12, atol=1e-14)
         q_back, _, _ = _forward(g, lengths, [0.0] * 4)
         assert np.max(np.abs(np.asarray(q_back) - q)) < 1e-9
-        m, k, tau = _loads(g, q, jac, fr)
+        m, k, tau, _ = _loads(g, q, jac, fr)
         ld = pf.jack_loads(geo, q)
         for mine, ref in ((m, ld.M_kgm2), (k, ld.K_Nm_rad), (tau, ld.torque_Nm)):
             assert np.max(np.abs(np.asarray(mine) - ref)) <= 1e-10 * np.max(np.abs(ref))

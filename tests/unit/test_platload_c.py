@@ -14,7 +14,7 @@ import pytest
 from plant_py import cbind
 from plant_py import platform as pf
 from plant_py.model import ChannelParams, ChannelState, Plant
-from plant_py.platload import LOAD_EVERY, PlatformLoad
+from plant_py.platload import LOAD_MOVE_M, LOAD_TOL_M, PlatformLoad
 
 LIB, WHY = cbind.load_library()
 if LIB is None:
@@ -78,34 +78,57 @@ def test_a_plant_run_with_the_c_term_follows_the_python_one() -> None:
     assert np.all(np.max(np.abs(c_rows - py_rows), axis=(0, 1)) <= 1e-8 * scale)
 
 
-GOOD = [ChannelState(theta_rad=float(t)) for t in pf.motor_angles(GEO, [0.05, 0.0, 0.0, 0.0])]
+GOOD_TH = pf.motor_angles(GEO, [0.05, 0.0, 0.0, 0.0])
+GOOD = [ChannelState(theta_rad=float(t)) for t in GOOD_TH]
 BAD = [ChannelState(theta_rad=t, accel_rad_s2=1.0) for t in (-45.0, -45.0, 74.0, 74.0)]  # no pose
 
 
+def _moved(by_rad: float) -> list[ChannelState]:
+    """GOOD with jack 3 moved by by_rad (the others as they are)."""
+    return [ChannelState(theta_rad=float(t) + (by_rad if i == 2 else 0.0)) for i, t in enumerate(GOOD_TH)]
+
+
 def test_lengths_no_pose_has_are_counted_and_keep_the_last_loads() -> None:
-    py, c = PlatformLoad(GEO, every=1), cbind.CPlatformLoad(GEO, LIB, every=1)
+    py, c = PlatformLoad(GEO, move_m=0.0), cbind.CPlatformLoad(GEO, LIB, move_m=0.0)
     for states in (GOOD, BAD, GOOD):
         for mine, ref in zip(c.terms(states), py.terms(states), strict=True):
             assert _close(mine, ref)
     assert c.errors == py.errors == 1
 
 
-def test_a_held_step_derives_nothing_and_a_failed_derivation_is_tried_again() -> None:
+def test_the_loads_are_derived_when_a_jack_moved_more_than_the_threshold() -> None:
     py, c = PlatformLoad(GEO), cbind.CPlatformLoad(GEO, LIB)
-    assert py.every == c.params.every == LOAD_EVERY == 4
-    # derived, held three steps (no pose is sought: no error), then derived at every step
-    # while it fails, until it succeeds
-    steps = [(GOOD, 0)] + [(BAD, 0)] * (LOAD_EVERY - 1) + [(BAD, 1), (BAD, 2), (GOOD, 2), (BAD, 2)]
-    for states, errors in steps:
+    move_rad = LOAD_MOVE_M * GEO.rad_per_m
+    assert py.move_rad == c.params.move_rad == move_rad
+    # derived at GOOD; a move of exactly the threshold holds (no pose is sought: the same q), a
+    # move beyond it derives; a failed derivation (BAD) is tried again at every step while the
+    # jacks stay beyond it, and a step back within it of the last derivation holds without one
+    steps = [(GOOD, 0, True), (_moved(move_rad), 0, False), (_moved(move_rad * 1.001), 0, True),
+             (BAD, 1, False), (BAD, 2, False), (_moved(move_rad * 1.001), 2, False), (BAD, 3, False)]
+    for states, errors, derives in steps:
+        q_before = list(py.q)
         for mine, ref in zip(c.terms(states), py.terms(states), strict=True):
             assert _close(mine, ref)
         assert c.errors == py.errors == errors
+        assert (py.q != q_before) == derives and _close(c.state.q, py.q)
+    # a held step carries the loads along the springs: ks theta + load as at the derivation plus
+    # K_theta's row . (theta - theta*)
+    d_j, d_ks, d_load = py.terms(_moved(move_rad * 1.001))
+    ref = np.asarray([s.theta_rad for s in _moved(move_rad * 1.001)])  # the last derivation's angles
+    d_j2, d_ks2, d_load2 = py.terms(_moved(move_rad * 1.001 - 0.5 * move_rad))
+    assert d_j2 == d_j and d_ks2 == d_ks
+    th1 = np.asarray([s.theta_rad for s in _moved(move_rad * 1.001)])
+    th2 = np.asarray([s.theta_rad for s in _moved(move_rad * 1.001 - 0.5 * move_rad)])
+    k = py.K
+    assert np.allclose(np.asarray(d_load2) + np.asarray(d_ks2) * (th2 - ref) - np.asarray(d_load)
+                       - np.asarray(d_ks) * (th1 - ref), k @ (th2 - th1), rtol=1e-12, atol=1e-15)
 
 
 def test_the_params_are_the_geometry() -> None:
     p = cbind.platload_params(GEO)
     assert list(p.neutral_m) == [float(x) for x in GEO.neutral_m]
     assert p.rad_per_m == GEO.rad_per_m and p.max_iter == pf.FORWARD_MAX_ITER
-    assert p.every == LOAD_EVERY
+    assert p.move_rad == LOAD_MOVE_M * GEO.rad_per_m and p.tol_m == LOAD_TOL_M
+    assert bytes(cbind.platload_params_array([GEO, GEO])[1].tobytes()) == bytes(p)
     with pytest.raises(pf.PlantError, match="4 channels"):
         cbind.CPlatformLoad(GEO, LIB).terms([ChannelState()] * 3)
