@@ -5,7 +5,8 @@ coupled rigid body.
 
 Prints, side by side in one run:
 * µs per 4-channel 20 ms plant step without a load term and with the platform's (the forward
-  kinematics and the loads of the pose at every step), along a heave + pitch motion;
+  kinematics and the loads of the pose where a jack moved, the held loads carried elsewhere), along
+  a heave + pitch motion;
 * the emulator's SYNC on each path of the rig profile (python, c-core, c-loop) with the platform's
   load term and without it: a PlantNode in lock-step on a socketpair (its raw transport), a Python
   peer sending SYNC(k), draining the answer and sending four commands (a heave + pitch motion);
@@ -128,8 +129,8 @@ def platform_plant() -> PlantConfig:
 
 def sync_cost_us(cfg: PlantConfig, path: str, cycles: int) -> tuple[float, float]:
     """(median, mean) µs of the node's SYNC on one path, open loop under a heave + pitch command
-    motion. The mean carries the steps that re-derive the loads (one in LOAD_EVERY), the median
-    the ones that hold them."""
+    motion. The mean carries the steps that re-derive the loads (where a jack moved LOAD_MOVE_M
+    since the last), the median the ones that hold them."""
     P = protocol()
     bus = _PairBus()
     t = [100.0]
