@@ -49,6 +49,7 @@ class PlatformSpec:
     excursion: np.ndarray  # heave m, roll, pitch, yaw rad
     cue: cues.PoseCue
     bounds: PlatformBounds
+    pose_csv: Path | None = None  # the pose file (None: the cues give the pose)
 
     def references(self) -> cues.PlatformReferences:
         return cues.PlatformReferences(self.geometry, self.cue)
@@ -98,13 +99,14 @@ def load_platform(doc: dict[str, Any], src: str, base_dir: Path) -> PlatformSpec
         raise ConfigError(str(e)) from None
     if ("cue" in t) == ("pose_csv" in t):
         raise ConfigError(f"{src}: platform: needs either [[platform.cue]] tables or pose_csv (not both)")
-    if "cue" in t:
+    pose_csv = None if "cue" in t else base_dir / str(t["pose_csv"])
+    if pose_csv is None:
         cue = cues.cues_from_table(t["cue"], [float(x) for x in exc_], f"{src}: platform.cue")
     else:
-        cue = cues.pose_from_csv(base_dir / str(t["pose_csv"]))
+        cue = cues.pose_from_csv(pose_csv)
         q0 = cue.sample(np.zeros(1))[0][0]
         if np.max(np.abs(q0)) > 1e-9:
             raise ConfigError(f"{src}: platform.pose_csv: the pose must start at neutral (the jacks start "
                               f"there), got {pf.format_pose(q0)} at t = 0")
     acc: dict[str, Any] = doc["acceptance"] if isinstance(doc.get("acceptance"), dict) else {}
-    return PlatformSpec(f, table, geo, exc_, cue, _bounds(acc.get("platform"), src))
+    return PlatformSpec(f, table, geo, exc_, cue, _bounds(acc.get("platform"), src), pose_csv)

@@ -8,7 +8,7 @@ relative to the scenario file. Every error is a ConfigError naming the file and 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +61,10 @@ class Scenario:
     e2e: bool = False  # the [e2e] table (rig.inputs.e2e): CRC on Command and Feedback
     platform: PlatformSpec | None = None  # the [platform] table (rig.inputs.platform): the jacks' cue
     controller_events: tuple[CtrlEvent, ...] = ()  # [[controller.events]] (rig.inputs.ctrlevents)
+    # every file the load read besides the document itself (resolved, no repeats):
+    # the controller config, profile CSVs, the platform file, a pose CSV. A sweep's fingerprint
+    # hashes them (rig.sweep.spec); tests/unit/test_sweep.py checks that no read is missing.
+    sources: tuple[Path, ...] = field(default=(), compare=False)
 
 
 def _err(src: str, key: str, msg: str) -> ConfigError:
@@ -92,7 +96,7 @@ def _unknown(d: dict[str, Any], allowed: tuple[str, ...], src: str, prefix: str)
             raise _err(src, f"{prefix}{k}", f"unknown key (allowed: {', '.join(allowed)})")
 
 
-def _profile(spec: dict[str, Any], src: str, where: str, base_dir: Path) -> Profile:
+def _profile(spec: dict[str, Any], src: str, where: str, base_dir: Path, reads: list[Path]) -> Profile:
     kind = _str(spec.get("kind", "zero"), src, f"{where}.kind")
     if kind not in PROFILE_KINDS:
         raise _err(src, f"{where}.kind", f"must be one of {', '.join(PROFILE_KINDS)} (got {kind!r})")
@@ -107,6 +111,7 @@ def _profile(spec: dict[str, Any], src: str, where: str, base_dir: Path) -> Prof
             raise _err(src, f"{where}.column", f"must be an integer >= 1 (got {col!r})")
         if not f.is_file():
             raise _err(src, f"{where}.file", f"no such file: {f}")
+        reads.append(f)
         base = profiles.from_csv(f, col)
     else:
         for k in ("file", "column"):
@@ -116,7 +121,7 @@ def _profile(spec: dict[str, Any], src: str, where: str, base_dir: Path) -> Prof
     return base.scaled(scale).delayed(delay)
 
 
-def _channel_profiles(doc: dict[str, Any], src: str, base_dir: Path) -> list[Profile]:
+def _channel_profiles(doc: dict[str, Any], src: str, base_dir: Path, reads: list[Path]) -> list[Profile]:
     prof = doc.get("profile", {})
     if not isinstance(prof, dict):
         raise _err(src, "profile", "must be a table")
@@ -135,7 +140,7 @@ def _channel_profiles(doc: dict[str, Any], src: str, base_dir: Path) -> list[Pro
             for k in ("scale", "delay_s"):
                 if k not in spec and k in default:
                     spec[k] = default[k]
-        chans.append(_profile(spec, src, f"profile.ch{n}" if over else "profile", base_dir))
+        chans.append(_profile(spec, src, f"profile.ch{n}" if over else "profile", base_dir, reads))
     return chans
 
 
@@ -169,9 +174,12 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
         if memo_case not in MEMO_RESULTS:
             raise _err(src, "memo_case", f"unknown case {memo_case!r} (known: {', '.join(MEMO_RESULTS)})")
 
+    reads = [controller]  # the drive and e2e checks read it
     plat = load_platform(doc, src, base_dir)
+    if plat is not None:
+        reads += [plat.file, *([plat.pose_csv] if plat.pose_csv is not None else [])]
     refs = plat.references() if plat is not None else None  # one, shared: it caches the four jacks
-    chans = (_channel_profiles(doc, src, base_dir) if refs is None
+    chans = (_channel_profiles(doc, src, base_dir, reads) if refs is None
              else [refs.channel(i) for i in range(N_CHANNELS)])
 
     try:
@@ -190,7 +198,11 @@ def loads(doc: dict[str, Any], path: Path) -> Scenario:
                     realtime=load_realtime(doc.get("realtime"), src),
                     bus=load_bus(doc.get("bus"), src, scenario_text(path) if "bus" in doc else ""),
                     drive=load_drive(doc.get("drive"), src, controller), e2e=load_e2e(doc, src, controller),
-                    platform=plat, controller_events=events)
+                    platform=plat, controller_events=events, sources=_unique(reads))
+
+
+def _unique(paths: list[Path]) -> tuple[Path, ...]:
+    return tuple(dict.fromkeys(p.resolve() for p in paths))
 
 
 def _acceptance(doc: dict[str, Any], src: str) -> Acceptance:

@@ -92,7 +92,7 @@ def case_document(sw: Sweep, n: int, dest: Path) -> tuple[dict[str, Any], str | 
     ini = None
     if c_over:
         base_ctrl = ctrlconfig.load((base_dir / str(read_scenario_toml(sw.base)["controller"])).resolve())
-        cfg = controller_for(base_ctrl, str(sw.path.parent.resolve()), c_over)
+        cfg = controller_for(base_ctrl, str(sw.path.parent.resolve()), c_over, sw.fingerprint)
         ini = f"# rig sweep {sw.path} --emit-case {n}: controller of the case\n" + ctrlconfig.dumps(cfg)
         doc["controller"] = dest.with_suffix(".ini").name
     doc["name"] = f"{sw.name}_case{n}"

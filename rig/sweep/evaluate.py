@@ -176,9 +176,11 @@ def platform_case(b: _Base, base_path: str, fingerprint: str, over: dict[str, An
     return _PLATFORMS.put(key, (scn, (ref, refd, ref_in)))
 
 
-def controller_for(base_ctrl: ControllerConfig, sweep_dir: str, over: dict[str, Any]) -> ControllerConfig:
+def controller_for(base_ctrl: ControllerConfig, sweep_dir: str, over: dict[str, Any],
+                   fingerprint: str) -> ControllerConfig:
     """Base config (or the swept controller file) with key overrides, validated by the INI parser."""
-    key = (base_ctrl, sweep_dir, tuple(sorted(over.items())))  # the base too, as in _profile
+    # the base and the fingerprint too, as in _profile: an edited swept file is a new key
+    key = (base_ctrl, sweep_dir, fingerprint, tuple(sorted(over.items())))
     hit = _CTRLS.get(key)
     if hit is not None:
         return hit
@@ -329,7 +331,7 @@ def evaluate_chunk(plan: Plan, items: Sequence[tuple[int, dict[str, Any]]]) -> l
     for idx, over in items:
         try:
             p_over, c_over, r_over = _groups(over)
-            ctrl = controller_for(b.ctrl, plan.sweep_dir, c_over)
+            ctrl = controller_for(b.ctrl, plan.sweep_dir, c_over, plan.fingerprint)
             scn = b.scn
             if scn.platform is not None:  # its cue, and its loads at every step (C kernel or Python)
                 scn, refs = platform_case(b, plan.base, plan.fingerprint, platform_over(over), ctrl.dt_s)

@@ -229,7 +229,18 @@ class _Worst:
 
 def _manifest(sw: Sweep, state: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     return {"sweep": str(sw.path), "name": sw.name, "base": str(sw.base), "fingerprint": sw.fingerprint,
-            "n_cases": sw.n_cases, "keys": list(sw.keys), "state": state, **(extra or {})}
+            "inputs": dict(sw.inputs), "n_cases": sw.n_cases, "keys": list(sw.keys), "state": state,
+            **(extra or {})}
+
+
+def _changed(m: dict[str, Any], sw: Sweep) -> str:
+    """The inputs whose digest differs from the manifest's (a manifest without them names none)."""
+    was = m.get("inputs")
+    if not isinstance(was, dict):
+        return ""
+    now = dict(sw.inputs)
+    names = [k for k in {**was, **now} if was.get(k) != now.get(k)]
+    return f": {', '.join(names)}" if names else ""
 
 
 def _load_done(out: Path, sw: Sweep, cols: list[str], worst: _Worst) -> tuple[np.ndarray, int, int, int]:
@@ -239,8 +250,9 @@ def _load_done(out: Path, sw: Sweep, cols: list[str], worst: _Worst) -> tuple[np
         raise ConfigError(f"{out}: nothing to resume (no manifest.json)")
     m = json.loads(man.read_text())
     if m.get("fingerprint") != sw.fingerprint or m.get("n_cases") != sw.n_cases:
-        raise ConfigError(f"{out}: --resume: the sweep or its files changed since this run "
-                          f"(fingerprint {m.get('fingerprint')} != {sw.fingerprint}); use a new --out")
+        raise ConfigError(f"{out}: --resume: the sweep or the files it reads changed since this run"
+                          f"{_changed(m, sw)} (fingerprint {m.get('fingerprint')} != {sw.fingerprint}); "
+                          "use a new --out")
     csv_path = out / "cases.csv"
     data = csv_path.read_bytes() if csv_path.is_file() else b""
     if data and not data.endswith(b"\n"):

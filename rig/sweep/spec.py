@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -174,7 +175,9 @@ class Sweep:
     seed: int
     chunk: int
     plot: PlotSpec | None
-    fingerprint: str
+    fingerprint: str  # of ``inputs``: --resume refuses an out folder of another fingerprint
+    sources: tuple[Path, ...] = ()  # every file a case reads (resolved): the sweep, the base and its reads
+    inputs: tuple[tuple[str, str], ...] = ()  # (name relative to the sweep's folder, digest) of each source
     draws: dict[str, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -355,11 +358,19 @@ def _check_groups(seen: dict[str, Param], base: scenario.Scenario, src: str) -> 
                        "(sweep platform.cue_scale instead)")
 
 
-def _fingerprint(*paths: Path) -> str:
+def _inputs(root: Path, paths: tuple[Path, ...]) -> tuple[tuple[str, str], ...]:
+    """(path relative to ``root``, the sweep's folder: a tree moved whole keeps its names; a digest of
+    the bytes) of each file; a missing file digests as empty (its own error follows)."""
+    def digest(f: Path) -> str:
+        return hashlib.sha256(f.read_bytes() if f.is_file() else b"").hexdigest()[:16]
+
+    return tuple((os.path.relpath(f, root), digest(f)) for f in paths)
+
+
+def _fingerprint(inputs: tuple[tuple[str, str], ...]) -> str:
     h = hashlib.sha256()
-    for p in paths:
-        h.update(str(p.name).encode() + b"\0")
-        h.update(p.read_bytes() if p.is_file() else b"")
+    for name, digest in inputs:
+        h.update(name.encode() + b"\0" + digest.encode() + b"\0")
     return h.hexdigest()[:16]
 
 
@@ -413,10 +424,12 @@ def load(path: str | Path) -> Sweep:
     if n > MAX_CASES:
         raise _err(src, "samples", f"{n} cases is more than {MAX_CASES}")
     plot = _plot(doc["plot"], src, seen) if "plot" in doc else None
-    ctrl_files = [Path(v) for a in axes if a.param.key == "controller" for v in a.values]
-    plat_file = [base_scn.platform.file] if base_scn.platform is not None else []
-    fp = _fingerprint(p, base, base_scn.controller, *[(p.parent / f) for f in ctrl_files], *plat_file)
-    sw = Sweep(p, name, desc, base, axes, randoms, ints["samples"], ints["seed"], ints["chunk"], plot, fp)
+    # the base's own reads (controller, profile and pose CSVs, platform file) and the swept controllers
+    ctrl_files = [p.parent / v for a in axes if a.param.key == "controller" for v in a.values]
+    sources = tuple(dict.fromkeys(f.resolve() for f in (p, base, *base_scn.sources, *ctrl_files)))
+    inputs = _inputs(p.parent.resolve(), sources)
+    sw = Sweep(p, name, desc, base, axes, randoms, ints["samples"], ints["seed"], ints["chunk"], plot,
+               _fingerprint(inputs), sources, inputs)
     rng = np.random.default_rng(ints["seed"])
     for r in randoms:
         sw.draws[r.param.key] = _draw(r, rng, n)

@@ -759,7 +759,7 @@ def test_controller_overrides() -> None:
     base = ctrlconfig.load(REPO / "controller_c" / "config" / "memo.ini")
     over = {"controller.ch3.b1": 0.25, "controller.a2": 0.5, "controller.ch2.kp": 1.5, "controller.kp": 0.75,
             "controller.ch4.a3": -0.125, "controller.nl_enable": 1}
-    cfg = evaluate.controller_for(base, str(REPO), over)
+    cfg = evaluate.controller_for(base, str(REPO), over, "fp")
     ch = cfg.channels
     assert [c.kp for c in ch] == [0.75, 1.5, 0.75, 0.75]
     assert all(c.a[1] == 0.5 and c.a[0] == base.channels[0].a[0] for c in ch)
@@ -767,13 +767,13 @@ def test_controller_overrides() -> None:
     assert ch[2].b == (0.25, base.channels[2].b[1], base.channels[2].b[2]) and ch[1].b == base.channels[1].b
     assert all(c.nl_enable is True for c in ch)
     assert cfg == ctrlconfig.loads(ctrlconfig.dumps(cfg), "controller")
-    assert evaluate.controller_for(base, str(REPO), {}) == base
+    assert evaluate.controller_for(base, str(REPO), {}, "fp") == base
     nl = evaluate.controller_for(base, str(REPO / "controller_c" / "config"),
-                                 {"controller": "faults.ini", "controller.ch1.v_limit_volt": 20.0})
+                                 {"controller": "faults.ini", "controller.ch1.v_limit_volt": 20.0}, "fp")
     faults = ctrlconfig.load(REPO / "controller_c" / "config" / "faults.ini")
     assert nl.channels[0].v_limit_volt == 20.0 and nl.channels[1:] == faults.channels[1:]
     with pytest.raises(ConfigError):
-        evaluate.controller_for(base, str(REPO), {"controller.ch1.counts_per_rev": 0})
+        evaluate.controller_for(base, str(REPO), {"controller.ch1.counts_per_rev": 0}, "fp")
 
 
 # -- a [platform] base (docs/sweeps.md, docs/platform.md): its keys, and its cases in the C kernel ----
@@ -1117,8 +1117,8 @@ def test_the_per_case_inputs_are_cached(tmp_path: Path) -> None:
     _cold_caches()
     base = ctrlconfig.load(REPO / "controller_c" / "config" / "memo.ini")
     over = {"controller.kp": 0.75}
-    c1 = evaluate.controller_for(base, str(REPO), over)
-    assert evaluate.controller_for(base, str(REPO), dict(over)) is c1
+    c1 = evaluate.controller_for(base, str(REPO), over, "fp")
+    assert evaluate.controller_for(base, str(REPO), dict(over), "fp") is c1
     sw = spec.load(_write(tmp_path, f'name = "c"\nbase = "{BASE}"\n[[axis]]\nkey = "scale"\n'
                                     'values = [0.5]\n'))
     plan = runner.plan_of(sw)
