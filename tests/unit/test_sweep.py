@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import copy
 import csv
+import hashlib
+import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -1205,9 +1208,10 @@ def test_a_platform_case_with_another_dt_and_a_changed_platform_file(tmp_path: P
 
 def test_a_platform_base_without_platform_keys_keeps_its_references_apart(tmp_path: Path,
                                                                           c_build: Path) -> None:
-    """A [platform] sweep of controller keys only (platform_case without overrides): two sweeps whose
-    files are the same but whose pose CSVs differ (same fingerprint, other folders) and a pose that
-    changed along with its base (new fingerprint) each run on their own jack references."""
+    """A [platform] sweep of controller keys only (platform_case without overrides): two folders
+    whose pose CSVs differ have different fingerprints; a copy of a folder (the same files under the
+    same names) has the same fingerprint and still runs on its own references, as does a pose that
+    changed after its plan was made; a pose changed with its base is a new fingerprint."""
     def pose_sweep(d: Path, heave_mm: float) -> evaluate.Plan:
         d.mkdir(exist_ok=True)
         (d / "pose.csv").write_text(f"{POSE_HEAD}0,0,0,0,0\n1,{heave_mm},0,0,0\n")
@@ -1219,9 +1223,10 @@ def test_a_platform_base_without_platform_keys_keeps_its_references_apart(tmp_pa
     _cold_caches()
     case = [(0, {"controller.kp": 0.9})]
     a = pose_sweep(tmp_path / "a", 20.0)
+    assert pose_sweep(tmp_path / "b", 30.0).fingerprint != a.fingerprint  # only the pose CSVs differ
     b = pose_sweep(tmp_path / "b", 20.0)
-    (tmp_path / "b" / "pose.csv").write_text(f"{POSE_HEAD}0,0,0,0,0\n1,30,0,0,0\n")
-    assert a.fingerprint == b.fingerprint  # the pose CSV is not in it
+    assert b.fingerprint == a.fingerprint  # a copy of a's files
+    (tmp_path / "b" / "pose.csv").write_text(f"{POSE_HEAD}0,0,0,0,0\n1,30,0,0,0\n")  # after the plan
     ra, rb = evaluate.evaluate_chunk(a, case)[0], evaluate.evaluate_chunk(b, case)[0]
     c = pose_sweep(tmp_path / "a", 40.0)  # the same folder, a new pose and base text
     assert c.fingerprint != a.fingerprint
@@ -1229,6 +1234,151 @@ def test_a_platform_base_without_platform_keys_keeps_its_references_apart(tmp_pa
     assert len({ra["R_w"], rb["R_w"], rc["R_w"]}) == 3
     _cold_caches()
     assert evaluate.evaluate_chunk(c, case)[0] == rc
+
+
+# -- the fingerprint: every file a case reads (docs/sweeps.md "Output") -------------------------------
+
+CSV_HEAD = "time_s,ch1_rad_s,ch2_rad_s\n"
+
+
+def _csv_sweep(tmp: Path) -> Path:
+    """A sweep over a controller file whose base reads two profile CSVs (the default and ch3's)."""
+    memo = (REPO / "controller_c" / "config" / "memo.ini").read_text()
+    (tmp / "base.ini").write_text(memo)
+    (tmp / "swept.ini").write_text(memo)
+    (tmp / "w.csv").write_text(f"{CSV_HEAD}0,0,0\n0.5,2,1\n1,0,0\n")
+    (tmp / "w3.csv").write_text(f"{CSV_HEAD}0,0,0\n0.5,1,3\n1,0,0\n")
+    (tmp / "base.toml").write_text('name = "csvbase"\ncontroller = "base.ini"\n[profile]\nkind = "csv"\n'
+                                   'file = "w.csv"\n[profile.ch3]\nkind = "csv"\nfile = "w3.csv"\n'
+                                   'column = 2\n')
+    return _write(tmp, 'name = "f"\nbase = "base.toml"\n[[axis]]\nkey = "controller"\n'
+                       'values = ["swept.ini"]\n[[axis]]\nkey = "J"\nvalues = [3e-3]\n')
+
+
+def _pose_sweep(tmp: Path) -> Path:
+    """A sweep of a [platform] base whose platform file and pose CSV are in ``tmp``."""
+    (tmp / "plat.toml").write_text((REPO / "platform" / "memo.toml").read_text())
+    (tmp / "pose.csv").write_text(f"{POSE_HEAD}0,0,0,0,0\n0.5,20,0,1,0\n1,0,0,0,0\n")
+    (tmp / "base.ini").write_text((REPO / "controller_c" / "config" / "memo.ini").read_text())
+    text = PLAT_BASE.read_text().split("[platform]")[0].replace("../../controller_c/config/memo.ini",
+                                                                "base.ini")
+    (tmp / "base.toml").write_text(text + '[platform]\nfile = "plat.toml"\npose_csv = "pose.csv"\n')
+    return _write(tmp, 'name = "p"\nbase = "base.toml"\n[[axis]]\nkey = "mass"\nvalues = [450.0]\n')
+
+
+_OPENED: list[Path] | None = None  # the files opened while a test records (None: not recording)
+
+
+def _audit(event: str, args: tuple[object, ...]) -> None:
+    if event == "open" and _OPENED is not None and isinstance(args[0], str | Path):
+        _OPENED.append(Path(args[0]).resolve())
+
+
+sys.addaudithook(_audit)  # for the life of the process: records only inside _opened_files
+
+
+def _opened_files(tmp: Path, fn: object) -> set[Path]:
+    global _OPENED
+    _OPENED = []
+    try:
+        fn()  # type: ignore[operator]
+        return {f for f in _OPENED if f.is_relative_to(tmp.resolve())}
+    finally:
+        _OPENED = None
+
+
+@pytest.mark.parametrize("make", [_csv_sweep, _pose_sweep])
+def test_the_fingerprint_hashes_every_file_a_sweep_reads(tmp_path: Path, c_build: Path, make: object) -> None:
+    """Loading the sweep and running its case opens exactly the files of sw.sources (the sweep, the
+    base, its controller and profile CSVs or platform file and pose CSV, the swept controller): a
+    new file read that the scenario loader does not record fails here."""
+    _cold_caches()
+    path = make(tmp_path)  # type: ignore[operator]
+    got: dict[str, spec.Sweep] = {}
+
+    def run() -> None:
+        sw = got["sw"] = spec.load(path)
+        assert evaluate.evaluate_chunk(runner.plan_of(sw), sw.cases([0]))[0]["status"] == "ok"
+
+    opened = _opened_files(tmp_path, run)
+    sw = got["sw"]
+    assert opened == set(sw.sources) and len(sw.sources) == len(opened) == (6 if make is _csv_sweep else 5)
+    assert [name for name, _ in sw.inputs] == [str(f.relative_to(tmp_path.resolve())) for f in sw.sources]
+    assert sw.sources[:2] == (path.resolve(), sw.base)
+
+
+def test_the_default_platform_file_is_a_source(tmp_path: Path) -> None:
+    sw = spec.load(_write(tmp_path, f'name = "d"\nbase = "{PLAT_BASE}"\n[[axis]]\nkey = "mass"\n'
+                                    'values = [1.0]\n'))
+    memo = (REPO / "platform" / "memo.toml").resolve()
+    assert memo in sw.sources
+    assert dict(sw.inputs)[os.path.relpath(memo, tmp_path.resolve())] == hashlib.sha256(
+        memo.read_bytes()).hexdigest()[:16]
+
+
+@pytest.mark.parametrize("make, edits", [
+    (_csv_sweep, ("w.csv", "w3.csv", "base.toml", "base.ini", "swept.ini", "s.toml")),
+    (_pose_sweep, ("pose.csv", "plat.toml", "base.toml", "base.ini", "s.toml")),
+])
+def test_an_edit_to_any_file_a_case_reads_changes_the_fingerprint(tmp_path: Path, make: object,
+                                                                   edits: tuple[str, ...]) -> None:
+    path = make(tmp_path)  # type: ignore[operator]
+    seen = [spec.load(path).fingerprint]
+    for name in edits:
+        with (tmp_path / name).open("a") as fh:
+            fh.write("\n# edited\n" if name.endswith((".toml", ".csv")) else "\n; edited\n")
+        seen.append(spec.load(path).fingerprint)
+    assert len(set(seen)) == len(seen)
+
+
+def test_the_fingerprint_names_files_relative_to_the_sweep(tmp_path: Path) -> None:
+    """A folder moved whole keeps its fingerprint; a file renamed (same bytes) changes it."""
+    (tmp_path / "a").mkdir()
+    sw = spec.load(_csv_sweep(tmp_path / "a"))
+    (tmp_path / "a").rename(tmp_path / "b")
+    assert spec.load(tmp_path / "b" / "s.toml").fingerprint == sw.fingerprint
+    d = tmp_path / "b"
+    (d / "w.csv").rename(d / "v.csv")
+    (d / "base.toml").write_text((d / "base.toml").read_text().replace('"w.csv"', '"v.csv"'))
+    (d / "w3.csv").write_text((d / "w3.csv").read_text())
+    moved = spec.load(d / "s.toml")
+    assert moved.fingerprint != sw.fingerprint
+    assert {n for n, _ in moved.inputs} ^ {n for n, _ in sw.inputs} == {"w.csv", "v.csv"}
+
+
+@pytest.mark.parametrize("make, edited", [(_csv_sweep, "w3.csv"), (_pose_sweep, "pose.csv")])
+def test_resume_after_a_csv_edit_is_exit_2(tmp_path: Path, c_build: Path, capsys: pytest.CaptureFixture[str],
+                                           make: object, edited: str) -> None:
+    """rig sweep --resume over an out folder whose profile or pose CSV changed since: exit 2, naming
+    the file, and no row is added (the two inputs' rows never mix)."""
+    from rig.cli import main
+
+    path = make(tmp_path)  # type: ignore[operator]
+    out = tmp_path / "out"
+    args = ["sweep", str(path), "--out", str(out), "--serial", "--quiet", "--no-plots"]
+    assert main(args) == 0
+    assert main([*args, "--resume"]) == 0  # unchanged: nothing to run again
+    rows = (out / "cases.csv").read_text()
+    capsys.readouterr()
+    with (tmp_path / edited).open("a") as fh:
+        fh.write("# edited\n")
+    assert main([*args, "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out}: --resume: the sweep or the files it reads changed since this run: {edited} (" in err
+    assert "Traceback" not in err and (out / "cases.csv").read_text() == rows
+
+
+def test_resume_of_an_older_manifest_names_no_file(tmp_path: Path) -> None:
+    """A manifest without the per-file digests (written before they were kept) is still refused."""
+    sw = spec.load(_csv_sweep(tmp_path))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "manifest.json").write_text(json.dumps({"fingerprint": "0" * 16, "n_cases": sw.n_cases}))
+    with pytest.raises(ConfigError, match=r"changed since this run \(fingerprint 0{16} != "):
+        runner.run(sw, out, executor="serial", progress=False, resume=True)
+    (out / "manifest.json").write_text(json.dumps({**runner._manifest(sw, "done"), "fingerprint": "x"}))
+    with pytest.raises(ConfigError, match=r"changed since this run \(fingerprint x != "):
+        runner.run(sw, out, executor="serial", progress=False, resume=True)
 
 
 def test_as_many_cases_as_the_limit_is_a_sweep(tmp_path: Path) -> None:
