@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import copy
 import csv
+import functools
 import hashlib
 import json
 import math
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -1266,6 +1269,7 @@ def _pose_sweep(tmp: Path) -> Path:
     return _write(tmp, 'name = "p"\nbase = "base.toml"\n[[axis]]\nkey = "mass"\nvalues = [450.0]\n')
 
 
+T = TypeVar("T")
 _OPENED: list[Path] | None = None  # the files opened while a test records (None: not recording)
 
 
@@ -1277,14 +1281,33 @@ def _audit(event: str, args: tuple[object, ...]) -> None:
 sys.addaudithook(_audit)  # for the life of the process: records only inside _opened_files
 
 
-def _opened_files(tmp: Path, fn: object) -> set[Path]:
+def _opened_files(tmp: Path, fn: Callable[[], T]) -> tuple[T, set[Path]]:
+    """fn's result, and the files under ``tmp`` it opened."""
     global _OPENED
     _OPENED = []
     try:
-        fn()  # type: ignore[operator]
-        return {f for f in _OPENED if f.is_relative_to(tmp.resolve())}
+        out = fn()
+        return out, {f for f in _OPENED if f.is_relative_to(tmp.resolve())}
     finally:
         _OPENED = None
+
+
+SHIPPED = sorted(p for p in (REPO / "scenarios").rglob("*.toml") if "sweeps" not in p.parts)
+
+
+def test_a_scenario_load_records_every_file_it_opens() -> None:
+    """Every shipped scenario (all the tables the repository uses: [bus], [drive], [e2e], [realtime],
+    [platform] with cues or a pose CSV, CSV profiles, controller events): the files its load opens,
+    Python's own aside, are exactly the scenario and Scenario.sources."""
+    assert len(SHIPPED) > 40
+    kinds = set()
+    for path in SHIPPED:
+        scn, files = _opened_files(Path("/"), functools.partial(scenario.load, path))
+        opened = {f for f in files if f.suffix not in (".py", ".pyc", ".so")}
+        assert opened == {path.resolve(), *scn.sources}, path
+        assert len(scn.sources) == len(set(scn.sources)) and scn.sources[0] == scn.controller, path
+        kinds |= {f.suffix for f in scn.sources}
+    assert kinds == {".ini", ".csv", ".toml"}  # controllers, profile or pose CSVs, platform files
 
 
 @pytest.mark.parametrize("make", [_csv_sweep, _pose_sweep])
@@ -1294,14 +1317,13 @@ def test_the_fingerprint_hashes_every_file_a_sweep_reads(tmp_path: Path, c_build
     new file read that the scenario loader does not record fails here."""
     _cold_caches()
     path = make(tmp_path)  # type: ignore[operator]
-    got: dict[str, spec.Sweep] = {}
 
-    def run() -> None:
-        sw = got["sw"] = spec.load(path)
+    def run() -> spec.Sweep:
+        sw = spec.load(path)
         assert evaluate.evaluate_chunk(runner.plan_of(sw), sw.cases([0]))[0]["status"] == "ok"
+        return sw
 
-    opened = _opened_files(tmp_path, run)
-    sw = got["sw"]
+    sw, opened = _opened_files(tmp_path, run)
     assert opened == set(sw.sources) and len(sw.sources) == len(opened) == (6 if make is _csv_sweep else 5)
     assert [name for name, _ in sw.inputs] == [str(f.relative_to(tmp_path.resolve())) for f in sw.sources]
     assert sw.sources[:2] == (path.resolve(), sw.base)
