@@ -1191,6 +1191,24 @@ def test_a_changed_base_file_is_a_new_base_in_the_same_process(tmp_path: Path, c
     assert after == fresh and after[0]["R_w"] != before[0]["R_w"]
 
 
+def test_a_changed_swept_controller_file_is_a_new_controller_in_the_same_process(tmp_path: Path,
+                                                                                 c_build: Path) -> None:
+    """A worker that ran a sweep over a controller file runs it again after that file changed (kp
+    2.5 -> 1.5: a new fingerprint): the row is the new file's, not the cached controller's."""
+    _cold_caches()
+    memo = (REPO / "controller_c" / "config" / "memo.ini").read_text()
+    (tmp_path / "swept.ini").write_text(memo)
+    text = f'name = "c"\nbase = "{BASE}"\n[[axis]]\nkey = "controller"\nvalues = ["swept.ini"]\n'
+    case = [(0, {"controller": "swept.ini"})]
+    before = evaluate.evaluate_chunk(runner.plan_of(spec.load(_write(tmp_path, text))), case)
+    assert "kp = 2.5 " in memo
+    (tmp_path / "swept.ini").write_text(memo.replace("kp = 2.5 ", "kp = 1.5 "))
+    plan = runner.plan_of(spec.load(_write(tmp_path, text)))
+    after = evaluate.evaluate_chunk(plan, case)
+    _cold_caches()
+    assert after == evaluate.evaluate_chunk(plan, case) and after[0]["R_w"] != before[0]["R_w"]
+
+
 def test_a_platform_case_with_another_dt_and_a_changed_platform_file(tmp_path: Path, c_build: Path) -> None:
     """A [platform] sweep over a 10 ms controller file: its rows are its emitted scenario's; after
     the base's cue changes (a new fingerprint) the same process gives the new file's rows."""
