@@ -17,8 +17,7 @@ from rig.bus.plan import RunPlan, plan_case, run_dir
 from rig.inputs.case import Case, load_case
 from rig.progress import Progress
 from rig.record.extract import extract_cycles
-from rig.record.loads import load_timeline
-from rig.record.params import run_timeline
+from rig.record.params import summary_timeline
 from rig.record.provenance import versions
 from rig.score.latency import chain_latency
 from rig.score.reaction import check_reaction
@@ -63,14 +62,10 @@ def score_run(case: Case, plan: RunPlan, bus: BusRun, t0: float,
                                                  _gateway_stats(plan.out_dir)),
                          bus=_bus_stats(_gateway_stats(plan.out_dir)),
                          platform=score_platform(case, data) if data.cycles else None,
-                         # the controller's changes (rig.record.params) and the drives' plant changes
-                         # over SDO (rig load, scheduled events; rig.record.loads), by cycle (a
-                         # stable sort: each keeps its own order within a cycle)
-                         param_timeline=sorted(
-                             run_timeline(bus.frames, case.controller).entries
-                             + load_timeline(bus.frames, plan.node_ids, case.dt_s,
-                                             case.scenario.plant.channels),
-                             key=lambda e: e["cycle"]))
+                         # the controller's changes and the drives' plant changes over SDO (rig
+                         # tune, rig load, scheduled events; rig.record.params), by cycle
+                         param_timeline=summary_timeline(bus.frames, case.controller,
+                                                         case.scenario.plant.channels))
     (plan.out_dir / "summary.json").write_text(json.dumps(res.summary(), indent=2) + "\n")
     t2 = time.monotonic()
     from rig.report.hooks import after_run  # recording.log (candump) and figures

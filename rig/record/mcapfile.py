@@ -295,7 +295,7 @@ def log_entries(frames: Iterable[Frame], metadata: dict[str, dict[str, str]],
     sync_id = protocol().sync.frame_id
     t0 = next((t for t, cid, data, _tx in frames if cid == sync_id and len(data) == 1), None)
     out = scheduled_log(t0, metadata) if t0 is not None else []
-    if t0 is not None:  # the drives' plant changes over SDO (rig load, scheduled events): rig/record/loads.py
+    if t0 is not None:  # the drives' plant changes over SDO (rig load, scheduled events): rig.record.params
         out += _load_entries(frames, metadata, t0, _plant_channels(metadata))
     if emcy is None:  # (t_ns, node, fields) of the EMCY frames: write_mcap has them decoded already
         emcy = []
@@ -326,16 +326,14 @@ def _param_timeline(frames: list[Frame], metadata: dict[str, dict[str, str]]) ->
 
 def _load_entries(frames: list[Frame], metadata: dict[str, dict[str, str]], t0: int,
                   initial: Sequence[Any]) -> list[tuple[int, int, str, str]]:
-    from rig.record.loads import load_timeline, log_line
-
     run = metadata.get("run", {})
     try:
         dt_s = float(run.get("dt_s", "0.02"))
         nodes = [int(n) for n in run.get("nodes", "1,2,3,4").split(",")]
     except ValueError:
         return []
-    return [(t0 + round(e["t_s"] * 1e9), LOG_INFO, "sdo", log_line(e))
-            for e in load_timeline(frames, nodes, dt_s, initial)]
+    return [(t0 + round(e["t_s"] * 1e9), LOG_INFO, "sdo", params.log_line(e))
+            for e in params.load_timeline(frames, nodes, dt_s, initial)]
 
 
 def _plant_channels(metadata: dict[str, dict[str, str]]) -> Sequence[Any]:

@@ -288,13 +288,11 @@ def sdo_markers(frames: list[Frame], node_ids: list[int], dt_s: float,
                 scn: scenario.Scenario | None) -> list[Marker]:
     """The drives' plant changes over SDO the scenario does not schedule (a `rig load` mid-run;
     docs/live.md "Live loads"): one marker per channel and cycle, "sdo J=0.005"."""
-    from rig.record.loads import load_timeline
-
     initial = scn.plant.channels if scn is not None else ()
     events = scn.plant.events if scn is not None else ()
     planned = {(round(e.t_s / dt_s) + 1, ch) for e in events for ch in e.channels}  # SYNC numbers
     by: dict[tuple[int, int], list[str]] = {}
-    for e in load_timeline(frames, node_ids, dt_s, initial):
+    for e in params.load_timeline(frames, node_ids, dt_s, initial):
         ch = int(str(e["key"])[len("drive"):].split(".")[0])
         if (e["cycle"], ch) not in planned:
             by.setdefault((e["cycle"], ch), []).append(f"{str(e['key']).split('.')[1]}={e['new']:g}")

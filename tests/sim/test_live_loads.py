@@ -253,9 +253,10 @@ def test_a_write_applies_at_the_next_sync_on_both_cia402_paths() -> None:
 
 
 def test_the_timeline_from_the_bus_names_the_cycle_the_node_applied_each_change_at() -> None:
-    """rig/record/loads.py on the frames of a run: every accepted write once, at the cycle whose SYNC
-    changed the node's plant; a refused write and an upload are not entries; the apply-at time."""
-    from rig.record.loads import load_timeline, log_line
+    """rig/record/params.py load_timeline on the frames of a run: every accepted write once, at the
+    cycle whose SYNC changed the node's plant; a refused write and an upload are not entries; the
+    apply-at time."""
+    from rig.record.params import load_timeline, log_line
 
     case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
     side = _Side(case, "c-loop")

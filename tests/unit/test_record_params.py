@@ -1,5 +1,6 @@
 """rig/record/params.py: the parameter timeline decoded from recorded SDO traffic (expedited and
-segmented downloads, aborts, staged writes and their commit, the registry's hook, the cycle)."""
+segmented downloads, aborts, staged writes and their commit, the registry's hook, the cycle), the
+controller's and the drives' (0x2300, their cycle rule and the apply-at time)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ import struct
 
 import pytest
 
-from protocol import ctrlparams
+from plant_py.model import ChannelParams
+from protocol import ctrlparams, od
 from rig.record import params
 
 pytestmark = pytest.mark.unit
@@ -134,3 +136,137 @@ def test_the_mcap_log_reads_the_change_with_the_configs_old_value() -> None:
     assert logs == ["ch2 kp 2.75 → 3.0 at cycle 3"]
     meta = {"controller_config": {"path": "c.ini", "text": "[controller]\nsdo_node_id = 9\n"}}
     assert [s for _t, _l, s, _x in log_entries(frames, meta) if s == "tune"] == []  # another node's
+
+
+# ---- the drives' plant record 0x2300 (the REQUEST rule) and the decoder's edges ---------------------
+
+DT_S = 0.02
+PLANT = od.PLANT_PARAMS
+
+
+def _channels() -> list[ChannelParams]:
+    return [ChannelParams(), ChannelParams(J_kgm2=5e-3), ChannelParams(load_Nm=0.1), ChannelParams()]
+
+
+def _loads(frames: list[params.Frame]) -> list[tuple[str, object, object, int, float]]:
+    return [(e["key"], e["old"], e["new"], e["cycle"], e["t_s"])
+            for e in params.load_timeline(frames, (1, 2, 3, 4), DT_S, _channels())]
+
+
+def test_a_drives_write_acts_at_the_sync_after_its_last_request_frame() -> None:
+    seg = _segmented(2, PLANT, 1, struct.pack("<d", 6e-3))
+    late = seg[:-1] + [SYNC] + seg[-1:]  # the drive's last answer recorded after the next SYNC
+    fric = _expedited(3, PLANT, 7, struct.pack("<H", 800))
+    frames = _frames([SYNC, SYNC], late, [SYNC], fric, [SYNC])
+    assert _loads(frames) == [("drive2.J", 5e-3, 6e-3, 3, 0.04), ("drive3.friction", 1000, 800, 5, 0.08)]
+    tl = params.load_timeline(frames, (1, 2, 3, 4), DT_S, _channels())
+    assert tl[0] == {"t_s": 0.04, "cycle": 3, "node": 2, "key": "drive2.J", "old": 5e-3, "new": 6e-3,
+                     "source": "sdo"}
+    assert params.log_line(tl[1]) == "drive3 friction 1000 → 800 at cycle 5"
+    assert params.entry_channels(tl[1]) == (3,)
+
+
+def test_the_apply_at_time_names_the_sync_of_later_writes_of_that_node() -> None:
+    at = _segmented(1, PLANT, od.PLANT_APPLY_AT, struct.pack("<d", 2.0))
+    load = _segmented(1, PLANT, 6, struct.pack("<d", 0.25))
+    other = _segmented(2, PLANT, 6, struct.pack("<d", 0.5))  # another node: at the next SYNC
+    again = _segmented(1, PLANT, 6, struct.pack("<d", 0.3))
+    at0 = _segmented(1, PLANT, od.PLANT_APPLY_AT, struct.pack("<d", 0.0))
+    past = _segmented(1, PLANT, od.PLANT_APPLY_AT, struct.pack("<d", 0.01))  # before the next SYNC
+    frames = _frames([SYNC], at, load, other, [SYNC], again, at0, load, past, again, [SYNC])
+    assert _loads(frames) == [("drive2.load", 0.0, 0.5, 2, 0.02), ("drive1.load", 0.3, 0.25, 3, 0.04),
+                              ("drive1.load", 0.25, 0.3, 3, 0.04), ("drive1.load", 0.0, 0.25, 101, 2.0),
+                              ("drive1.load", 0.25, 0.3, 101, 2.0)]
+    # 1.999999 s is SYNC 101 as well (k dt within 1e-6 cycles), 2.01 s the one after
+    for at_s, cycle in ((2.0 - 1e-9, 101), (2.01, 102)):
+        frames = _frames([SYNC], _segmented(1, PLANT, 8, struct.pack("<d", at_s)), load, [SYNC])
+        assert [c for _k, _o, _n, c, _t in _loads(frames)] == [cycle]
+
+
+def test_a_refused_or_unnamed_drive_write_is_no_entry() -> None:
+    refused = _expedited(4, PLANT, 7, struct.pack("<H", 20000), ok=False)
+    failed = _segmented(4, PLANT, 2, struct.pack("<d", -1.0), fail_last=True)
+    other = _expedited(4, 0x1017, 0, struct.pack("<H", 100))  # the heartbeat time: not a plant change
+    sub9 = _expedited(4, PLANT, 9, struct.pack("<H", 1))
+    short = _expedited(4, PLANT, 7, b"\x05")  # one byte for an UNSIGNED16
+    ok = _expedited(4, PLANT, 7, struct.pack("<H", 500))
+    node5 = _expedited(5, PLANT, 1, bytes(4))  # no drive of the run
+    frames = _frames([SYNC], refused, failed, other, sub9, short, ok, node5, [SYNC])
+    assert _loads(frames) == [("drive4.friction", 1000, 500, 2, 0.02)]
+    reg = params.Registry()
+    params.add_drives(reg, (1, 2, 3, 4))
+    tl = params.timeline(frames, reg, {}, DT_S)
+    assert (len(tl.entries), tl.unknown) == (1, 3)  # 0x1017, sub 9, the one-byte value
+    assert tl.entries[0]["old"] is None  # no values before the run given
+
+
+def test_the_drives_names_and_values_before_the_run_follow_the_channels() -> None:
+    vals = params.drive_values((7, 3), _channels())
+    assert vals["drive1.J"] == 4e-3 and vals["drive2.J"] == 5e-3 and vals["drive1.friction"] == 1000
+    assert set(vals) == {f"drive{c}.{k}" for c in (1, 2) for k in params.DRIVE_KEYS.values()}
+    assert all(isinstance(v, float) for k, v in vals.items() if not k.endswith("friction"))
+    assert isinstance(vals["drive2.friction"], int)
+    frames = _frames([SYNC], _segmented(3, PLANT, 6, struct.pack("<d", 0.2)), [SYNC])
+    tl = params.load_timeline(frames, (7, 3), DT_S, _channels()[:1])  # channel 2's values unknown
+    assert [(e["key"], e["node"], e["old"]) for e in tl] == [("drive2.load", 3, None)]
+    assert params.load_timeline(frames, (3, 3), DT_S, _channels())[0]["key"] == "drive1.load"
+
+
+def test_in_the_summary_the_controllers_changes_of_a_cycle_come_before_the_drives() -> None:
+    from rig.inputs import ctrlconfig
+
+    cfg = ctrlconfig.loads("", "<defaults>")
+    drive = _segmented(2, PLANT, 1, struct.pack("<d", 6e-3))
+    at = _segmented(3, PLANT, 8, struct.pack("<d", 0.02))  # drive 3's next write acts at SYNC 2
+    tune = _segmented(NODE, *_kp(2), struct.pack("<d", 3.0)) + _commit(2)
+    frames = _frames([SYNC], drive, at, _segmented(3, PLANT, 1, struct.pack("<d", 7e-3)), tune, [SYNC],
+                     _segmented(1, PLANT, 1, struct.pack("<d", 8e-3)), [SYNC])
+    got = [(e["key"], e["cycle"]) for e in params.summary_timeline(frames, cfg, _channels())]
+    assert got == [("ch2.kp", 2), ("drive2.J", 2), ("drive3.J", 2), ("drive1.J", 3)]
+    assert params.summary_timeline(frames, cfg)[1]["old"] is None  # no plant given
+    assert [e["key"] for e in params.run_timeline(frames, cfg).entries] == ["ch2.kp"]
+
+
+def test_a_rule_by_sync_number_needs_the_sync_period() -> None:
+    reg = params.Registry()
+    params.add_drives(reg, (1,))
+    frames = _frames([SYNC], _segmented(1, PLANT, 1, struct.pack("<d", 6e-3)), [SYNC])
+    with pytest.raises(ValueError, match="drive1.J acts by SYNC number and needs dt_s"):
+        params.timeline(frames, reg)
+
+
+def _decoded(frames: list[params.Frame], node: int = 2) -> params.Downloads:
+    return params.downloads(frames, {node})
+
+
+def test_the_decoder_follows_the_servers_on_the_edges() -> None:
+    j = struct.pack("<d", 6e-3)
+    seg = _segmented(2, PLANT, 1, j)
+    # a middle segment's answer missing from the recording: the last answer confirms it
+    got = _decoded(_frames([SYNC], seg[:3] + seg[4:]))
+    assert [(a.node, a.index, a.sub, a.raw, a.syncs_answer, a.syncs_request) for a in got.accepted] == [
+        (2, PLANT, 1, j, 1, 1)]
+    # the last answer with the bit of the segment before, the initiate's answer repeated: no confirmation
+    assert _decoded(_frames(seg[:-1] + [(0x582, bytes([0x20]) + bytes(7))])).accepted == []
+    assert _decoded(_frames(seg[:-1] + [seg[1]])).accepted == []
+    # an expedited write is confirmed by its initiate's answer for its object only
+    exp = _expedited(2, PLANT, 7, struct.pack("<H", 9))
+    assert _decoded(_frames(exp[:1] + [(0x582, bytes([0x20]) + bytes(7))])).accepted == []
+    assert _decoded(_frames(exp[:1] + [(0x582, bytes([0x60, 0x00, 0x23, 8]) + bytes(4))])).accepted == []
+    assert _decoded(_frames(exp[:1] + [(0x582, b"")] + exp[1:])).accepted[0].raw == struct.pack("<H", 9)
+    # a request that ends the download on the server ends it here: an upload, the client's abort
+    # (of any length), a segment after the last, a segment for an expedited write
+    for cut in ((0x602, bytes([0x40, 0, 0x23, 1]) + bytes(4)), (0x602, b"\x80"), seg[-2]):
+        assert _decoded(_frames(seg[:-1] + [cut] + seg[-1:])).accepted == [], cut  # before the last answer
+    assert _decoded(_frames(exp[:1] + [(0x602, bytes(8))] + exp[1:])).accepted == []
+    # a short or empty request frame is no SDO frame (the server answers it with an abort)
+    assert len(_decoded(_frames(seg[:4] + [(0x602, b""), (0x602, seg[4][1][:5])] + seg[4:])).accepted) == 1
+    # block download: counted, and it ends the transfer; a segment out of order: counted
+    assert _decoded(_frames(seg[:2] + [(0x602, bytes([0xC6]) + bytes(7))] + seg[2:])).undecoded == 1
+    bad = seg[:2] + [(0x602, bytes([0x10]) + seg[2][1][1:])] + seg[3:]
+    assert (_decoded(_frames(bad)).undecoded, _decoded(_frames(bad)).accepted) == (1, [])
+    assert _decoded(_frames(exp[:1] + [(0x602, bytes(8))])).undecoded == 1
+    # other nodes and ids are not read; the first SYNC's time
+    frames = _frames([SYNC], seg, [(0x780 + 2, b"\x05")], [SYNC])
+    assert (_decoded(frames, 3).accepted, _decoded(frames).t0_ns, _decoded(_frames(seg)).t0_ns) == ([], 0, 0)
+    assert _decoded(_frames([(0x701, b"")], [SYNC], seg)).t0_ns == 1_000_000
