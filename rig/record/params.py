@@ -150,6 +150,7 @@ class Accepted:
     index: int
     sub: int
     raw: bytes
+    sized: bool = True  # False: an expedited write without its size (4 bytes: the object's type says)
 
 
 @dataclass
@@ -166,6 +167,7 @@ class _Transfer:
     data: bytearray
     size: int | None  # announced (segmented); None: not indicated, or expedited
     expedited: bool = False
+    sized: bool = True  # expedited: the request gives its size (s)
     done: bool = False  # segmented: the last segment sent
     toggle: int = 0  # the toggle bit of the next segment (a server answers a segment with its bit)
     syncs: int = 0  # SYNCs before its last request frame
@@ -192,7 +194,8 @@ class _Decoder:
             index, sub = d[1] | d[2] << 8, d[3]
             if d[0] & 0x2:  # expedited: n unused bytes when s is set
                 n = (d[0] >> 2) & 3 if d[0] & 0x1 else 0
-                self.pending[node] = _Transfer(index, sub, bytearray(d[4:8 - n]), None, True, syncs=syncs)
+                data, sized = bytearray(d[4:8 - n]), bool(d[0] & 0x1)
+                self.pending[node] = _Transfer(index, sub, data, None, True, sized, syncs=syncs)
             else:
                 size = struct.unpack_from("<I", d, 4)[0] if d[0] & 0x1 else None
                 self.pending[node] = _Transfer(index, sub, bytearray(), size, syncs=syncs)
@@ -227,7 +230,7 @@ class _Decoder:
     def _accept(self, t_ns: int, syncs: int, node: int, tr: _Transfer) -> None:
         del self.pending[node]
         raw = bytes(tr.data if tr.size is None else tr.data[:tr.size])
-        self.out.accepted.append(Accepted(t_ns, syncs, tr.syncs, node, tr.index, tr.sub, raw))
+        self.out.accepted.append(Accepted(t_ns, syncs, tr.syncs, node, tr.index, tr.sub, raw, tr.sized))
 
 
 def _confirms(tr: _Transfer, scs: int, d: bytes) -> bool:
@@ -256,8 +259,12 @@ def downloads(frames: Iterable[Frame], nodes: set[int]) -> Downloads:
 
 # -- the timeline: the registry's names, groups and cycle rules ----------------------------------
 
-def _value(dtype: int, raw: bytes) -> float | int | None:
+def _value(dtype: int, raw: bytes, sized: bool = True) -> float | int | None:
+    """The value of raw as dtype; not sized: the first bytes of 4 that dtype takes (as the servers
+    take an expedited write without its size)."""
     fmt = _FMT.get(dtype)
+    if fmt is not None and not sized:
+        raw = raw[:struct.calcsize(fmt)]
     if fmt is None or len(raw) != struct.calcsize(fmt):
         return None
     v = struct.unpack(fmt, raw)[0]
@@ -276,7 +283,7 @@ class _Apply:
 
     def accept(self, a: Accepted) -> None:
         p = self.reg.params.get((a.node, a.index, a.sub))
-        value = None if p is None else _value(p.dtype, a.raw)
+        value = None if p is None else _value(p.dtype, a.raw, a.sized)
         if p is None or value is None:
             self.unknown += 1
             return

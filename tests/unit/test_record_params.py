@@ -4,6 +4,8 @@ controller's and the drives' (0x2300, their cycle rule and the apply-at time).""
 
 from __future__ import annotations
 
+import math
+import random
 import struct
 
 import pytest
@@ -270,3 +272,92 @@ def test_the_decoder_follows_the_servers_on_the_edges() -> None:
     frames = _frames([SYNC], seg, [(0x780 + 2, b"\x05")], [SYNC])
     assert (_decoded(frames, 3).accepted, _decoded(frames).t0_ns, _decoded(_frames(seg)).t0_ns) == ([], 0, 0)
     assert _decoded(_frames([(0x701, b"")], [SYNC], seg)).t0_ns == 1_000_000
+
+
+def _unsized(node: int, index: int, sub: int, data4: bytes) -> list[tuple[int, bytes]]:
+    hdr = bytes([index & 0xFF, index >> 8, sub])
+    return [(0x600 + node, b"\x22" + hdr + data4), (0x580 + node, b"\x60" + hdr + bytes(4))]
+
+
+def test_an_expedited_write_without_its_size_is_read_as_the_object_takes_it() -> None:
+    """s = 0: 4 data bytes, of which an object of up to 4 bytes takes its own size (the servers:
+    plant_py/canopen/sdo.py, controller_c/src/sdo_server.c); an 8-byte object cannot be sent so."""
+    o = ctrlparams.lookup("fb_missing_max_cycles")
+    unsized = _unsized(NODE, o.index, o.sub, bytes([5, 0, 0, 0]))
+    index, sub = ctrlparams.CONTROLLER_INDEX, ctrlparams.CONTROLLER_COMMIT_SUB
+    commit = _unsized(NODE, index, sub, bytes([1, 0, 0xAA, 0]))
+    tl = params.timeline(_frames([SYNC], unsized, commit, [SYNC]), params.default_registry())
+    assert [(e["key"], e["new"]) for e in tl.entries] == [("fb_missing_max_cycles", 5)]
+    fric = _unsized(2, PLANT, 7, bytes([0x20, 0x03, 0xAA, 0xBB]))
+    real = _unsized(2, PLANT, 1, bytes([1, 2, 3, 4]))
+    assert _loads(_frames([SYNC], fric, real, [SYNC])) == [("drive2.friction", 1000, 800, 2, 0.02)]
+
+
+def _client(rnd: random.Random, index: int, sub: int, raw: bytes) -> list[bytes]:
+    """One download's requests, now and then wrong as a client may send them (no size, a wrong
+    toggle or length, an extra byte, an upload or abort in between, a short frame)."""
+    hdr = bytes([index & 0xFF, index >> 8, sub])
+    if len(raw) <= 4 and rnd.random() < 0.6:
+        n = 4 - len(raw)
+        return [bytes([0x23 | n << 2 if rnd.random() < 0.8 else 0x22]) + hdr + raw + bytes(n)]
+    raw += b"\x01" * (rnd.random() < 0.05)
+    sized = rnd.random() < 0.8
+    out = [b"\x21" + hdr + struct.pack("<I", len(raw)) if sized else b"\x20" + hdr + bytes(4)]
+    for k in range(0, len(raw), 7):
+        chunk = raw[k:k + 7]
+        t = (len(out) - 1) % 2 ^ (rnd.random() < 0.05)
+        cmd = t << 4 | (7 - len(chunk)) << 1 | int(k + 7 >= len(raw))
+        out.append(bytes([cmd]) + chunk + bytes(7 - len(chunk)))
+    if rnd.random() < 0.1:
+        odd = rnd.choice([b"\x40" + hdr + bytes(4), b"\x80" + hdr + bytes(4), out[0][:rnd.randrange(0, 8)]])
+        out.insert(rnd.randrange(1, len(out) + 1), odd)
+    return out
+
+
+def test_the_drives_entries_are_the_writes_their_sdo_servers_took() -> None:
+    """Random downloads through the drives' own SDO servers (plant_py/canopen/sdo.py), a client
+    waiting for each answer, SYNCs between: the timeline lists exactly the writes the servers took
+    (value and order), each at the SYNC after its last request or at its apply-at time."""
+    from plant_py.canopen.objdict import NodeDict
+    from plant_py.canopen.sdo import SdoServer
+
+    rnd = random.Random(20261224)
+    n_entries = 0
+    for _run in range(150):
+        dicts = {n: NodeDict(n) for n in (1, 2, 3, 4)}
+        servers = {n: SdoServer(d) for n, d in dicts.items()}
+        wrote: list[tuple[int, int]] = []
+        for d in dicts.values():
+            d.on_write.append(lambda i, s, w=wrote: w.append((i, s)))
+        took: list[tuple[int, int, object, int]] = []  # node, sub, value, the cycle it acts in
+        syncs, at_s = 0, {n: 0.0 for n in dicts}
+        frames: list[tuple[int, bytes]] = []
+        for _k in range(rnd.randrange(1, 30)):
+            node, sub = rnd.choice([1, 2, 3, 4]), rnd.choice([1, 2, 3, 4, 5, 6, 7, 8, 8, 9])
+            if sub == 7:
+                raw = struct.pack("<H", rnd.randrange(0, 3000))
+            else:
+                raw = struct.pack("<d", rnd.choice([rnd.uniform(-1, 2), rnd.randrange(0, 60) * DT_S]))
+            wrote.clear()
+            for req in _client(rnd, PLANT, sub, raw):
+                frames.append((0x600 + node, req))
+                ans = servers[node].handle(req)
+                if ans is None:
+                    break
+                frames.append((0x580 + node, ans))
+                if ans[0] == 0x80:
+                    break
+            if wrote and sub == od.PLANT_APPLY_AT:
+                at_s[node] = float(dicts[node][(PLANT, sub)])
+            elif wrote:
+                row = max(syncs, math.ceil(at_s[node] / DT_S - 1e-6)) if at_s[node] > 0 else syncs
+                took.append((node, sub, dicts[node][(PLANT, sub)], row + 1))
+            k = rnd.choice([0, 0, 1, 2])
+            frames += [SYNC] * k
+            syncs += k
+        inv = {k: s for s, k in params.DRIVE_KEYS.items()}
+        tl = params.load_timeline(_frames(frames), (1, 2, 3, 4), DT_S)
+        got = [(e["node"], inv[e["key"].split(".")[1]], e["new"], e["cycle"]) for e in tl]
+        assert got == sorted(took, key=lambda g: g[3])
+        n_entries += len(got)
+    assert n_entries > 500
