@@ -4,7 +4,11 @@ One decoder reads every node's writes (CiA 301 expedited and segmented downloads
 request on 0x600 + node, the server's answer on 0x580 + node). A write counts when the server
 confirmed it: an initiate answered by 0x60 (expedited), the last segment answered by its segment
 response (segmented). An abort (0x80) from either side drops the transfer; block transfers are not
-decoded (counted in :attr:`Timeline.undecoded`).
+decoded (counted in :attr:`Timeline.undecoded`). The rest as the servers take a download
+(plant_py/canopen/sdo.py, controller_c/src/sdo_server.c): the segments' toggle bits alternate
+from 0 (else: undecoded) and the last one's answer carries its bit; an upload or another command
+ends a download; a frame of another length than 8 is no SDO frame (the server aborts it); an
+expedited write without its size gives the object as many of its 4 bytes as its type has.
 
 Which object a write reaches is named through a :class:`Registry`: (node, index, sub-index) ->
 key name, data type and the rule of its cycle. :func:`add_controller` adds the controller's
