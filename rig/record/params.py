@@ -7,8 +7,10 @@ response (segmented). An abort (0x80) from either side drops the transfer; block
 decoded (counted in :attr:`Timeline.undecoded`). The rest as the servers take a download
 (plant_py/canopen/sdo.py, controller_c/src/sdo_server.c): the segments' toggle bits alternate
 from 0 (else: undecoded) and the last one's answer carries its bit; an upload or another command
-ends a download; a frame of another length than 8 is no SDO frame (the server aborts it); an
-expedited write without its size gives the object as many of its 4 bytes as its type has.
+ends a download; a frame of another length than 8 is no SDO frame (a server answers such a
+request with an abort and sends none); an expedited write without its size gives the object as
+many of its 4 bytes as its type has; the data are the segments' bytes (a server takes them only
+when they make the announced size).
 
 Which object a write reaches is named through a :class:`Registry`: (node, index, sub-index) ->
 key name, data type and the rule of its cycle. :func:`add_controller` adds the controller's
@@ -169,7 +171,6 @@ class _Transfer:
     index: int
     sub: int
     data: bytearray
-    size: int | None  # announced (segmented); None: not indicated, or expedited
     expedited: bool = False
     sized: bool = True  # expedited: the request gives its size (s)
     done: bool = False  # segmented: the last segment sent
@@ -186,7 +187,9 @@ class _Decoder:
         self.out = Downloads()
 
     def request(self, syncs: int, node: int, d: bytes) -> None:
-        ccs = d[0] >> 5 if d else 7
+        if not d:
+            return  # no command byte
+        ccs = d[0] >> 5
         if ccs == 4:  # abort from the client (of any length)
             self.pending.pop(node, None)
         elif ccs == 6:  # block download: not decoded
@@ -197,12 +200,11 @@ class _Decoder:
         elif ccs == 1:  # initiate download
             index, sub = d[1] | d[2] << 8, d[3]
             if d[0] & 0x2:  # expedited: n unused bytes when s is set
-                n = (d[0] >> 2) & 3 if d[0] & 0x1 else 0
-                data, sized = bytearray(d[4:8 - n]), bool(d[0] & 0x1)
-                self.pending[node] = _Transfer(index, sub, data, None, True, sized, syncs=syncs)
-            else:
-                size = struct.unpack_from("<I", d, 4)[0] if d[0] & 0x1 else None
-                self.pending[node] = _Transfer(index, sub, bytearray(), size, syncs=syncs)
+                sized = bool(d[0] & 0x1)
+                data = bytearray(d[4:8 - ((d[0] >> 2) & 3 if sized else 0)])
+                self.pending[node] = _Transfer(index, sub, data, True, sized, syncs=syncs)
+            else:  # segmented: the SYNCs of its last segment count
+                self.pending[node] = _Transfer(index, sub, bytearray())
         elif ccs == 0:  # download segment
             self._segment(syncs, node, d)
         else:  # an upload (2, 3) or a command the server refuses: it ends the download
@@ -223,7 +225,7 @@ class _Decoder:
 
     def response(self, t_ns: int, syncs: int, node: int, d: bytes) -> None:
         tr = self.pending.get(node)
-        if tr is None or not d:
+        if tr is None or len(d) != 8:
             return
         scs = d[0] >> 5
         if scs == 4:  # abort
@@ -233,14 +235,14 @@ class _Decoder:
 
     def _accept(self, t_ns: int, syncs: int, node: int, tr: _Transfer) -> None:
         del self.pending[node]
-        raw = bytes(tr.data if tr.size is None else tr.data[:tr.size])
+        raw = bytes(tr.data)
         self.out.accepted.append(Accepted(t_ns, syncs, tr.syncs, node, tr.index, tr.sub, raw, tr.sized))
 
 
 def _confirms(tr: _Transfer, scs: int, d: bytes) -> bool:
     """Whether a server's answer confirms the whole transfer."""
     if tr.expedited:  # the initiate's answer, for its object
-        return scs == 3 and len(d) >= 4 and (d[1] | d[2] << 8, d[3]) == (tr.index, tr.sub)
+        return scs == 3 and (d[1] | d[2] << 8, d[3]) == (tr.index, tr.sub)
     return tr.done and scs == 1 and (d[0] >> 4) & 1 != tr.toggle  # the last segment's answer: its bit
 
 
@@ -250,20 +252,23 @@ def downloads(frames: Iterable[Frame], nodes: set[int]) -> Downloads:
     syncs = 0
     t0: int | None = None
     for t_ns, cid, data, _tx in frames:
+        node = cid & 0x7F  # node IDs are 1..127
         if cid == SYNC_ID:
             syncs += 1
             t0 = t_ns if t0 is None else t0
-        elif SDO_RX_BASE < cid <= SDO_RX_BASE + 127 and cid - SDO_RX_BASE in nodes:
-            dec.request(syncs, cid - SDO_RX_BASE, data)
-        elif SDO_TX_BASE < cid <= SDO_TX_BASE + 127 and cid - SDO_TX_BASE in nodes:
-            dec.response(t_ns, syncs, cid - SDO_TX_BASE, data)
+        elif node not in nodes:
+            continue
+        elif cid - node == SDO_RX_BASE:
+            dec.request(syncs, node, data)
+        elif cid - node == SDO_TX_BASE:
+            dec.response(t_ns, syncs, node, data)
     dec.out.t0_ns = t0 or 0
     return dec.out
 
 
 # -- the timeline: the registry's names, groups and cycle rules ----------------------------------
 
-def _value(dtype: int, raw: bytes, sized: bool = True) -> float | int | None:
+def _value(dtype: int, raw: bytes, sized: bool) -> float | int | None:
     """The value of raw as dtype; not sized: the first bytes of 4 that dtype takes (as the servers
     take an expedited write without its size)."""
     fmt = _FMT.get(dtype)
@@ -310,10 +315,10 @@ class _Apply:
             return a.syncs_answer + 1, (a.t_ns - self.t0_ns) / 1e9
         if self.dt_s is None:
             raise ValueError(f"timeline: {p.name} acts by SYNC number and needs dt_s (the SYNC period)")
-        row = a.syncs_request  # 0-based: the SYNC after those recorded before the last request
+        # 0-based: the SYNC after those recorded before the last request, or the apply-at time's
+        # (0: none; the SYNC k dt within 1e-6 of a cycle counts as at or after it)
         at_s = self.at_s.get((a.node, p.group), 0.0)
-        if at_s > 0.0:
-            row = max(row, math.ceil(at_s / self.dt_s - 1e-6))
+        row = max(a.syncs_request, math.ceil(at_s / self.dt_s - 1e-6))
         return row + 1, round(row * self.dt_s, 9)
 
     def _entry(self, a: Accepted, p: Param, name: str, value: float | int) -> None:
@@ -375,7 +380,7 @@ def entry_channels(entry: Mapping[str, Any], n_channels: int = 4) -> tuple[int, 
 
 
 def _fmt(v: float | int | None) -> str:
-    return "?" if v is None else repr(v) if isinstance(v, float) else str(v)
+    return "?" if v is None else str(v)  # a float's shortest repr
 
 
 def log_line(entry: Mapping[str, Any]) -> str:

@@ -191,14 +191,15 @@ def test_a_refused_or_unnamed_drive_write_is_no_entry() -> None:
     other = _expedited(4, 0x1017, 0, struct.pack("<H", 100))  # the heartbeat time: not a plant change
     sub9 = _expedited(4, PLANT, 9, struct.pack("<H", 1))
     short = _expedited(4, PLANT, 7, b"\x05")  # one byte for an UNSIGNED16
+    wide = _expedited(4, PLANT, 7, b"\x05\x00\x00\x00")  # four, the size given: not cut to two
     ok = _expedited(4, PLANT, 7, struct.pack("<H", 500))
     node5 = _expedited(5, PLANT, 1, bytes(4))  # no drive of the run
-    frames = _frames([SYNC], refused, failed, other, sub9, short, ok, node5, [SYNC])
+    frames = _frames([SYNC], refused, failed, other, sub9, short, wide, ok, node5, [SYNC])
     assert _loads(frames) == [("drive4.friction", 1000, 500, 2, 0.02)]
     reg = params.Registry()
     params.add_drives(reg, (1, 2, 3, 4))
     tl = params.timeline(frames, reg, {}, DT_S)
-    assert (len(tl.entries), tl.unknown) == (1, 3)  # 0x1017, sub 9, the one-byte value
+    assert (len(tl.entries), tl.unknown) == (1, 4)  # 0x1017, sub 9, the one- and four-byte values
     assert tl.entries[0]["old"] is None  # no values before the run given
 
 
@@ -223,8 +224,9 @@ def test_in_the_summary_the_controllers_changes_of_a_cycle_come_before_the_drive
     tune = _segmented(NODE, *_kp(2), struct.pack("<d", 3.0)) + _commit(2)
     frames = _frames([SYNC], drive, at, _segmented(3, PLANT, 1, struct.pack("<d", 7e-3)), tune, [SYNC],
                      _segmented(1, PLANT, 1, struct.pack("<d", 8e-3)), [SYNC])
-    got = [(e["key"], e["cycle"]) for e in params.summary_timeline(frames, cfg, _channels())]
-    assert got == [("ch2.kp", 2), ("drive2.J", 2), ("drive3.J", 2), ("drive1.J", 3)]
+    got = [(e["key"], e["cycle"], e["old"]) for e in params.summary_timeline(frames, cfg, _channels())]
+    kp = ctrlconfig.flat_values(cfg)["ch2.kp"]
+    assert got == [("ch2.kp", 2, kp), ("drive2.J", 2, 5e-3), ("drive3.J", 2, 4e-3), ("drive1.J", 3, 4e-3)]
     assert params.summary_timeline(frames, cfg)[1]["old"] is None  # no plant given
     assert [e["key"] for e in params.run_timeline(frames, cfg).entries] == ["ch2.kp"]
 
@@ -274,9 +276,9 @@ def test_the_decoder_follows_the_servers_on_the_edges() -> None:
     assert _decoded(_frames([(0x701, b"")], [SYNC], seg)).t0_ns == 1_000_000
 
 
-def _unsized(node: int, index: int, sub: int, data4: bytes) -> list[tuple[int, bytes]]:
+def _unsized(node: int, index: int, sub: int, data4: bytes, n: int = 0) -> list[tuple[int, bytes]]:
     hdr = bytes([index & 0xFF, index >> 8, sub])
-    return [(0x600 + node, b"\x22" + hdr + data4), (0x580 + node, b"\x60" + hdr + bytes(4))]
+    return [(0x600 + node, bytes([0x22 | n << 2]) + hdr + data4), (0x580 + node, b"\x60" + hdr + bytes(4))]
 
 
 def test_an_expedited_write_without_its_size_is_read_as_the_object_takes_it() -> None:
@@ -288,7 +290,7 @@ def test_an_expedited_write_without_its_size_is_read_as_the_object_takes_it() ->
     commit = _unsized(NODE, index, sub, bytes([1, 0, 0xAA, 0]))
     tl = params.timeline(_frames([SYNC], unsized, commit, [SYNC]), params.default_registry())
     assert [(e["key"], e["new"]) for e in tl.entries] == [("fb_missing_max_cycles", 5)]
-    fric = _unsized(2, PLANT, 7, bytes([0x20, 0x03, 0xAA, 0xBB]))
+    fric = _unsized(2, PLANT, 7, bytes([0x20, 0x03, 0xAA, 0xBB]), n=3)  # n is read only with s set
     real = _unsized(2, PLANT, 1, bytes([1, 2, 3, 4]))
     assert _loads(_frames([SYNC], fric, real, [SYNC])) == [("drive2.friction", 1000, 800, 2, 0.02)]
 
@@ -361,3 +363,97 @@ def test_the_drives_entries_are_the_writes_their_sdo_servers_took() -> None:
         assert got == sorted(took, key=lambda g: g[3])
         n_entries += len(got)
     assert n_entries > 500
+
+
+def test_the_registry_holds_each_object_by_its_name_group_and_rule() -> None:
+    reg = params.Registry()
+    params.add_controller(reg, NODE)
+    assert {p.name for p in reg.params.values()} == {o.name for o in ctrlparams.objects(4)}
+    assert {p.group for p in reg.params.values()} == {"controller", "ch1", "ch2", "ch3", "ch4"}
+    commit = (NODE, ctrlparams.channel_index(2), ctrlparams.CHANNEL_COMMIT_SUB)
+    assert reg.params[commit] == params.Param("ch2.commit", ctrlparams.UNSIGNED8, "ch2", commit=True)
+    two = params.default_registry(NODE, (1, 2)).params
+    assert {p.name for p in two.values()} == {o.name for o in ctrlparams.objects(2)}
+    drv = params.Registry()
+    params.add_drives(drv, (5,))
+    assert len(drv.params) == 8 and drv.nodes() == {5}
+    assert drv.params[(5, PLANT, 1)] == params.Param("drive1.J", od.REAL64, "drive1", acts=params.REQUEST)
+    assert drv.params[(5, PLANT, 7)] == params.Param("drive1.friction", od.UNSIGNED16, "drive1",
+                                                     acts=params.REQUEST)
+    assert drv.params[(5, PLANT, 8)] == params.Param("drive1.apply_at_s", od.REAL64, "drive1",
+                                                     acts=params.REQUEST, apply_at=True)
+
+
+def test_the_hooks_get_the_drives_nodes_of_the_run() -> None:
+    from rig.inputs import ctrlconfig
+
+    seen: list[tuple[int, ...]] = []
+
+    def hook(reg: params.Registry, nodes: object) -> None:
+        seen.append(tuple(nodes))  # type: ignore[call-overload]
+
+    cfg = ctrlconfig.loads("[channel.1]\nnode_id = 11\n", "c.ini")
+    params.REGISTRY_HOOKS.append(hook)
+    try:
+        params.default_registry(NODE, (7, 8))
+        params.run_timeline([], cfg)
+        params.summary_timeline([], cfg)
+    finally:
+        params.REGISTRY_HOOKS.remove(hook)
+    assert seen == [(7, 8), (11, 2, 3, 4), (11, 2, 3, 4)]
+
+
+def test_a_controller_change_is_timed_by_its_confirmation_from_the_first_sync() -> None:
+    o = ctrlparams.lookup("fb_missing_max_cycles")
+    ok = _expedited(NODE, o.index, o.sub, struct.pack("<I", 5))
+    commit = _expedited(NODE, ctrlparams.CONTROLLER_INDEX, ctrlparams.CONTROLLER_COMMIT_SUB, b"\x01")
+    frames = _frames([(0x701, b"\x05")], [SYNC], ok, commit, [SYNC])  # SYNC at 1 ms, the commit's answer at 5
+    assert [(e["t_s"], e["cycle"]) for e in params.timeline(frames, params.default_registry()).entries] == [
+        (0.004, 2)]
+    # no SYNC recorded: from the recording's clock; a drive's t_s is its SYNC's plant time, to the ns
+    assert params.timeline(frames[2:-1], params.default_registry()).entries[0]["t_s"] == 0.005
+    dt_s = 0.0123456789
+    late = params.load_timeline(_frames([SYNC], _expedited(1, PLANT, 7, struct.pack("<H", 9))), (1,), dt_s)
+    assert [(e["t_s"], e["cycle"]) for e in late] == [(0.012345679, 2)]
+
+
+def test_the_decoder_counts_what_it_cannot_decode_and_ends_the_transfer() -> None:
+    seg = _segmented(2, PLANT, 1, struct.pack("<d", 6e-3))
+    block = (0x602, bytes([0xC6]) + bytes(7))
+    frames = _frames(seg[:2] + [block] + seg[2:] + [block])
+    got = _decoded(frames)
+    assert (got.undecoded, got.accepted) == (2, [])
+    reg = params.Registry()
+    params.add_drives(reg, (2,))
+    assert params.timeline(frames, reg, {}, DT_S).undecoded == 2
+    twice = seg[:2] + [(0x602, bytes([0x10]) + bytes(7))] + seg[:2] + [(0x602, bytes([0x10]) + bytes(7))]
+    assert _decoded(_frames(twice)).undecoded == 2
+    assert _decoded(_frames([block, (0x603, block[1])]), 3).undecoded == 1  # nothing pending; node 2 not read
+
+
+def test_an_answer_confirms_only_while_its_transfer_is_open_and_only_as_an_sdo_frame() -> None:
+    exp = _expedited(2, PLANT, 7, struct.pack("<H", 9))
+    abort = (0x582, bytes([0x80, 0x00, 0x23, 7, 0x31, 0, 9, 6]))
+    assert _decoded(_frames(exp[:1] + [abort] + exp[1:])).accepted == []  # the answer again after the abort
+    short_ok, short_abort = (0x582, exp[1][1][:4]), (0x582, abort[1][:4])
+    assert _decoded(_frames(exp[:1] + [short_ok])).accepted == []
+    assert len(_decoded(_frames(exp[:1] + [short_ok, short_abort] + exp[1:])).accepted) == 1
+
+
+def test_an_object_of_a_type_without_a_format_is_counted_not_read() -> None:
+    reg = params.Registry()
+    reg.add(2, 0x2400, 0, params.Param("drive2.name", od.VISIBLE_STRING))
+    tl = params.timeline(_frames(_unsized(2, 0x2400, 0, b"ab\x00\x00"), _expedited(2, 0x2400, 0, b"ab")), reg)
+    assert (tl.entries, tl.unknown) == ([], 2)
+
+
+def test_entries_name_their_channels_and_read_as_log_lines() -> None:
+    ch = params.entry_channels
+    assert [ch({"key": k}) for k in ("ch2.kp", "drive3.J", "ch2.kp.x", "dt_s", "xy2.k", "chx.kp")] == [
+        (2,), (3,), (2,), (1, 2, 3, 4), (1, 2, 3, 4), (1, 2, 3, 4)]
+    assert ch({"key": "dt_s"}, 2) == (1, 2)
+    e = {"key": "drive2.J", "old": None, "new": 5e-3, "cycle": 2}
+    assert params.log_line(e) == "drive2 J ? → 0.005 at cycle 2"
+    assert params.log_line({**e, "key": "ch2.kp.x", "old": 3}) == "ch2 kp.x 3 → 0.005 at cycle 2"
+    line = "controller dt_s 0.30000000000000004 → 0.005 at cycle 2"
+    assert params.log_line({**e, "key": "dt_s", "old": 0.1 + 0.2}) == line
