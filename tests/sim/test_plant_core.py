@@ -30,56 +30,25 @@ import pytest
 from plant_py import cbind, core, selector
 from plant_py.node import PlantNode
 from protocol import NMT_PREOP, NMT_RESET_COMM, NMT_RESET_NODE, NMT_START, NMT_STOP, protocol
-from protocol.frames import CAN_EFF_FLAG, CAN_FRAME_SIZE, CAN_RTR_FLAG, pack_frame, unpack_frame
+from protocol.frames import CAN_EFF_FLAG, CAN_RTR_FLAG, pack_frame, unpack_frame
 from rig.inputs.case import load_case
 from rig.sim.closedloop import make_law, wire_reference, wire_voltage
+from tests.pairnode import PairNode, recv_all
 
 REPO = Path(__file__).resolve().parents[2]
 P = protocol()
 CORES = ("python", "c", "c-loop")  # c: the C core's per-frame path (plant_core="c-core"); c-loop: the C loop
 
 
-class _SockBus:
-    """What RawSocketTransport needs of a SocketcanBus: .socket and set_filters."""
-
-    def __init__(self) -> None:
-        self.socket, self.peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        self.peer.setblocking(False)
-
-    def set_filters(self, filters: Any) -> None:
-        pass
-
-    def close(self) -> None:
-        self.socket.close()
-        self.peer.close()
-
-
-class _Side:
+class _Side(PairNode):
     """One node and the controller's end of its bus."""
 
     def __init__(self, case: Any, plant_core: str, mode: str, clock: Any, step_done: bool = True) -> None:
-        self.bus = _SockBus()
-        self.node = PlantNode.from_config(self.bus, case.scenario.plant, case.node_ids, mode=mode,  # type: ignore[arg-type]
-                                          dt_s=case.dt_s, raw=True, clock=clock, step_done=step_done,
-                                          plant_core="c-core" if plant_core == "c" else plant_core)
+        super().__init__(case.scenario.plant, case.node_ids, mode=mode, dt_s=case.dt_s, clock=clock,
+                         step_done=step_done, plant_core="c-core" if plant_core == "c" else plant_core)
         core_ = self.node.core
         assert plant_core == "python" or core_ is None or (getattr(core_, "loop", None) is not None) == (
             plant_core == "c-loop")
-
-    def send(self, arb_id: int, data: bytes) -> list[bytes]:
-        return self.send_raw([pack_frame(arb_id, data)])
-
-    def send_raw(self, frames: list[bytes]) -> list[bytes]:
-        """Queue these datagrams, then one poll: what the node sent."""
-        for f in frames:
-            self.bus.peer.send(f)
-        self.node.poll(0.0)
-        out = []
-        while True:
-            try:
-                out.append(self.bus.peer.recv(CAN_FRAME_SIZE))
-            except BlockingIOError:
-                return out
 
 
 def _run(scenario: str | Path, mode: str = "lockstep", cycles: int | None = None,
@@ -132,7 +101,7 @@ def _run(scenario: str | Path, mode: str = "lockstep", cycles: int | None = None
         return [s.node for s in sides], frames
     finally:
         for s in sides:
-            s.bus.close()
+            s.close()
 
 
 def _assert_same_state(sides: list[_Side]) -> None:
@@ -275,7 +244,7 @@ def test_irregular_traffic_equal(mode: str) -> None:
         assert sent > 8 * 250
     finally:
         for s in sides:
-            s.bus.close()
+            s.close()
 
 
 def _random_datagram(rng: random.Random, k: int, node_ids: list[int]) -> tuple[bytes, int]:
@@ -334,7 +303,7 @@ def test_random_traffic_equal(seed: int, mode: str) -> None:
         assert sides[2].node.get_stats()["c_loop"]["syncs"] > 50
     finally:
         for s in sides:
-            s.bus.close()
+            s.close()
 
 
 def _peer(sock: socket.socket, traffic: list[bytes], out: list[bytes], stop: threading.Event) -> None:
@@ -348,8 +317,8 @@ def _peer(sock: socket.socket, traffic: list[bytes], out: list[bytes], stop: thr
             except BlockingIOError:
                 break
             todo.pop(0)
-        out.extend(_recv_all(sock))
-    out.extend(_recv_all(sock))
+        out.extend(recv_all(sock))
+    out.extend(recv_all(sock))
 
 
 def test_run_serves_queued_traffic_equal() -> None:
@@ -379,7 +348,7 @@ def test_run_serves_queued_traffic_equal() -> None:
         finally:
             stop.set()
             th.join()
-            side.bus.close()
+            side.close()
         outs.append(got)
         for key in ("plant_core", "plant_path", "io", "wall_s"):
             st.pop(key)
@@ -407,9 +376,9 @@ def test_run_on_the_c_loop_returns_to_python_only_for_heartbeats_and_the_idle_ti
             t += 0.02
             time.sleep(max(0.0, t - time.monotonic()))
             side.bus.peer.send(pack_frame(P.sync.frame_id, P.sync.pack(k % 240 + 1)))
-            _recv_all(side.bus.peer)
+            recv_all(side.bus.peer)
         while not stop.is_set():
-            _recv_all(side.bus.peer)
+            recv_all(side.bus.peer)
             time.sleep(0.02)
 
     th = threading.Thread(target=paced)
@@ -419,7 +388,7 @@ def test_run_on_the_c_loop_returns_to_python_only_for_heartbeats_and_the_idle_ti
     finally:
         stop.set()
         th.join()
-        side.bus.close()
+        side.close()
     assert st["c_loop"]["syncs"] >= 55
     assert st["c_loop"]["returns"] <= 12, st["c_loop"]
 
@@ -457,7 +426,7 @@ def _served_run(pc: str, traffic: list[bytes], capsys: pytest.CaptureFixture[str
         th.join()
         os.close(r)
         os.close(w)
-        side.bus.close()
+        side.close()
     replies = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
     assert replies[0] == {"started": True}
     hb = {P.frame_id("heartbeat", nd) for nd in case.node_ids}
@@ -505,7 +474,7 @@ def test_injected_clock_waits_in_python() -> None:
                 else:
                     assert s.node.poll(5.0) == 1
                 assert time.monotonic() - t0 < 2.0  # back at the wake-up, not at the 5 s timeout
-                outs.append(_recv_all(s.bus.peer))
+                outs.append(recv_all(s.bus.peer))
             assert outs[0] == outs[1] == outs[2]
             assert len([f for f in outs[0] if unpack_frame(f)[0] < 0x700]) == 8  # (heartbeats: that clock's)
         for s in sides[1:]:
@@ -514,7 +483,7 @@ def test_injected_clock_waits_in_python() -> None:
             assert s.node.plant.states == sides[0].node.plant.states
     finally:
         for s in sides:
-            s.bus.close()
+            s.close()
 
 
 def test_serve_returns_for_extra_fd_deadline_and_heartbeat() -> None:
@@ -536,21 +505,12 @@ def test_serve_returns_for_extra_fd_deadline_and_heartbeat() -> None:
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.5:  # a 5 s wait still comes back for every heartbeat
             assert loop.serve(node, 5.0, r) is False
-        hb = [f for f in _recv_all(side.bus.peer) if unpack_frame(f)[0] == P.frame_id("heartbeat", 1)]
+        hb = [f for f in recv_all(side.bus.peer) if unpack_frame(f)[0] == P.frame_id("heartbeat", 1)]
         assert len(hb) >= 3  # boot-up + at least two heartbeats in 0.5 s at 0.2 s
     finally:
         os.close(r)
         os.close(w)
-        side.bus.close()
-
-
-def _recv_all(sock: socket.socket) -> list[bytes]:
-    out = []
-    while True:
-        try:
-            out.append(sock.recv(CAN_FRAME_SIZE))
-        except BlockingIOError:
-            return out
+        side.close()
 
 
 # Every fault kind and event, one after another and overlapping, at t = 0 and inside the run: the
@@ -661,7 +621,7 @@ def test_a_sync_the_c_loop_answered_ends_a_freeze_as_python_would(tmp_path: Path
         assert side.node.faults._frozen == [None, 6, None, 8]
         assert list(loop.st.op_synced) == [0, 0, 0, 0]
     finally:
-        side.bus.close()
+        side.close()
 
 
 def test_more_fault_windows_than_c_holds_keep_the_python_path(tmp_path: Path,
@@ -725,7 +685,7 @@ def test_missing_library_is_loud(monkeypatch: pytest.MonkeyPatch, capfd: pytest.
         assert side.node.core is None
         assert "WARNING: C plant core unavailable, falling back to the Python path" in capfd.readouterr().err
     finally:
-        side.bus.close()
+        side.close()
     with pytest.raises(ValueError, match="plant core"):
         selector.select(side.node, "fortran")
 
@@ -742,15 +702,12 @@ def test_a_library_of_other_definitions_is_an_error(monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(plant_defs, "LoopState", Short)
     cbind._load.cache_clear()  # loaded (and checked) by earlier tests
     case = load_case(REPO / "scenarios" / "nominal_wr1.toml")
-    bus = _SockBus()
     try:
         with pytest.raises(PlantError, match=r"libactuator_plant.so was built from other definitions than "
                                              r"plant_py/plant_defs.py: plant_loop_t.counter is 112 in the "
                                              r"library, 0 here"):
-            PlantNode.from_config(bus, case.scenario.plant, case.node_ids, dt_s=case.dt_s,  # type: ignore[arg-type]
-                                  raw=True, plant_core="auto")
-    finally:
-        bus.close()
+            PairNode(case.scenario.plant, case.node_ids, dt_s=case.dt_s, plant_core="auto").close()
+    finally:  # (the failed construction closed its socket pair)
         cbind._load.cache_clear()
 
 

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import socket
 import sys
 from pathlib import Path
 from typing import Any
@@ -27,10 +26,11 @@ from plant_py.model import ChannelParams
 from plant_py.node import PlantNode
 from plant_py.platload import PlatformLoad
 from protocol import NMT_START, protocol
-from protocol.frames import CAN_FRAME_SIZE, pack_frame, unpack_frame
+from protocol.frames import unpack_frame
 from rig.inputs.case import load_case
 from rig.sim import closedloop
 from rig.sim.closedloop import make_law, wire_reference, wire_voltage
+from tests.pairnode import PairNode
 
 REPO = Path(__file__).resolve().parents[2]
 P = protocol()
@@ -47,48 +47,21 @@ delay_s = 0.5
 '''
 
 
-class _SockBus:
-    """What the raw transport needs of a SocketcanBus (a socketpair stands in for the CAN socket)."""
-
-    def __init__(self) -> None:
-        self.socket, self.peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        self.peer.setblocking(False)
-
-    def set_filters(self, filters: Any) -> None:
-        pass
-
-    def close(self) -> None:
-        self.socket.close()
-        self.peer.close()
-
-
-def _exchange(bus: _SockBus, node: PlantNode, frames: list[bytes]) -> list[bytes]:
-    for f in frames:
-        bus.peer.send(f)
-    node.poll(0.0)
-    out = []
-    while True:
-        try:
-            out.append(bus.peer.recv(CAN_FRAME_SIZE))
-        except BlockingIOError:
-            return out
-
-
 def _node_counts(case: Any, plant_core: str = "auto") -> tuple[np.ndarray, PlantNode]:
     """Counts per cycle from the node's Feedback, the C law closing the loop as the controller does."""
-    bus = _SockBus()
     t = [100.0]
-    node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, mode="lockstep",  # type: ignore[arg-type]
-                                 dt_s=case.dt_s, raw=True, clock=lambda: t[0], plant_core=plant_core)
+    pn = PairNode(case.scenario.plant, case.node_ids, mode="lockstep", dt_s=case.dt_s, clock=lambda: t[0],
+                  plant_core=plant_core)
+    node = pn.node
     laws = [make_law("c", ch, case.dt_s) for ch in case.controller.channels]
     counts = np.zeros((case.cycles, 4), dtype=np.int64)
     try:
         node.start()
-        _exchange(bus, node, [pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))])
+        pn.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
         for k0 in range(case.cycles):
             k = k0 % 240 + 1
             t[0] += case.dt_s
-            out = _exchange(bus, node, [pack_frame(P.sync.frame_id, P.sync.pack(k))])
+            out = pn.send(P.sync.frame_id, P.sync.pack(k))
             fb = {}
             for raw in out:
                 cid, dlc, data = unpack_frame(raw)
@@ -98,11 +71,10 @@ def _node_counts(case: Any, plant_core: str = "auto") -> tuple[np.ndarray, Plant
             for i, nd in enumerate(case.node_ids):
                 counts[k0, i] = fb[nd]
                 u = laws[i].step(fb[nd], wire_reference(float(case.w_ref_rad_s[k0, i])))
-                _exchange(bus, node, [pack_frame(P.frame_id("command", nd),
-                                                 P.kinds["command"].pack(wire_voltage(u), k, 0))])
+                pn.send(P.frame_id("command", nd), P.kinds["command"].pack(wire_voltage(u), k, 0))
         return counts, node
     finally:
-        bus.close()
+        pn.close()
 
 
 @pytest.fixture(scope="module")
@@ -136,10 +108,10 @@ def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[
     lib = cbind.load_library()[0]
     if lib is None:
         pytest.skip("libactuator_plant.so not built")
-    bus = _SockBus()
+    pn = PairNode(case.scenario.plant, case.node_ids, mode="lockstep", dt_s=case.dt_s, clock=lambda: 100.0,
+                  plant_core=plant_core)
     try:
-        node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, mode="lockstep",  # type: ignore[arg-type]
-                                     dt_s=case.dt_s, raw=True, clock=lambda: 100.0, plant_core=plant_core)
+        node = pn.node
         assert node.path.name == path
         if path == "python":  # the C term there too, so that the same numbers meet model.py's check
             node.plant.load = cbind.CPlatformLoad(case.scenario.plant.platform, lib)
@@ -147,13 +119,13 @@ def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[
         assert isinstance(term, cbind.CPlatformLoad)
         term.params.k[0] = -1e9  # a heave rate no platform file passes: K_theta's diagonal < 0
         node.start()
-        _exchange(bus, node, [pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))])
-        _exchange(bus, node, [pack_frame(P.sync.frame_id, P.sync.pack(1))])  # no step yet
+        pn.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+        pn.send(P.sync.frame_id, P.sync.pack(1))  # no step yet
         with pytest.raises(PlantError, match="load term: .*out of range") as exc:
-            _exchange(bus, node, [pack_frame(P.sync.frame_id, P.sync.pack(2))])
+            pn.send(P.sync.frame_id, P.sync.pack(2))
         assert exc.value.field == "load"
     finally:
-        bus.close()
+        pn.close()
 
 
 def test_the_loads_make_a_difference(heave_pitch: tuple[Any, Any]) -> None:
@@ -174,15 +146,11 @@ def test_a_platform_scenario_takes_the_c_path_of_either_profile(heave_pitch: tup
         pytest.skip("libactuator_plant.so not built")
     for profile, want, name in (("rig", "auto", "c-loop"), ("cia402", "auto", "cia402-c"),
                                 ("rig", "python", "python"), ("cia402", "python", "cia402-python")):
-        bus = _SockBus()
-        try:
-            node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, raw=True,  # type: ignore[arg-type]
-                                         plant_core=want, profile=profile)
+        with PairNode(case.scenario.plant, case.node_ids, plant_core=want, profile=profile) as pn:
+            node = pn.node
             assert node.path.name == name, (profile, want, node.path_reason)
             # the C paths step the C twin of the term, and so does the node's Python path then
             assert isinstance(node.plant.load, cbind.CPlatformLoad if want == "auto" else PlatformLoad)
-        finally:
-            bus.close()
 
 
 def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: tuple[Any, Any],
@@ -196,10 +164,8 @@ def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: 
             return [0.0] * 4, [0.0] * 4, [0.0] * 4
 
     for profile in ("rig", "cia402"):
-        bus = _SockBus()
-        try:
-            node = PlantNode.from_config(bus, case.scenario.plant, case.node_ids, raw=True,  # type: ignore[arg-type]
-                                         plant_core="python", profile=profile)
+        with PairNode(case.scenario.plant, case.node_ids, plant_core="python", profile=profile) as pn:
+            node = pn.node
             node.plant.load = Other()
             capfd.readouterr()
             choice = selector.select(node, "auto")
@@ -208,8 +174,6 @@ def test_a_load_term_the_c_paths_do_not_have_keeps_the_python_path(heave_pitch: 
             python = "cia402-python" if profile == "cia402" else "python"
             line = f"plant_py: plant core: {python} (a load term the C paths do not have (Other);"
             assert capfd.readouterr().err.startswith(line), profile
-        finally:
-            bus.close()
 
 
 sys.path.insert(0, str(REPO / "bench"))

@@ -10,7 +10,6 @@ import ctypes
 import math
 import socket
 import time
-from typing import Any
 
 import pytest
 
@@ -20,6 +19,7 @@ from plant_py.node import PlantNode
 from plant_py.transport import RawSocketTransport
 from protocol import NMT_START, protocol
 from protocol.frames import pack_frame
+from tests.pairnode import PairBus, PairNode, recv_all
 
 pytestmark = [pytest.mark.unit]
 P = protocol()
@@ -71,32 +71,9 @@ def test_to_monotonic() -> None:
     assert latch.to_monotonic_s(0, off) == 0.0  # absent stays absent
 
 
-class _PairBus:
-    """What RawSocketTransport needs of a SocketcanBus: .socket and set_filters."""
-
-    def __init__(self) -> None:
-        self.socket, self.peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        self.peer.setblocking(False)
-
-    def set_filters(self, filters: Any) -> None:
-        pass
-
-    def close(self) -> None:
-        self.socket.close()
-        self.peer.close()
-
-
-def _drain(peer: socket.socket) -> None:
-    while True:
-        try:
-            peer.recv(16)
-        except BlockingIOError:
-            return
-
-
 def test_raw_transport_stamps_on_the_monotonic_time_line() -> None:
     """The kernel's CLOCK_REALTIME stamp, converted once: within the send's monotonic bracket."""
-    bus = _PairBus()
+    bus = PairBus()
     try:
         tr = RawSocketTransport(bus)  # type: ignore[arg-type]
         tr.stamp_id = P.sync.frame_id
@@ -117,7 +94,7 @@ def test_raw_transport_stamps_on_the_monotonic_time_line() -> None:
 @needs_lib
 def test_c_receive_stamps_on_the_monotonic_time_line() -> None:
     assert LIB is not None
-    bus = _PairBus()
+    bus = PairBus()
     try:
         RawSocketTransport(bus)  # type: ignore[arg-type]  # turns SO_TIMESTAMPNS on
         rx = ctypes.create_string_buffer(cbind.RX_BATCH * cbind.FRAME)
@@ -133,13 +110,12 @@ def test_c_receive_stamps_on_the_monotonic_time_line() -> None:
         bus.close()
 
 
-def _configure_cia402(node: PlantNode, peer: socket.socket) -> None:
+def _configure_cia402(pn: PairNode) -> None:
     """Voltage mode, RPDO1 = controlword + target, enabled (as tests/unit/test_core402.py)."""
     from tests.unit.test_core402 import Rig
 
     rig = Rig.__new__(Rig)
-    rig.bus, rig.node, rig.frames = _PairBus.__new__(_PairBus), node, []
-    rig.bus.socket, rig.bus.peer = node.transport.sock, peer  # type: ignore[attr-defined]
+    rig.bus, rig.node, rig.frames = pn.bus, pn.node, []  # type: ignore[assignment]
     rig.configure("voltage")
 
 
@@ -147,28 +123,25 @@ PATHS = [("python", "rig", "python"), ("c-core", "rig", "c-core"), ("c-loop", "r
          ("python", "cia402", "cia402-python"), ("c", "cia402", "cia402-c")]
 
 
-def _node(plant_core: str, profile: str) -> tuple[PlantNode, _PairBus]:
-    bus = _PairBus()
-    node = PlantNode.from_config(bus, PlantConfig(), NODES, raw=True, mode="realtime",  # type: ignore[arg-type]
-                                 plant_core=plant_core, profile=profile)
+def _node(plant_core: str, profile: str) -> tuple[PlantNode, PairBus]:
+    pn = PairNode(PlantConfig(), NODES, mode="realtime", plant_core=plant_core, profile=profile)
     if profile == "cia402":
-        _configure_cia402(node, bus.peer)
+        _configure_cia402(pn)
     else:
-        node.start()
-        bus.peer.send(pack_frame(P.nmt.frame_id, P.nmt.pack(NMT_START, 0)))
-        node.poll(0.0)
-    _drain(bus.peer)
-    return node, bus
+        pn.node.start()
+        pn.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
+    recv_all(pn.bus.peer)
+    return pn.node, pn.bus
 
 
-def _sync(node: PlantNode, bus: _PairBus, k: int, handle_after_s: float) -> tuple[float, float]:
+def _sync(node: PlantNode, bus: PairBus, k: int, handle_after_s: float) -> tuple[float, float]:
     """SYNC(k) sent, handled handle_after_s later: the send's monotonic bracket."""
     t0 = time.monotonic()
     bus.peer.send(pack_frame(P.sync.frame_id, P.sync.pack(k)))
     t1 = time.monotonic()
     time.sleep(handle_after_s)
     node.poll(0.0)
-    _drain(bus.peer)
+    recv_all(bus.peer)
     return t0, t1
 
 
@@ -241,13 +214,9 @@ def test_bad_stamps_are_counted_and_ignored(plant_core: str) -> None:
 
 
 def test_lockstep_and_an_injected_clock_do_not_latch() -> None:
-    bus = _PairBus()
-    try:
-        for mode, clock in (("lockstep", time.monotonic), ("realtime", lambda: 5.0)):
-            node = PlantNode.from_config(bus, PlantConfig(), NODES, raw=True, mode=mode,  # type: ignore[arg-type]
-                                         clock=clock)
+    for mode, clock in (("lockstep", time.monotonic), ("realtime", lambda: 5.0)):
+        with PairNode(PlantConfig(), NODES, mode=mode, clock=clock) as pn:
+            node = pn.node
             assert not node.latch and node.transport.stamp_id == -1
             node.handle(P.sync.frame_id, bytes([1]), 1.0)
             assert node.get_stats()["sync_latch"] == dict.fromkeys(latch.VERDICTS, 0)
-    finally:
-        bus.close()
