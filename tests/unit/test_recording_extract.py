@@ -219,6 +219,34 @@ def test_fb_bytes_are_each_payload_tagged_with_its_function_code_and_channel() -
     assert d.fb_bytes == [bytes([0x20, 2]) + c4] and d.u_V[0, 2] == 1.5
 
 
+def test_fb_bytes_leave_out_what_docs_architecture_says() -> None:
+    """docs/architecture.md "The per-cycle arrays": a repeated Feedback has two entries; no entry for
+    a Reference, a channel's second Command, a Truth whose Feedback never came (its values still
+    counted), a cia402 RPDO of another length; with E2E the payload without its CRC byte."""
+    from protocol import e2e
+
+    fb = P.kinds["feedback"].pack(7, 0, 1)
+    cmd, cmd2 = P.kinds["command"].pack(0.5, 1, 0), P.kinds["command"].pack(0.75, 1, 0)
+    tr = P.kinds["truth"].pack(1.5, 0.25)
+    frames = [_sync(1000, 1), (1100, P.frame_id("reference", 1), P.kinds["reference"].pack(0.5, 1), False),
+              (1200, P.frame_id("feedback", 1), fb, False), (1300, P.frame_id("feedback", 1), fb, False),
+              (1400, P.frame_id("command", 1), cmd, False), (1500, P.frame_id("command", 1), cmd2, False),
+              (1600, P.frame_id("truth", 3), tr, False), _sync(2000, 2),
+              (2100, P.frame_id("truth", 3), tr, False)]  # ch 2's second Truth settles the first
+    d = extract_cycles(frames, NODES)
+    entry = bytes([0x18, 0]) + fb
+    assert d.fb_bytes == [entry + entry + bytes([0x20, 0]) + cmd, b""]
+    assert [len(entry), len(bytes([0x20, 0]) + cmd)] == [9, 8]
+    assert d.w_true_rad_s[0, 2] == 1.5 and d.u_V[0, 0] == 0.5
+    cst = struct.pack("<Hh", 0x0F, 300)
+    d = extract_cycles([_sync(1000, 1), (1100, P.frame_id("command", 1), cst, False)], NODES,
+                       drive_profile="cia402")
+    assert d.fb_bytes == [b""]
+    fid = P.frame_id("feedback", 2)
+    d = extract_cycles([_sync(1000, 1), (1100, fid, e2e.protect(fid, fb), False)], NODES, e2e=True)
+    assert d.fb_bytes == [bytes([0x18, 1]) + fb]
+
+
 def test_the_arrays_types_and_missing_values() -> None:
     d = extract_cycles([_sync(1000, 1), _fb(1100, 1, 5, 1)], NODES)
     assert d.counts.dtype == np.int64 and d.counts.tolist() == [[5, 0, 0, 0]]
