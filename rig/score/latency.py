@@ -168,11 +168,11 @@ def chain_latency(frames: Sequence[FrameT], node_ids: Sequence[int], dt_s: float
     return out
 
 
-def _f(d: dict[str, Any], ms: bool = True) -> str:
+def _f(d: dict[str, Any]) -> str:
+    """p50/p99/max of figures in µs, printed in ms."""
     if d.get("p50") is None:
         return "n/a"
-    s = 1e3 if ms else 1.0
-    return f"{d['p50'] / s:.2f}/{d['p99'] / s:.2f}/{d['max'] / s:.2f}"
+    return f"{d['p50'] / 1e3:.2f}/{d['p99'] / 1e3:.2f}/{d['max'] / 1e3:.2f}"
 
 
 def latency_lines(lat: dict[str, Any] | None) -> list[str]:
