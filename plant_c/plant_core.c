@@ -26,6 +26,7 @@ int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
     memset(pc, 0, sizeof *pc);
     pc->n = n;
     pc->dt = dt;
+    pc->refused_ch = -1;
     for (int i = 0; i < n; i++) {
         pch_init(&pc->ch[i], params + (size_t)i * SIM_BATCH_N_PLANT, dt);
         memcpy(pc->base[i], params + (size_t)i * SIM_BATCH_N_PLANT, sizeof pc->base[i]);
@@ -79,6 +80,10 @@ int plant_core_apply_load(plant_core_t *pc) {
         eff[PLANT_P_LOAD_NM] = p[PLANT_P_LOAD_NM] + dl[c];
         if (!(eff[PLANT_P_J_KGM2] > 0.0 && eff[PLANT_P_KS_NM_RAD] >= 0.0 &&
               isfinite(eff[PLANT_P_LOAD_NM]))) {
+            pc->refused_ch = c;
+            pc->refused[0] = eff[PLANT_P_J_KGM2];
+            pc->refused[1] = eff[PLANT_P_KS_NM_RAD];
+            pc->refused[2] = eff[PLANT_P_LOAD_NM];
             return PLANT_CORE_ERR_LOAD;
         }
         const pch_t keep = pc->ch[c];
@@ -90,6 +95,13 @@ int plant_core_apply_load(plant_core_t *pc) {
         pc->ch[c].at_stop = keep.at_stop;
     }
     return 0;
+}
+
+int plant_core_load_refused(const plant_core_t *pc, double *jkl) {
+    for (int i = 0; i < 3; i++) {
+        jkl[i] = pc->refused[i];
+    }
+    return pc->refused_ch;
 }
 
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st) {

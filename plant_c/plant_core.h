@@ -30,6 +30,8 @@ typedef struct {
     const platload_params_t *plat;
     platload_state_t *plat_state;
     double base[PLANT_CORE_MAX_CH][SIM_BATCH_N_PLANT];
+    int refused_ch;    /* the channel of the last step the load term refused, -1: none */
+    double refused[3]; /* its effective J_kgm2, ks_Nm_rad, load_Nm */
 } plant_core_t;
 
 /* Bytes a caller allocates for one plant_core_t (ctypes does not see the struct). */
@@ -52,6 +54,9 @@ int plant_core_set_load(plant_core_t *pc, const platload_params_t *plat, platloa
  * channels' theta and accel, then each channel's coefficients for base + (dJ, dks, dload), its
  * state kept (sim_batch.c apply_load, the same arithmetic). Returns 0 or PLANT_CORE_ERR_LOAD. */
 int plant_core_apply_load(plant_core_t *pc);
+/* After PLANT_CORE_ERR_LOAD: the refused channel (0-based; -1: none refused) and its effective
+ * J_kgm2, ks_Nm_rad, load_Nm into jkl[3] (model.py Plant._apply_load's message names them). */
+int plant_core_load_refused(const plant_core_t *pc, double *jkl);
 /* State of channel ch as PLANT_CORE_N_STATE doubles in the PLANT_ST_* order (model.py
  * ChannelState). */
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st);

@@ -124,7 +124,7 @@ int plant_loop_on_sync(plant_core_t *pc, plant_loop_t *st, int k, double now, ui
     const int nf = plant_core_sync(pc, n_steps, h, st->applied_v, st->op, st->cmd_missing, k, -1,
                                    out, &unused);
     if (nf < 0) {
-        return nf; /* the load term refused a step: plant_loop_run ends with -EDOM */
+        return nf; /* the load term refused a step: plant_loop_run ends with PL_LOAD_REFUSED */
     }
     for (int s = 0; s < n_steps; s++) {
         st->t_plant += h; /* as Plant.step adds it, step by step */
@@ -228,7 +228,7 @@ int plant_loop_run(plant_core_t *pc, plant_loop_t *st, int fd, int extra_fd, dou
                 return PL_FRAME;
             }
             if (nf < 0) {
-                return -EDOM; /* PLANT_CORE_ERR_LOAD: plant_py/cloop.py raises the PlantError */
+                return PL_LOAD_REFUSED; /* plant_py/cloop.py raises the PlantError */
             }
             if (verdict >= 0) {
                 st->latch_counts[verdict]++; /* a SYNC C handled (Python counts the ones it gets) */

@@ -56,8 +56,9 @@ int plant_loop_frame(plant_core_t *pc, plant_loop_t *st, const uint8_t *f, int l
  * waiting with ppoll on fd and extra_fd (-1: none) until timeout_s from the call has passed. The
  * deadline is looked at only with the buffer drained, so nothing is left in it on a return other
  * than PL_FRAME. With st->latch, a SYNC's time is plant_loop_sync_instant's (counted in
- * st->latch_counts when C handles the SYNC; one it hands to Python is Python's to count). -EDOM:
- * the platform's load term refused a step (PLANT_CORE_ERR_LOAD). */
+ * st->latch_counts when C handles the SYNC; one it hands to Python is Python's to count).
+ * PL_LOAD_REFUSED: the platform's load term refused a step (PLANT_CORE_ERR_LOAD;
+ * plant_core_load_refused says which channel, with which values). */
 int plant_loop_run(plant_core_t *pc, plant_loop_t *st, int fd, int extra_fd, double timeout_s,
                    uint8_t *rx, int *lens, double *stamps);
 

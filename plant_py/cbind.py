@@ -17,7 +17,7 @@ import os
 from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from plant_py import plant_defs as D
 from plant_py import plant_params
@@ -76,6 +76,7 @@ STATE_LEN = D.PLANT_CORE_N_STATE  # plant_core_set_state / get_state, PLANT_ST_*
 MAX_WIN = D.PLANT_LOOP_MAX_WIN  # fault windows C knows
 N_IDS = D.PLANT_LOOP_IDS
 PL_TIMEOUT, PL_FRAME, PL_EXTRA, PL_SIGNAL = D.PL_TIMEOUT, D.PL_FRAME, D.PL_EXTRA, D.PL_SIGNAL
+PL_LOAD_REFUSED = D.PL_LOAD_REFUSED  # the load term refused a step: load_refused_error says which
 PL_ID_PYTHON = D.PL_ID_PYTHON  # PL_ID_*: what C does with an ID none of the node's handlers takes
 ID_ACTION = {"unknown_ids": D.PL_ID_UNKNOWN, "unknown_node_commands": D.PL_ID_OTHER_NODE_COMMAND,
              None: D.PL_ID_NOT_CONSUMED}
@@ -142,12 +143,24 @@ def _load(path: str) -> ctypes.CDLL:
         "plant_core_commands": (_INT, [_P, _P, IP, _INT, _INT, _INT, _UINT, _D, DP, ctypes.POINTER(_UINT),
                                        IP]),
         "plant_core_sync": (_INT, [_P, _INT, _D, DP, ctypes.c_char_p, ctypes.c_char_p, _INT, _INT, _P, IP]),
+        "plant_core_load_refused": (_INT, [_P, DP]),
         # the one "this SYNC needs Python" rule, for the C core as for the C loop
         "plant_loop_python_needed": (_INT, [ctypes.POINTER(LoopState), _INT, _D]),
         # the SYNC latch's rule (plant_py/latch.py sync_instant's twin)
         "plant_loop_sync_instant": (_INT, [ctypes.POINTER(LoopState), _D, _D, DP]),
     })
     return lib
+
+
+def load_refused_error(lib: ctypes.CDLL, core: Any) -> PlantError:
+    """PLANT_CORE_ERR_LOAD (plant_core_sync, plant402_sync) or PL_LOAD_REFUSED (plant_loop_run) on
+    the core ``core`` (a plant_core_t or plant402_t buffer): the step the platform's load term
+    refused, worded as model.py Plant._apply_load's PlantError (the Python path's), channel and
+    values included."""
+    jkl = (_D * 3)()
+    ch = lib.plant_core_load_refused(core, jkl) + 1  # (C records the refusal before it returns the code)
+    return PlantError(f"load term: channel {ch} J {jkl[0]!r}, ks {jkl[1]!r}, load {jkl[2]!r} out of range",
+                      field="load")
 
 
 def check(lib: ctypes.CDLL, path: str) -> None:

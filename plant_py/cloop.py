@@ -30,7 +30,6 @@ in (no latch). ``--plant-core c-core`` keeps the C core's per-frame path. docs/p
 from __future__ import annotations
 
 import ctypes
-import errno
 import os
 import select as _select
 import time
@@ -45,6 +44,7 @@ from plant_py.cbind import (
     PL_EXTRA,
     PL_FRAME,
     PL_ID_PYTHON,
+    PL_LOAD_REFUSED,
 )
 from protocol import HB_OPERATIONAL
 
@@ -175,10 +175,8 @@ class CLoop:
             # the next heartbeat (an SDO write of 0x1017 or an NMT reset may have moved it)
             timeout_s = 0.0 if idle else max(0.0, min(t_end - time.monotonic(),
                                                       node.sync.next_hb_s - node.clock()))
-        if r == -errno.EDOM:
-            from plant_py.core import load_error
-
-            raise load_error()
+        if r == PL_LOAD_REFUSED:
+            raise cbind.load_refused_error(core.lib, core.buf)
         if r < 0:
             raise OSError(-r, os.strerror(-r))
         return r, frames

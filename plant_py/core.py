@@ -33,7 +33,6 @@ from typing import TYPE_CHECKING, Any
 from plant_py import cbind
 from plant_py.cbind import FRAME, MAX_CH, MAX_FRAMES, PARAM_FIELDS, RX_BATCH, load_library
 from plant_py.config import TIME_TOL_S
-from plant_py.errors import PlantError
 from plant_py.model import Plant
 from plant_py.paths import sync_steps
 from protocol import HB_OPERATIONAL
@@ -141,13 +140,6 @@ def rule_load(st: cbind.LoopState, node: PlantNode) -> None:
     t_ev = node.events.next_t_s
     st.py_event = 0 if t_ev is None else 1
     st.py_event_t = 0.0 if t_ev is None else t_ev
-
-
-def load_error() -> PlantError:
-    """PLANT_CORE_ERR_LOAD: the load term took a channel out of range (model.py Plant._apply_load's
-    PlantError, which the Python path raises)."""
-    return PlantError("load term: a channel's J, ks or load out of range (the platform's loads, in C)",
-                      field="load")
 
 
 class CCore:
@@ -259,7 +251,7 @@ class CCore:
         nf = self.lib.plant_core_sync(self.buf, n_steps, h, self.volts, ops, bytes(sync.cmd_missing), k,
                                       self.fd, self.out, self._err_ref)
         if nf < 0:
-            raise load_error()
+            raise cbind.load_refused_error(self.lib, self.buf)
         plant = node.plant
         for _ in range(n_steps):
             plant.t_s += h  # as Plant.step adds it, step by step

@@ -36,7 +36,7 @@ from plant_py import cbind
 from plant_py import plant_defs as D
 from plant_py.canopen.cia402 import ENABLED
 from plant_py.canopen.pdo import Pdo
-from plant_py.core import c_load_term, load_error, load_reason, raw_fd, set_load
+from plant_py.core import c_load_term, load_reason, raw_fd, set_load
 from plant_py.paths import event_due, sync_steps
 from plant_py.protection import EC_END_STOP, EC_OVERSPEED, EC_RPDO_TIMEOUT
 from protocol import FB_FAULT, HB_OPERATIONAL, od
@@ -356,7 +356,7 @@ class Cia402Core:
         nf = self.lib.plant402_sync(self.buf, n_steps, h, plant.t_s, k, self.fd, self.out, self._refs[0],
                                     self.codes, self._refs[1])
         if nf < 0:
-            raise load_error()
+            raise cbind.load_refused_error(self.lib, self.buf)
         self.last_k, self.synced = k, True
         self.c_syncs += 1
         stats["frames_sent"] += nf - self.err.value

@@ -6,7 +6,7 @@
 static const struct {
     const char *name;
     int64_t value;
-} ENTRIES[155] = {
+} ENTRIES[156] = {
     {"PLANT_CORE_MAX_CH", (int64_t)(PLANT_CORE_MAX_CH)},
     {"PLANT_CORE_FRAME", (int64_t)(PLANT_CORE_FRAME)},
     {"PLANT_CORE_MAX_FRAMES", (int64_t)(PLANT_CORE_MAX_FRAMES)},
@@ -37,6 +37,7 @@ static const struct {
     {"PL_FRAME", (int64_t)(PL_FRAME)},
     {"PL_EXTRA", (int64_t)(PL_EXTRA)},
     {"PL_SIGNAL", (int64_t)(PL_SIGNAL)},
+    {"PL_LOAD_REFUSED", (int64_t)(PL_LOAD_REFUSED)},
     {"PL_LATCH_STAMPED", (int64_t)(PL_LATCH_STAMPED)},
     {"PL_LATCH_ABSENT", (int64_t)(PL_LATCH_ABSENT)},
     {"PL_LATCH_NON_MONOTONIC", (int64_t)(PL_LATCH_NON_MONOTONIC)},

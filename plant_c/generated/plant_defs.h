@@ -60,7 +60,8 @@ enum {
     PL_TIMEOUT = 0, /* the deadline passed (or, with idle_return, the queue ran empty) */
     PL_FRAME = 1, /* frame `hand` of the receive buffer is not C's: Python handles it */
     PL_EXTRA = 2, /* the extra descriptor is readable */
-    PL_SIGNAL = 3 /* ppoll was interrupted (Python runs its signal handlers) */
+    PL_SIGNAL = 3, /* ppoll was interrupted (Python runs its signal handlers) */
+    PL_LOAD_REFUSED = 4 /* the load term refused a step (plant_core_load_refused: which, why) */
 };
 
 /* plant_loop_sync_instant's verdicts on a SYNC's stamp (plant_py/latch.py VERDICTS) */

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -101,19 +102,14 @@ def test_each_path_gives_the_counts_of_the_sim_with_the_platform_loads(heave_pit
     assert np.array_equal(counts, sim.counts)
 
 
-@pytest.mark.parametrize("plant_core, path", [("python", "python"), ("c-core", "c-core"), ("auto", "c-loop")])
-def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[Any, Any], plant_core: str,
-                                                            path: str) -> None:
-    case, _ = heave_pitch
-    lib = cbind.load_library()[0]
-    if lib is None:
-        pytest.skip("libactuator_plant.so not built")
+def _refused(case: Any, plant_core: str, lib: Any) -> tuple[str, PlantError]:
+    """(the path, the PlantError) of the heave_pitch case whose load term is broken so that the first
+    step is refused."""
     pn = PairNode(case.scenario.plant, case.node_ids, mode="lockstep", dt_s=case.dt_s, clock=lambda: 100.0,
                   plant_core=plant_core)
     try:
         node = pn.node
-        assert node.path.name == path
-        if path == "python":  # the C term there too, so that the same numbers meet model.py's check
+        if node.path.name == "python":  # the C term there too, so that the same numbers meet model.py's check
             node.plant.load = cbind.CPlatformLoad(case.scenario.plant.platform, lib)
         term = node.plant.load
         assert isinstance(term, cbind.CPlatformLoad)
@@ -121,11 +117,28 @@ def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[
         node.start()
         pn.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
         pn.send(P.sync.frame_id, P.sync.pack(1))  # no step yet
-        with pytest.raises(PlantError, match="load term: .*out of range") as exc:
+        with pytest.raises(PlantError) as exc:
             pn.send(P.sync.frame_id, P.sync.pack(2))
-        assert exc.value.field == "load"
+        return node.path.name, exc.value
     finally:
         pn.close()
+
+
+@pytest.mark.parametrize("plant_core, path", [("python", "python"), ("c-core", "c-core"), ("auto", "c-loop")])
+def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[Any, Any], plant_core: str,
+                                                            path: str) -> None:
+    """The C paths' refusal (plant_core_sync's PLANT_CORE_ERR_LOAD, the C loop's PL_LOAD_REFUSED) is
+    model.py's PlantError word for word: the channel and its refused J, ks and load."""
+    case, _ = heave_pitch
+    lib = cbind.load_library()[0]
+    if lib is None:
+        pytest.skip("libactuator_plant.so not built")
+    got_path, err = _refused(case, plant_core, lib)
+    assert got_path == path
+    assert err.field == "load"
+    assert re.fullmatch(r"load term: channel [1-4] J \S+, ks \S+, load \S+ out of range", str(err)), err
+    if path != "python":
+        assert str(err) == str(_refused(case, "python", lib)[1])
 
 
 def test_the_loads_make_a_difference(heave_pitch: tuple[Any, Any]) -> None:
