@@ -51,11 +51,15 @@ C_FILES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "controller_c/src/canopen/co_master.c": (("canopen",), ("tests/unit/test_cia402_fakecan.py",)),
     "controller_c/tools/gw.c": (("gateway", "gw_config"), ("tests/unit/test_bench_gateway.py",)),
     "controller_c/src/e2e.c": (("e2e",), ("tests/unit/test_e2e.py",)),
+    # the emulator's C loop: its C unit test, then the Python tests that run it (latch, load refusal,
+    # frame-for-frame equality with the Python path)
+    "plant_c/plant_loop.c": (("plant_loop",), ("tests/unit/test_latch.py", "tests/sim/test_platform_load.py",
+                                                "tests/sim/test_plant_core.py")),
 }
 # ctest name -> its program: before the ctest entries run only these are rebuilt (the unit tests'
 # c_build fixture then builds everything, so no program runs a stale mutant)
 C_TEST_TARGETS = {"supervise": "test_supervise", "canopen": "test_canopen", "gateway": "test_gateway",
-                  "gw_config": "test_gw_config", "e2e": "test_e2e"}
+                  "gw_config": "test_gw_config", "e2e": "test_e2e", "plant_loop": "test_plant_loop"}
 CTEST_TIMEOUT_S = 60  # whole ctest call; each test program is given CTEST_TIMEOUT_S / 2 (--timeout)
 PYTEST_TIMEOUT_S = 300
 
