@@ -2,10 +2,13 @@
  * command checks and the hand-back rules (pure part), then plant_loop_run over a socketpair (the
  * frames against the Python path: tests/sim/test_plant_core.py). */
 #include <errno.h>
+#include <signal.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <sys/time.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "check.h"
@@ -121,6 +124,10 @@ static void test_id_actions(void) {
     CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0);
     frame(f, 0x001, 8, b);
     CHECK(plant_loop_frame(&PC, &ST, f, 8, 0, OUT, &nf) == 0); /* a short datagram: Python's */
+    f[4] = 9; /* a DLC past 8 on a counted ID: Python's (it counts it malformed), not C's */
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0);
+    f[4] = 15;
+    CHECK(plant_loop_frame(&PC, &ST, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0);
     CHECK(ST.unknown_ids == 2 && ST.counts[0] == 0 && ST.has_pending[0] == 0);
 }
 
@@ -293,6 +300,22 @@ static void test_python_needed(void) {
     ST.time_tol = 0.0;
     CHECK(!plant_loop_python_needed(&ST, 1, 0));
     ST.time_tol = 1e-9;
+    ST.py_event_t = ST.t_plant + ST.time_tol; /* exactly at the tolerance's edge: still due */
+    CHECK(plant_loop_python_needed(&ST, 1, 0));
+    ST.counter = 1; /* one step of dt: an event exactly at its end + the tolerance is due */
+    ST.py_event_t = (ST.t_plant + ST.dt) + ST.time_tol;
+    CHECK(plant_loop_python_needed(&ST, 2, 0));
+    ST.py_event = 0;
+    ST.py_lo[0] = ST.t_plant + ST.dt; /* a window starting exactly at the step's end: in it */
+    ST.py_hi[0] = ST.py_lo[0] + 0.04;
+    CHECK(plant_loop_python_needed(&ST, 2, 0));
+    ST.py_lo[0] = ST.t_plant;
+    ST.py_hi[0] = ST.t_plant + ST.dt; /* ending exactly there: over (py_lo <= t < py_hi) */
+    CHECK(!plant_loop_python_needed(&ST, 2, 0));
+    ST.py_lo[1] = ST.t_plant; /* a window past py_n (stale) is not looked at */
+    ST.py_hi[1] = ST.t_plant + 1.0;
+    CHECK(!plant_loop_python_needed(&ST, 2, 0));
+    ST.py_lo[1] = ST.py_hi[1] = 0.0;
     /* real time: one step of now - t_last_sync */
     ST.lockstep = 0;
     ST.counter = 1;
@@ -309,6 +332,86 @@ static void test_python_needed(void) {
     ST.op[1] = 0;
     CHECK(sync_frame(1, 0) >= 2);
     CHECK(ST.op_synced[0] == 1 && ST.op_synced[1] == 0);
+    /* and nothing of a channel past the node's n (2 here), whatever its slot holds */
+    ST.op[2] = 1;
+    CHECK(sync_frame(2, 0) >= 2);
+    CHECK(ST.op_synced[2] == 0 && ST.missing[2] == 0 && ST.cmd_missing[2] == 0);
+}
+
+static double clock_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + (double)ts.tv_nsec / 1e9;
+}
+
+/* A SYNC's time is CLOCK_MONOTONIC in s (time.monotonic's line): inside the call's bracket. */
+static void test_sync_time_is_the_monotonic_clock(void) {
+    setup();
+    int sv[2];
+    CHECK(socketpair(AF_UNIX, SOCK_SEQPACKET, 0, sv) == 0);
+    uint8_t rx[PLANT_CORE_RX_BATCH * PLANT_CORE_FRAME], f[PLANT_CORE_FRAME];
+    int lens[PLANT_CORE_RX_BATCH];
+    const uint8_t k1 = 1;
+    frame(f, SYNC_ID, 1, &k1);
+    CHECK(write(sv[1], f, sizeof f) == (ssize_t)sizeof f);
+    ST.idle_return = 1;
+    const double before = clock_s();
+    CHECK(plant_loop_run(&PC, &ST, sv[0], -1, 1.0, rx, lens, NULL) == PL_TIMEOUT);
+    const double after = clock_s();
+    CHECK(ST.syncs == 1 && before <= ST.t_last_sync && ST.t_last_sync <= after);
+    close(sv[0]);
+    close(sv[1]);
+}
+
+static void on_alarm(int sig) {
+    (void)sig;
+}
+
+/* A signal ends the wait with PL_SIGNAL (Python then runs its handlers), not an error. */
+static void test_signal_ends_the_wait(void) {
+    setup();
+    int sv[2];
+    CHECK(socketpair(AF_UNIX, SOCK_SEQPACKET, 0, sv) == 0);
+    uint8_t rx[PLANT_CORE_RX_BATCH * PLANT_CORE_FRAME];
+    int lens[PLANT_CORE_RX_BATCH];
+    struct sigaction sa, old;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_alarm; /* no SA_RESTART (ppoll is never restarted anyway) */
+    sigemptyset(&sa.sa_mask);
+    CHECK(sigaction(SIGALRM, &sa, &old) == 0);
+    const struct itimerval in_50ms = {{0, 0}, {0, 50000}};
+    CHECK(setitimer(ITIMER_REAL, &in_50ms, NULL) == 0);
+    CHECK(plant_loop_run(&PC, &ST, sv[0], -1, 10.0, rx, lens, NULL) == PL_SIGNAL);
+    CHECK(sigaction(SIGALRM, &old, NULL) == 0);
+    close(sv[0]);
+    close(sv[1]);
+}
+
+/* The served emulator's request line is its stdin (plant_py/serve.py): descriptor 0 as the extra
+ * one is watched like any other, in the wait and on a busy bus past the deadline. */
+static void test_extra_fd_zero(void) {
+    setup();
+    int sv[2], pipefd[2];
+    CHECK(socketpair(AF_UNIX, SOCK_SEQPACKET, 0, sv) == 0);
+    CHECK(pipe(pipefd) == 0);
+    const int saved = dup(0);
+    CHECK(saved >= 0 && dup2(pipefd[0], 0) == 0);
+    uint8_t rx[PLANT_CORE_RX_BATCH * PLANT_CORE_FRAME], f[PLANT_CORE_FRAME];
+    int lens[PLANT_CORE_RX_BATCH];
+    CHECK(write(pipefd[1], "x", 1) == 1);
+    CHECK(plant_loop_run(&PC, &ST, sv[0], 0, 5.0, rx, lens, NULL) == PL_EXTRA);
+    const uint8_t cmd[6] = {0, 0, 0, 0, 1, 0};
+    frame(f, 0x201, 6, cmd);
+    for (int i = 0; i < 3; i++) {
+        CHECK(write(sv[1], f, sizeof f) == (ssize_t)sizeof f);
+    }
+    CHECK(plant_loop_run(&PC, &ST, sv[0], 0, 0.0, rx, lens, NULL) == PL_EXTRA);
+    CHECK(dup2(saved, 0) == 0);
+    close(saved);
+    close(sv[0]);
+    close(sv[1]);
+    close(pipefd[0]);
+    close(pipefd[1]);
 }
 
 /* The generated table reports what this build has (plant_py/cbind.py compares it at load). */
@@ -356,5 +459,8 @@ int main(void) {
     test_not_operational_and_realtime();
     test_step_done();
     test_run_over_socketpair();
+    test_signal_ends_the_wait();
+    test_extra_fd_zero();
+    test_sync_time_is_the_monotonic_clock();
     return check_report("plant_loop");
 }
