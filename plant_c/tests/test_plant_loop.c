@@ -338,6 +338,27 @@ static void test_python_needed(void) {
     CHECK(ST.op_synced[2] == 0 && ST.missing[2] == 0 && ST.cmd_missing[2] == 0);
 }
 
+/* A node's state with bytes after it: what a read one past id_action would see. */
+static struct {
+    plant_loop_t st;
+    uint8_t past[8];
+} WRAP;
+
+/* ID 0x800 (no CAN frame has it: 11-bit IDs end at 0x7FF) is past the id_action table: Python's,
+ * whatever the byte after the table holds. */
+static void test_id_past_the_table(void) {
+    setup();
+    WRAP.st = ST;
+    uint8_t *const bytes = (uint8_t *)&WRAP;
+    bytes[offsetof(plant_loop_t, id_action) + PLANT_LOOP_IDS] = PL_ID_UNKNOWN;
+    uint8_t f[PLANT_CORE_FRAME];
+    int nf = 0;
+    const uint8_t b[8] = {0};
+    frame(f, PLANT_LOOP_IDS, 8, b);
+    CHECK(plant_loop_frame(&PC, &WRAP.st, f, PLANT_CORE_FRAME, 0, OUT, &nf) == 0);
+    CHECK(WRAP.st.unknown_ids == 0 && WRAP.st.unknown_node_commands == 0);
+}
+
 static double clock_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -462,5 +483,6 @@ int main(void) {
     test_signal_ends_the_wait();
     test_extra_fd_zero();
     test_sync_time_is_the_monotonic_clock();
+    test_id_past_the_table();
     return check_report("plant_loop");
 }
