@@ -114,6 +114,7 @@ def _refused(case: Any, plant_core: str, lib: Any) -> tuple[str, PlantError]:
         term = node.plant.load
         assert isinstance(term, cbind.CPlatformLoad)
         term.params.k[0] = -1e9  # a heave rate no platform file passes: K_theta's diagonal < 0
+        term.params.move_rad = -1.0  # derived at every step, the first (from rest) too
         node.start()
         pn.send(P.nmt.frame_id, P.nmt.pack(NMT_START, 0))
         pn.send(P.sync.frame_id, P.sync.pack(1))  # no step yet
