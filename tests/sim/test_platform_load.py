@@ -142,6 +142,37 @@ def test_a_load_out_of_range_is_the_same_error_on_every_path(heave_pitch: tuple[
         assert str(err) == str(_refused(case, "python", lib)[1])
 
 
+def test_a_load_out_of_range_on_the_cia402_c_path_is_the_same_error(heave_pitch: tuple[Any, Any]) -> None:
+    """cia402-c (plant402_sync's PLANT_CORE_ERR_LOAD, raised by plant_py/core402.py) words the refusal
+    as the Python path does."""
+    from tests.unit.test_core402 import Rig
+
+    case, _ = heave_pitch
+    lib = cbind.load_library()[0]
+    if lib is None:
+        pytest.skip("libactuator_plant.so not built")
+    pn = PairNode(case.scenario.plant, case.node_ids, mode="lockstep", dt_s=case.dt_s, clock=lambda: 100.0,
+                  plant_core="auto", profile="cia402")
+    try:
+        node = pn.node
+        assert node.path.name == "cia402-c"
+        term = node.plant.load
+        assert isinstance(term, cbind.CPlatformLoad)
+        term.params.k[0] = -1e9
+        term.params.move_rad = -1.0
+        rig = Rig.__new__(Rig)
+        rig.bus, rig.node, rig.frames = pn.bus, node, []  # type: ignore[assignment]
+        rig.configure("voltage")  # operation enabled: the SYNCs are the C path's
+        with pytest.raises(PlantError) as exc:
+            for k in range(1, 4):
+                pn.send(P.sync.frame_id, P.sync.pack(k))
+        assert any(e.path.name == "core402.py" for e in exc.traceback)  # (raised by the C path)
+        assert exc.value.field == "load"
+        assert str(exc.value) == str(_refused(case, "python", lib)[1])
+    finally:
+        pn.close()
+
+
 def test_the_loads_make_a_difference(heave_pitch: tuple[Any, Any]) -> None:
     case, sim = heave_pitch
     # and the loads made a difference: the same run with the neutral loads held constant differs
