@@ -26,6 +26,7 @@ int plant_core_init(plant_core_t *pc, int n, const double *params, double dt,
     memset(pc, 0, sizeof *pc);
     pc->n = n;
     pc->dt = dt;
+    pc->refused_ch = -1;
     for (int i = 0; i < n; i++) {
         pch_init(&pc->ch[i], params + (size_t)i * SIM_BATCH_N_PLANT, dt);
         memcpy(pc->base[i], params + (size_t)i * SIM_BATCH_N_PLANT, sizeof pc->base[i]);
@@ -77,12 +78,23 @@ int plant_core_apply_load(plant_core_t *pc) {
         const double ks_nm_rad = p[PLANT_P_KS_NM_RAD] + dks[c];
         const double load_nm = p[PLANT_P_LOAD_NM] + dl[c];
         if (!(j_kgm2 > 0.0 && ks_nm_rad >= 0.0 && isfinite(load_nm))) {
+            pc->refused_ch = c;
+            pc->refused[0] = j_kgm2;
+            pc->refused[1] = ks_nm_rad;
+            pc->refused[2] = load_nm;
             return PLANT_CORE_ERR_LOAD;
         }
         /* model.py: _Channel(eff), its coefficients for dt, the state kept */
         pch_retune(&pc->ch[c], j_kgm2, ks_nm_rad, load_nm, pc->dt);
     }
     return 0;
+}
+
+int plant_core_load_refused(const plant_core_t *pc, double *jkl) {
+    for (int i = 0; i < 3; i++) {
+        jkl[i] = pc->refused[i];
+    }
+    return pc->refused_ch;
 }
 
 void plant_core_set_state(plant_core_t *pc, int ch, const double *st) {
