@@ -107,10 +107,9 @@ class PlatformLoad:
         theta = [st.theta_rad for st in states]
         acc = [st.accel_rad_s2 for st in states]
         move = self.move_rad
-        # NaN-safe as platload.c: an angle that is not a number re-derives (and fails, counted)
-        if all(abs(t - r) <= move for t, r in zip(theta, self._theta_ref, strict=True)):
-            pass  # the last derivation's loads, held (docs/platform.md "Re-deriving the loads")
-        else:
+        # held unless a jack moved (docs/platform.md "Re-deriving the loads"); NaN-safe as
+        # platload.c: an angle that is not a number re-derives (and fails, counted)
+        if not all(abs(t - r) <= move for t, r in zip(theta, self._theta_ref, strict=True)):
             try:
                 q, jac, fr = _forward(g, [n + t / g.rad_per_m for n, t in zip(g.neutral, theta, strict=True)],
                                       _start(self.q, self._a, theta, self._theta_ref), LOAD_TOL_M)

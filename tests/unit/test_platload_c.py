@@ -111,6 +111,7 @@ def test_the_loads_are_derived_when_a_jack_moved_more_than_the_threshold() -> No
             assert _close(mine, ref)
         assert c.errors == py.errors == errors
         assert (py.q != q_before) == derives and _close(c.state.q, py.q)
+    assert c.derived == py.derived == 2  # GOOD and the move beyond the threshold (not the neutral init)
     # a held step carries the loads along the springs: ks theta + load as at the derivation plus
     # K_theta's row . (theta - theta*)
     d_j, d_ks, d_load = py.terms(_moved(move_rad * 1.001))
