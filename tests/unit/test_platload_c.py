@@ -100,10 +100,16 @@ def test_the_loads_are_derived_when_a_jack_moved_more_than_the_threshold() -> No
     py, c = PlatformLoad(GEO), cbind.CPlatformLoad(GEO, LIB)
     move_rad = LOAD_MOVE_M * GEO.rad_per_m
     assert py.move_rad == c.params.move_rad == move_rad
+    # the threshold made one that a step meets exactly: x - theta_3 == d with no rounding (x and
+    # theta_3 within 2x of each other), so that <= and < differ
+    x = float(GOOD_TH[2]) + move_rad
+    d = x - float(GOOD_TH[2])
+    assert _moved(d)[2].theta_rad - float(GOOD_TH[2]) == d
+    py.move_rad = c.params.move_rad = d
     # derived at GOOD; a move of exactly the threshold holds (no pose is sought: the same q), a
     # move beyond it derives; a failed derivation (BAD) is tried again at every step while the
     # jacks stay beyond it, and a step back within it of the last derivation holds without one
-    steps = [(GOOD, 0, True), (_moved(move_rad), 0, False), (_moved(move_rad * 1.001), 0, True),
+    steps = [(GOOD, 0, True), (_moved(d), 0, False), (_moved(move_rad * 1.001), 0, True),
              (BAD, 1, False), (BAD, 2, False), (_moved(move_rad * 1.001), 2, False), (BAD, 3, False)]
     for states, errors, derives in steps:
         q_before = list(py.q)
