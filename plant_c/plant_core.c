@@ -72,20 +72,14 @@ int plant_core_apply_load(plant_core_t *pc) {
         acc[c] = pc->ch[c].accel;
     }
     platload_step(pc->plat, pc->plat_state, th, acc, dj, dks, dl); /* 1: counted, last loads kept */
+    /* model.py: _Channel(eff), its coefficients for dt, the state kept */
     for (int c = 0; c < NC; c++) {
-        const double *p = pc->base[c];
-        const double j_kgm2 = p[PLANT_P_J_KGM2] + dj[c];
-        const double ks_nm_rad = p[PLANT_P_KS_NM_RAD] + dks[c];
-        const double load_nm = p[PLANT_P_LOAD_NM] + dl[c];
-        if (!(j_kgm2 > 0.0 && ks_nm_rad >= 0.0 && isfinite(load_nm))) {
+        double jkl[3];
+        if (pch_apply_load(&pc->ch[c], pc->base[c], dj[c], dks[c], dl[c], pc->dt, jkl) != 0) {
             pc->refused_ch = c;
-            pc->refused[0] = j_kgm2;
-            pc->refused[1] = ks_nm_rad;
-            pc->refused[2] = load_nm;
+            memcpy(pc->refused, jkl, sizeof jkl);
             return PLANT_CORE_ERR_LOAD;
         }
-        /* model.py: _Channel(eff), its coefficients for dt, the state kept */
-        pch_retune(&pc->ch[c], j_kgm2, ks_nm_rad, load_nm, pc->dt);
     }
     return 0;
 }

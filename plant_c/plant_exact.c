@@ -133,6 +133,7 @@ static double solve_increasing(const stopfun_t *a, double hi, double tol) {
 
 /* The constants that depend on J and ks (and the step dt); c->f set. */
 static void derive(pch_t *c, double J, double ks, double dt) {
+    c->J = J;
     c->ks = ks;
     c->inv_J = 1.0 / J;
     c->k = ks / J;
@@ -162,7 +163,26 @@ void pch_init(pch_t *c, const double *p, double dt) {
 
 void pch_retune(pch_t *c, double J, double ks, double load, double dt) {
     c->load = load;
-    derive(c, J, ks, dt);
+    if (J != c->J || ks != c->ks || dt != c->full_dt) {
+        derive(c, J, ks, dt);
+    }
+}
+
+int pch_apply_load(pch_t *c, const double *p, double dj, double dks, double dl, double dt,
+                   double *jkl) {
+    const double j_kgm2 = p[PLANT_P_J_KGM2] + dj;
+    const double ks_nm_rad = p[PLANT_P_KS_NM_RAD] + dks;
+    const double load_nm = p[PLANT_P_LOAD_NM] + dl;
+    if (jkl != NULL) {
+        jkl[0] = j_kgm2;
+        jkl[1] = ks_nm_rad;
+        jkl[2] = load_nm;
+    }
+    if (!(j_kgm2 > 0.0 && ks_nm_rad >= 0.0 && isfinite(load_nm))) {
+        return -1;
+    }
+    pch_retune(c, j_kgm2, ks_nm_rad, load_nm, dt);
+    return 0;
 }
 
 void step_exact(pch_t *c, double h, double v) {

@@ -17,12 +17,11 @@ static double wire_voltage(double u) {
 }
 
 /* The platform's load term at the step's start (model.py Plant._apply_load): each channel runs the
- * step with its constant params + (dJ, dks, dload), the state kept. last_jk[c] holds channel c's
- * (dJ, dks) of the step before: while the term holds them (platload.h), only the load changes and
- * the channel's derived constants stay (pch_retune would give the same ones). Returns 0, or
- * SIM_BATCH_ERR_LOAD when a channel's J <= 0, ks < 0 or load not finite (Python: PlantError). */
+ * step with its constant params + (dJ, dks, dload), the state kept; while the term holds dJ and
+ * dks (platload.h) only the load changes (pch_apply_load). Returns 0, or SIM_BATCH_ERR_LOAD when a
+ * channel's J <= 0, ks < 0 or load not finite (Python: PlantError). */
 static int apply_load(const platload_params_t *plat, platload_state_t *ps, pch_t *pl,
-                      const double *base_p, double dt_s, double last_jk[][2]) {
+                      const double *base_p, double dt_s) {
     enum { NC = SIM_BATCH_N_CH };
     double th[NC], acc[NC], dj[NC], dks[NC], dl[NC];
     for (int c = 0; c < NC; c++) {
@@ -31,20 +30,10 @@ static int apply_load(const platload_params_t *plat, platload_state_t *ps, pch_t
     }
     platload_step(plat, ps, th, acc, dj, dks, dl);
     for (int c = 0; c < NC; c++) {
-        const double *p = base_p + (size_t)c * SIM_BATCH_N_PLANT;
-        const double j_kgm2 = p[PLANT_P_J_KGM2] + dj[c];
-        const double ks_nm_rad = p[PLANT_P_KS_NM_RAD] + dks[c];
-        const double load_nm = p[PLANT_P_LOAD_NM] + dl[c];
-        if (!(j_kgm2 > 0.0 && ks_nm_rad >= 0.0 && isfinite(load_nm))) {
+        if (pch_apply_load(&pl[c], base_p + (size_t)c * SIM_BATCH_N_PLANT, dj[c], dks[c], dl[c],
+                           dt_s, NULL) != 0) {
             return SIM_BATCH_ERR_LOAD;
         }
-        if (dj[c] == last_jk[c][0] && dks[c] == last_jk[c][1]) {
-            pl[c].load = load_nm;
-            continue;
-        }
-        last_jk[c][0] = dj[c];
-        last_jk[c][1] = dks[c];
-        pch_retune(&pl[c], j_kgm2, ks_nm_rad, load_nm, dt_s);
     }
     return 0;
 }
@@ -72,10 +61,6 @@ int sim_batch_run(int n_cases, int n_max, double dt_s, const double *law_p, cons
             pch_init(&pl[c], plant_p + ((size_t)i * NC + c) * SIM_BATCH_N_PLANT, dt_s);
         }
         platload_state_t ps;
-        double last_jk[NC][2]; /* NaN: the first step derives every channel's constants */
-        for (int c = 0; c < NC; c++) {
-            last_jk[c][0] = last_jk[c][1] = NAN;
-        }
         if (status[i] == 0 && plat != NULL && platload_init(&plat[i], &ps) != 0) {
             status[i] = SIM_BATCH_ERR_LOAD;
         }
@@ -103,8 +88,8 @@ int sim_batch_run(int n_cases, int n_max, double dt_s, const double *law_p, cons
                 u_next[c] = wire ? wire_voltage(uk) : uk;
             }
             if (plat != NULL) {
-                const int rc = apply_load(
-                    &plat[i], &ps, pl, plant_p + (size_t)i * NC * SIM_BATCH_N_PLANT, dt_s, last_jk);
+                const int rc = apply_load(&plat[i], &ps, pl,
+                                          plant_p + (size_t)i * NC * SIM_BATCH_N_PLANT, dt_s);
                 if (rc != 0) {
                     status[i] = rc;
                     break;
