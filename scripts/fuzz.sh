@@ -3,7 +3,8 @@
 #   scripts/fuzz.sh              each harness for RUNS executions (default 1e7: several minutes each)
 #   RUNS=20000 scripts/fuzz.sh   a short run (./test.sh does this)
 # Seed corpus: the golden frames of protocol/test_vectors.txt and hand_vectors.txt (as fuzz_frames
-# records) and the shipped controller configs. Exit status non-zero on any crash.
+# records), the shipped controller configs and controller_c/fuzz/regress/ (inputs that once crashed a
+# harness). A crash's input is written to build/<harness>-crash-*. Exit status non-zero on any crash.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -16,6 +17,7 @@ cmake --build "$B" --target fuzz_frames fuzz_config fuzz_sdo | tail -n 1
 corpus=build/fuzz-corpus
 mkdir -p "$corpus/frames" "$corpus/config" "$corpus/sdo"
 cp controller_c/config/*.ini "$corpus/config/"
+cp controller_c/fuzz/regress/sdo/* "$corpus/sdo/"  # inputs that once crashed a harness, kept as seeds
 "$PY" - "$corpus/frames" <<'PYEOF'
 import sys
 from pathlib import Path
@@ -53,7 +55,7 @@ for h in fuzz_frames fuzz_config fuzz_sdo; do
   dir="$corpus/${h#fuzz_}"
   echo "== $h: $RUNS runs, seeds in $dir"
   log="build/$h.log"
-  if ! "$B/$h" -runs="$RUNS" -max_len=4096 -print_final_stats=1 "$dir" >"$log" 2>&1; then
+  if ! "$B/$h" -runs="$RUNS" -max_len=4096 -print_final_stats=1 -artifact_prefix="build/$h-" "$dir" >"$log" 2>&1; then
     echo "$h: CRASH (see $log)"; tail -n 30 "$log"; rc=1; continue
   fi
   grep -E "DONE|stat::number_of_executed_units|stat::peak_rss_mb" "$log" | sed "s/^/  /"

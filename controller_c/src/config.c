@@ -478,7 +478,7 @@ static int resolve(const parse_t *p, const char *name, ctrl_config_t *cfg, char 
         }
     }
     for (int n = 0; n < LAW_N_CHANNELS; n++) {
-        if (law_prepare(&cfg->ch[n]) != LAW_OK) { /* cannot happen after the checks above */
+        if (law_prepare(&cfg->ch[n]) != LAW_OK) { /* finite a, b whose quotients overflow */
             return fail(err, err_len, name, 0, "channel %d: rejected by law_prepare", n + 1);
         }
     }

@@ -41,6 +41,11 @@ int law_prepare(law_cfg_t *cfg) {
     for (int j = 1; j < 3 - lead; j++) {
         cfg->d[j - 1] = cfg->a[j + lead] / a0;
     }
+    /* finite a and b can still overflow here (a tiny leading a: fuzz_sdo found a1 = 3e-307) */
+    if (!isfinite(cfg->n[0]) || !isfinite(cfg->n[1]) || !isfinite(cfg->n[2]) ||
+        !isfinite(cfg->d[0]) || !isfinite(cfg->d[1])) {
+        return LAW_ERR_RANGE;
+    }
     cfg->rad_per_count = (2.0 * M_PI) / (double)cfg->counts_per_rev;
     return LAW_OK;
 }

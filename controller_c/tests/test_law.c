@@ -144,6 +144,20 @@ static void test_nl_and_lead(void) {
     law_cfg_t none = base_cfg();
     none.b[0] = 1.0;
     CHECK(law_prepare(&none) == LAW_ERR_NO_DENOMINATOR);
+    /* finite coefficients whose quotient overflows (a tiny leading a): a range error, never an
+     * infinite filter coefficient (fuzz_sdo's SDO write of a1 = 3e-307) */
+    law_cfg_t tiny = base_cfg();
+    tiny.a[0] = 1e-309; /* finite (subnormal): -1 / 1e-309 overflows */
+    tiny.a[1] = -1.0;
+    tiny.b[0] = 0.02;
+    CHECK(law_prepare(&tiny) == LAW_ERR_RANGE);
+    law_cfg_t lead_tiny = base_cfg(); /* the same one degree down: a1 = 0, a2 tiny */
+    lead_tiny.a[1] = 1e-309;
+    lead_tiny.a[2] = 1.0;
+    lead_tiny.b[1] = 0.02;
+    CHECK(law_prepare(&lead_tiny) == LAW_ERR_RANGE);
+    lead_tiny.a[1] = 1e-300; /* 1e300 and 2e298: finite, accepted */
+    CHECK(law_prepare(&lead_tiny) == LAW_OK);
 }
 
 static void test_wrap_and_priming(void) {
