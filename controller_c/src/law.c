@@ -41,7 +41,7 @@ int law_prepare(law_cfg_t *cfg) {
     for (int j = 1; j < 3 - lead; j++) {
         cfg->d[j - 1] = cfg->a[j + lead] / a0;
     }
-    /* finite a and b can still overflow here (a tiny leading a: fuzz_sdo found a1 = 3e-307) */
+    /* finite a and b can still overflow here (a tiny leading a: fuzz_sdo found a1 = 3.3e-308) */
     if (!isfinite(cfg->n[0]) || !isfinite(cfg->n[1]) || !isfinite(cfg->n[2]) ||
         !isfinite(cfg->d[0]) || !isfinite(cfg->d[1])) {
         return LAW_ERR_RANGE;

@@ -145,7 +145,7 @@ static void test_nl_and_lead(void) {
     none.b[0] = 1.0;
     CHECK(law_prepare(&none) == LAW_ERR_NO_DENOMINATOR);
     /* finite coefficients whose quotient overflows (a tiny leading a): a range error, never an
-     * infinite filter coefficient (fuzz_sdo's SDO write of a1 = 3e-307) */
+     * infinite filter coefficient (fuzz_sdo's SDO write of a1 = 3.3e-308) */
     law_cfg_t tiny = base_cfg();
     tiny.a[0] = 1e-309; /* finite (subnormal): -1 / 1e-309 overflows */
     tiny.a[1] = -1.0;
